@@ -1,0 +1,433 @@
+//! A bounding-volume hierarchy over triangles for exact closest-point queries.
+//!
+//! Hand-written rather than taken from parry3d: parry's `TriMesh` projection gives the
+//! point and the feature but not barycentrics directly, pulls nalgebra into every stage,
+//! and a flat binned-SAH tree over `f32` arrays is small enough to own and to tune for the
+//! one query the project needs millions of times (Hausdorff sampling, contact tests).
+
+use glam::Vec3A;
+
+/// The closest point on a mesh to a query point.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Closest {
+    /// Squared Euclidean distance from the query to `point`.
+    pub dist_sq: f32,
+    /// Index of the triangle that holds `point`, into the slice given to the BVH.
+    pub triangle: u32,
+    /// The closest point.
+    pub point: [f32; 3],
+    /// Barycentric coordinates of `point` in the triangle, w.r.t. its corners in order.
+    pub bary: [f32; 3],
+}
+
+#[derive(Debug, Clone, Copy)]
+struct Node {
+    min: [f32; 3],
+    max: [f32; 3],
+    /// Leaf: first triangle in `order`; inner: index of the left child (right = left + 1).
+    start: u32,
+    /// Triangles in a leaf; 0 for an inner node.
+    count: u32,
+}
+
+/// A triangle BVH (binned surface-area heuristic, up to 4 triangles a leaf).
+#[derive(Debug, Clone)]
+pub struct TriangleBvh {
+    nodes: Vec<Node>,
+    /// Triangle corners in leaf order, so that a leaf's triangles are contiguous in memory.
+    corners: Vec<[Vec3A; 3]>,
+    /// The original triangle index of each entry of `corners`.
+    order: Vec<u32>,
+    /// Depth of the deepest leaf, which bounds the traversal stack.
+    depth: usize,
+}
+
+const LEAF_SIZE: usize = 4;
+const BINS: usize = 12;
+
+impl TriangleBvh {
+    /// Builds the tree. Triangles whose indices are out of range are skipped (callers
+    /// validate meshes first; skipping keeps this function total).
+    pub fn new(positions: &[[f32; 3]], triangles: &[[u32; 3]]) -> TriangleBvh {
+        let n = positions.len();
+        let mut ids: Vec<u32> = (0..triangles.len() as u32)
+            .filter(|&t| triangles[t as usize].iter().all(|&i| (i as usize) < n))
+            .collect();
+        let tri = |t: u32| triangles[t as usize].map(|i| Vec3A::from(positions[i as usize]));
+        let mut centroids = vec![Vec3A::ZERO; triangles.len()];
+        let mut boxes = vec![(Vec3A::ZERO, Vec3A::ZERO); triangles.len()];
+        for &t in &ids {
+            let [a, b, c] = tri(t);
+            centroids[t as usize] = (a + b + c) / 3.0;
+            boxes[t as usize] = (a.min(b).min(c), a.max(b).max(c));
+        }
+        let mut nodes = Vec::with_capacity(2 * ids.len() / LEAF_SIZE + 1);
+        nodes.push(Node { min: [0.0; 3], max: [0.0; 3], start: 0, count: ids.len() as u32 });
+        // (node index, start, end) ranges of `ids` still to split.
+        let mut todo = vec![(0usize, 0usize, ids.len(), 0usize)];
+        let mut depth = 0;
+        while let Some((node, start, end, level)) = todo.pop() {
+            depth = depth.max(level);
+            let (lo, hi) = ids[start..end].iter().fold(
+                (Vec3A::splat(f32::INFINITY), Vec3A::splat(f32::NEG_INFINITY)),
+                |(lo, hi), &t| (lo.min(boxes[t as usize].0), hi.max(boxes[t as usize].1)),
+            );
+            nodes[node].min = lo.to_array();
+            nodes[node].max = hi.to_array();
+            let count = end - start;
+            if count <= LEAF_SIZE {
+                nodes[node].start = start as u32;
+                nodes[node].count = count as u32;
+                continue;
+            }
+            let mid = match sah_split(&mut ids[start..end], &centroids, &boxes) {
+                Some(m) => start + m,
+                None => {
+                    // All centroids coincide: split the range in half.
+                    start + count / 2
+                }
+            };
+            let left = nodes.len();
+            nodes.push(Node { min: [0.0; 3], max: [0.0; 3], start: 0, count: 0 });
+            nodes.push(Node { min: [0.0; 3], max: [0.0; 3], start: 0, count: 0 });
+            nodes[node].start = left as u32;
+            nodes[node].count = 0;
+            todo.push((left, start, mid, level + 1));
+            todo.push((left + 1, mid, end, level + 1));
+        }
+        let corners = ids.iter().map(|&t| tri(t)).collect();
+        TriangleBvh { nodes, corners, order: ids, depth }
+    }
+
+    /// Number of triangles in the tree.
+    pub fn triangle_count(&self) -> usize {
+        self.order.len()
+    }
+
+    /// The exact closest point on the mesh; `None` for a mesh without triangles.
+    pub fn closest(&self, p: [f32; 3]) -> Option<Closest> {
+        self.closest_within(p, f32::INFINITY)
+    }
+
+    /// The closest point if it is nearer than `sqrt(max_dist_sq)`; pruning by the bound
+    /// makes far-away queries cheap (for example contact tests).
+    pub fn closest_within(&self, p: [f32; 3], max_dist_sq: f32) -> Option<Closest> {
+        if self.order.is_empty() {
+            return None;
+        }
+        let q = Vec3A::from(p);
+        let mut best = max_dist_sq;
+        let mut best_entry = u32::MAX;
+        let mut best_point = Vec3A::ZERO;
+        let mut best_bary = [0.0f32; 3];
+        // A fixed array covers every tree the SAH builds in practice; a degenerate tree
+        // deeper than that gets a heap stack instead of a wrong answer.
+        let mut small = [0u32; 64];
+        let mut large = Vec::new();
+        let stack: &mut [u32] = if self.depth < small.len() {
+            &mut small
+        } else {
+            large.resize(self.depth + 1, 0);
+            &mut large
+        };
+        let mut sp = 0usize;
+        let root = &self.nodes[0];
+        if box_dist_sq(q, root) > best {
+            return None;
+        }
+        let mut node_idx = 0u32;
+        loop {
+            let node = &self.nodes[node_idx as usize];
+            if node.count > 0 {
+                let s = node.start as usize;
+                for k in s..s + node.count as usize {
+                    let [a, b, c] = self.corners[k];
+                    let (cp, bary) = closest_on_triangle(q, a, b, c);
+                    let d = (cp - q).length_squared();
+                    if d < best || (d == best && best_entry == u32::MAX) {
+                        best = d;
+                        best_entry = k as u32;
+                        best_point = cp;
+                        best_bary = bary;
+                    }
+                }
+            } else {
+                let l = node.start;
+                let dl = box_dist_sq(q, &self.nodes[l as usize]);
+                let dr = box_dist_sq(q, &self.nodes[l as usize + 1]);
+                let (near, far, dn, df) = if dl <= dr { (l, l + 1, dl, dr) } else { (l + 1, l, dr, dl) };
+                if dn <= best {
+                    if df <= best {
+                        stack[sp] = far;
+                        sp += 1;
+                    }
+                    node_idx = near;
+                    continue;
+                }
+            }
+            // Pop the next subtree that can still hold something nearer.
+            loop {
+                if sp == 0 {
+                    return (best_entry != u32::MAX).then(|| Closest {
+                        dist_sq: best,
+                        triangle: self.order[best_entry as usize],
+                        point: best_point.to_array(),
+                        bary: best_bary,
+                    });
+                }
+                sp -= 1;
+                let candidate = stack[sp];
+                if box_dist_sq(q, &self.nodes[candidate as usize]) <= best {
+                    node_idx = candidate;
+                    break;
+                }
+            }
+        }
+    }
+
+    /// Unsigned distance to the mesh (infinite for a mesh without triangles).
+    pub fn distance(&self, p: [f32; 3]) -> f32 {
+        self.closest(p).map_or(f32::INFINITY, |c| c.dist_sq.sqrt())
+    }
+}
+
+#[inline]
+fn box_dist_sq(q: Vec3A, node: &Node) -> f32 {
+    let lo = Vec3A::from(node.min);
+    let hi = Vec3A::from(node.max);
+    let d = (lo - q).max(q - hi).max(Vec3A::ZERO);
+    d.length_squared()
+}
+
+/// Partitions `ids` by the best binned-SAH plane; returns the split position, or `None`
+/// when no plane separates the centroids.
+fn sah_split(ids: &mut [u32], centroids: &[Vec3A], boxes: &[(Vec3A, Vec3A)]) -> Option<usize> {
+    let (clo, chi) = ids.iter().fold(
+        (Vec3A::splat(f32::INFINITY), Vec3A::splat(f32::NEG_INFINITY)),
+        |(lo, hi), &t| (lo.min(centroids[t as usize]), hi.max(centroids[t as usize])),
+    );
+    let extent = chi - clo;
+    let mut best: Option<(f32, usize, f32)> = None; // (cost, axis, plane)
+    for axis in 0..3 {
+        if extent[axis] <= 0.0 {
+            continue;
+        }
+        let mut count = [0usize; BINS];
+        let mut bounds = [(Vec3A::splat(f32::INFINITY), Vec3A::splat(f32::NEG_INFINITY)); BINS];
+        let scale = BINS as f32 / extent[axis];
+        for &t in ids.iter() {
+            let b = (((centroids[t as usize][axis] - clo[axis]) * scale) as usize).min(BINS - 1);
+            count[b] += 1;
+            bounds[b].0 = bounds[b].0.min(boxes[t as usize].0);
+            bounds[b].1 = bounds[b].1.max(boxes[t as usize].1);
+        }
+        let area = |lo: Vec3A, hi: Vec3A| {
+            let d = (hi - lo).max(Vec3A::ZERO);
+            d.x * d.y + d.y * d.z + d.z * d.x
+        };
+        // Sweep from the left and from the right to cost every plane between bins.
+        let mut left_cost = [0f32; BINS];
+        let (mut lo, mut hi, mut n) = (Vec3A::splat(f32::INFINITY), Vec3A::splat(f32::NEG_INFINITY), 0usize);
+        for i in 0..BINS - 1 {
+            lo = lo.min(bounds[i].0);
+            hi = hi.max(bounds[i].1);
+            n += count[i];
+            left_cost[i] = if n > 0 { area(lo, hi) * n as f32 } else { 0.0 };
+        }
+        let (mut lo, mut hi, mut n) = (Vec3A::splat(f32::INFINITY), Vec3A::splat(f32::NEG_INFINITY), 0usize);
+        for i in (1..BINS).rev() {
+            lo = lo.min(bounds[i].0);
+            hi = hi.max(bounds[i].1);
+            n += count[i];
+            let left_n: usize = count[..i].iter().sum();
+            if n == 0 || left_n == 0 {
+                continue;
+            }
+            let cost = left_cost[i - 1] + area(lo, hi) * n as f32;
+            if best.is_none_or(|(c, _, _)| cost < c) {
+                best = Some((cost, axis, clo[axis] + i as f32 / scale));
+            }
+        }
+    }
+    let (_, axis, plane) = best?;
+    let scale = BINS as f32 / extent[axis];
+    // Partition with the same bin arithmetic as the costing, so both sides are non-empty.
+    let bin_of = |t: u32| (((centroids[t as usize][axis] - clo[axis]) * scale) as usize).min(BINS - 1);
+    let split_bin = ((plane - clo[axis]) * scale).round() as usize;
+    let mut i = 0;
+    let mut j = ids.len();
+    while i < j {
+        if bin_of(ids[i]) < split_bin {
+            i += 1;
+        } else {
+            j -= 1;
+            ids.swap(i, j);
+        }
+    }
+    (i > 0 && i < ids.len()).then_some(i)
+}
+
+/// Closest point on triangle `abc` to `p` and its barycentrics (Ericson, Real-Time
+/// Collision Detection, 5.1.5). A vertex region returns an exact unit barycentric and an
+/// edge region an exact zero, which the signed-distance code relies on to pick the
+/// pseudo-normal of the feature.
+#[inline]
+pub fn closest_on_triangle(p: Vec3A, a: Vec3A, b: Vec3A, c: Vec3A) -> (Vec3A, [f32; 3]) {
+    let ab = b - a;
+    let ac = c - a;
+    let ap = p - a;
+    let d1 = ab.dot(ap);
+    let d2 = ac.dot(ap);
+    if d1 <= 0.0 && d2 <= 0.0 {
+        return (a, [1.0, 0.0, 0.0]);
+    }
+    let bp = p - b;
+    let d3 = ab.dot(bp);
+    let d4 = ac.dot(bp);
+    if d3 >= 0.0 && d4 <= d3 {
+        return (b, [0.0, 1.0, 0.0]);
+    }
+    let vc = d1 * d4 - d3 * d2;
+    if vc <= 0.0 && d1 >= 0.0 && d3 <= 0.0 {
+        let v = d1 / (d1 - d3);
+        return (a + ab * v, [1.0 - v, v, 0.0]);
+    }
+    let cp = p - c;
+    let d5 = ab.dot(cp);
+    let d6 = ac.dot(cp);
+    if d6 >= 0.0 && d5 <= d6 {
+        return (c, [0.0, 0.0, 1.0]);
+    }
+    let vb = d5 * d2 - d1 * d6;
+    if vb <= 0.0 && d2 >= 0.0 && d6 <= 0.0 {
+        let w = d2 / (d2 - d6);
+        return (a + ac * w, [1.0 - w, 0.0, w]);
+    }
+    let va = d3 * d6 - d5 * d4;
+    if va <= 0.0 && (d4 - d3) >= 0.0 && (d5 - d6) >= 0.0 {
+        let w = (d4 - d3) / ((d4 - d3) + (d5 - d6));
+        return (b + (c - b) * w, [0.0, 1.0 - w, w]);
+    }
+    let sum = va + vb + vc;
+    if sum.abs() <= f32::MIN_POSITIVE || !sum.is_finite() {
+        // Degenerate (zero-area) triangle that slipped past the region tests: take the best
+        // of its edges.
+        return closest_on_degenerate(p, a, b, c);
+    }
+    let denom = 1.0 / sum;
+    let v = vb * denom;
+    let w = vc * denom;
+    (a + ab * v + ac * w, [1.0 - v - w, v, w])
+}
+
+fn closest_on_degenerate(p: Vec3A, a: Vec3A, b: Vec3A, c: Vec3A) -> (Vec3A, [f32; 3]) {
+    let seg = |x: Vec3A, y: Vec3A| {
+        let d = y - x;
+        let len = d.length_squared();
+        let t = if len > 0.0 { ((p - x).dot(d) / len).clamp(0.0, 1.0) } else { 0.0 };
+        (x + d * t, t)
+    };
+    let (p_ab, t_ab) = seg(a, b);
+    let (p_bc, t_bc) = seg(b, c);
+    let (p_ca, t_ca) = seg(c, a);
+    let cands = [
+        (p_ab, [1.0 - t_ab, t_ab, 0.0]),
+        (p_bc, [0.0, 1.0 - t_bc, t_bc]),
+        (p_ca, [t_ca, 0.0, 1.0 - t_ca]),
+    ];
+    let mut best = cands[0];
+    for c in &cands[1..] {
+        if (c.0 - p).length_squared() < (best.0 - p).length_squared() {
+            best = *c;
+        }
+    }
+    best
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    /// A random triangle soup plus a jittered sphere, so that the tree sees both clutter and
+    /// a closed surface.
+    pub(crate) fn random_mesh(seed: u64, n_tris: usize) -> (Vec<[f32; 3]>, Vec<[u32; 3]>) {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+        let mut pos = Vec::new();
+        let mut tris = Vec::new();
+        for _ in 0..n_tris {
+            let c: [f32; 3] = [rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0)];
+            let base = pos.len() as u32;
+            for _ in 0..3 {
+                pos.push([c[0] + rng.random_range(-0.2..0.2), c[1] + rng.random_range(-0.2..0.2), c[2] + rng.random_range(-0.2..0.2)]);
+            }
+            tris.push([base, base + 1, base + 2]);
+        }
+        // A degenerate (collinear) triangle and a repeated one.
+        let base = pos.len() as u32;
+        pos.extend([[0.0, 0.0, 0.0], [0.5, 0.5, 0.5], [1.0, 1.0, 1.0]]);
+        tris.push([base, base + 1, base + 2]);
+        tris.push(tris[0]);
+        (pos, tris)
+    }
+
+    pub(crate) fn brute_force(pos: &[[f32; 3]], tris: &[[u32; 3]], p: [f32; 3]) -> f32 {
+        let q = Vec3A::from(p);
+        tris.iter()
+            .map(|t| {
+                let [a, b, c] = t.map(|i| Vec3A::from(pos[i as usize]));
+                (closest_on_triangle(q, a, b, c).0 - q).length_squared()
+            })
+            .fold(f32::INFINITY, f32::min)
+    }
+
+    #[test]
+    fn closest_matches_brute_force_on_random_meshes() {
+        for seed in 0..4 {
+            let (pos, tris) = random_mesh(seed, 300 + 200 * seed as usize);
+            let bvh = TriangleBvh::new(&pos, &tris);
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(100 + seed);
+            for _ in 0..500 {
+                let p = [rng.random_range(-2.0..2.0), rng.random_range(-2.0..2.0), rng.random_range(-2.0..2.0)];
+                let c = bvh.closest(p).unwrap();
+                let bf = brute_force(&pos, &tris, p);
+                assert_eq!(c.dist_sq, bf, "seed {seed} query {p:?}");
+                // The reported point lies on the reported triangle at the reported barycentrics.
+                let [a, b, cc] = tris[c.triangle as usize].map(|i| Vec3A::from(pos[i as usize]));
+                let from_bary = a * c.bary[0] + b * c.bary[1] + cc * c.bary[2];
+                assert!((from_bary - Vec3A::from(c.point)).length() < 1e-5);
+                assert!(((Vec3A::from(c.point) - Vec3A::from(p)).length_squared() - c.dist_sq).abs() < 1e-5);
+            }
+        }
+    }
+
+    #[test]
+    fn closest_within_respects_the_bound() {
+        let (pos, tris) = random_mesh(7, 200);
+        let bvh = TriangleBvh::new(&pos, &tris);
+        let p = [5.0, 5.0, 5.0];
+        let d = bvh.closest(p).unwrap().dist_sq;
+        assert!(bvh.closest_within(p, d * 0.99).is_none());
+        assert_eq!(bvh.closest_within(p, d * 1.01).unwrap().dist_sq, d);
+    }
+
+    #[test]
+    fn empty_and_out_of_range_triangles() {
+        let bvh = TriangleBvh::new(&[[0.0; 3]], &[]);
+        assert!(bvh.closest([1.0, 0.0, 0.0]).is_none());
+        let bvh = TriangleBvh::new(&[[0.0; 3], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]], &[[0, 1, 2], [0, 1, 9]]);
+        assert_eq!(bvh.triangle_count(), 1);
+        assert_eq!(bvh.closest([0.2, 0.2, 1.0]).unwrap().dist_sq, 1.0);
+    }
+
+    #[test]
+    fn triangle_regions_give_exact_barycentrics() {
+        let (a, b, c) = (Vec3A::ZERO, Vec3A::X, Vec3A::Y);
+        assert_eq!(closest_on_triangle(Vec3A::new(-1.0, -1.0, 0.3), a, b, c).1, [1.0, 0.0, 0.0]);
+        let (p, bary) = closest_on_triangle(Vec3A::new(0.5, -1.0, 0.0), a, b, c);
+        assert_eq!((p, bary[2]), (Vec3A::new(0.5, 0.0, 0.0), 0.0));
+        let (p, bary) = closest_on_triangle(Vec3A::new(0.25, 0.25, 2.0), a, b, c);
+        assert_eq!(p, Vec3A::new(0.25, 0.25, 0.0));
+        assert!(bary.iter().all(|&x| x > 0.0));
+    }
+}
