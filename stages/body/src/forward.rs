@@ -1,0 +1,281 @@
+//! The SMPL-X forward pass (FORMATS.md): shape and expression blend, joint regression, pose
+//! correctives, forward kinematics, linear blend skinning, translation.
+use crate::error::BodyError;
+use crate::model::{BodyModel, PoseDirs};
+use crate::rotation::{axis_angle_to_matrix, row_major};
+use glam::{DMat3, DVec3};
+use ndarray::{Array2, Array3, ArrayView2, Axis};
+use rayon::prelude::*;
+
+/// The body after the shape and expression blend: depends on betas and expression only,
+/// so a sequence with one shape computes it once.
+#[derive(Clone, Debug)]
+pub struct ShapedBody {
+    /// 3V, vertex-major.
+    pub v_shaped: Vec<f64>,
+    /// Rest joints regressed from `v_shaped`.
+    pub joints_rest: Vec<DVec3>,
+}
+
+impl ShapedBody {
+    pub fn pelvis(&self) -> DVec3 {
+        self.joints_rest[0]
+    }
+}
+
+/// World transforms of all joints for one pose, before `transl`.
+#[derive(Clone, Debug)]
+pub struct Kinematics {
+    pub local_rot: Vec<DMat3>,
+    pub world_rot: Vec<DMat3>,
+    /// Posed joint positions without `transl`.
+    pub world_pos: Vec<DVec3>,
+}
+
+/// Vertices and joints of a batch of frames.
+#[derive(Clone, Debug)]
+pub struct PosedBatch {
+    /// N x V x 3.
+    pub vertices: Array3<f64>,
+    /// N x J x 3.
+    pub joints: Array3<f64>,
+}
+
+fn blend(dirs: &Array2<f64>, coeffs: &[f64], what: &str, out: &mut [f64]) -> Result<(), BodyError> {
+    let n = dirs.ncols();
+    if let Some((i, x)) = coeffs.iter().enumerate().skip(n).find(|(_, x)| **x != 0.0) {
+        return Err(BodyError::Params(format!(
+            "{what}[{i}] = {x} but the model has only {n} {what} directions"
+        )));
+    }
+    if let Some(x) = coeffs.iter().find(|x| !x.is_finite()) {
+        return Err(BodyError::Params(format!("{what} contains {x}")));
+    }
+    let used = coeffs.len().min(n);
+    if used == 0 {
+        return Ok(());
+    }
+    for (r, row) in dirs.axis_iter(Axis(0)).enumerate() {
+        let mut acc = 0.0;
+        for k in 0..used {
+            acc += row[k] * coeffs[k];
+        }
+        out[r] += acc;
+    }
+    Ok(())
+}
+
+impl BodyModel {
+    /// Shape and expression blend, then joint regression. Coefficients past the model's
+    /// directions must be zero (AMASS stores 16 betas, older model files have 10).
+    pub fn shape(&self, betas: &[f64], expression: &[f64]) -> Result<ShapedBody, BodyError> {
+        let mut v = self.v_template.clone();
+        blend(&self.shape_dirs, betas, "betas", &mut v)?;
+        blend(&self.expr_dirs, expression, "expression", &mut v)?;
+        let joints_rest = self
+            .j_regressor
+            .iter()
+            .map(|row| {
+                let mut j = DVec3::ZERO;
+                for &(i, w) in row {
+                    let i = i as usize;
+                    j += w * DVec3::new(v[3 * i], v[3 * i + 1], v[3 * i + 2]);
+                }
+                j
+            })
+            .collect();
+        Ok(ShapedBody { v_shaped: v, joints_rest })
+    }
+
+    fn check_pose(&self, full_pose: &[f64]) -> Result<(), BodyError> {
+        if full_pose.len() != 3 * self.num_joints() {
+            return Err(BodyError::Params(format!(
+                "full pose has {} values, expected {} (3 per joint)",
+                full_pose.len(),
+                3 * self.num_joints()
+            )));
+        }
+        if let Some(x) = full_pose.iter().find(|x| !x.is_finite()) {
+            return Err(BodyError::Params(format!("full pose contains {x}")));
+        }
+        Ok(())
+    }
+
+    /// Forward kinematics along `kintree_table`; the root rotates about the pelvis joint.
+    pub fn kinematics(&self, shaped: &ShapedBody, full_pose: &[f64]) -> Kinematics {
+        let nj = self.num_joints();
+        let mut local_rot = Vec::with_capacity(nj);
+        let mut world_rot: Vec<DMat3> = Vec::with_capacity(nj);
+        let mut world_pos: Vec<DVec3> = Vec::with_capacity(nj);
+        for j in 0..nj {
+            let r = axis_angle_to_matrix(DVec3::new(full_pose[3 * j], full_pose[3 * j + 1], full_pose[3 * j + 2]));
+            local_rot.push(r);
+            match self.parents[j] {
+                None => {
+                    world_rot.push(r);
+                    world_pos.push(shaped.joints_rest[j]);
+                }
+                Some(p) => {
+                    let offset = shaped.joints_rest[j] - shaped.joints_rest[p];
+                    world_pos.push(world_pos[p] + world_rot[p] * offset);
+                    world_rot.push(world_rot[p] * r);
+                }
+            }
+        }
+        Kinematics { local_rot, world_rot, world_pos }
+    }
+
+    /// vec(R_j - I) of the non-root joints, row-major: the input of `posedirs`.
+    pub fn pose_features(&self, kin: &Kinematics) -> Vec<f64> {
+        let mut f = Vec::with_capacity(9 * (self.num_joints() - 1));
+        for r in &kin.local_rot[1..] {
+            f.extend_from_slice(&row_major(*r - DMat3::IDENTITY));
+        }
+        f
+    }
+
+    /// Adds the pose correctives of one frame to `v` (3V) for the sparse layout.
+    fn add_sparse_pose_offsets(&self, features: &[f64], v: &mut [f64]) {
+        if let PoseDirs::Sparse { offsets, features: idx, coeffs } = &self.pose_dirs {
+            for (vi, w) in offsets.windows(2).enumerate() {
+                let (mut dx, mut dy, mut dz) = (0.0, 0.0, 0.0);
+                for i in w[0] as usize..w[1] as usize {
+                    let f = features[idx[i] as usize];
+                    let c = coeffs[i];
+                    dx += c[0] * f;
+                    dy += c[1] * f;
+                    dz += c[2] * f;
+                }
+                v[3 * vi] += dx;
+                v[3 * vi + 1] += dy;
+                v[3 * vi + 2] += dz;
+            }
+        }
+    }
+
+    /// Rest-pose vertices with pose correctives for one pose (3V).
+    pub fn posed_rest_vertices(&self, shaped: &ShapedBody, kin: &Kinematics) -> Vec<f64> {
+        let features = self.pose_features(kin);
+        let mut v = shaped.v_shaped.clone();
+        match &self.pose_dirs {
+            PoseDirs::Sparse { .. } => self.add_sparse_pose_offsets(&features, &mut v),
+            PoseDirs::Dense(m) => {
+                let off = ndarray::ArrayView1::from(&features).dot(m);
+                for (a, b) in v.iter_mut().zip(off.iter()) {
+                    *a += b;
+                }
+            }
+        }
+        v
+    }
+
+    /// 3 x 4 row-major skinning transforms G_j [I, -J_j], with `transl` folded in.
+    fn skinning_transforms(&self, shaped: &ShapedBody, kin: &Kinematics, transl: DVec3) -> Vec<[f64; 12]> {
+        (0..self.num_joints())
+            .map(|j| {
+                let r = kin.world_rot[j];
+                let t = kin.world_pos[j] - r * shaped.joints_rest[j] + transl;
+                [
+                    r.x_axis.x, r.y_axis.x, r.z_axis.x, t.x, //
+                    r.x_axis.y, r.y_axis.y, r.z_axis.y, t.y, //
+                    r.x_axis.z, r.y_axis.z, r.z_axis.z, t.z,
+                ]
+            })
+            .collect()
+    }
+
+    /// Linear blend skinning of `v_posed` (3V) into `out` (3V).
+    fn skin(&self, transforms: &[[f64; 12]], v_posed: &[f64], out: &mut [f64]) {
+        for (vi, w) in self.skin_offsets.windows(2).enumerate() {
+            let mut m = [0.0f64; 12];
+            for i in w[0] as usize..w[1] as usize {
+                let a = &transforms[self.skin_joints[i] as usize];
+                let wt = self.skin_weights[i];
+                for t in 0..12 {
+                    m[t] += wt * a[t];
+                }
+            }
+            let (x, y, z) = (v_posed[3 * vi], v_posed[3 * vi + 1], v_posed[3 * vi + 2]);
+            out[3 * vi] = m[0] * x + m[1] * y + m[2] * z + m[3];
+            out[3 * vi + 1] = m[4] * x + m[5] * y + m[6] * z + m[7];
+            out[3 * vi + 2] = m[8] * x + m[9] * y + m[10] * z + m[11];
+        }
+    }
+
+    /// One frame: returns vertices (3V) and joints (world, with `transl`).
+    pub fn forward(&self, shaped: &ShapedBody, full_pose: &[f64], transl: [f64; 3]) -> Result<(Vec<f64>, Vec<DVec3>), BodyError> {
+        self.check_pose(full_pose)?;
+        let kin = self.kinematics(shaped, full_pose);
+        let v_posed = self.posed_rest_vertices(shaped, &kin);
+        let t = DVec3::from(transl);
+        let transforms = self.skinning_transforms(shaped, &kin, t);
+        let mut out = vec![0.0; v_posed.len()];
+        self.skin(&transforms, &v_posed, &mut out);
+        Ok((out, kin.world_pos.iter().map(|p| *p + t).collect()))
+    }
+
+    /// All frames of a sequence with one shape: `poses` N x 3J (full pose), `transl` N x 3.
+    /// Frames run in parallel on the current rayon pool.
+    pub fn forward_batch(&self, shaped: &ShapedBody, poses: ArrayView2<f64>, transl: ArrayView2<f64>) -> Result<PosedBatch, BodyError> {
+        let n = poses.nrows();
+        if transl.shape() != [n, 3] {
+            return Err(BodyError::Params(format!("transl has shape {:?}, expected {n} x 3", transl.shape())));
+        }
+        if let Some(x) = transl.iter().find(|x| !x.is_finite()) {
+            return Err(BodyError::Params(format!("transl contains {x}")));
+        }
+        for row in poses.axis_iter(Axis(0)) {
+            self.check_pose(row.as_slice().unwrap_or(&row.to_vec()))?;
+        }
+        let nv = self.num_vertices();
+        let nj = self.num_joints();
+        let kins: Vec<Kinematics> = (0..n)
+            .into_par_iter()
+            .map(|i| {
+                let row = poses.row(i);
+                let pose: Vec<f64> = row.iter().copied().collect();
+                self.kinematics(shaped, &pose)
+            })
+            .collect();
+        // Dense correctives: one matrix product for all frames beats N matrix-vector products.
+        let dense_offsets = match &self.pose_dirs {
+            PoseDirs::Dense(m) => {
+                let nf = m.nrows();
+                let mut feats = Array2::zeros((n, nf));
+                for (i, k) in kins.iter().enumerate() {
+                    feats.row_mut(i).assign(&ndarray::ArrayView1::from(&self.pose_features(k)));
+                }
+                Some(feats.dot(m))
+            }
+            PoseDirs::Sparse { .. } => None,
+        };
+        let mut vertices = vec![0.0f64; n * nv * 3];
+        let mut joints = vec![0.0f64; n * nj * 3];
+        vertices
+            .par_chunks_mut(3 * nv.max(1))
+            .zip(joints.par_chunks_mut(3 * nj))
+            .enumerate()
+            .for_each(|(i, (vout, jout))| {
+                let kin = &kins[i];
+                let mut v_posed = shaped.v_shaped.clone();
+                match &dense_offsets {
+                    Some(off) => {
+                        for (a, b) in v_posed.iter_mut().zip(off.row(i).iter()) {
+                            *a += b;
+                        }
+                    }
+                    None => self.add_sparse_pose_offsets(&self.pose_features(kin), &mut v_posed),
+                }
+                let t = DVec3::new(transl[[i, 0]], transl[[i, 1]], transl[[i, 2]]);
+                let transforms = self.skinning_transforms(shaped, kin, t);
+                self.skin(&transforms, &v_posed, vout);
+                for j in 0..nj {
+                    let p = kin.world_pos[j] + t;
+                    jout[3 * j..3 * j + 3].copy_from_slice(&[p.x, p.y, p.z]);
+                }
+            });
+        let vertices = Array3::from_shape_vec((n, nv, 3), vertices).expect("sized N x V x 3 above");
+        let joints = Array3::from_shape_vec((n, nj, 3), joints).expect("sized N x J x 3 above");
+        Ok(PosedBatch { vertices, joints })
+    }
+}
