@@ -186,19 +186,44 @@ impl BodyModel {
 
     /// Linear blend skinning of `v_posed` (3V) into `out` (3V).
     fn skin(&self, transforms: &[[f64; 12]], v_posed: &[f64], out: &mut [f64]) {
-        for (vi, w) in self.skin_offsets.windows(2).enumerate() {
-            let mut m = [0.0f64; 12];
-            for i in w[0] as usize..w[1] as usize {
-                let a = &transforms[self.skin_joints[i] as usize];
-                let wt = self.skin_weights[i];
-                for t in 0..12 {
-                    m[t] += wt * a[t];
-                }
+        for vi in 0..self.num_vertices() {
+            let p = [v_posed[3 * vi], v_posed[3 * vi + 1], v_posed[3 * vi + 2]];
+            self.skin_vertex(transforms, vi, p, &mut out[3 * vi..3 * vi + 3]);
+        }
+    }
+
+    #[inline(always)]
+    fn skin_vertex(&self, transforms: &[[f64; 12]], vi: usize, p: [f64; 3], out: &mut [f64]) {
+        let (s, e) = (self.skin_offsets[vi] as usize, self.skin_offsets[vi + 1] as usize);
+        let mut m = [0.0f64; 12];
+        for i in s..e {
+            let a = &transforms[self.skin_joints[i] as usize];
+            let wt = self.skin_weights[i];
+            for t in 0..12 {
+                m[t] += wt * a[t];
             }
-            let (x, y, z) = (v_posed[3 * vi], v_posed[3 * vi + 1], v_posed[3 * vi + 2]);
-            out[3 * vi] = m[0] * x + m[1] * y + m[2] * z + m[3];
-            out[3 * vi + 1] = m[4] * x + m[5] * y + m[6] * z + m[7];
-            out[3 * vi + 2] = m[8] * x + m[9] * y + m[10] * z + m[11];
+        }
+        let [x, y, z] = p;
+        out[0] = m[0] * x + m[1] * y + m[2] * z + m[3];
+        out[1] = m[4] * x + m[5] * y + m[6] * z + m[7];
+        out[2] = m[8] * x + m[9] * y + m[10] * z + m[11];
+    }
+
+    /// Sparse correctives and skinning in one pass over the vertices, so that the posed rest
+    /// mesh is never stored: the frame's cost is then dominated by arithmetic, not memory.
+    fn correct_and_skin_sparse(&self, shaped: &ShapedBody, features: &[f64], transforms: &[[f64; 12]], out: &mut [f64]) {
+        if let PoseDirs::Sparse { offsets, features: idx, coeffs } = &self.pose_dirs {
+            for vi in 0..self.num_vertices() {
+                let (mut x, mut y, mut z) = (shaped.v_shaped[3 * vi], shaped.v_shaped[3 * vi + 1], shaped.v_shaped[3 * vi + 2]);
+                for i in offsets[vi] as usize..offsets[vi + 1] as usize {
+                    let f = features[idx[i] as usize];
+                    let c = coeffs[i];
+                    x += c[0] * f;
+                    y += c[1] * f;
+                    z += c[2] * f;
+                }
+                self.skin_vertex(transforms, vi, [x, y, z], &mut out[3 * vi..3 * vi + 3]);
+            }
         }
     }
 
@@ -218,30 +243,51 @@ impl BodyModel {
     /// Frames run in parallel on the current rayon pool.
     pub fn forward_batch(&self, shaped: &ShapedBody, poses: ArrayView2<f64>, transl: ArrayView2<f64>) -> Result<PosedBatch, BodyError> {
         let n = poses.nrows();
+        let (nv, nj) = (self.num_vertices(), self.num_joints());
+        let mut vertices = vec![0.0f64; n * nv * 3];
+        let mut joints = vec![0.0f64; n * nj * 3];
+        self.forward_batch_into(shaped, poses, transl, &mut vertices, &mut joints)?;
+        let vertices = Array3::from_shape_vec((n, nv, 3), vertices).expect("sized N x V x 3 above");
+        let joints = Array3::from_shape_vec((n, nj, 3), joints).expect("sized N x J x 3 above");
+        Ok(PosedBatch { vertices, joints })
+    }
+
+    /// [`BodyModel::forward_batch`] into caller-owned buffers (N*V*3 and N*J*3, frame-major),
+    /// so that repeated batches reuse memory.
+    pub fn forward_batch_into(
+        &self,
+        shaped: &ShapedBody,
+        poses: ArrayView2<f64>,
+        transl: ArrayView2<f64>,
+        vertices: &mut [f64],
+        joints: &mut [f64],
+    ) -> Result<(), BodyError> {
+        let n = poses.nrows();
+        let (nv, nj) = (self.num_vertices(), self.num_joints());
         if transl.shape() != [n, 3] {
             return Err(BodyError::Params(format!("transl has shape {:?}, expected {n} x 3", transl.shape())));
+        }
+        if vertices.len() != n * nv * 3 || joints.len() != n * nj * 3 {
+            return Err(BodyError::Params(format!(
+                "output buffers hold {} and {} values, expected {} and {}",
+                vertices.len(),
+                joints.len(),
+                n * nv * 3,
+                n * nj * 3
+            )));
         }
         if let Some(x) = transl.iter().find(|x| !x.is_finite()) {
             return Err(BodyError::Params(format!("transl contains {x}")));
         }
-        for row in poses.axis_iter(Axis(0)) {
-            self.check_pose(row.as_slice().unwrap_or(&row.to_vec()))?;
+        let poses: Vec<Vec<f64>> = poses.axis_iter(Axis(0)).map(|r| r.to_vec()).collect();
+        for p in &poses {
+            self.check_pose(p)?;
         }
-        let nv = self.num_vertices();
-        let nj = self.num_joints();
-        let kins: Vec<Kinematics> = (0..n)
-            .into_par_iter()
-            .map(|i| {
-                let row = poses.row(i);
-                let pose: Vec<f64> = row.iter().copied().collect();
-                self.kinematics(shaped, &pose)
-            })
-            .collect();
+        let kins: Vec<Kinematics> = poses.par_iter().map(|p| self.kinematics(shaped, p)).collect();
         // Dense correctives: one matrix product for all frames beats N matrix-vector products.
         let dense_offsets = match &self.pose_dirs {
             PoseDirs::Dense(m) => {
-                let nf = m.nrows();
-                let mut feats = Array2::zeros((n, nf));
+                let mut feats = Array2::zeros((n, m.nrows()));
                 for (i, k) in kins.iter().enumerate() {
                     feats.row_mut(i).assign(&ndarray::ArrayView1::from(&self.pose_features(k)));
                 }
@@ -249,33 +295,29 @@ impl BodyModel {
             }
             PoseDirs::Sparse { .. } => None,
         };
-        let mut vertices = vec![0.0f64; n * nv * 3];
-        let mut joints = vec![0.0f64; n * nj * 3];
         vertices
             .par_chunks_mut(3 * nv.max(1))
             .zip(joints.par_chunks_mut(3 * nj))
             .enumerate()
             .for_each(|(i, (vout, jout))| {
                 let kin = &kins[i];
-                let mut v_posed = shaped.v_shaped.clone();
+                let t = DVec3::new(transl[[i, 0]], transl[[i, 1]], transl[[i, 2]]);
+                let transforms = self.skinning_transforms(shaped, kin, t);
                 match &dense_offsets {
                     Some(off) => {
+                        let mut v_posed = shaped.v_shaped.clone();
                         for (a, b) in v_posed.iter_mut().zip(off.row(i).iter()) {
                             *a += b;
                         }
+                        self.skin(&transforms, &v_posed, vout);
                     }
-                    None => self.add_sparse_pose_offsets(&self.pose_features(kin), &mut v_posed),
+                    None => self.correct_and_skin_sparse(shaped, &self.pose_features(kin), &transforms, vout),
                 }
-                let t = DVec3::new(transl[[i, 0]], transl[[i, 1]], transl[[i, 2]]);
-                let transforms = self.skinning_transforms(shaped, kin, t);
-                self.skin(&transforms, &v_posed, vout);
                 for j in 0..nj {
                     let p = kin.world_pos[j] + t;
                     jout[3 * j..3 * j + 3].copy_from_slice(&[p.x, p.y, p.z]);
                 }
             });
-        let vertices = Array3::from_shape_vec((n, nv, 3), vertices).expect("sized N x V x 3 above");
-        let joints = Array3::from_shape_vec((n, nj, 3), joints).expect("sized N x J x 3 above");
-        Ok(PosedBatch { vertices, joints })
+        Ok(())
     }
 }
