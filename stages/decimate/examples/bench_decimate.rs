@@ -1,0 +1,480 @@
+//! `make bench-decimate`: FA-QEM against plain QEM and meshoptimizer on the public test meshes
+//! and two synthetic ScanNet-like rooms, at 10 % and 1 % of the input faces, in one process on
+//! the same loaded data. Writes `docs/decimation.csv` and `docs/decimation.md`.
+//!
+//! Env: `MOGRAS_SHARED_MESHES` (default `../shared/data/meshes` beside the repository),
+//! `BENCH_RUNS` (timed runs per method, median reported; default 5), `BENCH_SAMPLES` (surface
+//! samples per direction for the metrics; default 200000), `BENCH_OUT` (folder for the two
+//! files; default `docs/`), `BENCH_MESHLAB_CSV` (rows written by tools/bench_meshlab.py, merged
+//! into the table when present).
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::time::Instant;
+
+use decimate::metrics::{feature_lengths, FeatureLengths};
+use decimate::{decimate, decimate_parallel, mesh_metrics, MeshView, MetricsSettings, Settings, Target, Weights};
+use rand::{Rng, SeedableRng};
+use rand_chacha::ChaCha8Rng;
+
+/// Counts live heap bytes and their peak, for the bytes-per-triangle figure.
+struct Counting;
+static LIVE: AtomicUsize = AtomicUsize::new(0);
+static PEAK: AtomicUsize = AtomicUsize::new(0);
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
+        let p = unsafe { System.alloc(l) };
+        if !p.is_null() {
+            let now = LIVE.fetch_add(l.size(), Ordering::Relaxed) + l.size();
+            PEAK.fetch_max(now, Ordering::Relaxed);
+        }
+        p
+    }
+    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
+        unsafe { System.dealloc(p, l) };
+        LIVE.fetch_sub(l.size(), Ordering::Relaxed);
+    }
+    unsafe fn realloc(&self, p: *mut u8, l: Layout, new: usize) -> *mut u8 {
+        let q = unsafe { System.realloc(p, l, new) };
+        if !q.is_null() {
+            if new >= l.size() {
+                let now = LIVE.fetch_add(new - l.size(), Ordering::Relaxed) + new - l.size();
+                PEAK.fetch_max(now, Ordering::Relaxed);
+            } else {
+                LIVE.fetch_sub(l.size() - new, Ordering::Relaxed);
+            }
+        }
+        q
+    }
+}
+
+#[global_allocator]
+static ALLOC: Counting = Counting;
+
+struct Mesh {
+    name: String,
+    positions: Vec<[f32; 3]>,
+    triangles: Vec<[u32; 3]>,
+    colors: Option<Vec<[f32; 4]>>,
+    uvs: Option<Vec<[f32; 2]>>,
+    labels: Option<Vec<u32>>,
+}
+
+impl Mesh {
+    fn view(&self) -> MeshView<'_> {
+        MeshView {
+            colors: self.colors.as_deref(),
+            uvs: self.uvs.as_deref(),
+            labels: self.labels.as_deref(),
+            ..MeshView::new(&self.positions, &self.triangles)
+        }
+    }
+}
+
+fn load_obj(path: &Path) -> Result<Mesh, String> {
+    let opts = tobj::LoadOptions { single_index: true, triangulate: true, ..Default::default() };
+    let (models, _) = tobj::load_obj(path, &opts).map_err(|e| format!("{}: {e}", path.display()))?;
+    let mut m = Mesh { name: path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default(), positions: vec![], triangles: vec![], colors: None, uvs: None, labels: None };
+    let with_uv = models.iter().all(|x| !x.mesh.texcoords.is_empty());
+    let with_color = models.iter().all(|x| !x.mesh.vertex_color.is_empty());
+    let (mut uvs, mut colors) = (Vec::new(), Vec::new());
+    for model in &models {
+        let base = m.positions.len() as u32;
+        let p = &model.mesh.positions;
+        m.positions.extend(p.chunks_exact(3).map(|c| [c[0], c[1], c[2]]));
+        m.triangles.extend(model.mesh.indices.chunks_exact(3).map(|c| [c[0] + base, c[1] + base, c[2] + base]));
+        if with_uv {
+            uvs.extend(model.mesh.texcoords.chunks_exact(2).map(|c| [c[0], c[1]]));
+        }
+        if with_color {
+            colors.extend(model.mesh.vertex_color.chunks_exact(3).map(|c| [c[0], c[1], c[2], 1.0]));
+        }
+    }
+    if with_uv && uvs.len() == m.positions.len() {
+        m.uvs = Some(uvs);
+    }
+    if with_color && colors.len() == m.positions.len() {
+        m.colors = Some(colors);
+    }
+    Ok(m)
+}
+
+/// The OBJ files of the shared test-mesh folder: its top level, and the triangulated variants
+/// in its subfolders (spot ships a quad and a control mesh beside the triangulated one).
+fn shared_meshes(dir: &Path) -> Vec<PathBuf> {
+    let mut out = Vec::new();
+    let Ok(entries) = std::fs::read_dir(dir) else { return out };
+    for e in entries.flatten() {
+        let p = e.path();
+        if p.is_dir() {
+            if let Ok(sub) = std::fs::read_dir(&p) {
+                out.extend(sub.flatten().map(|e| e.path()).filter(|q| {
+                    q.extension().is_some_and(|x| x == "obj") && q.file_name().is_some_and(|n| n.to_string_lossy().contains("triangulated"))
+                }));
+            }
+        } else if p.extension().is_some_and(|x| x == "obj") {
+            out.push(p);
+        }
+    }
+    out.sort();
+    out
+}
+
+/// A ScanNet-like room: floor and four walls, furniture boxes standing on the floor, all
+/// tessellated at `spacing` with scanner-like positional noise, per-object colours with noise,
+/// and NYU40 labels (wall 1, floor 2, cabinet 3, bed 4, chair 5, table 7).
+fn synthetic_room(name: &str, seed: u64, spacing: f32) -> Mesh {
+    let mut rng = ChaCha8Rng::seed_from_u64(seed);
+    let mut m = Mesh { name: name.into(), positions: vec![], triangles: vec![], colors: Some(vec![]), uvs: None, labels: Some(vec![]) };
+    let (w, d, h) = (6.0f32 + rng.random::<f32>(), 5.0f32 + rng.random::<f32>(), 2.6f32);
+    // A box with some of its six faces; each face a grid, the faces welded along their edges.
+    let add_box = |m: &mut Mesh, rng: &mut ChaCha8Rng, lo: [f32; 3], size: [f32; 3], faces: &[(usize, i32)], label: u32, color: [f32; 3]| {
+        let n = size.map(|s| ((s / spacing).ceil() as i64).max(1));
+        let mut index = std::collections::HashMap::new();
+        for &(axis, sign) in faces {
+            let (mut ua, mut va) = ((axis + 1) % 3, (axis + 2) % 3);
+            if sign < 0 {
+                std::mem::swap(&mut ua, &mut va);
+            }
+            let mut id = |m: &mut Mesh, rng: &mut ChaCha8Rng, i: i64, j: i64| -> u32 {
+                let mut c = [0i64; 3];
+                c[axis] = if sign > 0 { n[axis] } else { 0 };
+                c[ua] = i;
+                c[va] = j;
+                *index.entry(c).or_insert_with(|| {
+                    let p: [f32; 3] = std::array::from_fn(|k| lo[k] + size[k] * c[k] as f32 / n[k] as f32 + 0.003 * (rng.random::<f32>() - 0.5) * 2.0);
+                    let shade = 0.06 * (rng.random::<f32>() - 0.5) + 0.04 * (p[0] * 7.0).sin() * (p[1] * 5.0).cos();
+                    m.positions.push(p);
+                    m.colors.as_mut().map(|c| c.push([(color[0] + shade).clamp(0.0, 1.0), (color[1] + shade).clamp(0.0, 1.0), (color[2] + shade).clamp(0.0, 1.0), 1.0]));
+                    m.labels.as_mut().map(|l| l.push(label));
+                    m.positions.len() as u32 - 1
+                })
+            };
+            for j in 0..n[va] {
+                for i in 0..n[ua] {
+                    let (a, b, c, dd) = (id(m, rng, i, j), id(m, rng, i + 1, j), id(m, rng, i + 1, j + 1), id(m, rng, i, j + 1));
+                    m.triangles.push([a, b, c]);
+                    m.triangles.push([a, c, dd]);
+                }
+            }
+        }
+    };
+    // Floor (top face of a thin slab) and walls (inner faces), as separate scanned surfaces.
+    add_box(&mut m, &mut rng, [0.0, 0.0, -0.01], [w, d, 0.01], &[(2, 1)], 2, [0.55, 0.45, 0.35]);
+    add_box(&mut m, &mut rng, [0.0, 0.0, 0.0], [0.01, d, h], &[(0, 1)], 1, [0.85, 0.85, 0.8]);
+    add_box(&mut m, &mut rng, [w - 0.01, 0.0, 0.0], [0.01, d, h], &[(0, -1)], 1, [0.85, 0.85, 0.8]);
+    add_box(&mut m, &mut rng, [0.0, 0.0, 0.0], [w, 0.01, h], &[(1, 1)], 1, [0.8, 0.82, 0.85]);
+    add_box(&mut m, &mut rng, [0.0, d - 0.01, 0.0], [w, 0.01, h], &[(1, -1)], 1, [0.8, 0.82, 0.85]);
+    let furniture: [([f32; 3], u32, [f32; 3]); 4] = [
+        ([1.4, 0.8, 0.75], 7, [0.45, 0.3, 0.2]),
+        ([0.5, 0.5, 0.9], 5, [0.2, 0.3, 0.6]),
+        ([2.0, 1.6, 0.55], 4, [0.8, 0.8, 0.9]),
+        ([1.0, 0.5, 1.8], 3, [0.6, 0.5, 0.4]),
+    ];
+    for k in 0..9 {
+        let (size, label, color) = furniture[k % furniture.len()];
+        let lo = [0.3 + rng.random::<f32>() * (w - size[0] - 0.6), 0.3 + rng.random::<f32>() * (d - size[1] - 0.6), 0.0];
+        add_box(&mut m, &mut rng, lo, size, &[(0, 1), (0, -1), (1, 1), (1, -1), (2, 1)], label, color);
+    }
+    m
+}
+
+fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    v[v.len() / 2]
+}
+
+/// Median wall time of `runs` calls; `prepare` runs outside the timed section.
+fn time_median<S, T>(runs: usize, mut prepare: impl FnMut() -> S, mut call: impl FnMut(S) -> T) -> (f64, T) {
+    let mut times = Vec::with_capacity(runs);
+    let mut last = None;
+    for _ in 0..runs {
+        let s = prepare();
+        let t0 = Instant::now();
+        let out = call(s);
+        times.push(t0.elapsed().as_secs_f64() * 1e3);
+        last = Some(out);
+    }
+    (median(times), last.expect("runs >= 1"))
+}
+
+#[derive(Clone)]
+struct Row {
+    mesh: String,
+    input_faces: usize,
+    method: String,
+    ratio: f64,
+    target_faces: usize,
+    output_faces: usize,
+    time_ms: f64,
+    threads: usize,
+    hausdorff: f64,
+    chamfer: f64,
+    normal_consistency: f64,
+    uv_error: Option<f64>,
+    color_error: Option<f64>,
+    boundary_kept: f64,
+    sharp_kept: f64,
+    sharp_edges: usize,
+    peak_bytes_per_tri: Option<f64>,
+    note: String,
+}
+
+struct Output {
+    positions: Vec<[f32; 3]>,
+    triangles: Vec<[u32; 3]>,
+    colors: Option<Vec<[f32; 4]>>,
+    uvs: Option<Vec<[f32; 2]>>,
+    note: String,
+}
+
+fn ratio_of(a: f64, b: f64) -> f64 {
+    if b > 0.0 {
+        a / b
+    } else {
+        f64::NAN
+    }
+}
+
+#[allow(clippy::too_many_arguments)]
+fn measure(mesh: &Mesh, input_features: &FeatureLengths, method: &str, ratio: f64, time_ms: f64, threads: usize, out: &Output, samples: usize, peak: Option<f64>) -> Row {
+    let view = MeshView { colors: out.colors.as_deref(), uvs: out.uvs.as_deref(), ..MeshView::new(&out.positions, &out.triangles) };
+    let m = mesh_metrics(&mesh.view(), &view, &MetricsSettings { samples, seed: 7 }).expect("metrics");
+    let f = feature_lengths(&view, 30.0);
+    Row {
+        mesh: mesh.name.clone(),
+        input_faces: mesh.triangles.len(),
+        method: method.into(),
+        ratio,
+        target_faces: (ratio * mesh.triangles.len() as f64).round() as usize,
+        output_faces: out.triangles.len(),
+        time_ms,
+        threads,
+        hausdorff: m.hausdorff,
+        chamfer: m.chamfer,
+        normal_consistency: m.normal_consistency,
+        uv_error: m.uv_error,
+        color_error: m.color_error,
+        boundary_kept: ratio_of(f.boundary_length, input_features.boundary_length),
+        sharp_kept: ratio_of(f.sharp_length, input_features.sharp_length),
+        sharp_edges: f.sharp_edges,
+        peak_bytes_per_tri: peak,
+        note: out.note.clone(),
+    }
+}
+
+fn fa_settings(ratio: f64, weights: Weights) -> Settings {
+    Settings { weights, ..Settings::new(Target::Ratio(ratio)) }
+}
+
+fn run_fa(mesh: &Mesh, ratio: f64, weights: Weights) -> Output {
+    let d = decimate(&mesh.view(), &fa_settings(ratio, weights)).expect("decimate");
+    let note = if d.report.stop == decimate::Stop::ConstraintLimit { "constraint limit".into() } else { String::new() };
+    Output { positions: d.positions, triangles: d.triangles, colors: d.colors, uvs: d.uvs, note }
+}
+
+fn flat(t: &[[u32; 3]]) -> Vec<u32> {
+    t.iter().flatten().copied().collect()
+}
+
+fn unflat(i: &[u32]) -> Vec<[u32; 3]> {
+    i.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect()
+}
+
+fn main() {
+    let runs: usize = std::env::var("BENCH_RUNS").ok().and_then(|s| s.parse().ok()).unwrap_or(5).max(1);
+    let samples: usize = std::env::var("BENCH_SAMPLES").ok().and_then(|s| s.parse().ok()).unwrap_or(200_000);
+    let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..");
+    let shared = std::env::var("MOGRAS_SHARED_MESHES").map(PathBuf::from).unwrap_or_else(|_| root.join("../shared/data/meshes"));
+    let out_dir = std::env::var("BENCH_OUT").map(PathBuf::from).unwrap_or_else(|_| root.join("docs"));
+    let cpu = std::fs::read_to_string("/proc/cpuinfo")
+        .ok()
+        .and_then(|s| s.lines().find(|l| l.starts_with("model name")).map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string()))
+        .unwrap_or_else(|| "unknown CPU".into());
+    let cores = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
+    println!("bench_decimate: {cpu}, {cores} cores; runs {runs} (median), metrics samples {samples} per direction + vertices, seed 7");
+
+    let mut meshes = Vec::new();
+    let paths = shared_meshes(&shared);
+    if paths.is_empty() {
+        println!("skipping the public meshes: no OBJ files in {} (set MOGRAS_SHARED_MESHES)", shared.display());
+    }
+    for p in paths {
+        match load_obj(&p) {
+            Ok(m) => meshes.push(m),
+            Err(e) => println!("skipping {e}"),
+        }
+    }
+    meshes.push(synthetic_room("synthetic-room-a", 1, 0.022));
+    meshes.push(synthetic_room("synthetic-room-b", 2, 0.02));
+
+    let serial = rayon::ThreadPoolBuilder::new().num_threads(1).build().expect("pool");
+    let both = rayon::ThreadPoolBuilder::new().num_threads(cores.max(2)).build().expect("pool");
+    let mut rows: Vec<Row> = Vec::new();
+    let mut ablation: Vec<(String, usize, Row)> = Vec::new();
+    let mut parallel_lines = Vec::new();
+    let ablation_steps: [(&str, Weights); 5] = {
+        let f = Weights::FA_QEM;
+        let z = Weights::PLAIN_QEM;
+        [
+            ("(1) FA-QEM, all w = 0 (plain QEM)", z),
+            ("(2) + w_area", Weights { area: f.area, ..z }),
+            ("(3) + w_plane_area", Weights { area: f.area, plane_area: f.plane_area, ..z }),
+            ("(4) + w_boundary (and curvature weighting)", Weights { normal: 0.0, ..f }),
+            ("(5) full FA-QEM (+ w_normal)", f),
+        ]
+    };
+    for mesh in &meshes {
+        let nf = mesh.triangles.len();
+        let inf = feature_lengths(&mesh.view(), 30.0);
+        println!("\n{}: {} vertices, {} triangles{}{}{}", mesh.name, mesh.positions.len(), nf,
+            if mesh.uvs.is_some() { ", uvs" } else { "" }, if mesh.colors.is_some() { ", colours" } else { "" }, if mesh.labels.is_some() { ", labels" } else { "" });
+        let indices = flat(&mesh.triangles);
+        for ratio in [0.1, 0.01] {
+            let target = (ratio * nf as f64).round() as usize;
+            let mut peak_fa = None;
+            let (t_fa, fa) = serial.install(|| {
+                time_median(runs, || {
+                    PEAK.store(LIVE.load(Ordering::Relaxed), Ordering::Relaxed);
+                    LIVE.load(Ordering::Relaxed)
+                }, |base| {
+                    let o = run_fa(mesh, ratio, Weights::FA_QEM);
+                    peak_fa = Some((PEAK.load(Ordering::Relaxed) - base) as f64 / nf as f64);
+                    o
+                })
+            });
+            let (t_qem, qem) = serial.install(|| time_median(runs, || (), |_| run_fa(mesh, ratio, Weights::PLAIN_QEM)));
+            let adapter = meshopt::VertexDataAdapter::new(meshopt::typed_to_bytes(&mesh.positions), 12, 0).expect("adapter");
+            let (t_mo, mo) = time_median(runs, || (), |_| {
+                meshopt::simplify(&indices, &adapter, target * 3, 1.0, meshopt::SimplifyOptions::None, None)
+            });
+            let (t_mu, (mu_idx, mu_pos)) = time_median(runs, || (indices.clone(), mesh.positions.clone()), |(mut idx, mut pos)| {
+                let n = meshopt::simplify_with_update(&mut idx, &mut pos, &mut [], &[], 0, None, target * 3, 1.0, meshopt::SimplifyOptions::None, None);
+                idx.truncate(n);
+                (idx, pos)
+            });
+            let outs = [
+                ("FA-QEM", t_fa, 1usize, fa, peak_fa),
+                ("plain QEM", t_qem, 1, qem, None),
+                ("meshopt simplify", t_mo, 1, Output { positions: mesh.positions.clone(), triangles: unflat(&mo), colors: mesh.colors.clone(), uvs: mesh.uvs.clone(), note: String::new() }, None),
+                ("meshopt simplify_with_update", t_mu, 1, Output { positions: mu_pos, triangles: unflat(&mu_idx), colors: None, uvs: None, note: "positions only".into() }, None),
+            ];
+            for (method, t, threads, out, peak) in outs {
+                let row = measure(mesh, &inf, method, ratio, t, threads, &out, samples, peak);
+                println!("  {:>4.0}% {:<30} {:>8} faces {:>9.2} ms {:>6.2} Mtri/s  H {:.5}  C {:.6}  NC {:.4}{}", ratio * 100.0, method, row.output_faces, t, nf as f64 / t / 1e3, row.hausdorff, row.chamfer, row.normal_consistency, if row.note.is_empty() { String::new() } else { format!("  ({})", row.note) });
+                rows.push(row);
+            }
+            if nf >= 300_000 {
+                let (t_par, par) = both.install(|| time_median(runs, || (), |_| {
+                    let d = decimate_parallel(&mesh.view(), &fa_settings(ratio, Weights::FA_QEM), cores.max(2)).expect("parallel");
+                    Output { positions: d.positions, triangles: d.triangles, colors: d.colors, uvs: d.uvs, note: String::new() }
+                }));
+                let row = measure(mesh, &inf, "FA-QEM parallel", ratio, t_par, cores.max(2), &par, samples, None);
+                let line = format!("{} at {:.0} %: serial {:.1} ms, parallel ({} threads, {} blocks) {:.1} ms, speed-up {:.2}x; Chamfer {:.6} vs {:.6} serial", mesh.name, ratio * 100.0, t_fa, cores.max(2), cores.max(2), t_par, t_fa / t_par, row.chamfer, rows.iter().find(|r| r.mesh == mesh.name && r.ratio == ratio && r.method == "FA-QEM").map_or(f64::NAN, |r| r.chamfer));
+                println!("  {line}");
+                parallel_lines.push(line);
+                rows.push(row);
+            }
+            let _ = target;
+        }
+        for (i, (label, w)) in ablation_steps.iter().enumerate() {
+            let out = serial.install(|| run_fa(mesh, 0.1, *w));
+            let row = measure(mesh, &inf, label, 0.1, f64::NAN, 1, &out, samples, None);
+            ablation.push((label.to_string(), i, row));
+        }
+    }
+    let meshlab = std::env::var("BENCH_MESHLAB_CSV").ok().and_then(|p| std::fs::read_to_string(p).ok());
+    write_outputs(&out_dir, &cpu, cores, runs, samples, &rows, &ablation, &parallel_lines, meshlab.as_deref());
+}
+
+fn opt(x: Option<f64>, digits: usize) -> String {
+    x.map_or(String::new(), |v| format!("{v:.digits$}"))
+}
+
+#[allow(clippy::too_many_arguments)]
+fn write_outputs(dir: &Path, cpu: &str, cores: usize, runs: usize, samples: usize, rows: &[Row], ablation: &[(String, usize, Row)], parallel: &[String], meshlab: Option<&str>) {
+    let mut csv = String::from("mesh,input_faces,method,ratio,target_faces,output_faces,time_ms,threads,input_mtris_per_s,hausdorff,chamfer,normal_consistency,uv_error,color_error,boundary_length_kept,sharp_length_kept,sharp_edges,peak_bytes_per_input_tri,note\n");
+    for r in rows {
+        let _ = writeln!(csv, "{},{},{},{},{},{},{:.3},{},{:.3},{:.6},{:.7},{:.5},{},{},{:.4},{:.4},{},{},{}", r.mesh, r.input_faces, r.method, r.ratio, r.target_faces, r.output_faces, r.time_ms, r.threads, r.input_faces as f64 / r.time_ms / 1e3, r.hausdorff, r.chamfer, r.normal_consistency, opt(r.uv_error, 6), opt(r.color_error, 6), r.boundary_kept, r.sharp_kept, r.sharp_edges, opt(r.peak_bytes_per_tri, 1), r.note);
+    }
+    let mut meshlab_rows = Vec::new();
+    if let Some(text) = meshlab {
+        for line in text.lines().skip(1).filter(|l| !l.trim().is_empty()) {
+            csv.push_str(line);
+            csv.push('\n');
+            meshlab_rows.push(line.to_string());
+        }
+    }
+    let mut md = String::new();
+    let _ = writeln!(md, "# Decimation benchmark (generated by `make bench-decimate`)\n");
+    let _ = writeln!(md, "Machine: {cpu}, {cores} cores. Times: the decimation call alone, median of {runs} runs, one thread (rayon pool of 1) unless stated; meshoptimizer through the `meshopt` crate in the same process on the same loaded arrays (target_error 1.0, so only the face count stops it; `simplify_with_update` on positions only). Metrics: symmetric Hausdorff and Chamfer (mean of the two one-sided mean distances, not squared), normalised by the input's bounding-box diagonal, from {samples} area-uniform samples per direction plus the vertices, exact point–triangle distances (geom's BVH), sampling seed 7; NC = mean |cos| normal consistency. Boundary / sharp kept = total length of open-border edges / of edges with dihedral > 30° in the output over the input's.\n");
+    for ratio in [0.1, 0.01] {
+        let _ = writeln!(md, "## {:.0} % of the input faces\n", ratio * 100.0);
+        let _ = writeln!(md, "| mesh | input tris | method | output faces | time ms | Mtri/s | Hausdorff | Chamfer | NC | boundary kept | sharp kept | UV err | colour err |");
+        let _ = writeln!(md, "|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+        for r in rows.iter().filter(|r| r.ratio == ratio) {
+            let _ = writeln!(md, "| {} | {} | {}{} | {} | {:.2} | {:.2} | {:.5} | {:.6} | {:.4} | {:.3} | {:.3} | {} | {} |", r.mesh, r.input_faces, r.method, if r.threads > 1 { format!(" ({} threads)", r.threads) } else { String::new() }, r.output_faces, r.time_ms, r.input_faces as f64 / r.time_ms / 1e3, r.hausdorff, r.chamfer, r.normal_consistency, r.boundary_kept, r.sharp_kept, opt(r.uv_error, 5), opt(r.color_error, 5));
+        }
+        for l in meshlab_rows.iter().filter(|l| l.split(',').nth(3).and_then(|x| x.parse::<f64>().ok()) == Some(ratio)) {
+            let c: Vec<&str> = l.split(',').collect();
+            if c.len() > 11 {
+                let _ = writeln!(md, "| {} | {} | {} | {} | {} | {} | {} | {} | {} | | | | |", c[0], c[1], c[2], c[5], c[6], c[8], c[9], c[10], c[11]);
+            }
+        }
+        let _ = writeln!(md);
+    }
+    let _ = writeln!(md, "## Targets, per mesh (FA-QEM serial vs the best of meshopt `simplify` and plain QEM)\n");
+    let _ = writeln!(md, "| mesh | ratio | Chamfer FA / best other | Hausdorff FA / best other | time FA / meshopt simplify | FA Mtri/s | FA peak bytes per input tri |");
+    let _ = writeln!(md, "|---|---:|---:|---:|---:|---:|---:|");
+    let meshes: Vec<&str> = {
+        let mut v: Vec<&str> = rows.iter().map(|r| r.mesh.as_str()).collect();
+        v.dedup();
+        v
+    };
+    for m in &meshes {
+        for ratio in [0.1, 0.01] {
+            let find = |method: &str| rows.iter().find(|r| r.mesh == *m && r.ratio == ratio && r.method == method);
+            if let (Some(fa), Some(qem), Some(mo)) = (find("FA-QEM"), find("plain QEM"), find("meshopt simplify")) {
+                let best_c = qem.chamfer.min(mo.chamfer);
+                let best_h = qem.hausdorff.min(mo.hausdorff);
+                let _ = writeln!(md, "| {} | {:.0} % | {:.3} {} | {:.3} {} | {:.2} {} | {:.2} | {} |", m, ratio * 100.0, fa.chamfer / best_c, if fa.chamfer < best_c { "met" } else { "**missed**" }, fa.hausdorff / best_h, if fa.hausdorff < best_h { "met" } else { "**missed**" }, fa.time_ms / mo.time_ms, if fa.time_ms <= 2.0 * mo.time_ms { "met" } else { "**missed**" }, fa.input_faces as f64 / fa.time_ms / 1e3, opt(fa.peak_bytes_per_tri, 0));
+            }
+        }
+    }
+    let _ = writeln!(md, "\n## Parallel mode (spatial blocks with locked borders, then a serial finishing pass)\n");
+    if parallel.is_empty() {
+        let _ = writeln!(md, "No mesh of 300k triangles or more was measured.");
+    }
+    for l in parallel {
+        let _ = writeln!(md, "- {l}");
+    }
+    let _ = writeln!(md, "\n## Ablation at 10 % (thesis table 5.2), mean over the meshes\n");
+    let _ = writeln!(md, "Texture Chamfer: mean UV distance between each sample and its closest point on the other mesh (UV-mapped meshes only).\n");
+    let _ = writeln!(md, "| configuration | Hausdorff (×10⁻¹) | Chamfer (×10⁻¹) | texture Chamfer (×10⁻¹) | NC |");
+    let _ = writeln!(md, "|---|---:|---:|---:|---:|");
+    for step in 0..5 {
+        let rs: Vec<&Row> = ablation.iter().filter(|a| a.1 == step).map(|a| &a.2).collect();
+        if rs.is_empty() {
+            continue;
+        }
+        let n = rs.len() as f64;
+        let uv: Vec<f64> = rs.iter().filter_map(|r| r.uv_error).collect();
+        let _ = writeln!(md, "| {} | {:.4} | {:.4} | {} | {:.4} |", ablation.iter().find(|a| a.1 == step).map_or("", |a| a.0.as_str()), 10.0 * rs.iter().map(|r| r.hausdorff).sum::<f64>() / n, 10.0 * rs.iter().map(|r| r.chamfer).sum::<f64>() / n, if uv.is_empty() { String::new() } else { format!("{:.4}", 10.0 * uv.iter().sum::<f64>() / uv.len() as f64) }, rs.iter().map(|r| r.normal_consistency).sum::<f64>() / n);
+    }
+    let _ = writeln!(md, "\nPer mesh:\n");
+    let _ = writeln!(md, "| mesh | configuration | Hausdorff | Chamfer | UV err | NC |");
+    let _ = writeln!(md, "|---|---|---:|---:|---:|---:|");
+    for (label, _, r) in ablation {
+        let _ = writeln!(md, "| {} | {} | {:.5} | {:.6} | {} | {:.4} |", r.mesh, label, r.hausdorff, r.chamfer, opt(r.uv_error, 5), r.normal_consistency);
+    }
+    for (name, text) in [("decimation.csv", &csv), ("decimation.md", &md)] {
+        let path = dir.join(name);
+        match std::fs::write(&path, text) {
+            Ok(()) => println!("wrote {}", path.display()),
+            Err(e) => println!("could not write {}: {e}", path.display()),
+        }
+    }
+}

@@ -1,0 +1,1429 @@
+//! Thesis Algorithm 2 (FA-QEM), phase by phase, over flat arrays:
+//!
+//! 1. [`validate`] the input (finite values, indices in range, attribute lengths);
+//! 2. [`weld_wedges`]: vertices sharing a position (and label) become one geometric vertex with
+//!    one attribute wedge per input vertex, so seams are split wedges, not split surfaces;
+//! 3. [`build_adjacency`]: vertex → face lists, dropping faces that welding made degenerate;
+//! 4. [`classify_vertices`]: border, seam, label-boundary and locked (non-manifold) vertices,
+//!    the feature edges and the per-vertex curvature (dihedral angles, feature-line turning);
+//! 5. [`fill_quadrics`]: the composite `Q_gf + w_area·Q^A` of each vertex from the terms;
+//! 6. [`rank_edges`]: the cost and placement of every edge into a min-heap;
+//! 7. [`collapse_edges`]: pop, re-check the constraints (link condition, feature edges,
+//!    labels, wedge mapping, normal rotation), collapse, update the survivor's quadric and the
+//!    costs of its edges; stale entries are skipped by version stamps (lazy invalidation);
+//! 8. [`compact`]: the surviving faces and wedges as output arrays.
+//!
+//! Everything is allocated up front; the collapse loop only appends to the face-list store and
+//! the heap.
+
+use std::cmp::Ordering;
+use std::collections::BinaryHeap;
+
+use crate::quadric::{cross, dot, norm, normalize, sub, Quadric};
+use crate::terms;
+use crate::{DecimateError, Decimated, MeshView, Report, Settings, Stop, Target, Weights};
+
+const BORDER: u8 = 1;
+const SEAM: u8 = 2;
+const LABEL: u8 = 4;
+const FEATURE: u8 = BORDER | SEAM | LABEL;
+const LOCKED: u8 = 8;
+const DEAD: u8 = 128;
+
+const NONE: u32 = u32::MAX;
+
+/// Decimates `mesh` on the calling thread.
+pub fn decimate(mesh: &MeshView, settings: &Settings) -> Result<Decimated, DecimateError> {
+    validate(mesh, settings)?;
+    let mut work = Work::new(mesh, settings)?;
+    let target_faces = work.target_faces(settings.target, mesh.triangles.len());
+    let max_error = match settings.target {
+        Target::MaxError(e) => Some(e),
+        _ => None,
+    };
+    let heap = rank_edges(&mut work);
+    let (stop, collapses) = collapse_edges(&mut work, heap, target_faces, max_error);
+    Ok(compact(&work, mesh, settings, target_faces, stop, collapses))
+}
+
+/// Phase 1: everything the loop relies on without checking again.
+pub fn validate(mesh: &MeshView, settings: &Settings) -> Result<(), DecimateError> {
+    let n = mesh.positions.len();
+    if n >= NONE as usize {
+        return Err(DecimateError::TooManyVertices(n));
+    }
+    for (vertex, p) in mesh.positions.iter().enumerate() {
+        if !p.iter().all(|x| x.is_finite()) {
+            return Err(DecimateError::NonFinitePosition { vertex, value: *p });
+        }
+    }
+    for (triangle, t) in mesh.triangles.iter().enumerate() {
+        for &index in t {
+            if index as usize >= n {
+                return Err(DecimateError::IndexOutOfRange { triangle, index, vertex_count: n });
+            }
+        }
+    }
+    fn check_len(attribute: &'static str, len: Option<usize>, n: usize) -> Result<(), DecimateError> {
+        match len {
+            Some(len) if len != n => Err(DecimateError::AttributeLength { attribute, len, vertex_count: n }),
+            _ => Ok(()),
+        }
+    }
+    check_len("colors", mesh.colors.map(|c| c.len()), n)?;
+    check_len("uvs", mesh.uvs.map(|c| c.len()), n)?;
+    check_len("labels", mesh.labels.map(|c| c.len()), n)?;
+    check_len("importance", mesh.importance.map(|c| c.len()), n)?;
+    check_len("locked", mesh.locked.map(|c| c.len()), n)?;
+    if let Some(colors) = mesh.colors {
+        if let Some(vertex) = colors.iter().position(|c| !c.iter().all(|x| x.is_finite())) {
+            return Err(DecimateError::NonFiniteAttribute { attribute: "color", vertex });
+        }
+    }
+    if let Some(uvs) = mesh.uvs {
+        if let Some(vertex) = uvs.iter().position(|c| !c.iter().all(|x| x.is_finite())) {
+            return Err(DecimateError::NonFiniteAttribute { attribute: "uv", vertex });
+        }
+    }
+    if let Some(imp) = mesh.importance {
+        if let Some(vertex) = imp.iter().position(|x| !x.is_finite()) {
+            return Err(DecimateError::NonFiniteAttribute { attribute: "importance", vertex });
+        }
+        if let Some(vertex) = imp.iter().position(|&x| x < 0.0) {
+            return Err(DecimateError::NegativeImportance { vertex, value: imp[vertex] });
+        }
+    }
+    let w = settings.weights;
+    for (key, v) in [
+        ("area", w.area),
+        ("plane_area", w.plane_area),
+        ("boundary", w.boundary),
+        ("normal", w.normal),
+        ("curvature", w.curvature),
+    ] {
+        if !(v.is_finite() && v >= 0.0) {
+            return Err(DecimateError::Setting { key: format!("weights.{key}"), reason: format!("{v} must be finite and >= 0") });
+        }
+    }
+    match settings.target {
+        Target::Ratio(r) if !(r > 0.0 && r <= 1.0) => {
+            return Err(DecimateError::Setting { key: "ratio".into(), reason: format!("{r} must be in (0, 1]") })
+        }
+        Target::MaxError(e) if !(e >= 0.0 && e.is_finite()) => {
+            return Err(DecimateError::Setting { key: "max_error".into(), reason: format!("{e} must be finite and >= 0") })
+        }
+        _ => {}
+    }
+    let a = settings.max_normal_rotation_deg;
+    if !(a > 0.0 && a <= 180.0) {
+        return Err(DecimateError::Setting { key: "max_normal_rotation_deg".into(), reason: format!("{a} must be in (0, 180]") });
+    }
+    Ok(())
+}
+
+/// The working state: wedges (input vertices) and geometric vertices, faces over wedges.
+pub(crate) struct Work {
+    // Per wedge.
+    geo: Vec<u32>,
+    colors: Vec<[f32; 4]>,
+    uvs: Vec<[f32; 2]>,
+    /// Whether attribute wedges are tracked; without attributes every geometric vertex has a
+    /// single wedge and the wedge mapping check is skipped.
+    wedged: bool,
+    // Per geometric vertex.
+    rep: Vec<u32>,
+    pos: Vec<[f64; 3]>,
+    quadric: Vec<Quadric>,
+    flags: Vec<u8>,
+    label: Vec<u32>,
+    stamp: Vec<u32>,
+    mark: Vec<u32>,
+    mark_counter: u32,
+    first: Vec<u32>,
+    count: Vec<u32>,
+    refs: Vec<u32>,
+    // Per face.
+    tri: Vec<[u32; 3]>,
+    face_alive: Vec<bool>,
+    /// Unit normal of each face at input (zero for slivers), for the normal-rotation limit.
+    normal0: Vec<[f32; 3]>,
+    alive_faces: usize,
+    degenerate_dropped: usize,
+    diagonal: f64,
+    cos_max_rotation: f64,
+    max_error_done: f64,
+}
+
+impl Work {
+    fn new(mesh: &MeshView, settings: &Settings) -> Result<Work, DecimateError> {
+        let mut work = weld_wedges(mesh, settings);
+        build_adjacency(&mut work, mesh);
+        let features = classify_vertices(&mut work, mesh);
+        fill_quadrics(&mut work, mesh, &settings.weights, &features);
+        Ok(work)
+    }
+
+    fn target_faces(&self, target: Target, input_faces: usize) -> usize {
+        match target {
+            Target::Ratio(r) => (r * input_faces as f64).round() as usize,
+            Target::Faces(n) => n,
+            Target::MaxError(_) => 0,
+        }
+    }
+
+    #[inline]
+    fn next_mark(&mut self) -> u32 {
+        self.mark_counter = self.mark_counter.wrapping_add(1);
+        if self.mark_counter == 0 {
+            self.mark.iter_mut().for_each(|m| *m = 0);
+            self.mark_counter = 1;
+        }
+        self.mark_counter
+    }
+
+    #[inline]
+    fn faces_of(&self, v: u32) -> std::ops::Range<usize> {
+        let s = self.first[v as usize] as usize;
+        s..s + self.count[v as usize] as usize
+    }
+
+    /// The corner of face `f` at geometric vertex `v`.
+    #[inline]
+    fn corner(&self, f: usize, v: u32) -> usize {
+        let t = self.tri[f];
+        if self.geo[t[0] as usize] == v {
+            0
+        } else if self.geo[t[1] as usize] == v {
+            1
+        } else {
+            2
+        }
+    }
+
+    #[inline]
+    fn face_geo(&self, f: usize) -> [u32; 3] {
+        let t = self.tri[f];
+        [self.geo[t[0] as usize], self.geo[t[1] as usize], self.geo[t[2] as usize]]
+    }
+}
+
+/// Phase 2: weld by exact position (and label), so duplicate vertices and UV/colour seams share
+/// one geometric vertex.
+fn weld_wedges(mesh: &MeshView, settings: &Settings) -> Work {
+    let (geo, rep) = weld_ids(mesh);
+    let labels = mesh.labels;
+    let g = rep.len();
+    let wedged = settings.attributes && (mesh.colors.is_some() || mesh.uvs.is_some());
+    let pos: Vec<[f64; 3]> = rep
+        .iter()
+        .map(|&w| {
+            let p = mesh.positions[w as usize];
+            [p[0] as f64, p[1] as f64, p[2] as f64]
+        })
+        .collect();
+    let mut lo = [f64::INFINITY; 3];
+    let mut hi = [f64::NEG_INFINITY; 3];
+    for p in &pos {
+        for k in 0..3 {
+            lo[k] = lo[k].min(p[k]);
+            hi[k] = hi[k].max(p[k]);
+        }
+    }
+    let diagonal = if pos.is_empty() { 1.0 } else { norm(sub(hi, lo)).max(f64::MIN_POSITIVE) };
+    let mut flags = vec![0u8; g];
+    if let Some(locked) = mesh.locked {
+        for (i, &l) in locked.iter().enumerate() {
+            if l {
+                flags[geo[i] as usize] |= LOCKED;
+            }
+        }
+    }
+    let label = match labels {
+        Some(l) => rep.iter().map(|&w| l[w as usize]).collect(),
+        None => Vec::new(),
+    };
+    let (colors, uvs) = if wedged {
+        (mesh.colors.map(|c| c.to_vec()).unwrap_or_default(), mesh.uvs.map(|c| c.to_vec()).unwrap_or_default())
+    } else {
+        (Vec::new(), Vec::new())
+    };
+    Work {
+        geo,
+        colors,
+        uvs,
+        wedged,
+        rep,
+        pos,
+        quadric: vec![Quadric::default(); g],
+        flags,
+        label,
+        stamp: vec![0; g],
+        mark: vec![0; g],
+        mark_counter: 0,
+        first: vec![0; g],
+        count: vec![0; g],
+        refs: Vec::new(),
+        tri: Vec::new(),
+        face_alive: Vec::new(),
+        normal0: Vec::new(),
+        alive_faces: 0,
+        degenerate_dropped: 0,
+        diagonal,
+        cos_max_rotation: settings.max_normal_rotation_deg.to_radians().cos(),
+        max_error_done: 0.0,
+    }
+}
+
+/// Phase 3: faces over wedges (one wedge per geometric vertex without attributes), degenerate
+/// faces dropped, and the vertex → face lists in one flat store with room to grow: a collapse
+/// appends the survivor's merged list instead of editing lists in place.
+fn build_adjacency(work: &mut Work, mesh: &MeshView) {
+    let mut tri = Vec::with_capacity(mesh.triangles.len());
+    for t in mesh.triangles {
+        let g = [work.geo[t[0] as usize], work.geo[t[1] as usize], work.geo[t[2] as usize]];
+        if g[0] == g[1] || g[1] == g[2] || g[0] == g[2] {
+            work.degenerate_dropped += 1;
+            continue;
+        }
+        if work.wedged {
+            tri.push(*t);
+        } else {
+            tri.push([work.rep[g[0] as usize], work.rep[g[1] as usize], work.rep[g[2] as usize]]);
+        }
+    }
+    let nf = tri.len();
+    for t in &tri {
+        for &w in t {
+            work.count[work.geo[w as usize] as usize] += 1;
+        }
+    }
+    let mut acc = 0u32;
+    for v in 0..work.first.len() {
+        work.first[v] = acc;
+        acc += work.count[v];
+        work.count[v] = 0;
+    }
+    let mut refs = Vec::with_capacity(3 * nf + 3 * nf / 2 + 16);
+    refs.resize(3 * nf, 0u32);
+    for (f, t) in tri.iter().enumerate() {
+        for &w in t {
+            let v = work.geo[w as usize] as usize;
+            refs[(work.first[v] + work.count[v]) as usize] = f as u32;
+            work.count[v] += 1;
+        }
+    }
+    work.refs = refs;
+    work.face_alive = vec![true; nf];
+    work.alive_faces = nf;
+    work.tri = tri;
+}
+
+/// What [`classify_vertices`] finds for [`fill_quadrics`].
+pub(crate) struct Features {
+    face_normal: Vec<[f64; 3]>,
+    face_area: Vec<f64>,
+    /// Largest `1 − cos θ` over each vertex's manifold edges.
+    max_dihedral: Vec<f64>,
+    /// Turning of the feature line through each vertex (1 at junctions and ends).
+    turning: Vec<f64>,
+    /// Feature edges as (a, b, face); one entry per adjacent face that the feature faces.
+    feature_edges: Vec<(u32, u32, u32)>,
+}
+
+#[derive(Clone, Copy)]
+struct EdgeScan {
+    w: u32,
+    faces: u32,
+    out: u32,
+    f: [u32; 2],
+}
+
+/// Phase 4: per vertex, scan its edges: 1 face = border, > 2 faces or inconsistent orientation
+/// = non-manifold (locked), 2 faces with different wedges = seam, an edge between same-label
+/// vertices facing a differently labelled vertex = label boundary.
+fn classify_vertices(work: &mut Work, _mesh: &MeshView) -> Features {
+    let nf = work.tri.len();
+    let g = work.pos.len();
+    let mut face_normal = Vec::with_capacity(nf);
+    let mut face_area = Vec::with_capacity(nf);
+    for f in 0..nf {
+        let [a, b, c] = work.face_geo(f);
+        let (n, area) = terms::face_normal_area(work.pos[a as usize], work.pos[b as usize], work.pos[c as usize]);
+        face_normal.push(n);
+        face_area.push(area);
+    }
+    work.normal0 = face_normal.iter().map(|n: &[f64; 3]| n.map(|x| x as f32)).collect();
+    let mut max_dihedral = vec![0.0f64; g];
+    let mut feature_nb = vec![[NONE; 2]; g];
+    let mut feature_nb_count = vec![0u8; g];
+    let mut feature_edges = Vec::new();
+    let mut scan: Vec<EdgeScan> = Vec::with_capacity(64);
+    let mut slot = vec![0u32; g];
+    let has_labels = !work.label.is_empty();
+    for v in 0..g as u32 {
+        let m = work.next_mark();
+        scan.clear();
+        for r in work.faces_of(v) {
+            let f = work.refs[r] as usize;
+            let k = work.corner(f, v);
+            let fg = work.face_geo(f);
+            let next = fg[(k + 1) % 3];
+            let prev = fg[(k + 2) % 3];
+            for (w, out) in [(next, 1u32), (prev, 0u32)] {
+                let wi = w as usize;
+                if work.mark[wi] != m {
+                    work.mark[wi] = m;
+                    slot[wi] = scan.len() as u32;
+                    scan.push(EdgeScan { w, faces: 0, out: 0, f: [NONE; 2] });
+                }
+                let e = &mut scan[slot[wi] as usize];
+                if e.faces < 2 {
+                    e.f[e.faces as usize] = f as u32;
+                }
+                e.faces += 1;
+                e.out += out;
+            }
+        }
+        let mut fl = work.flags[v as usize];
+        for e in &scan {
+            let mut edge_feature = false;
+            if e.faces == 1 {
+                fl |= BORDER;
+                edge_feature = true;
+            } else if e.faces > 2 || e.out != 1 {
+                fl |= LOCKED;
+            } else {
+                let (f0, f1) = (e.f[0] as usize, e.f[1] as usize);
+                max_dihedral[v as usize] = max_dihedral[v as usize].max(terms::dihedral(face_normal[f0], face_normal[f1]));
+                if work.wedged {
+                    let t0 = work.tri[f0];
+                    let t1 = work.tri[f1];
+                    let (kv0, kv1) = (work.corner(f0, v), work.corner(f1, v));
+                    let (kw0, kw1) = (work.corner(f0, e.w), work.corner(f1, e.w));
+                    if t0[kv0] != t1[kv1] || t0[kw0] != t1[kw1] {
+                        fl |= SEAM;
+                        edge_feature = true;
+                    }
+                }
+            }
+            if has_labels && e.faces <= 2 && work.label[v as usize] == work.label[e.w as usize] {
+                for &f in &e.f[..e.faces.min(2) as usize] {
+                    let fg = work.face_geo(f as usize);
+                    let third = fg.iter().copied().find(|&x| x != v && x != e.w).unwrap_or(v);
+                    if work.label[third as usize] != work.label[v as usize] {
+                        fl |= LABEL;
+                        edge_feature = true;
+                    }
+                }
+            }
+            if edge_feature {
+                let c = feature_nb_count[v as usize];
+                if c < 2 {
+                    feature_nb[v as usize][c as usize] = e.w;
+                }
+                feature_nb_count[v as usize] = c.saturating_add(1);
+                if v < e.w {
+                    for &f in &e.f[..e.faces.min(2) as usize] {
+                        feature_edges.push((v, e.w, f));
+                    }
+                }
+            }
+        }
+        work.flags[v as usize] = fl;
+    }
+    let turning = (0..g)
+        .map(|v| {
+            if feature_nb_count[v] == 2 {
+                let [a, b] = feature_nb[v];
+                terms::feature_line_turning(work.pos[a as usize], work.pos[v], work.pos[b as usize])
+            } else {
+                1.0
+            }
+        })
+        .collect();
+    Features { face_normal, face_area, max_dihedral, turning, feature_edges }
+}
+
+/// Phase 5: the composite quadric of every vertex, term by term (eqs. 5.5–5.6).
+fn fill_quadrics(work: &mut Work, mesh: &MeshView, w: &Weights, features: &Features) {
+    let g = work.pos.len();
+    let mut area_gradient = vec![[0.0f64; 3]; g];
+    let mut normal_sum = vec![[0.0f64; 3]; g];
+    let mut vertex_area = vec![0.0f64; g];
+    for f in 0..work.tri.len() {
+        let vs = work.face_geo(f);
+        let n = features.face_normal[f];
+        let area = features.face_area[f];
+        let p = [work.pos[vs[0] as usize], work.pos[vs[1] as usize], work.pos[vs[2] as usize]];
+        let q = terms::base_quadric(p[0], n, area);
+        for k in 0..3 {
+            let v = vs[k] as usize;
+            work.quadric[v].add(&q);
+            let ga = terms::corner_area_gradient(n, p[(k + 1) % 3], p[(k + 2) % 3]);
+            for d in 0..3 {
+                area_gradient[v][d] += ga[d];
+                normal_sum[v][d] += n[d] * area;
+            }
+            vertex_area[v] += area / 3.0;
+        }
+    }
+    for v in 0..g {
+        let x = work.pos[v];
+        if w.area > 0.0 {
+            work.quadric[v].add(&terms::area_preservation_quadric(x, area_gradient[v], w.area));
+        }
+        if w.normal > 0.0 {
+            if let Some(n) = normalize(normal_sum[v]) {
+                work.quadric[v].add(&terms::normal_alignment_quadric(x, n, vertex_area[v], w.normal));
+            }
+        }
+    }
+    if w.plane_area > 0.0 || w.boundary > 0.0 {
+        for &(a, b, f) in &features.feature_edges {
+            let kappa = 0.5 * (features.turning[a as usize] + features.turning[b as usize]);
+            let q = terms::boundary_curvature_quadric(
+                work.pos[a as usize],
+                work.pos[b as usize],
+                features.face_normal[f as usize],
+                kappa,
+                w.plane_area,
+                w.boundary,
+            );
+            work.quadric[a as usize].add(&q);
+            work.quadric[b as usize].add(&q);
+        }
+    }
+    let mut importance = vec![0.0f64; if mesh.importance.is_some() { g } else { 0 }];
+    if let Some(imp) = mesh.importance {
+        // A geometric vertex takes the largest importance of its wedges.
+        for (i, &x) in imp.iter().enumerate() {
+            let v = work.geo[i] as usize;
+            importance[v] = importance[v].max(x as f64);
+        }
+    }
+    for v in 0..g {
+        let mut s = terms::curvature_weight(features.max_dihedral[v], w.curvature);
+        if !importance.is_empty() {
+            s *= terms::interaction_importance(importance[v]);
+        }
+        if s != 1.0 {
+            let wsum = work.quadric[v].w;
+            work.quadric[v].scale(s);
+            // The weight sum stays the area so that errors remain distances.
+            work.quadric[v].w = wsum;
+        }
+    }
+}
+
+/// For each vertex its geometric vertex (vertices with the same position and label share one),
+/// and for each geometric vertex its first vertex. An open-addressing table over the f32 bit
+/// patterns, because the standard map's DoS-resistant hashing costs more than the rest of the
+/// weld on 10⁶ vertices.
+pub(crate) fn weld_ids(mesh: &MeshView) -> (Vec<u32>, Vec<u32>) {
+    let n = mesh.positions.len();
+    let labels = mesh.labels;
+    let key = |i: usize| -> [u32; 4] {
+        let p = mesh.positions[i];
+        // +0.0 folds −0.0 into 0.0 so that the two weld.
+        [(p[0] + 0.0).to_bits(), (p[1] + 0.0).to_bits(), (p[2] + 0.0).to_bits(), labels.map_or(0, |l| l[i])]
+    };
+    let cap = (2 * n).next_power_of_two().max(16);
+    let mut table = vec![NONE; cap];
+    let mut geo = vec![NONE; n];
+    let mut rep: Vec<u32> = Vec::with_capacity(n);
+    for i in 0..n {
+        let k = key(i);
+        let mut h = mix64(mix64(k[0] as u64 | (k[1] as u64) << 32) ^ (k[2] as u64 | (k[3] as u64) << 32)) as usize;
+        loop {
+            h &= cap - 1;
+            let slot = table[h];
+            if slot == NONE {
+                table[h] = i as u32;
+                geo[i] = rep.len() as u32;
+                rep.push(i as u32);
+                break;
+            }
+            if key(slot as usize) == k {
+                geo[i] = geo[slot as usize];
+                break;
+            }
+            h += 1;
+        }
+    }
+    (geo, rep)
+}
+
+/// The splitmix64 finaliser: grid coordinates (0.25, 0.5, ...) have all-zero low mantissa
+/// bits, so the bits must be mixed before masking.
+#[inline]
+fn mix64(mut z: u64) -> u64 {
+    z = (z ^ (z >> 30)).wrapping_mul(0xbf58476d1ce4e5b9);
+    z = (z ^ (z >> 27)).wrapping_mul(0x94d049bb133111eb);
+    z ^ (z >> 31)
+}
+
+/// A planned collapse: `remove` goes into `keep`, which moves to `pos`.
+#[derive(Clone, Copy, Debug)]
+struct Plan {
+    keep: u32,
+    remove: u32,
+    pos: [f64; 3],
+    cost: f64,
+}
+
+/// Cost and placement of collapsing the edge (u, v), or `None` when the vertices' kinds forbid
+/// it. A vertex may be removed only into one that has every feature it has (an interior vertex
+/// into a border, a border vertex along the border), so features never move inwards; locked
+/// vertices are never removed; labels never merge. When both ends are alike the placement is
+/// optimal (the quadric's minimiser, else the best of the ends and the midpoint).
+#[inline]
+fn plan_collapse(work: &Work, u: u32, v: u32) -> Option<Plan> {
+    let (fu, fv) = (work.flags[u as usize], work.flags[v as usize]);
+    if (fu | fv) & DEAD != 0 {
+        return None;
+    }
+    if !work.label.is_empty() && work.label[u as usize] != work.label[v as usize] {
+        return None;
+    }
+    let u_into_v = fu & LOCKED == 0 && (fu & FEATURE) & !fv == 0;
+    let v_into_u = fv & LOCKED == 0 && (fv & FEATURE) & !fu == 0;
+    let q = work.quadric[u as usize].sum(&work.quadric[v as usize]);
+    let (pu, pv) = (work.pos[u as usize], work.pos[v as usize]);
+    match (u_into_v, v_into_u) {
+        (false, false) => None,
+        (true, false) => Some(Plan { keep: v, remove: u, pos: pv, cost: q.eval(pv) }),
+        (false, true) => Some(Plan { keep: u, remove: v, pos: pu, cost: q.eval(pu) }),
+        (true, true) => {
+            let (cu, cv) = (q.eval(pu), q.eval(pv));
+            let mut best = if cu < cv { Plan { keep: u, remove: v, pos: pu, cost: cu } } else { Plan { keep: v, remove: u, pos: pv, cost: cv } };
+            let e = sub(pv, pu);
+            let len2 = dot(e, e);
+            let mid = [0.5 * (pu[0] + pv[0]), 0.5 * (pu[1] + pv[1]), 0.5 * (pu[2] + pv[2])];
+            // An optimum far outside the edge comes from a nearly singular quadric; using it
+            // would spike the surface, so it counts as ill-conditioned.
+            let candidate = match q.minimizer() {
+                Some(p) if dot(sub(p, mid), sub(p, mid)) <= 4.0 * len2 => p,
+                _ => mid,
+            };
+            let c = q.eval(candidate);
+            // Ties go to the endpoints: exact input positions survive (cube corners).
+            if c < best.cost * (1.0 - 1e-9) {
+                best = Plan { keep: best.keep, remove: best.remove, pos: candidate, cost: c };
+            }
+            Some(best)
+        }
+    }
+}
+
+/// A heap entry: the cost's bits (non-negative finite f32 compare as integers) and the
+/// endpoints' version stamps at push time.
+#[derive(Clone, Copy, PartialEq, Eq)]
+struct Entry {
+    cost: u32,
+    u: u32,
+    v: u32,
+    su: u32,
+    sv: u32,
+}
+
+impl Ord for Entry {
+    fn cmp(&self, other: &Self) -> Ordering {
+        // Reversed: `BinaryHeap` is a max-heap, the lowest cost must come out first.
+        other.cost.cmp(&self.cost).then_with(|| other.u.cmp(&self.u))
+    }
+}
+
+impl PartialOrd for Entry {
+    fn partial_cmp(&self, other: &Self) -> Option<Ordering> {
+        Some(self.cmp(other))
+    }
+}
+
+#[inline]
+fn entry(work: &Work, u: u32, v: u32, cost: f64) -> Entry {
+    let c = (cost as f32).min(f32::MAX);
+    Entry { cost: c.to_bits(), u, v, su: work.stamp[u as usize], sv: work.stamp[v as usize] }
+}
+
+/// Phase 6: every edge once, with its cost, heapified in O(n).
+fn rank_edges(work: &mut Work) -> BinaryHeap<Entry> {
+    let g = work.pos.len();
+    let mut entries = Vec::with_capacity(work.tri.len() * 3 / 2 + 16);
+    for v in 0..g as u32 {
+        let m = work.next_mark();
+        for r in work.faces_of(v) {
+            let f = work.refs[r] as usize;
+            if !work.face_alive[f] {
+                continue;
+            }
+            for w in work.face_geo(f) {
+                if w > v && work.mark[w as usize] != m {
+                    work.mark[w as usize] = m;
+                    if let Some(plan) = plan_collapse(work, v, w) {
+                        entries.push(entry(work, v, w, plan.cost));
+                    }
+                }
+            }
+        }
+    }
+    BinaryHeap::from(entries)
+}
+
+/// Phase 7: the collapse loop. When the heap runs dry before the target, the edges are ranked
+/// again once more: collapses rejected earlier (normal rotation, link condition) may have
+/// become valid as their neighbourhood changed.
+fn collapse_edges(work: &mut Work, mut heap: BinaryHeap<Entry>, target_faces: usize, max_error: Option<f64>) -> (Stop, usize) {
+    let mut collapses = 0usize;
+    let mut maps: [(u32, u32); 2] = [(NONE, NONE); 2];
+    loop {
+        let round_start = collapses;
+        while work.alive_faces > target_faces {
+            let Some(e) = heap.pop() else { break };
+            if work.stamp[e.u as usize] != e.su || work.stamp[e.v as usize] != e.sv {
+                continue;
+            }
+            let Some(plan) = plan_collapse(work, e.u, e.v) else { continue };
+            let qw = work.quadric[plan.keep as usize].w + work.quadric[plan.remove as usize].w;
+            let error = if qw > 0.0 { (plan.cost / qw).sqrt() / work.diagonal } else { 0.0 };
+            if let Some(limit) = max_error {
+                if error > limit {
+                    return (Stop::MaxError, collapses);
+                }
+            }
+            let Some((shared, nmaps)) = check_collapse(work, &plan, &mut maps) else { continue };
+            perform_collapse(work, &plan, shared, &maps[..nmaps]);
+            work.max_error_done = work.max_error_done.max(error);
+            collapses += 1;
+            push_edges_of(work, plan.keep, &mut heap);
+        }
+        if work.alive_faces <= target_faces {
+            return (Stop::Target, collapses);
+        }
+        if collapses == round_start {
+            return (Stop::ConstraintLimit, collapses);
+        }
+        heap = rank_edges(work);
+    }
+}
+
+/// The constraints of thesis §5.3.5, on the current topology. Returns the faces the collapse
+/// removes and the wedge mapping (removed wedge → kept wedge) for attribute transfer.
+#[inline]
+fn check_collapse(work: &mut Work, plan: &Plan, maps: &mut [(u32, u32); 2]) -> Option<([u32; 2], usize)> {
+    let (keep, remove) = (plan.keep, plan.remove);
+    // Faces on the edge, and their third vertices.
+    let mut shared = [NONE; 2];
+    let mut opp = [NONE; 2];
+    let mut nshared = 0usize;
+    let mut others = 0usize;
+    for r in work.faces_of(remove) {
+        let f = work.refs[r] as usize;
+        if !work.face_alive[f] {
+            continue;
+        }
+        let fg = work.face_geo(f);
+        if fg.contains(&keep) {
+            if nshared == 2 {
+                return None; // non-manifold edge
+            }
+            shared[nshared] = f as u32;
+            opp[nshared] = fg.iter().copied().find(|&x| x != keep && x != remove).unwrap_or(NONE);
+            nshared += 1;
+        } else {
+            others += 1;
+        }
+    }
+    if nshared == 0 {
+        return None;
+    }
+    // Feature edges: two border vertices may only merge along a border edge (else the mesh
+    // pinches), two seam vertices along a seam, two label-boundary vertices along their line.
+    let required = work.flags[keep as usize] & work.flags[remove as usize] & FEATURE;
+    if required != 0 {
+        let mut edge_bits = 0u8;
+        if nshared == 1 {
+            edge_bits |= BORDER;
+        } else {
+            let (f0, f1) = (shared[0] as usize, shared[1] as usize);
+            let (t0, t1) = (work.tri[f0], work.tri[f1]);
+            if t0[work.corner(f0, keep)] != t1[work.corner(f1, keep)] || t0[work.corner(f0, remove)] != t1[work.corner(f1, remove)] {
+                edge_bits |= SEAM;
+            }
+        }
+        if !work.label.is_empty() {
+            let l = work.label[keep as usize];
+            if opp[..nshared].iter().any(|&o| work.label[o as usize] != l) {
+                edge_bits |= LABEL;
+            }
+        }
+        if required & !edge_bits != 0 {
+            return None;
+        }
+    }
+    // Wedge mapping: each removed wedge must continue as one kept wedge (the one on the same
+    // side of every seam); a removed wedge with no or two partners would tear the UV layout.
+    let mut nmaps = 0usize;
+    if work.wedged {
+        for &f in &shared[..nshared] {
+            let f = f as usize;
+            let t = work.tri[f];
+            let (wr, wk) = (t[work.corner(f, remove)], t[work.corner(f, keep)]);
+            match maps[..nmaps].iter().find(|m| m.0 == wr) {
+                Some(m) if m.1 != wk => return None,
+                Some(_) => {}
+                None => {
+                    maps[nmaps] = (wr, wk);
+                    nmaps += 1;
+                }
+            }
+        }
+        for r in work.faces_of(remove) {
+            let f = work.refs[r] as usize;
+            if work.face_alive[f] {
+                let wr = work.tri[f][work.corner(f, remove)];
+                if !maps[..nmaps].iter().any(|m| m.0 == wr) {
+                    return None;
+                }
+            }
+        }
+    }
+    // Link condition: the only common neighbours of the two ends are the third vertices of the
+    // faces on the edge; anything else would make the result non-manifold.
+    let m = work.next_mark();
+    for r in work.faces_of(remove) {
+        let f = work.refs[r] as usize;
+        if work.face_alive[f] {
+            for x in work.face_geo(f) {
+                work.mark[x as usize] = m;
+            }
+        }
+    }
+    let mut keep_others = 0usize;
+    let mut duplicate_risk = false;
+    for r in work.faces_of(keep) {
+        let f = work.refs[r] as usize;
+        if !work.face_alive[f] {
+            continue;
+        }
+        let fg = work.face_geo(f);
+        if fg.contains(&remove) {
+            continue;
+        }
+        keep_others += 1;
+        for x in fg {
+            if x != keep && work.mark[x as usize] == m && !opp[..nshared].contains(&x) {
+                return None;
+            }
+        }
+        if nshared == 2 && fg.contains(&opp[0]) && fg.contains(&opp[1]) {
+            duplicate_risk = true;
+        }
+    }
+    if others == 0 && keep_others == 0 {
+        return None; // the collapse would delete a whole component
+    }
+    if duplicate_risk {
+        // The keep side already has the face (keep, a, b); a remove-side face (remove, a, b)
+        // would become its twin (the tetrahedron case).
+        for r in work.faces_of(remove) {
+            let f = work.refs[r] as usize;
+            if work.face_alive[f] {
+                let fg = work.face_geo(f);
+                if !fg.contains(&keep) && fg.contains(&opp[0]) && fg.contains(&opp[1]) {
+                    return None;
+                }
+            }
+        }
+    }
+    // Normal rotation: no remaining face may flip or turn by more than the limit.
+    let cos_lim = work.cos_max_rotation;
+    for (vertex, other) in [(remove, keep), (keep, remove)] {
+        if vertex == keep && work.pos[keep as usize] == plan.pos {
+            continue;
+        }
+        for r in work.faces_of(vertex) {
+            let f = work.refs[r] as usize;
+            if !work.face_alive[f] {
+                continue;
+            }
+            let fg = work.face_geo(f);
+            if fg.contains(&other) {
+                continue;
+            }
+            let k = fg.iter().position(|&x| x == vertex).unwrap_or(0);
+            let p1 = work.pos[fg[(k + 1) % 3] as usize];
+            let p2 = work.pos[fg[(k + 2) % 3] as usize];
+            let old = cross(sub(p1, work.pos[vertex as usize]), sub(p2, work.pos[vertex as usize]));
+            let new = cross(sub(p1, plan.pos), sub(p2, plan.pos));
+            let (lo, ln) = (dot(old, old), dot(new, new));
+            if lo <= 0.0 {
+                continue; // a sliver has no normal to keep
+            }
+            let d = dot(old, new);
+            if d <= 0.0 || ln <= 1e-16 * lo {
+                return None;
+            }
+            // The limit is against the face's input normal, so that rotations cannot add up
+            // over successive collapses.
+            let n0 = work.normal0[f];
+            if n0 != [0.0; 3] {
+                let d0 = dot([n0[0] as f64, n0[1] as f64, n0[2] as f64], new);
+                if d0 <= 0.0 || d0 * d0 < cos_lim * cos_lim * ln {
+                    return None;
+                }
+            }
+        }
+    }
+    Some((shared, nmaps))
+}
+
+/// Moves `remove`'s faces to `keep`, kills the faces on the edge, transfers attributes along
+/// the wedge mapping and merges the quadrics.
+fn perform_collapse(work: &mut Work, plan: &Plan, shared: [u32; 2], maps: &[(u32, u32)]) {
+    let (keep, remove) = (plan.keep as usize, plan.remove as usize);
+    for &f in &shared {
+        if f != NONE {
+            work.face_alive[f as usize] = false;
+            work.alive_faces -= 1;
+        }
+    }
+    if work.wedged {
+        // Attribute at the new position: linear along the edge, by the projection of the new
+        // position onto it (0 at the kept vertex), so values stay within the input range.
+        let e = sub(work.pos[remove], work.pos[keep]);
+        let len2 = dot(e, e);
+        let t = if len2 > 0.0 { (dot(sub(plan.pos, work.pos[keep]), e) / len2).clamp(0.0, 1.0) as f32 } else { 0.0 };
+        if t > 0.0 {
+            for &(wr, wk) in maps {
+                if !work.colors.is_empty() {
+                    let (a, b) = (work.colors[wk as usize], work.colors[wr as usize]);
+                    work.colors[wk as usize] = std::array::from_fn(|i| a[i] + t * (b[i] - a[i]));
+                }
+                if !work.uvs.is_empty() {
+                    let (a, b) = (work.uvs[wk as usize], work.uvs[wr as usize]);
+                    work.uvs[wk as usize] = std::array::from_fn(|i| a[i] + t * (b[i] - a[i]));
+                }
+            }
+        }
+    }
+    let keep_wedge = work.rep[keep];
+    let start = work.refs.len() as u32;
+    for r in work.faces_of(plan.remove) {
+        let f = work.refs[r] as usize;
+        if !work.face_alive[f] {
+            continue;
+        }
+        let k = work.corner(f, plan.remove);
+        let wr = work.tri[f][k];
+        work.tri[f][k] = if work.wedged { maps.iter().find(|m| m.0 == wr).map_or(wr, |m| m.1) } else { keep_wedge };
+        work.refs.push(f as u32);
+    }
+    for r in work.faces_of(plan.keep) {
+        let f = work.refs[r];
+        if work.face_alive[f as usize] {
+            work.refs.push(f);
+        }
+    }
+    if work.wedged {
+        // The removed wedges now continue as the kept ones.
+        for &(wr, wk) in maps {
+            work.geo[wr as usize] = work.geo[wk as usize];
+        }
+    }
+    work.first[keep] = start;
+    work.count[keep] = work.refs.len() as u32 - start;
+    work.count[remove] = 0;
+    work.pos[keep] = plan.pos;
+    let q = work.quadric[remove];
+    work.quadric[keep].add(&q);
+    work.flags[keep] |= work.flags[remove] & FEATURE;
+    work.flags[remove] |= DEAD;
+    work.stamp[keep] = work.stamp[keep].wrapping_add(1);
+    work.stamp[remove] = work.stamp[remove].wrapping_add(1);
+}
+
+/// Re-ranks the edges of a collapse's survivor.
+#[inline]
+fn push_edges_of(work: &mut Work, v: u32, heap: &mut BinaryHeap<Entry>) {
+    let m = work.next_mark();
+    work.mark[v as usize] = m;
+    for r in work.faces_of(v) {
+        let f = work.refs[r] as usize;
+        if !work.face_alive[f] {
+            continue;
+        }
+        for w in work.face_geo(f) {
+            if work.mark[w as usize] != m {
+                work.mark[w as usize] = m;
+                if let Some(plan) = plan_collapse(work, v, w) {
+                    heap.push(entry(work, v, w, plan.cost));
+                }
+            }
+        }
+    }
+}
+
+/// Phase 8: the surviving faces over renumbered wedges.
+fn compact(work: &Work, mesh: &MeshView, settings: &Settings, target_faces: usize, stop: Stop, collapses: usize) -> Decimated {
+    let n = mesh.positions.len();
+    let mut remap = vec![NONE; n];
+    let mut source_vertex = Vec::new();
+    let mut triangles = Vec::with_capacity(work.alive_faces);
+    for (f, t) in work.tri.iter().enumerate() {
+        if !work.face_alive[f] {
+            continue;
+        }
+        let mut out = [0u32; 3];
+        for k in 0..3 {
+            let w = t[k] as usize;
+            if remap[w] == NONE {
+                remap[w] = source_vertex.len() as u32;
+                source_vertex.push(w as u32);
+            }
+            out[k] = remap[w];
+        }
+        triangles.push(out);
+    }
+    let positions = source_vertex
+        .iter()
+        .map(|&w| {
+            let p = work.pos[work.geo[w as usize] as usize];
+            [p[0] as f32, p[1] as f32, p[2] as f32]
+        })
+        .collect();
+    let keep_attr = settings.attributes;
+    let colors = match (keep_attr, mesh.colors) {
+        (true, Some(c)) => Some(if work.colors.is_empty() { source_vertex.iter().map(|&w| c[w as usize]).collect() } else { source_vertex.iter().map(|&w| work.colors[w as usize]).collect() }),
+        _ => None,
+    };
+    let uvs = match (keep_attr, mesh.uvs) {
+        (true, Some(c)) => Some(if work.uvs.is_empty() { source_vertex.iter().map(|&w| c[w as usize]).collect() } else { source_vertex.iter().map(|&w| work.uvs[w as usize]).collect() }),
+        _ => None,
+    };
+    let labels = mesh.labels.map(|l| source_vertex.iter().map(|&w| l[w as usize]).collect());
+    Decimated {
+        positions,
+        triangles,
+        colors,
+        uvs,
+        labels,
+        source_vertex,
+        report: Report {
+            input_faces: mesh.triangles.len(),
+            target_faces,
+            output_faces: work.alive_faces,
+            collapses,
+            degenerate_faces_dropped: work.degenerate_dropped,
+            max_error: work.max_error_done,
+            stop,
+        },
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{MeshView, Settings, Target, Weights};
+    use std::collections::HashMap;
+
+    /// A cube of side 2 with each face an n×n grid, outward normals, welded corners and edges.
+    pub(crate) fn tessellated_cube(n: u32) -> (Vec<[f32; 3]>, Vec<[u32; 3]>) {
+        let mut positions = Vec::new();
+        let mut triangles = Vec::new();
+        let mut index: HashMap<[i64; 3], u32> = HashMap::new();
+        // (normal axis, sign): the two in-plane axes are chosen so that u × v = outward normal.
+        for (axis, sign) in [(0usize, 1i64), (0, -1), (1, 1), (1, -1), (2, 1), (2, -1)] {
+            let (mut ua, mut va) = ((axis + 1) % 3, (axis + 2) % 3);
+            if sign < 0 {
+                std::mem::swap(&mut ua, &mut va);
+            }
+            let mut id = |i: u32, j: u32| {
+                let mut c = [0i64; 3];
+                c[axis] = sign * n as i64;
+                c[ua] = 2 * i as i64 - n as i64;
+                c[va] = 2 * j as i64 - n as i64;
+                *index.entry(c).or_insert_with(|| {
+                    positions.push(c.map(|x| x as f32 / n as f32));
+                    positions.len() as u32 - 1
+                })
+            };
+            for j in 0..n {
+                for i in 0..n {
+                    let (a, b, c, d) = (id(i, j), id(i + 1, j), id(i + 1, j + 1), id(i, j + 1));
+                    triangles.push([a, b, c]);
+                    triangles.push([a, c, d]);
+                }
+            }
+        }
+        (positions, triangles)
+    }
+
+    /// An n×n grid on [0,1]², z from `height`.
+    pub(crate) fn grid(n: u32, height: impl Fn(f32, f32) -> f32) -> (Vec<[f32; 3]>, Vec<[u32; 3]>) {
+        let mut p = Vec::new();
+        let mut t = Vec::new();
+        for j in 0..=n {
+            for i in 0..=n {
+                let (x, y) = (i as f32 / n as f32, j as f32 / n as f32);
+                p.push([x, y, height(x, y)]);
+            }
+        }
+        let row = n + 1;
+        for j in 0..n {
+            for i in 0..n {
+                let a = j * row + i;
+                if (i + j) % 2 == 0 {
+                    t.push([a, a + 1, a + row + 1]);
+                    t.push([a, a + row + 1, a + row]);
+                } else {
+                    t.push([a, a + 1, a + row]);
+                    t.push([a + 1, a + row + 1, a + row]);
+                }
+            }
+        }
+        (p, t)
+    }
+
+    /// A subdivided octahedron pushed onto a sphere, with radial noise.
+    pub(crate) fn noisy_sphere(level: u32, noise: f32, seed: u64) -> (Vec<[f32; 3]>, Vec<[u32; 3]>) {
+        let mut positions: Vec<[f32; 3]> =
+            vec![[1., 0., 0.], [-1., 0., 0.], [0., 1., 0.], [0., -1., 0.], [0., 0., 1.], [0., 0., -1.]];
+        let mut triangles: Vec<[u32; 3]> = vec![
+            [0, 2, 4], [2, 1, 4], [1, 3, 4], [3, 0, 4], [2, 0, 5], [1, 2, 5], [3, 1, 5], [0, 3, 5],
+        ];
+        for _ in 0..level {
+            let mut mid: HashMap<(u32, u32), u32> = HashMap::new();
+            let mut next = Vec::with_capacity(triangles.len() * 4);
+            for t in &triangles {
+                let mut m = [0u32; 3];
+                for k in 0..3 {
+                    let (a, b) = (t[k], t[(k + 1) % 3]);
+                    m[k] = *mid.entry((a.min(b), a.max(b))).or_insert_with(|| {
+                        let (pa, pb) = (positions[a as usize], positions[b as usize]);
+                        positions.push([(pa[0] + pb[0]) / 2., (pa[1] + pb[1]) / 2., (pa[2] + pb[2]) / 2.]);
+                        positions.len() as u32 - 1
+                    });
+                }
+                next.push([t[0], m[0], m[2]]);
+                next.push([t[1], m[1], m[0]]);
+                next.push([t[2], m[2], m[1]]);
+                next.push([m[0], m[1], m[2]]);
+            }
+            triangles = next;
+        }
+        let mut s = seed.wrapping_mul(2862933555777941757).wrapping_add(3037000493);
+        for p in &mut positions {
+            s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            let r = 1.0 + noise * (((s >> 40) as f32 / (1u64 << 24) as f32) - 0.5);
+            let l = (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt();
+            *p = p.map(|x| x / l * r);
+        }
+        (positions, triangles)
+    }
+
+    /// Undirected edge → (face count, sum of orientations): manifold oriented edges have one
+    /// face (border) or two faces of opposite direction.
+    pub(crate) fn check_manifold(positions: &[[f32; 3]], triangles: &[[u32; 3]]) -> Result<usize, String> {
+        let mut weld: HashMap<[u32; 3], u32> = HashMap::new();
+        let ids: Vec<u32> = positions
+            .iter()
+            .map(|p| {
+                let n = weld.len() as u32;
+                *weld.entry(p.map(|x| (x + 0.0).to_bits())).or_insert(n)
+            })
+            .collect();
+        let mut edges: HashMap<(u32, u32), (u32, i32)> = HashMap::new();
+        let mut faces: HashMap<[u32; 3], usize> = HashMap::new();
+        for t in triangles {
+            let g = t.map(|i| ids[i as usize]);
+            if g[0] == g[1] || g[1] == g[2] || g[0] == g[2] {
+                return Err(format!("degenerate face {t:?}"));
+            }
+            let mut key = g;
+            key.sort();
+            *faces.entry(key).or_default() += 1;
+            for k in 0..3 {
+                let (a, b) = (g[k], g[(k + 1) % 3]);
+                let e = edges.entry((a.min(b), a.max(b))).or_default();
+                e.0 += 1;
+                e.1 += if a < b { 1 } else { -1 };
+            }
+        }
+        if let Some((f, _)) = faces.iter().find(|(_, &c)| c > 1) {
+            return Err(format!("duplicate face {f:?}"));
+        }
+        let mut border = 0;
+        for (e, (count, orient)) in &edges {
+            match (count, orient) {
+                (1, _) => border += 1,
+                (2, 0) => {}
+                _ => return Err(format!("non-manifold edge {e:?}: {count} faces, orientation sum {orient}")),
+            }
+        }
+        Ok(border)
+    }
+
+    /// Number of closed loops formed by the border edges.
+    pub(crate) fn border_loops(positions: &[[f32; 3]], triangles: &[[u32; 3]]) -> usize {
+        let mut weld: HashMap<[u32; 3], u32> = HashMap::new();
+        let ids: Vec<u32> = positions
+            .iter()
+            .map(|p| {
+                let n = weld.len() as u32;
+                *weld.entry(p.map(|x| (x + 0.0).to_bits())).or_insert(n)
+            })
+            .collect();
+        let mut count: HashMap<(u32, u32), u32> = HashMap::new();
+        for t in triangles {
+            for k in 0..3 {
+                let (a, b) = (ids[t[k] as usize], ids[t[(k + 1) % 3] as usize]);
+                *count.entry((a.min(b), a.max(b))).or_default() += 1;
+            }
+        }
+        let mut parent: HashMap<u32, u32> = HashMap::new();
+        fn find(p: &mut HashMap<u32, u32>, x: u32) -> u32 {
+            let mut r = x;
+            while let Some(&q) = p.get(&r) {
+                if q == r {
+                    break;
+                }
+                r = q;
+            }
+            p.insert(x, r);
+            r
+        }
+        for (&(a, b), &c) in &count {
+            if c == 1 {
+                parent.entry(a).or_insert(a);
+                parent.entry(b).or_insert(b);
+                let (ra, rb) = (find(&mut parent, a), find(&mut parent, b));
+                if ra != rb {
+                    parent.insert(ra, rb);
+                }
+            }
+        }
+        let keys: Vec<u32> = parent.keys().copied().collect();
+        let mut roots: Vec<u32> = keys.into_iter().map(|k| find(&mut parent, k)).collect();
+        roots.sort();
+        roots.dedup();
+        roots.len()
+    }
+
+    fn settings(target: Target) -> Settings {
+        Settings::new(target)
+    }
+
+    #[test]
+    fn tessellated_cube_decimates_to_twelve_triangles_with_exact_corners() {
+        let (p, t) = tessellated_cube(12);
+        for weights in [Weights::FA_QEM, Weights::PLAIN_QEM] {
+            let out = decimate(&MeshView::new(&p, &t), &Settings { weights, ..settings(Target::Faces(12)) }).expect("decimate");
+            assert_eq!(out.triangles.len(), 12, "{:?}", out.report);
+            assert_eq!(out.positions.len(), 8);
+            for q in &out.positions {
+                assert!(q.iter().all(|&x| x == 1.0 || x == -1.0), "corner {q:?} moved");
+            }
+            check_manifold(&out.positions, &out.triangles).expect("closed manifold cube");
+            assert_eq!(out.report.stop, Stop::Target);
+        }
+    }
+
+    #[test]
+    fn label_boundary_on_a_plane_stays_straight() {
+        let (p, t) = grid(24, |_, _| 0.0);
+        let labels: Vec<u32> = p.iter().map(|q| if q[0] < 0.49 { 3 } else { 7 }).collect();
+        let mesh = MeshView { labels: Some(&labels), ..MeshView::new(&p, &t) };
+        let out = decimate(&mesh, &settings(Target::Ratio(0.1))).expect("decimate");
+        assert!(out.triangles.len() <= t.len() / 10 + 1, "{:?}", out.report);
+        let labels_out = out.labels.as_ref().expect("labels kept");
+        let x_left = 11.0 / 24.0;
+        for (q, &l) in out.positions.iter().zip(labels_out) {
+            assert!(if l == 3 { q[0] <= x_left + 1e-6 } else { q[0] >= 0.5 - 1e-6 }, "label {l} vertex at {q:?}");
+        }
+        // The vertices on each side of the line stay exactly on it: x = 11/24 and x = 12/24.
+        let mut sides = [0usize; 2];
+        for t in &out.triangles {
+            let ls: Vec<u32> = t.iter().map(|&i| labels_out[i as usize]).collect();
+            if ls.contains(&3) && ls.contains(&7) {
+                for &i in t {
+                    let x = out.positions[i as usize][0];
+                    assert!((x - x_left).abs() < 1e-6 || (x - 0.5).abs() < 1e-6, "boundary vertex off the line: {x}");
+                    sides[(labels_out[i as usize] == 7) as usize] += 1;
+                }
+            }
+        }
+        assert!(sides[0] > 0 && sides[1] > 0);
+        let mut set: Vec<u32> = labels_out.clone();
+        set.sort();
+        set.dedup();
+        assert_eq!(set, vec![3, 7]);
+    }
+
+    #[test]
+    fn random_spheres_keep_their_invariants() {
+        for seed in 0..4u64 {
+            let (p, t) = noisy_sphere(5, 0.05, seed);
+            let colors: Vec<[f32; 4]> = p.iter().map(|q| [q[0].abs(), q[1].abs(), q[2].abs(), 1.0]).collect();
+            let labels: Vec<u32> = p.iter().map(|q| (q[2] > 0.3) as u32 + 2 * (q[0] > 0.5) as u32).collect();
+            let mesh = MeshView { colors: Some(&colors), labels: Some(&labels), ..MeshView::new(&p, &t) };
+            for ratio in [0.1, 0.01] {
+                let out = decimate(&mesh, &settings(Target::Ratio(ratio))).expect("decimate");
+                let target = (ratio * t.len() as f64).round() as usize;
+                assert_eq!(out.report.stop, Stop::Target, "seed {seed} ratio {ratio}: {:?}", out.report);
+                assert!(out.triangles.len() <= target && out.triangles.len() + 2 >= target);
+                check_manifold(&out.positions, &out.triangles).expect("manifold");
+                let c = out.colors.as_ref().expect("colours kept");
+                for k in 0..4 {
+                    let lo = colors.iter().map(|x| x[k]).fold(f32::MAX, f32::min);
+                    let hi = colors.iter().map(|x| x[k]).fold(f32::MIN, f32::max);
+                    assert!(c.iter().all(|x| x[k] >= lo - 1e-6 && x[k] <= hi + 1e-6), "channel {k} out of range");
+                }
+                let mut set: Vec<u32> = out.labels.clone().expect("labels");
+                set.sort();
+                set.dedup();
+                assert_eq!(set, vec![0, 1, 2, 3]);
+                // No face is flipped against the input surface where it lies.
+                let bvh = geom::spatial::TriangleBvh::new(&p, &t);
+                let normal = |tri: [u32; 3], pos: &[[f32; 3]]| {
+                    let [a, b, cc] = tri.map(|i| pos[i as usize].map(|x| x as f64));
+                    (cross(sub(b, a), sub(cc, a)), [(a[0] + b[0] + cc[0]) / 3.0, (a[1] + b[1] + cc[1]) / 3.0, (a[2] + b[2] + cc[2]) / 3.0])
+                };
+                let mut flipped = 0;
+                for tri in &out.triangles {
+                    let (n, centre) = normal(*tri, &out.positions);
+                    let hit = bvh.closest(centre.map(|x| x as f32)).expect("closest");
+                    let (n_in, _) = normal(t[hit.triangle as usize], &p);
+                    flipped += (dot(n, n_in) <= 0.0) as usize;
+                }
+                assert_eq!(flipped, 0, "seed {seed} ratio {ratio}: {flipped} flipped faces");
+            }
+        }
+    }
+
+    #[test]
+    fn open_boundaries_keep_their_loops() {
+        // A wavy sheet with a square hole: two border loops.
+        let (p, t) = grid(40, |x, y| 0.05 * (6.0 * x).sin() * (5.0 * y).cos());
+        let t: Vec<[u32; 3]> = t
+            .into_iter()
+            .filter(|tri| {
+                let c = tri.iter().fold([0.0f32; 2], |acc, &i| [acc[0] + p[i as usize][0] / 3.0, acc[1] + p[i as usize][1] / 3.0]);
+                !(c[0] > 0.4 && c[0] < 0.6 && c[1] > 0.4 && c[1] < 0.6)
+            })
+            .collect();
+        assert_eq!(border_loops(&p, &t), 2);
+        for weights in [Weights::FA_QEM, Weights::PLAIN_QEM] {
+            let out = decimate(&MeshView::new(&p, &t), &Settings { weights, ..settings(Target::Ratio(0.05)) }).expect("decimate");
+            check_manifold(&out.positions, &out.triangles).expect("manifold");
+            assert_eq!(border_loops(&out.positions, &out.triangles), 2, "{:?}", out.report);
+            let target = (0.05 * t.len() as f64).round() as usize;
+            assert!(out.triangles.len() <= target + target / 100 + 1, "{:?}", out.report);
+        }
+    }
+
+    #[test]
+    fn uv_seams_do_not_tear() {
+        // A cylinder whose UV chart is cut along one line: the seam vertices are split.
+        let (n, m) = (48u32, 16u32);
+        let mut p = Vec::new();
+        let mut uv = Vec::new();
+        for j in 0..=m {
+            for i in 0..=n {
+                let a = (i % n) as f32 / n as f32 * std::f32::consts::TAU;
+                p.push([a.cos(), a.sin(), j as f32 / m as f32 * 2.0]);
+                uv.push([i as f32 / n as f32, j as f32 / m as f32]);
+            }
+        }
+        let row = n + 1;
+        let mut t = Vec::new();
+        for j in 0..m {
+            for i in 0..n {
+                let a = j * row + i;
+                t.push([a, a + 1, a + row + 1]);
+                t.push([a, a + row + 1, a + row]);
+            }
+        }
+        let mesh = MeshView { uvs: Some(&uv), ..MeshView::new(&p, &t) };
+        let out = decimate(&mesh, &settings(Target::Ratio(0.1))).expect("decimate");
+        check_manifold(&out.positions, &out.triangles).expect("welded result is manifold");
+        // Only the two rims are borders: the seam did not open.
+        assert_eq!(border_loops(&out.positions, &out.triangles), 2);
+        let uvs = out.uvs.expect("uvs kept");
+        assert!(uvs.iter().all(|q| (0.0..=1.0).contains(&q[0]) && (0.0..=1.0).contains(&q[1])));
+        // No face spans the cut in UV space (that would smear the whole texture across it).
+        for tri in &out.triangles {
+            let us: Vec<f32> = tri.iter().map(|&i| uvs[i as usize][0]).collect();
+            let spread = us.iter().cloned().fold(f32::MIN, f32::max) - us.iter().cloned().fold(f32::MAX, f32::min);
+            assert!(spread < 0.5, "face across the seam: u = {us:?}");
+        }
+    }
+
+    #[test]
+    fn messy_input_does_not_panic() {
+        let (mut p, mut t) = noisy_sphere(3, 0.1, 9);
+        let n = p.len() as u32;
+        // Duplicate vertices, an unreferenced vertex, degenerate and zero-area faces, a
+        // non-manifold fin, a second component, an isolated triangle.
+        p.push(p[0]);
+        t.push([n, 1, 2]);
+        p.push([5.0, 5.0, 5.0]);
+        t.push([0, 0, 1]);
+        t.push([3, 4, 3]);
+        p.push(p[7]);
+        t.push([7, 8, n + 2]);
+        let fin = p.len() as u32;
+        p.push([0.0, 0.0, 3.0]);
+        t.push([t[10][0], t[10][1], fin]);
+        t.push(t[11]);
+        let (q, u) = tessellated_cube(4);
+        let off = p.len() as u32;
+        p.extend(q.iter().map(|x| [x[0] + 4.0, x[1], x[2]]));
+        t.extend(u.iter().map(|x| x.map(|i| i + off)));
+        let iso = p.len() as u32;
+        p.extend([[9.0, 0.0, 0.0], [9.5, 0.0, 0.0], [9.0, 0.5, 0.0]]);
+        t.push([iso, iso + 1, iso + 2]);
+        for ratio in [0.5, 0.1, 0.01] {
+            let out = decimate(&MeshView::new(&p, &t), &settings(Target::Ratio(ratio))).expect("decimate");
+            assert!(out.triangles.len() < t.len());
+            assert!(out.report.degenerate_faces_dropped >= 2);
+        }
+    }
+
+    #[test]
+    fn invalid_input_is_an_error() {
+        let (mut p, t) = grid(2, |_, _| 0.0);
+        let s = settings(Target::Ratio(0.5));
+        p[3][1] = f32::NAN;
+        assert!(matches!(decimate(&MeshView::new(&p, &t), &s), Err(DecimateError::NonFinitePosition { vertex: 3, .. })));
+        p[3][1] = 0.0;
+        let bad = vec![[0u32, 1, 99]];
+        assert!(matches!(decimate(&MeshView::new(&p, &bad), &s), Err(DecimateError::IndexOutOfRange { index: 99, .. })));
+        let colors = vec![[0.0f32; 4]; 2];
+        let m = MeshView { colors: Some(&colors), ..MeshView::new(&p, &t) };
+        assert!(matches!(decimate(&m, &s), Err(DecimateError::AttributeLength { attribute: "colors", .. })));
+        assert!(decimate(&MeshView::new(&p, &t), &settings(Target::Ratio(0.0))).is_err());
+        assert!(Weights::FA_QEM.parse_over("area=1,bogus=2").is_err());
+        assert_eq!(Weights::PLAIN_QEM.parse_over("normal=0.5").map(|w| w.normal), Ok(0.5));
+    }
+
+    #[test]
+    fn error_target_stops_at_the_bound() {
+        let (p, t) = noisy_sphere(4, 0.0, 1);
+        let out = decimate(&MeshView::new(&p, &t), &settings(Target::MaxError(1e-3))).expect("decimate");
+        assert_eq!(out.report.stop, Stop::MaxError);
+        assert!(out.report.max_error <= 1e-3);
+        assert!(out.triangles.len() < t.len() && out.triangles.len() > 8);
+    }
+
+    #[test]
+    fn locked_vertices_stay() {
+        let (p, t) = grid(16, |x, y| 0.1 * x * y);
+        let locked: Vec<bool> = (0..p.len()).map(|i| i % 7 == 0).collect();
+        let mesh = MeshView { locked: Some(&locked), ..MeshView::new(&p, &t) };
+        let out = decimate(&mesh, &settings(Target::Ratio(0.05))).expect("decimate");
+        for (i, _) in locked.iter().enumerate().filter(|(_, &l)| l) {
+            let k = out.source_vertex.iter().position(|&s| s as usize == i).expect("locked vertex kept");
+            assert_eq!(out.positions[k], p[i]);
+        }
+    }
+}
