@@ -7,7 +7,9 @@
 
 pub mod error;
 pub mod mesh;
+pub mod obj;
 pub mod ply;
+pub mod shapes;
 pub mod spatial;
 
 pub use error::{Error, Result};

@@ -122,12 +122,12 @@ impl TriangleBvh {
         let mut best_bary = [0.0f32; 3];
         // A fixed array covers every tree the SAH builds in practice; a degenerate tree
         // deeper than that gets a heap stack instead of a wrong answer.
-        let mut small = [0u32; 64];
+        let mut small = [(0u32, 0f32); 64];
         let mut large = Vec::new();
-        let stack: &mut [u32] = if self.depth < small.len() {
+        let stack: &mut [(u32, f32)] = if self.depth < small.len() {
             &mut small
         } else {
-            large.resize(self.depth + 1, 0);
+            large.resize(self.depth + 1, (0, 0.0));
             &mut large
         };
         let mut sp = 0usize;
@@ -142,6 +142,14 @@ impl TriangleBvh {
                 let s = node.start as usize;
                 for k in s..s + node.count as usize {
                     let [a, b, c] = self.corners[k];
+                    // A triangle whose box is already farther than the best cannot win;
+                    // this cheap test skips most exact tests near the surface.
+                    let lo = a.min(b).min(c);
+                    let hi = a.max(b).max(c);
+                    let gap = (lo - q).max(q - hi).max(Vec3A::ZERO);
+                    if gap.length_squared() > best {
+                        continue;
+                    }
                     let (cp, bary) = closest_on_triangle(q, a, b, c);
                     let d = (cp - q).length_squared();
                     if d < best || (d == best && best_entry == u32::MAX) {
@@ -158,7 +166,7 @@ impl TriangleBvh {
                 let (near, far, dn, df) = if dl <= dr { (l, l + 1, dl, dr) } else { (l + 1, l, dr, dl) };
                 if dn <= best {
                     if df <= best {
-                        stack[sp] = far;
+                        stack[sp] = (far, df);
                         sp += 1;
                     }
                     node_idx = near;
@@ -176,8 +184,10 @@ impl TriangleBvh {
                     });
                 }
                 sp -= 1;
-                let candidate = stack[sp];
-                if box_dist_sq(q, &self.nodes[candidate as usize]) <= best {
+                // The box distance was computed when the node was pushed; `best` can only
+                // have shrunk since.
+                let (candidate, dist) = stack[sp];
+                if dist <= best {
                     node_idx = candidate;
                     break;
                 }

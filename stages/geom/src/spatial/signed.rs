@@ -201,32 +201,9 @@ mod tests {
     use super::*;
     use rand::{Rng, SeedableRng};
 
-    /// A closed, outward-oriented UV sphere.
-    pub(crate) fn sphere(radius: f32, rings: usize, segments: usize) -> (Vec<[f32; 3]>, Vec<[u32; 3]>) {
-        let mut pos = vec![[0.0, 0.0, radius]];
-        for r in 1..rings {
-            let theta = std::f32::consts::PI * r as f32 / rings as f32;
-            for s in 0..segments {
-                let phi = 2.0 * std::f32::consts::PI * s as f32 / segments as f32;
-                pos.push([radius * theta.sin() * phi.cos(), radius * theta.sin() * phi.sin(), radius * theta.cos()]);
-            }
-        }
-        pos.push([0.0, 0.0, -radius]);
-        let last = pos.len() as u32 - 1;
-        let ring = |r: usize, s: usize| (1 + (r - 1) * segments + s % segments) as u32;
-        let mut tris = Vec::new();
-        for s in 0..segments {
-            tris.push([0, ring(1, s), ring(1, s + 1)]);
-            tris.push([last, ring(rings - 1, s + 1), ring(rings - 1, s)]);
-        }
-        for r in 1..rings - 1 {
-            for s in 0..segments {
-                let (a, b, c, d) = (ring(r, s), ring(r, s + 1), ring(r + 1, s), ring(r + 1, s + 1));
-                tris.push([a, c, d]);
-                tris.push([a, d, b]);
-            }
-        }
-        (pos, tris)
+    fn sphere(radius: f32, rings: usize, segments: usize) -> (Vec<[f32; 3]>, Vec<[u32; 3]>) {
+        let m = crate::shapes::uv_sphere(radius, rings, segments);
+        (m.positions, m.triangles)
     }
 
     #[test]
