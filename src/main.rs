@@ -1,6 +1,7 @@
 //! `mogras`: the command-line front of the pipeline. A thin layer: each subcommand lives in
 //! `src/cmd/` and calls into the libraries.
 mod cmd;
+mod registry;
 
 use clap::{Parser, Subcommand};
 
@@ -20,9 +21,21 @@ enum Command {
 }
 
 fn main() {
+    // Exit quietly when stdout is closed early (`mogras plan ... | head`), as Unix tools do.
+    #[cfg(unix)]
+    unsafe {
+        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
+    }
+    init_tracing();
     let cli = Cli::parse();
     let code = match cli.command {
         Command::Engine(c) => cmd::engine::run(c),
     };
     std::process::exit(code);
+}
+
+/// `RUST_LOG` controls log output (default: warnings), always to stderr.
+fn init_tracing() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("warn"));
+    let _ = tracing_subscriber::fmt().with_env_filter(filter).with_writer(std::io::stderr).try_init();
 }

@@ -1,0 +1,8 @@
+//! Every stage kind this binary knows.
+use pipeline::Registry;
+
+pub fn registry() -> Registry {
+    let mut r = Registry::new();
+    toy::register(&mut r);
+    r
+}
