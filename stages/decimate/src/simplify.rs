@@ -1282,20 +1282,18 @@ mod tests {
                 set.sort();
                 set.dedup();
                 assert_eq!(set, vec![0, 1, 2, 3]);
-                // No face is flipped against the input surface where it lies.
-                let bvh = geom::spatial::TriangleBvh::new(&p, &t);
-                let normal = |tri: [u32; 3], pos: &[[f32; 3]]| {
+                // Each face stays within the rotation limit of its input normal, so against the
+                // true (radial) normal it is within the limit plus the input's own deviation.
+                let radial_angle = |tri: [u32; 3], pos: &[[f32; 3]]| {
                     let [a, b, cc] = tri.map(|i| pos[i as usize].map(|x| x as f64));
-                    (cross(sub(b, a), sub(cc, a)), [(a[0] + b[0] + cc[0]) / 3.0, (a[1] + b[1] + cc[1]) / 3.0, (a[2] + b[2] + cc[2]) / 3.0])
+                    let n = cross(sub(b, a), sub(cc, a));
+                    let centre = [a[0] + b[0] + cc[0], a[1] + b[1] + cc[1], a[2] + b[2] + cc[2]];
+                    (dot(n, centre) / norm(n) / norm(centre)).clamp(-1.0, 1.0).acos().to_degrees()
                 };
-                let mut flipped = 0;
-                for tri in &out.triangles {
-                    let (n, centre) = normal(*tri, &out.positions);
-                    let hit = bvh.closest(centre.map(|x| x as f32)).expect("closest");
-                    let (n_in, _) = normal(t[hit.triangle as usize], &p);
-                    flipped += (dot(n, n_in) <= 0.0) as usize;
-                }
-                assert_eq!(flipped, 0, "seed {seed} ratio {ratio}: {flipped} flipped faces");
+                let input_dev = t.iter().map(|&tri| radial_angle(tri, &p)).fold(0.0, f64::max);
+                let worst = out.triangles.iter().map(|&tri| radial_angle(tri, &out.positions)).fold(0.0, f64::max);
+                let limit = Settings::new(Target::Ratio(1.0)).max_normal_rotation_deg;
+                assert!(worst <= limit + input_dev, "seed {seed} ratio {ratio}: a face at {worst:.1}° from the surface normal");
             }
         }
     }
