@@ -372,3 +372,40 @@ fn schemas_in_repo_match_the_code() {
     let o = mogras(&["schemas", "--check", "--out", root.join("schemas").to_str().unwrap()]);
     assert!(o.status.success(), "schemas/ is out of date: {}", String::from_utf8_lossy(&o.stderr));
 }
+
+/// The interpreter of the test virtual environment (`make test` sets it), or `None` with a
+/// message when it is not set and not required.
+fn python() -> Option<String> {
+    match std::env::var("MOGRAS_PYTHON") {
+        Ok(p) if !p.is_empty() => Some(p),
+        _ => {
+            assert!(
+                std::env::var("MOGRAS_REQUIRE_TOOLS").as_deref() != Ok("1"),
+                "MOGRAS_PYTHON is not set but MOGRAS_REQUIRE_TOOLS=1"
+            );
+            eprintln!("skipped: MOGRAS_PYTHON is not set (run through `make test` to read the tables with pyarrow and DuckDB)");
+            None
+        }
+    }
+}
+
+#[test]
+fn tables_read_with_pyarrow_and_duckdb() {
+    let Some(py) = python() else { return };
+    let d = tmp("tables");
+    let cfg = write(&d, "c.toml", PIPELINE);
+    let out = d.join("out");
+    run_ok(&cfg, &out, &[]);
+    let schemas = Path::new(env!("CARGO_MANIFEST_DIR")).join("schemas");
+    let mut args = Vec::new();
+    for s in STAGES {
+        let idx: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("index").join(format!("{s}.json"))).unwrap()).unwrap();
+        let kind = idx["kind"].as_str().unwrap();
+        args.push(format!("{}={}", out.join("audit").join(format!("{s}.parquet")).display(), schemas.join(format!("audit_{kind}.json")).display()));
+    }
+    args.push(format!("{}={}", out.join("summary/values.parquet").display(), schemas.join("toy_values.json").display()));
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/python/check_tables.py");
+    let o = Command::new(py).arg(script).args(&args).output().unwrap();
+    assert!(o.status.success(), "{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+    assert!(String::from_utf8_lossy(&o.stdout).contains("checked 6 tables"));
+}

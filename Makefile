@@ -1,0 +1,73 @@
+# mogras: the two commands are `make demo` and `make test`.
+# Builds use the `fast` profile (optimised, incremental) and a target folder outside the
+# clone, so that repeated runs reuse the dependency build.
+
+CARGO_TARGET_DIR ?= /var/tmp/mogras-target
+export CARGO_TARGET_DIR
+CARGO   ?= cargo
+PROFILE := fast
+BIN     := $(CARGO_TARGET_DIR)/$(PROFILE)/mogras
+VENV    := .venv
+PY      := $(VENV)/bin/python
+SHARED_MESHES ?= $(abspath ../shared/data/meshes)
+
+.PHONY: all build test demo engine-demo bench-engine bench-decimate bench-geom bench-body schemas tools clean help
+
+all: build
+
+help:
+	@echo "make demo            run the pipeline on the synthetic world into out/demo"
+	@echo "make test            install the test tools (local venv, local npm folder) and run every test"
+	@echo "make bench-engine    engine overhead, no-op re-run share, --jobs speed-up"
+	@echo "make bench-decimate  FA-QEM vs plain QEM vs meshoptimizer (writes docs/decimation.*)"
+	@echo "make bench-geom      PLY loading, occupancy, distance queries"
+	@echo "make bench-body      SMPL-X forward speed"
+
+build:
+	$(CARGO) build --profile $(PROFILE) --bin mogras
+
+# Python packages for the tests (pyarrow, DuckDB, numpy, ...) in a local virtual environment.
+$(VENV)/.installed: tools/requirements.txt
+	python3 -m venv $(VENV)
+	$(PY) -m pip install --quiet --disable-pip-version-check -r tools/requirements.txt
+	touch $@
+
+# The Khronos glTF-Validator, from npm, into a local folder.
+tools/gltf/node_modules/.installed: tools/gltf/package.json tools/gltf/package-lock.json
+	cd tools/gltf && npm ci --no-audit --no-fund --silent
+	touch $@
+
+GLTF_DEPS := $(if $(wildcard tools/gltf/package.json),tools/gltf/node_modules/.installed,)
+
+tools: $(VENV)/.installed $(GLTF_DEPS)
+
+test: tools
+	MOGRAS_PYTHON=$(abspath $(PY)) \
+	MOGRAS_GLTF_VALIDATOR=$(abspath tools/gltf/validate.mjs) \
+	MOGRAS_SHARED_MESHES=$(SHARED_MESHES) \
+	MOGRAS_REQUIRE_TOOLS=1 \
+	$(CARGO) test --profile $(PROFILE) --workspace
+
+# Until the dataset stages are wired in, the demo runs the engine's test-stage pipeline.
+demo: build
+	$(BIN) run configs/engine-demo.toml --out out/demo
+	@cat out/demo/summary/summary.txt
+
+bench-engine:
+	$(CARGO) run --profile $(PROFILE) --example bench_engine
+
+bench-decimate:
+	MOGRAS_SHARED_MESHES=$(SHARED_MESHES) $(CARGO) run --profile $(PROFILE) -p mogras-decimate --example bench_decimate
+
+bench-geom:
+	$(CARGO) run --profile $(PROFILE) -p mogras-geom --bin geom-bench
+
+bench-body:
+	$(CARGO) run --profile $(PROFILE) -p mogras-body --example bench_body
+
+# Rewrites schemas/ from the schemas defined in code (a test checks they agree).
+schemas: build
+	$(BIN) schemas --out schemas
+
+clean:
+	rm -rf out $(VENV) tools/gltf/node_modules
