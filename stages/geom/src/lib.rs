@@ -6,6 +6,7 @@
 //! receive bytes from the engine and never open files themselves.
 
 pub mod error;
+pub mod gltf_io;
 pub mod mesh;
 pub mod obj;
 pub mod ply;
