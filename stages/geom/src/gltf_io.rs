@@ -598,6 +598,7 @@ pub(crate) mod tests {
         let out = std::process::Command::new("node").arg(&script).arg(&file).output().expect("node runs");
         let report = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
         assert!(out.status.success(), "glTF-Validator found errors in {label}:\n{report}");
+        eprintln!("{report}");
         let _ = std::fs::remove_file(&file);
     }
 

@@ -8,6 +8,7 @@
 pub mod error;
 pub mod gltf_io;
 pub mod mesh;
+pub mod npz;
 pub mod obj;
 pub mod ply;
 pub mod shapes;
