@@ -1,1 +1,6 @@
-//! placeholder crate root; filled in by its owner
+//! The synthetic world: a body model, motions, action labels, scenes and objects written in
+//! the real datasets' on-disk layouts (FORMATS.md), so that the readers and stages that run
+//! on SMPL-X, AMASS, BABEL, ScanNet and GRAB run unchanged on it.
+pub mod cage;
+pub mod humanoid;
+pub mod npz_out;
