@@ -1,0 +1,8 @@
+//! Scene stages: scene preparation, piecewise-rigid floor refinement, receptacle
+//! extraction and object placement.
+//!
+//! The algorithms are plain functions over meshes; the engine glue (stage kinds with typed
+//! params) lives in [`stages`].
+
+pub mod floor;
+pub mod prep;
