@@ -5,6 +5,7 @@
 //! used in error messages; the `read_*(path)` wrappers read the file and call them. Stages
 //! receive bytes from the engine and never open files themselves.
 
+pub mod babel;
 pub mod error;
 pub mod gltf_io;
 pub mod mesh;
