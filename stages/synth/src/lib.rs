@@ -4,3 +4,4 @@
 pub mod cage;
 pub mod humanoid;
 pub mod npz_out;
+pub mod motion;

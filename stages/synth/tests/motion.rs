@@ -1,0 +1,91 @@
+use body::{joint_index, BodyModel, PartOptions};
+use ndarray::Array2;
+use synth::humanoid::synthetic_model_arrays;
+use synth::motion::{generate, MotionKind, MotionSpec, PathShape, FPS};
+
+struct Stats {
+    stance_slide_max: f64,
+    stance_slide_mean: f64,
+    min_sole_z: f64,
+    mean_speed: f64,
+    head_above_pelvis: bool,
+}
+
+fn measure(model: &BodyModel, spec: &MotionSpec) -> Stats {
+    let m = generate(model, spec).unwrap();
+    let n = m.poses.len();
+    let poses = Array2::from_shape_fn((n, 165), |(i, k)| m.poses[i][k]);
+    let trans = Array2::from_shape_fn((n, 3), |(i, k)| m.trans[i][k]);
+    let shaped = model.shape(&spec.betas, &[]).unwrap();
+    let out = model.forward_batch(&shaped, poses.view(), trans.view()).unwrap();
+    let parts = model.part_sets(&PartOptions::default()).unwrap();
+    let mut slide = Vec::new();
+    let mut min_sole_z = f64::INFINITY;
+    for (side, sole) in [(0usize, &parts.left_sole), (1, &parts.right_sole)] {
+        for f in 1..n {
+            for &v in sole.iter() {
+                min_sole_z = min_sole_z.min(out.vertices[[f, v as usize, 2]]);
+            }
+            if m.stance[f][side] && m.stance[f - 1][side] {
+                // horizontal speed of the sole's centroid while planted
+                let c = |k: usize| {
+                    let (mut x, mut y) = (0.0, 0.0);
+                    for &v in sole.iter() {
+                        x += out.vertices[[k, v as usize, 0]];
+                        y += out.vertices[[k, v as usize, 1]];
+                    }
+                    (x / sole.len() as f64, y / sole.len() as f64)
+                };
+                let (a, b) = (c(f), c(f - 1));
+                slide.push(((a.0 - b.0).hypot(a.1 - b.1)) * FPS);
+            }
+        }
+    }
+    let p = joint_index("pelvis").unwrap();
+    let h = joint_index("head").unwrap();
+    let dist = (out.joints[[n - 1, p, 0]] - out.joints[[0, p, 0]]).hypot(out.joints[[n - 1, p, 1]] - out.joints[[0, p, 1]]);
+    Stats {
+        stance_slide_max: slide.iter().copied().fold(0.0, f64::max),
+        stance_slide_mean: slide.iter().sum::<f64>() / slide.len().max(1) as f64,
+        min_sole_z,
+        mean_speed: dist / (n as f64 / FPS),
+        head_above_pelvis: (0..n).all(|f| out.joints[[f, h, 2]] > out.joints[[f, p, 2]] + 0.4),
+    }
+}
+
+#[test]
+fn walks_keep_stance_feet_planted_and_move_at_their_speed() {
+    let model = BodyModel::from_arrays(synthetic_model_arrays()).unwrap();
+    let cases = [
+        ("straight", PathShape::Straight, 0.9, 0.0),
+        ("curved", PathShape::Curved { curvature: 0.4 }, 0.8, 0.0),
+        ("turning", PathShape::Turn { after: 0.8, angle: 1.6, radius: 0.6 }, 0.7, 0.0),
+        ("speeding up", PathShape::Straight, 0.6, 0.5),
+    ];
+    for (name, path, speed, change) in cases {
+        let spec = MotionSpec { kind: MotionKind::Walk { path, speed, speed_change: change }, duration: 3.0, start: [0.5, -1.0], heading: 0.7, betas: vec![0.5, -0.3, 0.2] };
+        let s = measure(&model, &spec);
+        eprintln!(
+            "{name}: stance sole sliding max {:.4} m/s mean {:.5} m/s, lowest sole z {:.4} m, pelvis speed {:.2} m/s",
+            s.stance_slide_max, s.stance_slide_mean, s.min_sole_z, s.mean_speed
+        );
+        assert!(s.stance_slide_max < 0.03, "{name}: planted feet slide at up to {} m/s", s.stance_slide_max);
+        assert!(s.min_sole_z > -0.01 && s.min_sole_z < 0.02, "{name}: soles reach z = {}", s.min_sole_z);
+        assert!(s.head_above_pelvis, "{name}: the body stays upright");
+        let expect = speed + 0.5 * change;
+        if matches!(spec.kind, MotionKind::Walk { path: PathShape::Straight, .. }) {
+            assert!((s.mean_speed - expect).abs() < 0.25 * expect, "{name}: speed {} vs {expect}", s.mean_speed);
+        }
+    }
+}
+
+#[test]
+fn standing_clips_stay_in_place() {
+    let model = BodyModel::from_arrays(synthetic_model_arrays()).unwrap();
+    for kind in [MotionKind::Stand, MotionKind::Wave, MotionKind::Squat, MotionKind::Reach] {
+        let spec = MotionSpec { kind: kind.clone(), duration: 2.0, start: [0.0, 0.0], heading: -1.0, betas: vec![] };
+        let s = measure(&model, &spec);
+        assert!(s.stance_slide_max < 0.02, "{kind:?}: feet slide at {} m/s", s.stance_slide_max);
+        assert!(s.min_sole_z > -0.01 && s.min_sole_z < 0.02, "{kind:?}: soles at {}", s.min_sole_z);
+    }
+}
