@@ -12,6 +12,7 @@ pub mod mesh;
 pub mod npz;
 pub mod obj;
 pub mod ply;
+pub mod scannet;
 pub mod shapes;
 pub mod spatial;
 
