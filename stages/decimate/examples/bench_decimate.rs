@@ -6,7 +6,7 @@
 //! `BENCH_RUNS` (timed runs per method, median reported; default 5), `BENCH_SAMPLES` (surface
 //! samples per direction for the metrics; default 200000), `BENCH_OUT` (folder for the two
 //! files; default `docs/`), `BENCH_MESHLAB_CSV` (rows written by tools/bench_meshlab.py, merged
-//! into the table when present).
+//! into the table when present), `BENCH_PROFILE=N` (FA-QEM alone, N runs, no metrics), `BENCH_ONLY` (comma-separated mesh-name parts to keep).
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::fmt::Write as _;
@@ -310,7 +310,21 @@ fn main() {
     }
     meshes.push(synthetic_room("synthetic-room-a", 1, 0.022));
     meshes.push(synthetic_room("synthetic-room-b", 2, 0.02));
+    if let Ok(only) = std::env::var("BENCH_ONLY") {
+        meshes.retain(|m| only.split(',').any(|o| m.name.contains(o)));
+    }
 
+    if let Ok(n) = std::env::var("BENCH_PROFILE") {
+        // Decimation only, repeated, for profilers: no baselines, no metrics.
+        let n: usize = n.parse().unwrap_or(20);
+        for mesh in &meshes {
+            for ratio in [0.1, 0.01] {
+                let (t, out) = time_median(n, || (), |_| run_fa(mesh, ratio, Weights::FA_QEM));
+                println!("profile {} {:.0}%: {} -> {} faces, median {:.2} ms of {n}, {:.2} Mtri/s", mesh.name, ratio * 100.0, mesh.triangles.len(), out.triangles.len(), t, mesh.triangles.len() as f64 / t / 1e3);
+            }
+        }
+        return;
+    }
     let serial = rayon::ThreadPoolBuilder::new().num_threads(1).build().expect("pool");
     let both = rayon::ThreadPoolBuilder::new().num_threads(cores.max(2)).build().expect("pool");
     let mut rows: Vec<Row> = Vec::new();

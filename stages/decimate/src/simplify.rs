@@ -16,9 +16,6 @@
 //! Everything is allocated up front; the collapse loop only appends to the face-list store and
 //! the heap.
 
-use std::cmp::Ordering;
-use std::collections::BinaryHeap;
-
 use crate::quadric::{cross, dot, norm, normalize, sub, Quadric};
 use crate::terms;
 use crate::{DecimateError, Decimated, MeshView, Report, Settings, Stop, Target, Weights};
@@ -615,40 +612,120 @@ fn plan_collapse(work: &Work, u: u32, v: u32) -> Option<Plan> {
     }
 }
 
-/// A heap entry: the cost's bits (non-negative finite f32 compare as integers) and the
-/// endpoints' version stamps at push time.
-#[derive(Clone, Copy, PartialEq, Eq)]
-struct Entry {
-    cost: u32,
-    u: u32,
-    v: u32,
-    su: u32,
-    sv: u32,
+/// The collapse queue: a min-heap with lazy invalidation. An entry is two words: the key
+/// `cost bits << 32 | u` (non-negative finite f32 costs order like their bit patterns, so a
+/// comparison is one integer compare) and `v << 32 | stamp_u << 16 | stamp_v`, the endpoints'
+/// version stamps at push time (low 16 bits: a wrapped stamp only lets a stale entry through,
+/// which is harmless since every popped collapse is re-planned and re-checked). The payload
+/// sits in the entry because a separate payload array cost a cache miss per pop. 4-ary: the
+/// pops dominate the loop and a wider node halves the levels that miss the cache.
+struct CollapseQueue {
+    entries: Vec<[u64; 2]>,
 }
 
-impl Ord for Entry {
-    fn cmp(&self, other: &Self) -> Ordering {
-        // Reversed: `BinaryHeap` is a max-heap, the lowest cost must come out first.
-        other.cost.cmp(&self.cost).then_with(|| other.u.cmp(&self.u))
+impl CollapseQueue {
+    fn with_capacity(n: usize) -> Self {
+        CollapseQueue { entries: Vec::with_capacity(n) }
+    }
+
+    #[inline]
+    fn entry(cost: f64, e: [u32; 4]) -> [u64; 2] {
+        let c = (cost as f32).min(f32::MAX);
+        [(c.to_bits() as u64) << 32 | e[0] as u64, (e[1] as u64) << 32 | ((e[2] & 0xffff) as u64) << 16 | (e[3] & 0xffff) as u64]
+    }
+
+    /// Adds without restoring the heap order; [`CollapseQueue::heapify`] must follow.
+    #[inline]
+    fn push_unordered(&mut self, cost: f64, e: [u32; 4]) {
+        self.entries.push(Self::entry(cost, e));
+    }
+
+    fn heapify(&mut self) {
+        let n = self.entries.len();
+        if n > 1 {
+            for i in (0..=(n - 2) / 4).rev() {
+                let k = self.entries[i];
+                self.sift_down(i, k);
+            }
+        }
+    }
+
+    #[inline]
+    fn push(&mut self, cost: f64, e: [u32; 4]) {
+        let k = Self::entry(cost, e);
+        let mut i = self.entries.len();
+        self.entries.push(k);
+        while i > 0 {
+            let p = (i - 1) / 4;
+            if self.entries[p][0] <= k[0] {
+                break;
+            }
+            self.entries[i] = self.entries[p];
+            i = p;
+        }
+        self.entries[i] = k;
+    }
+
+    /// The cheapest entry as (u, v, stamp_u mod 2¹⁶, stamp_v mod 2¹⁶).
+    #[inline]
+    fn pop(&mut self) -> Option<[u32; 4]> {
+        let top = *self.entries.first()?;
+        let last = self.entries.pop()?;
+        if !self.entries.is_empty() {
+            self.sift_down(0, last);
+        }
+        Some([top[0] as u32, (top[1] >> 32) as u32, ((top[1] >> 16) & 0xffff) as u32, (top[1] & 0xffff) as u32])
+    }
+
+    #[inline]
+    fn sift_down(&mut self, mut i: usize, k: [u64; 2]) {
+        let n = self.entries.len();
+        loop {
+            let c = 4 * i + 1;
+            if c >= n {
+                break;
+            }
+            let end = (c + 4).min(n);
+            let mut m = c;
+            let mut mk = self.entries[c][0];
+            for j in c + 1..end {
+                let kj = self.entries[j][0];
+                if kj < mk {
+                    m = j;
+                    mk = kj;
+                }
+            }
+            if mk >= k[0] {
+                break;
+            }
+            self.entries[i] = self.entries[m];
+            i = m;
+        }
+        self.entries[i] = k;
     }
 }
 
-impl PartialOrd for Entry {
-    fn partial_cmp(&self, other: &Self) -> Option<Ordering> {
-        Some(self.cmp(other))
+impl CollapseQueue {
+    /// Drops the entries that stale stamps have invalidated and restores the heap order, so
+    /// that the heap shrinks with the mesh instead of keeping every superseded cost.
+    fn compact(&mut self, stamp: &[u32]) {
+        self.entries.retain(|e| {
+            let (u, v) = (e[0] as u32 as usize, (e[1] >> 32) as usize);
+            stamp[u] & 0xffff == ((e[1] >> 16) & 0xffff) as u32 && stamp[v] & 0xffff == (e[1] & 0xffff) as u32
+        });
+        self.heapify();
     }
 }
 
 #[inline]
-fn entry(work: &Work, u: u32, v: u32, cost: f64) -> Entry {
-    let c = (cost as f32).min(f32::MAX);
-    Entry { cost: c.to_bits(), u, v, su: work.stamp[u as usize], sv: work.stamp[v as usize] }
+fn entry(work: &Work, u: u32, v: u32) -> [u32; 4] {
+    [u, v, work.stamp[u as usize], work.stamp[v as usize]]
 }
 
 /// Phase 6: every edge once, with its cost, heapified in O(n).
-fn rank_edges(work: &mut Work) -> BinaryHeap<Entry> {
+fn rank_edges(work: &mut Work) -> CollapseQueue {
     let g = work.pos.len();
-    let mut entries = Vec::with_capacity(work.tri.len() * 3 / 2 + 16);
+    let mut queue = CollapseQueue::with_capacity(work.tri.len() * 2 + 16);
     for v in 0..g as u32 {
         let m = work.next_mark();
         for r in work.faces_of(v) {
@@ -660,29 +737,30 @@ fn rank_edges(work: &mut Work) -> BinaryHeap<Entry> {
                 if w > v && work.mark[w as usize] != m {
                     work.mark[w as usize] = m;
                     if let Some(plan) = plan_collapse(work, v, w) {
-                        entries.push(entry(work, v, w, plan.cost));
+                        queue.push_unordered(plan.cost, entry(work, v, w));
                     }
                 }
             }
         }
     }
-    BinaryHeap::from(entries)
+    queue.heapify();
+    queue
 }
 
 /// Phase 7: the collapse loop. When the heap runs dry before the target, the edges are ranked
 /// again once more: collapses rejected earlier (normal rotation, link condition) may have
 /// become valid as their neighbourhood changed.
-fn collapse_edges(work: &mut Work, mut heap: BinaryHeap<Entry>, target_faces: usize, max_error: Option<f64>) -> (Stop, usize) {
+fn collapse_edges(work: &mut Work, mut heap: CollapseQueue, target_faces: usize, max_error: Option<f64>) -> (Stop, usize) {
     let mut collapses = 0usize;
     let mut maps: [(u32, u32); 2] = [(NONE, NONE); 2];
     loop {
         let round_start = collapses;
         while work.alive_faces > target_faces {
-            let Some(e) = heap.pop() else { break };
-            if work.stamp[e.u as usize] != e.su || work.stamp[e.v as usize] != e.sv {
+            let Some([u, v, su, sv]) = heap.pop() else { break };
+            if work.stamp[u as usize] & 0xffff != su || work.stamp[v as usize] & 0xffff != sv {
                 continue;
             }
-            let Some(plan) = plan_collapse(work, e.u, e.v) else { continue };
+            let Some(plan) = plan_collapse(work, u, v) else { continue };
             let qw = work.quadric[plan.keep as usize].w + work.quadric[plan.remove as usize].w;
             let error = if qw > 0.0 { (plan.cost / qw).sqrt() / work.diagonal } else { 0.0 };
             if let Some(limit) = max_error {
@@ -695,6 +773,9 @@ fn collapse_edges(work: &mut Work, mut heap: BinaryHeap<Entry>, target_faces: us
             work.max_error_done = work.max_error_done.max(error);
             collapses += 1;
             push_edges_of(work, plan.keep, &mut heap);
+            if heap.entries.len() > 3 * work.alive_faces + 4096 {
+                heap.compact(&work.stamp);
+            }
         }
         if work.alive_faces <= target_faces {
             return (Stop::Target, collapses);
@@ -944,7 +1025,7 @@ fn perform_collapse(work: &mut Work, plan: &Plan, shared: [u32; 2], maps: &[(u32
 
 /// Re-ranks the edges of a collapse's survivor.
 #[inline]
-fn push_edges_of(work: &mut Work, v: u32, heap: &mut BinaryHeap<Entry>) {
+fn push_edges_of(work: &mut Work, v: u32, heap: &mut CollapseQueue) {
     let m = work.next_mark();
     work.mark[v as usize] = m;
     for r in work.faces_of(v) {
@@ -956,7 +1037,7 @@ fn push_edges_of(work: &mut Work, v: u32, heap: &mut BinaryHeap<Entry>) {
             if work.mark[w as usize] != m {
                 work.mark[w as usize] = m;
                 if let Some(plan) = plan_collapse(work, v, w) {
-                    heap.push(entry(work, v, w, plan.cost));
+                    heap.push(plan.cost, entry(work, v, w));
                 }
             }
         }
