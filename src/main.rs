@@ -17,6 +17,9 @@ enum Command {
     // Engine commands (src/cmd/engine.rs)
     #[command(flatten)]
     Engine(cmd::engine::EngineCommand),
+    // FA-QEM decimation and mesh comparison (src/cmd/decimate.rs)
+    #[command(flatten)]
+    Decimate(cmd::decimate::DecimateCommand),
     // Further commands are added here, one line each, dispatching to src/cmd/<name>.rs.
 }
 
@@ -30,6 +33,7 @@ fn main() {
     let cli = Cli::parse();
     let code = match cli.command {
         Command::Engine(c) => cmd::engine::run(c),
+        Command::Decimate(c) => cmd::decimate::run(c),
     };
     std::process::exit(code);
 }
