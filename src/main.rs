@@ -17,6 +17,8 @@ enum Command {
     // Engine commands (src/cmd/engine.rs)
     #[command(flatten)]
     Engine(cmd::engine::EngineCommand),
+    /// Convert a mesh between PLY, OBJ and GLB (by extension)
+    Convert(cmd::convert::ConvertArgs),
     // FA-QEM decimation and mesh comparison (src/cmd/decimate.rs)
     #[command(flatten)]
     Decimate(cmd::decimate::DecimateCommand),
@@ -34,6 +36,7 @@ fn main() {
     let code = match cli.command {
         Command::Engine(c) => cmd::engine::run(c),
         Command::Decimate(c) => cmd::decimate::run(c),
+        Command::Convert(a) => cmd::convert::run(a),
     };
     std::process::exit(code);
 }

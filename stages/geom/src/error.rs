@@ -14,14 +14,15 @@ pub enum Error {
     #[error("{file}: key `{key}`: expected {expected}, found {found}")]
     Key { file: String, key: String, expected: String, found: String },
     /// The file parsed but its content is not a valid mesh.
-    #[error("{file}: invalid mesh: {source}")]
-    InvalidMesh { file: String, source: crate::mesh::MeshError },
+    #[error("{file}: invalid mesh: {error}")]
+    InvalidMesh { file: String, error: crate::mesh::MeshError },
     /// The file's kind of data is known but deliberately not read.
     #[error("{file}: unsupported: {problem}")]
     Unsupported { file: String, problem: String },
-    /// Reading or writing the file itself failed.
-    #[error("{file}: {source}")]
-    Io { file: String, source: std::io::Error },
+    /// Reading or writing the file itself failed. (The I/O error is part of the message
+    /// rather than a `source`, so that chained reports do not print it twice.)
+    #[error("{file}: {error}")]
+    Io { file: String, error: std::io::Error },
 }
 
 pub type Result<T> = std::result::Result<T, Error>;
@@ -46,20 +47,20 @@ impl Error {
             found: found.into(),
         }
     }
-    pub(crate) fn invalid_mesh(file: &str, source: crate::mesh::MeshError) -> Self {
-        Error::InvalidMesh { file: file.to_string(), source }
+    pub(crate) fn invalid_mesh(file: &str, error: crate::mesh::MeshError) -> Self {
+        Error::InvalidMesh { file: file.to_string(), error }
     }
 }
 
 /// Reads a whole file, naming it in the error.
 pub(crate) fn read_file(path: &Path) -> Result<Vec<u8>> {
-    std::fs::read(path).map_err(|source| Error::Io { file: path.display().to_string(), source })
+    std::fs::read(path).map_err(|error| Error::Io { file: path.display().to_string(), error })
 }
 
 /// Writes a whole file through a temporary sibling and a rename, so that a crash never
 /// leaves a half-written mesh under the final name.
 pub(crate) fn write_file(path: &Path, bytes: &[u8]) -> Result<()> {
-    let io = |source| Error::Io { file: path.display().to_string(), source };
+    let io = |error| Error::Io { file: path.display().to_string(), error };
     let mut tmp = path.as_os_str().to_owned();
     tmp.push(".tmp");
     let tmp = std::path::PathBuf::from(tmp);

@@ -583,10 +583,10 @@ pub(crate) fn rename_file(e: Error, path: &Path) -> Error {
     let file = path.display().to_string();
     match e {
         Error::Format { problem, .. } => Error::Format { file, problem },
-        Error::InvalidMesh { source, .. } => Error::InvalidMesh { file, source },
+        Error::InvalidMesh { error, .. } => Error::InvalidMesh { file, error },
         Error::Unsupported { problem, .. } => Error::Unsupported { file, problem },
         Error::Key { key, expected, found, .. } => Error::Key { file, key, expected, found },
-        Error::Io { source, .. } => Error::Io { file, source },
+        Error::Io { error, .. } => Error::Io { file, error },
     }
 }
 
