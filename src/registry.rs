@@ -4,5 +4,6 @@ use pipeline::Registry;
 pub fn registry() -> Registry {
     let mut r = Registry::new();
     toy::register(&mut r);
+    scene::register(&mut r);
     r
 }

@@ -7,3 +7,8 @@
 pub mod floor;
 pub mod prep;
 pub mod placement;
+pub mod scene_io;
+pub mod motion;
+pub mod stages;
+
+pub use stages::{register, schemas};

@@ -8,7 +8,7 @@
 //! surface edge, and is reachable: its height is within the reach band and there is free floor
 //! next to the receptacle where a person can stand.
 
-use geom::spatial::{OccupancyGrid, PointIndex, SignedDistance};
+use geom::spatial::{PointIndex, SignedDistance};
 use geom::Mesh;
 use rand::Rng;
 use serde::{Deserialize, Serialize};
@@ -223,7 +223,10 @@ pub struct SceneQueries<'a> {
     pub triangles: &'a [[u32; 3]],
     /// Signed distance to those triangles.
     pub sdf: &'a SignedDistance,
-    pub occupancy: &'a OccupancyGrid,
+    /// Whether a point is in an occupied voxel.
+    pub occupied: &'a (dyn Fn([f32; 3]) -> bool + Sync),
+    /// Edge of an occupancy voxel, metres.
+    pub voxel: f32,
     pub floor: &'a FloorHeight,
 }
 
@@ -326,7 +329,7 @@ pub fn place(
 /// Free floor at (x, y): floor exists there and a body column above it is unoccupied.
 pub fn standable(q: &SceneQueries, x: f32, y: f32, s: &PlacementSettings) -> bool {
     let Some(h) = q.floor.at(x, y) else { return false };
-    let step = q.occupancy.voxel.max(0.02);
+    let step = q.voxel.max(0.02);
     let mut z = h + 0.1;
     while z < h + s.stand_height_m {
         for k in 0..9 {
@@ -336,7 +339,7 @@ pub fn standable(q: &SceneQueries, x: f32, y: f32, s: &PlacementSettings) -> boo
                 let a = k as f32 * std::f32::consts::TAU / 8.0;
                 (s.stand_radius_m * a.cos(), s.stand_radius_m * a.sin())
             };
-            if q.occupancy.is_occupied([x + dx, y + dy, z]) {
+            if (q.occupied)([x + dx, y + dy, z]) {
                 return false;
             }
         }
@@ -362,7 +365,8 @@ mod tests {
         let d = derive(&m, &GridSettings::default()).unwrap();
         let tris = occupying(&m);
         let sdf = SignedDistance::new(&m.positions, &tris);
-        let q = SceneQueries { scene: &m, triangles: &tris, sdf: &sdf, occupancy: &d.occupancy, floor: &d.floor };
+        let occ = |p: [f32; 3]| d.occupancy.is_occupied(p);
+        let q = SceneQueries { scene: &m, triangles: &tris, sdf: &sdf, occupied: &occ, voxel: d.occupancy.voxel, floor: &d.floor };
         let s = PlacementSettings::default();
         let top = top_surface(&m, 1, &s).expect("the table has a top");
         let mut obj = geom::shapes::uv_sphere(0.04, 8, 12);
@@ -391,7 +395,8 @@ mod tests {
         let d = derive(&m, &GridSettings::default()).unwrap();
         let tris = occupying(&m);
         let sdf = SignedDistance::new(&m.positions, &tris);
-        let q = SceneQueries { scene: &m, triangles: &tris, sdf: &sdf, occupancy: &d.occupancy, floor: &d.floor };
+        let occ = |p: [f32; 3]| d.occupancy.is_occupied(p);
+        let q = SceneQueries { scene: &m, triangles: &tris, sdf: &sdf, occupied: &occ, voxel: d.occupancy.voxel, floor: &d.floor };
         let s = PlacementSettings { attempts: 30, ..Default::default() };
         let top = top_surface(&m, 1, &s).unwrap();
         let big = geom::shapes::cuboid([-0.6, -0.6, 0.0], [0.6, 0.6, 0.2]);
