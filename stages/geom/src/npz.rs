@@ -728,4 +728,23 @@ mod tests {
         let e = read_amass_bytes(&remove(&bytes, "mocap_frame_rate"), "m.npz").unwrap_err().to_string();
         assert!(e.contains("`mocap_frame_rate`") && e.contains("no such key"), "{e}");
     }
+
+    /// Archives written by numpy itself (`np.savez`, `np.savez_compressed`), kept as the
+    /// fuzzing seeds: uint32 root sentinel, int64/int32 faces, float64 arrays, unicode
+    /// string scalars, a 0-d frame rate.
+    #[test]
+    fn reads_archives_written_by_numpy() {
+        let seeds = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../fuzz/seeds/npz");
+        let read = |f: &str| std::fs::read(seeds.join(f)).unwrap();
+        let m = read_smplx_model_bytes(&read("model_i64.npz"), "model_i64.npz").unwrap();
+        assert_eq!((m.v_template.nrows(), m.faces.len(), m.parents.clone()), (6, 2, vec![None, Some(0), Some(1)]));
+        assert_eq!(m.shapedirs.dim(), (6, 3, 4));
+        assert!(m.hands_mean_l.is_some() && m.hands_components_l.is_none());
+        let m = read_smplx_model_bytes(&read("model_compressed.npz"), "model_compressed.npz").unwrap();
+        assert_eq!(m.parents, vec![None]);
+        let a = read_amass_bytes(&read("amass_stageii.npz"), "amass_stageii.npz").unwrap();
+        assert_eq!((a.frame_count(), a.mocap_frame_rate, a.gender.as_deref(), a.surface_model_type.as_deref()), (4, 120.0, Some("neutral"), Some("smplx")));
+        let e = read_amass_bytes(&read("amass_smplh.npz"), "amass_smplh.npz").unwrap_err().to_string();
+        assert!(e.contains("amass_smplh.npz") && e.contains("SMPL-H"), "{e}");
+    }
 }
