@@ -1,115 +1,64 @@
-//! Reading a model file in the official npz layout into [`ModelArrays`].
-//! Floats may be stored as float32 or float64 and indices as any integer width, as the
-//! official files and re-exports differ.
+//! Loading a model file in the official npz layout. The file is read by `geom::npz` (the
+//! project's one npz reader); this module turns its arrays into [`ModelArrays`].
 use crate::error::BodyError;
 use crate::model::{BodyModel, HandArrays, ModelArrays};
-use ndarray::{ArrayD, Ix1, Ix2, Ix3};
-use ndarray_npy::NpzReader;
-use std::fs::File;
+use geom::npz::SmplxModel;
+use ndarray::Array2;
 use std::path::Path;
 
-struct Reader<'a> {
-    path: &'a Path,
-    npz: NpzReader<File>,
-    names: Vec<String>,
+impl From<&SmplxModel> for ModelArrays {
+    fn from(m: &SmplxModel) -> Self {
+        let nj = m.parents.len();
+        let kintree_table = Array2::from_shape_fn((2, nj), |(r, k)| if r == 1 { k as i64 } else { m.parents[k].map_or(-1, |p| p as i64) });
+        let f = Array2::from_shape_fn((m.faces.len(), 3), |(t, c)| m.faces[t][c]);
+        let hands = match (&m.hands_components_l, &m.hands_components_r, &m.hands_mean_l, &m.hands_mean_r) {
+            (Some(cl), Some(cr), Some(ml), Some(mr)) => Some(HandArrays {
+                hands_componentsl: cl.mapv(f64::from),
+                hands_componentsr: cr.mapv(f64::from),
+                hands_meanl: ml.mapv(f64::from),
+                hands_meanr: mr.mapv(f64::from),
+            }),
+            _ => None,
+        };
+        ModelArrays {
+            v_template: m.v_template.mapv(f64::from),
+            f,
+            shapedirs: m.shapedirs.mapv(f64::from),
+            posedirs: m.posedirs.mapv(f64::from),
+            j_regressor: m.j_regressor.mapv(f64::from),
+            kintree_table,
+            weights: m.weights.mapv(f64::from),
+            hands,
+        }
+    }
 }
 
-impl Reader<'_> {
-    fn err(&self, key: &str, problem: impl Into<String>) -> BodyError {
-        BodyError::File { path: self.path.to_path_buf(), key: key.to_string(), problem: problem.into() }
-    }
-
-    fn has(&self, key: &str) -> bool {
-        self.names.iter().any(|n| n == key)
-    }
-
-    fn floats(&mut self, key: &str) -> Result<ArrayD<f64>, BodyError> {
-        if !self.has(key) {
-            return Err(self.err(key, "missing"));
-        }
-        if let Ok(a) = self.npz.by_name::<ndarray::OwnedRepr<f64>, ndarray::IxDyn>(key) {
-            return Ok(a);
-        }
-        match self.npz.by_name::<ndarray::OwnedRepr<f32>, ndarray::IxDyn>(key) {
-            Ok(a) => Ok(a.mapv(f64::from)),
-            Err(e) => Err(self.err(key, format!("not a float32/float64 array: {e}"))),
-        }
-    }
-
-    fn ints(&mut self, key: &str) -> Result<ArrayD<i64>, BodyError> {
-        if !self.has(key) {
-            return Err(self.err(key, "missing"));
-        }
-        macro_rules! try_int {
-            ($t:ty) => {
-                if let Ok(a) = self.npz.by_name::<ndarray::OwnedRepr<$t>, ndarray::IxDyn>(key) {
-                    return Ok(a.mapv(|x| x as i64));
-                }
-            };
-        }
-        try_int!(i64);
-        try_int!(u32);
-        try_int!(i32);
-        try_int!(u64);
-        try_int!(u16);
-        try_int!(i16);
-        try_int!(u8);
-        Err(self.err(key, "not an integer array"))
-    }
-
-    fn dim<D: ndarray::Dimension, T>(&self, key: &str, a: ArrayD<T>) -> Result<ndarray::Array<T, D>, BodyError> {
-        let shape = a.shape().to_vec();
-        a.into_dimensionality::<D>()
-            .map_err(|_| self.err(key, format!("has shape {shape:?}, expected {} dimensions", D::NDIM.unwrap_or(0))))
-    }
+/// Reads the arrays of an SMPL-X model file from its bytes; `name` appears in errors.
+pub fn read_model_arrays_bytes(bytes: &[u8], name: &str) -> Result<ModelArrays, BodyError> {
+    let m = geom::npz::read_smplx_model_bytes(bytes, name).map_err(|e| BodyError::File { path: name.into(), key: String::new(), problem: e.to_string() })?;
+    Ok(ModelArrays::from(&m))
 }
 
 /// Reads the arrays of an SMPL-X model file.
 pub fn read_model_arrays(path: &Path) -> Result<ModelArrays, BodyError> {
-    let file = File::open(path).map_err(|source| BodyError::Io { path: path.to_path_buf(), source })?;
-    let mut npz = NpzReader::new(file).map_err(|e| BodyError::File { path: path.to_path_buf(), key: String::new(), problem: format!("not an npz archive: {e}") })?;
-    let names = npz.names().map_err(|e| BodyError::File { path: path.to_path_buf(), key: String::new(), problem: e.to_string() })?;
-    let mut r = Reader { path, npz, names };
-    let v_template = r.floats("v_template")?;
-    let v_template = r.dim::<Ix2, _>("v_template", v_template)?;
-    let f = r.ints("f")?;
-    let f = r.dim::<Ix2, _>("f", f)?;
-    if let Some(x) = f.iter().find(|&&x| x < 0 || x > u32::MAX as i64) {
-        return Err(r.err("f", format!("vertex index {x} out of range")));
-    }
-    let f = f.mapv(|x| x as u32);
-    let shapedirs = r.floats("shapedirs")?;
-    let shapedirs = r.dim::<Ix3, _>("shapedirs", shapedirs)?;
-    let posedirs = r.floats("posedirs")?;
-    let posedirs = r.dim::<Ix3, _>("posedirs", posedirs)?;
-    let j_regressor = r.floats("J_regressor")?;
-    let j_regressor = r.dim::<Ix2, _>("J_regressor", j_regressor)?;
-    let kintree = r.ints("kintree_table")?;
-    let kintree_table = r.dim::<Ix2, _>("kintree_table", kintree)?;
-    let weights = r.floats("weights")?;
-    let weights = r.dim::<Ix2, _>("weights", weights)?;
-    let hand_keys = ["hands_componentsl", "hands_componentsr", "hands_meanl", "hands_meanr"];
-    let hands = if hand_keys.iter().all(|k| r.has(k)) {
-        let cl = r.floats("hands_componentsl")?;
-        let cr = r.floats("hands_componentsr")?;
-        let ml = r.floats("hands_meanl")?;
-        let mr = r.floats("hands_meanr")?;
-        Some(HandArrays {
-            hands_componentsl: r.dim::<Ix2, _>("hands_componentsl", cl)?,
-            hands_componentsr: r.dim::<Ix2, _>("hands_componentsr", cr)?,
-            hands_meanl: r.dim::<Ix1, _>("hands_meanl", ml)?,
-            hands_meanr: r.dim::<Ix1, _>("hands_meanr", mr)?,
-        })
-    } else {
-        None
-    };
-    Ok(ModelArrays { v_template, f, shapedirs, posedirs, j_regressor, kintree_table, weights, hands })
+    let bytes = std::fs::read(path).map_err(|source| BodyError::Io { path: path.to_path_buf(), source })?;
+    read_model_arrays_bytes(&bytes, &path.display().to_string())
 }
 
 impl BodyModel {
     /// Loads an SMPL-X model file (`SMPLX_NEUTRAL.npz` or a synthetic one in its layout).
     pub fn load(path: &Path) -> Result<Self, BodyError> {
         let arrays = read_model_arrays(path)?;
+        Self::from_arrays_named(arrays, path)
+    }
+
+    /// [`BodyModel::load`] from the bytes of the file.
+    pub fn load_bytes(bytes: &[u8], name: &str) -> Result<Self, BodyError> {
+        let arrays = read_model_arrays_bytes(bytes, name)?;
+        Self::from_arrays_named(arrays, Path::new(name))
+    }
+
+    fn from_arrays_named(arrays: ModelArrays, path: &Path) -> Result<Self, BodyError> {
         BodyModel::from_arrays(arrays).map_err(|e| match e {
             BodyError::BadArray { key, problem } => BodyError::File { path: path.to_path_buf(), key: key.to_string(), problem },
             other => other,

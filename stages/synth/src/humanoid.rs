@@ -425,24 +425,26 @@ pub fn synthetic_model_arrays() -> ModelArrays {
     }
 }
 
-/// `SMPLX_NEUTRAL.npz` bytes in the official key layout. Pose correctives are float32 to keep
-/// the file and its reading small; the readers accept either width.
-pub fn model_npz_bytes(a: &ModelArrays) -> Result<Vec<u8>, zip::result::ZipError> {
-    use crate::npz_out::{npz_bytes, NpyArray};
-    let mut arrays = vec![
-        ("v_template", NpyArray::from_array(&a.v_template)),
-        ("f", NpyArray::U32(a.f.shape().to_vec(), a.f.iter().copied().collect())),
-        ("shapedirs", NpyArray::from_array(&a.shapedirs)),
-        ("posedirs", NpyArray::from_array_f32(&a.posedirs)),
-        ("J_regressor", NpyArray::from_array(&a.j_regressor)),
-        ("kintree_table", NpyArray::I64(a.kintree_table.shape().to_vec(), a.kintree_table.iter().copied().collect())),
-        ("weights", NpyArray::from_array(&a.weights)),
-    ];
-    if let Some(h) = &a.hands {
-        arrays.push(("hands_componentsl", NpyArray::from_array(&h.hands_componentsl)));
-        arrays.push(("hands_componentsr", NpyArray::from_array(&h.hands_componentsr)));
-        arrays.push(("hands_meanl", NpyArray::from_array(&h.hands_meanl)));
-        arrays.push(("hands_meanr", NpyArray::from_array(&h.hands_meanr)));
+/// The model's arrays as geom's model-file type (float32, as the file stores them).
+pub fn to_smplx_file(a: &ModelArrays) -> geom::npz::SmplxModel {
+    let f32s = |x: &f64| *x as f32;
+    let hands = a.hands.as_ref();
+    geom::npz::SmplxModel {
+        v_template: a.v_template.map(f32s),
+        faces: a.f.outer_iter().map(|r| [r[0], r[1], r[2]]).collect(),
+        shapedirs: a.shapedirs.map(f32s),
+        posedirs: a.posedirs.map(f32s),
+        j_regressor: a.j_regressor.map(f32s),
+        parents: (0..a.kintree_table.ncols()).map(|k| if k == 0 { None } else { Some(a.kintree_table[[0, k]] as usize) }).collect(),
+        weights: a.weights.map(f32s),
+        hands_components_l: hands.map(|h| h.hands_componentsl.map(f32s)),
+        hands_components_r: hands.map(|h| h.hands_componentsr.map(f32s)),
+        hands_mean_l: hands.map(|h| h.hands_meanl.map(f32s)),
+        hands_mean_r: hands.map(|h| h.hands_meanr.map(f32s)),
     }
-    npz_bytes(&arrays, true)
+}
+
+/// `SMPLX_NEUTRAL.npz` bytes in the official key layout.
+pub fn model_npz_bytes(a: &ModelArrays) -> geom::Result<Vec<u8>> {
+    geom::npz::write_smplx_model_bytes(&to_smplx_file(a))
 }

@@ -3,5 +3,5 @@
 //! on SMPL-X, AMASS, BABEL, ScanNet and GRAB run unchanged on it.
 pub mod cage;
 pub mod humanoid;
-pub mod npz_out;
 pub mod motion;
+pub mod scene;

@@ -304,11 +304,10 @@ pub fn generate(model: &BodyModel, spec: &MotionSpec) -> Result<Motion, body::Bo
             MotionKind::Wave | MotionKind::Reach => (stand_height * 0.985, centre, heading, 0.0, 0.0),
         };
         // lower the pelvis where a foot would be out of reach (as the body does in double support)
-        let mut deficit = 0.0;
         for _ in 0..4 {
             let pelvis_rot = world_from_model(yaw);
             let pelvis_pos = DVec3::new(pelvis_xy.x, pelvis_xy.y, pelvis_z);
-            deficit = 0.0f64;
+            let mut deficit = 0.0f64;
             for (k, side) in ["left", "right"].iter().enumerate() {
                 let hip = pelvis_pos + pelvis_rot * (rig.rest[j(&format!("{side}_hip"))] - pelvis_rest);
                 let target = feet[k].ground + DVec3::Z * (rig.ankle_height + feet[k].lift);
@@ -351,28 +350,17 @@ pub fn generate(model: &BodyModel, spec: &MotionSpec) -> Result<Motion, body::Bo
     Ok(out)
 }
 
-/// AMASS stageii npz bytes for a clip.
-pub fn stageii_npz_bytes(m: &Motion, betas: &[f64]) -> Result<Vec<u8>, zip::result::ZipError> {
-    use crate::npz_out::{npz_bytes, NpyArray};
+/// The clip as an AMASS SMPL-X stageii motion (betas padded to the 16 HUMANISE uses).
+pub fn to_amass(m: &Motion, betas: &[f64]) -> geom::npz::AmassMotion {
     let n = m.poses.len();
-    let flat = |a: usize, b: usize| -> Vec<f64> { m.poses.iter().flat_map(|p| p[a..b].to_vec()).collect() };
-    let mut b16 = betas.to_vec();
+    let mut b16: Vec<f32> = betas.iter().map(|&b| b as f32).collect();
     b16.resize(16, 0.0);
-    npz_bytes(
-        &[
-            ("poses", NpyArray::F64(vec![n, 165], flat(0, 165))),
-            ("trans", NpyArray::F64(vec![n, 3], m.trans.iter().flat_map(|t| t.to_vec()).collect())),
-            ("betas", NpyArray::F64(vec![16], b16)),
-            ("mocap_frame_rate", NpyArray::F64(vec![], vec![FPS])),
-            ("mocap_time_length", NpyArray::F64(vec![], vec![n as f64 / FPS])),
-            ("gender", NpyArray::Str("neutral".into())),
-            ("surface_model_type", NpyArray::Str("smplx".into())),
-            ("root_orient", NpyArray::F64(vec![n, 3], flat(0, 3))),
-            ("pose_body", NpyArray::F64(vec![n, 63], flat(3, 66))),
-            ("pose_jaw", NpyArray::F64(vec![n, 3], flat(66, 69))),
-            ("pose_eye", NpyArray::F64(vec![n, 6], flat(69, 75))),
-            ("pose_hand", NpyArray::F64(vec![n, 90], flat(75, 165))),
-        ],
-        true,
-    )
+    geom::npz::AmassMotion {
+        poses: ndarray::Array2::from_shape_fn((n, 165), |(i, k)| m.poses[i][k] as f32),
+        trans: ndarray::Array2::from_shape_fn((n, 3), |(i, k)| m.trans[i][k] as f32),
+        betas: b16,
+        mocap_frame_rate: FPS,
+        gender: Some("neutral".into()),
+        surface_model_type: Some("smplx".into()),
+    }
 }
