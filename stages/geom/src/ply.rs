@@ -92,16 +92,8 @@ fn parse_header(bytes: &[u8], file: &str) -> Result<Header> {
     if !bytes.starts_with(b"ply\n") && !bytes.starts_with(b"ply\r\n") {
         return Err(Error::format(file, "not a PLY file: it does not start with the magic line `ply`"));
     }
-    let end = find_subslice(bytes, b"end_header")
+    let (end, body_start) = find_end_header(bytes)
         .ok_or_else(|| Error::format(file, "truncated PLY header: no `end_header` line"))?;
-    let mut body_start = end + b"end_header".len();
-    // The header ends with a newline (LF or CRLF), which is not part of the body.
-    if bytes.get(body_start) == Some(&b'\r') {
-        body_start += 1;
-    }
-    if bytes.get(body_start) == Some(&b'\n') {
-        body_start += 1;
-    }
     let text = std::str::from_utf8(&bytes[..end])
         .map_err(|_| Error::format(file, "PLY header is not valid UTF-8/ASCII"))?;
     let mut encoding = None;
@@ -154,10 +146,23 @@ fn parse_header(bytes: &[u8], file: &str) -> Result<Header> {
     Ok(Header { encoding, elements, body_start })
 }
 
-fn find_subslice(hay: &[u8], needle: &[u8]) -> Option<usize> {
-    // The header is short; a window scan over the first bytes is enough.
-    let limit = hay.len().min(1 << 20);
-    hay[..limit].windows(needle.len()).position(|w| w == needle)
+/// The start of the `end_header` line and the first body byte after its newline (LF or
+/// CRLF). Only a whole line counts, so a comment mentioning `end_header` does not end the
+/// header early. Headers are short; only the first MiB is searched.
+fn find_end_header(bytes: &[u8]) -> Option<(usize, usize)> {
+    let limit = bytes.len().min(1 << 20);
+    let mut line_start = 0;
+    while line_start < limit {
+        let line_end = bytes[line_start..limit].iter().position(|&b| b == b'\n').map(|i| line_start + i);
+        let content_end = line_end.unwrap_or(limit);
+        let line = &bytes[line_start..content_end];
+        let line = line.strip_suffix(b"\r").unwrap_or(line);
+        if line == b"end_header" {
+            return Some((line_start, line_end.map_or(content_end, |e| e + 1)));
+        }
+        line_start = line_end? + 1;
+    }
+    None
 }
 
 /// The target of one vertex property.
@@ -250,11 +255,10 @@ impl<'a> Body<'a> {
                 self.read(item, element, row)?;
             }
         } else {
-            let len = n * item.size();
-            if self.pos + len > self.bytes.len() {
-                return Err(self.truncated(element, row));
+            match n.checked_mul(item.size()).and_then(|len| self.pos.checked_add(len)) {
+                Some(end) if end <= self.bytes.len() => self.pos = end,
+                _ => return Err(self.truncated(element, row)),
             }
-            self.pos += len;
         }
         Ok(())
     }
@@ -673,6 +677,12 @@ mod tests {
         }
         let err = read_ply_bytes(b"ply\nformat ascii 1.0\nelement vertex 3\n", "hdr.ply").unwrap_err().to_string();
         assert!(err.contains("hdr.ply") && err.contains("end_header"), "{err}");
+    }
+
+    #[test]
+    fn end_header_in_a_comment_does_not_end_the_header() {
+        let text = "ply\nformat ascii 1.0\ncomment end_header is the last line\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\nelement face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n1 0 0\n0 1 0\n3 0 1 2\n";
+        assert_eq!(read_ply_bytes(text.as_bytes(), "c.ply").unwrap().triangle_count(), 1);
     }
 
     #[test]

@@ -216,9 +216,54 @@ fn bench_occupancy() {
     );
 }
 
+/// The same queries on the Stanford bunny from the public test meshes, when present.
+fn bench_public_mesh() {
+    let dir = match std::env::var_os("MOGRAS_SHARED_MESHES") {
+        Some(p) => std::path::PathBuf::from(p),
+        None => std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/meshes"),
+    };
+    let path = dir.join("stanford-bunny.obj");
+    let m = match geom::obj::read_obj(&path) {
+        Ok(m) => m,
+        Err(e) => {
+            println!("bvh_closest on the bunny: skipped ({e})");
+            return;
+        }
+    };
+    let bvh = TriangleBvh::new(&m.positions, &m.triangles);
+    let (lo, hi) = m.bounds().expect("non-empty");
+    let diag = (0..3).map(|k| (hi[k] - lo[k]).powi(2)).sum::<f32>().sqrt();
+    let mut rng = SplitMix(11);
+    let n = 300_000;
+    // Vertices in file order, jittered by up to 1 % of the diagonal.
+    let near: Vec<[f32; 3]> = (0..n)
+        .map(|i| {
+            let v = m.positions[(i * m.positions.len()) / n];
+            [0, 1, 2].map(|k| v[k] + 0.01 * diag * (2.0 * rng.next_f32() - 1.0))
+        })
+        .collect();
+    let uniform: Vec<[f32; 3]> = (0..n).map(|_| rng.point_in(lo, hi)).collect();
+    for (name, queries) in [("within 1 % of the diagonal of a vertex, file order", &near), ("uniform in the bbox", &uniform)] {
+        let cpu = thread_cpu_seconds();
+        let mut acc = 0.0f32;
+        for &q in queries.iter() {
+            acc += bvh.closest(q).map_or(0.0, |c| c.dist_sq);
+        }
+        let cpu = thread_cpu_seconds() - cpu;
+        black_box(acc);
+        println!(
+            "bvh_closest: stanford-bunny.obj ({} triangles), {} queries {name}, 1 thread: {:.2} M queries/s per CPU-second",
+            m.triangle_count(),
+            queries.len(),
+            queries.len() as f64 / cpu / 1e6
+        );
+    }
+}
+
 fn main() {
     println!("geom-bench: {} rayon threads available", rayon::current_num_threads());
     bench_ply();
     bench_distance();
+    bench_public_mesh();
     bench_occupancy();
 }
