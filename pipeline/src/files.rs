@@ -36,7 +36,22 @@ pub struct DatasetFiles {
     roots: BTreeMap<String, PathBuf>,
     memo: Mutex<HashMap<String, MemoEntry>>,
     memo_path: PathBuf,
+    /// Bytes of files read by several tasks (a body model file, a label map), kept while
+    /// their stat is unchanged, up to [`BYTE_CACHE_LIMIT`] in all.
+    bytes: Mutex<ByteCache>,
 }
+
+#[derive(Default)]
+struct ByteCache {
+    total: usize,
+    files: HashMap<PathBuf, ((u64, i128, u64), Arc<Vec<u8>>)>,
+    /// Files read once: a file is cached on its second read, so files read by one task
+    /// only (most scene files) never fill the cache.
+    seen: std::collections::HashSet<PathBuf>,
+}
+
+/// Largest total size of the file-bytes cache.
+pub const BYTE_CACHE_LIMIT: usize = 1 << 30;
 
 fn stat(path: &Path) -> std::io::Result<(u64, i128, u64)> {
     let m = std::fs::metadata(path)?;
@@ -59,7 +74,7 @@ impl DatasetFiles {
             .ok()
             .and_then(|b| serde_json::from_slice::<HashMap<String, MemoEntry>>(&b).ok())
             .unwrap_or_default();
-        DatasetFiles { roots, memo: Mutex::new(memo), memo_path }
+        DatasetFiles { roots, memo: Mutex::new(memo), memo_path, bytes: Mutex::new(ByteCache::default()) }
     }
 
     pub fn resolve(&self, input: &str, rel: &str) -> Result<PathBuf, FileError> {
@@ -75,8 +90,21 @@ impl DatasetFiles {
 
     pub fn read(&self, input: &str, rel: &str) -> Result<Arc<Vec<u8>>, FileError> {
         let path = self.resolve(input, rel)?;
-        let bytes = std::fs::read(&path).map_err(|source| FileError::Io { path: path.clone(), source })?;
-        Ok(Arc::new(bytes))
+        let st = stat(&path).map_err(|source| FileError::Io { path: path.clone(), source })?;
+        if let Some((s, b)) = self.bytes.lock().expect("cache lock").files.get(&path) {
+            if *s == st {
+                return Ok(b.clone());
+            }
+        }
+        let bytes = Arc::new(std::fs::read(&path).map_err(|source| FileError::Io { path: path.clone(), source })?);
+        let mut cache = self.bytes.lock().expect("cache lock");
+        if !cache.seen.insert(path.clone()) && cache.total + bytes.len() <= BYTE_CACHE_LIMIT {
+            cache.total += bytes.len();
+            if let Some((_, old)) = cache.files.insert(path, (st, bytes.clone())) {
+                cache.total -= old.len();
+            }
+        }
+        Ok(bytes)
     }
 
     pub fn exists(&self, input: &str, rel: &str) -> bool {

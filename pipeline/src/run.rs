@@ -660,7 +660,7 @@ impl<'a> Exec<'a> {
             };
             parts.insert(name.clone(), Arc::new(bytes));
         }
-        Ok(ItemData { key: key.to_string(), parts, metrics: m.metrics.clone() })
+        Ok(ItemData { key: key.to_string(), digest: m.result.clone(), parts, metrics: m.metrics.clone() })
     }
 
     fn recompute(&self, stage_idx: usize, item: &ItemState, prev: &[StageState]) -> anyhow::Result<()> {
@@ -698,7 +698,8 @@ impl<'a> Exec<'a> {
                 }
                 Dep::File { input, path } => {
                     let bytes = self.files.read(input, path)?;
-                    files.insert((input.clone(), path.clone()), bytes);
+                    let digest = self.files.digest(input, path)?;
+                    files.insert((input.clone(), path.clone()), (bytes, digest));
                 }
             }
         }

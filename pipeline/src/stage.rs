@@ -213,6 +213,9 @@ impl Outcome {
 #[derive(Clone, Debug)]
 pub struct ItemData {
     pub key: String,
+    /// The result digest of the item: equal digests mean equal outputs (a cache key for
+    /// decoded artifacts).
+    pub digest: String,
     pub parts: BTreeMap<String, Arc<Vec<u8>>>,
     pub metrics: BTreeMap<String, MetricValue>,
 }
@@ -258,7 +261,7 @@ pub struct TaskCtx<'a> {
     pub key: &'a str,
     pub args: &'a serde_json::Value,
     pub(crate) items: BTreeMap<(String, String), ItemData>,
-    pub(crate) files: BTreeMap<(String, String), Arc<Vec<u8>>>,
+    pub(crate) files: BTreeMap<(String, String), (Arc<Vec<u8>>, String)>,
     pub(crate) deps: &'a [Dep],
     /// Seeded by (run seed, stage name, item key): the only source of randomness.
     pub rng: ChaCha8Rng,
@@ -293,7 +296,14 @@ impl<'a> TaskCtx<'a> {
     pub fn file(&self, input: &str, path: &str) -> anyhow::Result<&[u8]> {
         self.files
             .get(&(input.to_string(), path.to_string()))
-            .map(|b| b.as_slice())
+            .map(|(b, _)| b.as_slice())
+            .ok_or_else(|| anyhow::anyhow!("task `{}` did not declare file `{input}:{path}`", self.key))
+    }
+    /// The content digest of a declared dataset file (a cache key for what is parsed from it).
+    pub fn file_digest(&self, input: &str, path: &str) -> anyhow::Result<&str> {
+        self.files
+            .get(&(input.to_string(), path.to_string()))
+            .map(|(_, d)| d.as_str())
             .ok_or_else(|| anyhow::anyhow!("task `{}` did not declare file `{input}:{path}`", self.key))
     }
 }

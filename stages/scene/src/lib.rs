@@ -12,3 +12,5 @@ pub mod motion;
 pub mod stages;
 
 pub use stages::{register, schemas};
+pub mod walk;
+pub mod cache;

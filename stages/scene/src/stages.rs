@@ -8,7 +8,7 @@ use geom::spatial::SignedDistance;
 use geom::Mesh;
 use pipeline::table::{Cell, ColumnType, Field, Table, TableBuilder, TableSchema};
 use pipeline::{Metric, MetricType, Outcome, PlanView, Registry, Shape, Slot, Stage, StageInfo, TaskCtx, TaskSpec};
-use rand::seq::SliceRandom;
+use rand::seq::{IndexedRandom, SliceRandom};
 use serde::{Deserialize, Serialize};
 
 use crate::floor::{fit_floor, height_residual, median_edge_change, FloorRefineSettings};
@@ -23,7 +23,7 @@ fn m(name: &'static str, ty: MetricType, unit: &'static str, description: &'stat
 
 /// Registers the scene stage kinds.
 pub fn register(r: &mut Registry) {
-    r.register(WalkClips).register(ScenePrep).register(FloorRefine).register(ObjectPrep).register(Split).register(PlacementStage);
+    r.register(WalkClips).register(ScenePrep).register(FloorRefine).register(ObjectPrep).register(Split).register(PlacementStage).register(WalkAlign);
 }
 
 // ---------------------------------------------------------------------------------------
@@ -821,5 +821,168 @@ mod tests {
         assert_eq!(split_counts(3, [1.0, 1.0, 1.0]), [1, 1, 1]);
         assert_eq!(split_counts(2, [1.0, 1.0, 1.0]).iter().sum::<usize>(), 2);
         assert_eq!(split_counts(0, [1.0, 1.0, 1.0]), [0, 0, 0]);
+    }
+}
+
+// ---------------------------------------------------------------------------------------
+// walk_align
+
+/// `walk_align` (fan-out: placement × clips).
+pub struct WalkAlign;
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct WalkAlignParams {
+    /// Clips paired with each placement (sampled per placement, seeded).
+    pub clips_per_placement: usize,
+    /// The SMPL-X model file inside the `body` input.
+    pub model_file: String,
+    /// Body vertices checked against the occupancy per frame.
+    pub body_samples: usize,
+    #[serde(flatten)]
+    pub settings: crate::walk::WalkAlignSettings,
+}
+
+impl Default for WalkAlignParams {
+    fn default() -> Self {
+        WalkAlignParams { clips_per_placement: 4, model_file: "SMPLX_NEUTRAL.npz".into(), body_samples: 400, settings: Default::default() }
+    }
+}
+
+static SCENES: crate::cache::DigestCache<(PreparedScene, crate::walk::WallDistance)> = crate::cache::DigestCache::new(4);
+static MODELS: crate::cache::DigestCache<body::BodyModel> = crate::cache::DigestCache::new(2);
+
+/// The body model file of a task, parsed once per process.
+pub fn body_model(task: &TaskCtx<'_>, file: &str) -> anyhow::Result<std::sync::Arc<body::BodyModel>> {
+    let digest = task.file_digest("body", file)?.to_string();
+    MODELS.get_or_try(&digest, || body::BodyModel::load_bytes(task.file("body", file)?, &format!("body/{file}")).map_err(anyhow::Error::from))
+}
+
+/// One placement row.
+pub struct PlacementRow {
+    pub scene: String,
+    pub object: String,
+    pub split: String,
+    pub translation: [f32; 3],
+    pub yaw: f32,
+    pub receptacle: String,
+}
+
+pub fn read_placement(bytes: &[u8]) -> anyhow::Result<PlacementRow> {
+    let t = Table::from_parquet(bytes, &placement_schema())?;
+    anyhow::ensure!(t.rows() == 1, "a placement table has one row, found {}", t.rows());
+    let tr = t.f32_vecs("translation")?;
+    Ok(PlacementRow {
+        scene: t.strings("scene")?.remove(0),
+        object: t.strings("object")?.remove(0),
+        split: t.strings("split")?.remove(0),
+        translation: [tr[0], tr[1], tr[2]],
+        yaw: t.f32s("yaw")?[0],
+        receptacle: t.strings("receptacle_label")?.remove(0),
+    })
+}
+
+impl Stage for WalkAlign {
+    type Params = WalkAlignParams;
+    fn info(&self) -> StageInfo {
+        StageInfo {
+            kind: "walk_align",
+            code_version: "1",
+            shape: Shape::FanOut,
+            description: "HUMANISE walk alignment: sampled end poses near the object, every check over every frame",
+            inputs: vec![
+                Slot { name: "placements", accepts: "placement", description: "placed objects" },
+                Slot { name: "clips", accepts: "walk_clip", description: "walking clips" },
+                Slot { name: "scenes", accepts: "scene", description: "the scenes the placements are in" },
+            ],
+            output: "aligned_walk",
+            metrics: vec![
+                m("candidates", MetricType::I64, "", "candidates sampled"),
+                m("valid_candidates", MetricType::I64, "", "candidates that passed every check (the search stops after `scored_candidates`)"),
+                m("end_distance_m", MetricType::F64, "m", "last-frame pelvis to object, xy"),
+                m("facing_deg", MetricType::F64, "deg", "angle between the last-frame heading and the direction to the object"),
+                m("scene_penetration_pct", MetricType::F64, "%", "body vertices in occupied voxels, worst frame"),
+                m("frames", MetricType::I64, "", "frames of the aligned walk"),
+            ],
+            datasets: vec!["body"],
+        }
+    }
+    fn plan(&self, p: &WalkAlignParams, view: &dyn PlanView) -> anyhow::Result<Vec<TaskSpec>> {
+        let clips: Vec<&str> = view.upstream("clips")?.iter().map(|c| c.key.as_str()).collect();
+        let mut tasks = Vec::new();
+        for pl in view.upstream("placements")? {
+            let scene = pl.key.split('/').next().unwrap_or_default();
+            let mut rng = view.rng(&pl.key);
+            let chosen: Vec<&&str> = clips.choose_multiple(&mut rng, p.clips_per_placement.min(clips.len())).collect();
+            let mut chosen: Vec<&str> = chosen.into_iter().copied().collect();
+            chosen.sort();
+            for c in chosen {
+                tasks.push(
+                    TaskSpec::new(format!("{}/{c}", pl.key))
+                        .item("placements", &pl.key)
+                        .item("clips", c)
+                        .item("scenes", scene)
+                        .file("body", &p.model_file),
+                );
+            }
+        }
+        Ok(tasks)
+    }
+    fn run(&self, p: &WalkAlignParams, task: &mut TaskCtx<'_>) -> anyhow::Result<Outcome> {
+        use crate::walk::{align, joints, ClipGeometry, SceneView, WallDistance};
+        let placement = read_placement(task.one("placements")?.part("placement.parquet")?)?;
+        let clip = Motion::from_parquet(task.one("clips")?.part("motion.parquet")?)?;
+        let scene_item = task.one("scenes")?;
+        let settings = &p.settings;
+        let scene = SCENES.get_or_try(&scene_item.digest, || -> anyhow::Result<_> {
+            let ps = PreparedScene::decode(scene_item)?;
+            let walls = WallDistance::new(&ps.mesh, &settings.wall_labels, 0.05);
+            Ok((ps, walls))
+        })?;
+        let model = body_model(task, &p.model_file)?;
+        let (ps, walls) = (&scene.0, &scene.1);
+        // The clip's joints and a body subsample, per frame.
+        let betas: Vec<f64> = clip.betas.iter().map(|&b| b as f64).collect();
+        let shaped = model.shape(&betas, &[])?;
+        let n = clip.frames();
+        let poses = ndarray::Array2::from_shape_fn((n, 165), |(i, k)| clip.poses[i][k] as f64);
+        let transl = ndarray::Array2::from_shape_fn((n, 3), |(i, k)| clip.transl[i][k] as f64);
+        let posed = model.forward_batch(&shaped, poses.view(), transl.view())?;
+        let nv = model.num_vertices();
+        let step = (nv / p.body_samples.max(1)).max(1);
+        let mut geo = ClipGeometry { joints: Vec::with_capacity(n), body: Vec::with_capacity(n) };
+        for f in 0..n {
+            let mut j = [[0f32; 3]; joints::BODY];
+            for (k, jj) in j.iter_mut().enumerate() {
+                *jj = [0, 1, 2].map(|c| posed.joints[[f, k, c]] as f32);
+            }
+            geo.joints.push(j);
+            geo.body.push((0..nv).step_by(step).map(|v| [0, 1, 2].map(|c| posed.vertices[[f, v, c]] as f32)).collect());
+        }
+        let occupied = |q: [f32; 3]| ps.occupied(q);
+        let view = SceneView { floor: &ps.floor, walls, occupied: &occupied };
+        let object = [placement.translation[0], placement.translation[1], placement.translation[2]];
+        let a = align(&geo, &view, object, settings, &mut task.rng);
+        let base = Outcome::ok().metric("candidates", a.candidates).metric("valid_candidates", a.valid).metric("frames", n);
+        let Some(best) = a.best else {
+            return Ok(Outcome { rejected: Some(a.reason()), ..base });
+        };
+        // Apply the candidate to the SMPL-X parameters: the root rotates about the pelvis.
+        let c = best.candidate;
+        let r = glam::DMat3::from_rotation_z(c.yaw as f64);
+        let t = glam::DVec3::new(c.end[0] as f64, c.end[1] as f64, 0.0) - r * glam::DVec3::new(c.anchor[0] as f64, c.anchor[1] as f64, 0.0);
+        let mut out_motion = clip.clone();
+        for f in 0..n {
+            let go = glam::DVec3::new(clip.poses[f][0] as f64, clip.poses[f][1] as f64, clip.poses[f][2] as f64);
+            let tr = glam::DVec3::new(clip.transl[f][0] as f64, clip.transl[f][1] as f64, clip.transl[f][2] as f64);
+            let (go2, tr2) = body::replace_rigidly(shaped.pelvis(), go, tr, r, t);
+            out_motion.poses[f][0..3].copy_from_slice(&[go2.x as f32, go2.y as f32, go2.z as f32]);
+            out_motion.transl[f] = [tr2.x as f32, tr2.y as f32, tr2.z as f32];
+        }
+        Ok(base
+            .metric("end_distance_m", best.end_distance_m as f64)
+            .metric("facing_deg", best.facing_deg as f64)
+            .metric("scene_penetration_pct", best.scene_penetration_pct as f64)
+            .part("motion.parquet", out_motion.to_parquet()?))
     }
 }

@@ -1,0 +1,414 @@
+//! Walk alignment (HUMANISE rules, METHOD.md 4; thesis 4.2.3, eq. 4.1).
+//!
+//! Candidates are sampled, not optimised: end positions of the clip's last-frame pelvis on a
+//! grid around the object (within arm's reach), and end headings in yaw bins. A candidate is
+//! the rigid motion (rotation about +z, translation) that puts the clip's last frame there.
+//! It must pass, in order of cost: facing the object within a tolerance at the last frame,
+//! every frame's pelvis over the scene floor, the first 22 joints clear of walls and windows
+//! in every frame, each foot clear of occupied geometry, and a whole-body occupancy check
+//! over every frame. The valid candidates met in a seeded random order are scored by body
+//! penetration and end distance, and the best is kept.
+
+use geom::spatial::TriangleBvh;
+use geom::Mesh;
+use rand::seq::SliceRandom;
+use rand::Rng;
+use serde::{Deserialize, Serialize};
+
+use crate::prep::FloorHeight;
+
+/// SMPL-X joint indices used here.
+pub mod joints {
+    pub const PELVIS: usize = 0;
+    pub const LEFT_HIP: usize = 1;
+    pub const RIGHT_HIP: usize = 2;
+    pub const LEFT_ANKLE: usize = 7;
+    pub const RIGHT_ANKLE: usize = 8;
+    pub const LEFT_FOOT: usize = 10;
+    pub const RIGHT_FOOT: usize = 11;
+    pub const LEFT_SHOULDER: usize = 16;
+    pub const RIGHT_SHOULDER: usize = 17;
+    /// The body joints checked against walls (pelvis to wrists).
+    pub const BODY: usize = 22;
+    pub const FEET: [usize; 4] = [LEFT_ANKLE, RIGHT_ANKLE, LEFT_FOOT, RIGHT_FOOT];
+}
+
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct WalkAlignSettings {
+    /// Spacing of candidate end positions, metres.
+    pub grid_m: f32,
+    pub yaw_bins: usize,
+    pub max_facing_deg: f32,
+    /// End distance (xy, pelvis to object) band: arm's reach.
+    pub min_reach_m: f32,
+    pub max_reach_m: f32,
+    /// Joints closer than this to walls or windows (xy) reject a candidate.
+    pub wall_clearance_m: f32,
+    /// Feet closer than this to occupied geometry reject a candidate.
+    pub foot_clearance_m: f32,
+    /// Whole-body check: largest share of body vertices in occupied voxels in any frame, %.
+    pub max_scene_penetration_pct: f32,
+    /// Valid candidates scored before choosing.
+    pub scored_candidates: usize,
+    /// Labels that count as walls for the clearance check (wall, door, window).
+    pub wall_labels: Vec<u32>,
+}
+
+impl Default for WalkAlignSettings {
+    fn default() -> Self {
+        WalkAlignSettings {
+            grid_m: 0.1,
+            yaw_bins: 36,
+            max_facing_deg: 30.0,
+            min_reach_m: 0.25,
+            max_reach_m: 0.6,
+            wall_clearance_m: 0.1,
+            foot_clearance_m: 0.05,
+            max_scene_penetration_pct: 2.0,
+            scored_candidates: 8,
+            wall_labels: vec![1, 8, 9],
+        }
+    }
+}
+
+/// The clip as the checks see it: per frame, the first 22 joints and a subsample of the
+/// body's vertices, in the clip's own frame.
+#[derive(Clone, Debug)]
+pub struct ClipGeometry {
+    pub joints: Vec<[[f32; 3]; joints::BODY]>,
+    pub body: Vec<Vec<[f32; 3]>>,
+}
+
+impl ClipGeometry {
+    pub fn frames(&self) -> usize {
+        self.joints.len()
+    }
+
+    /// Body heading (radians, about +z) at a frame, from hips and shoulders.
+    pub fn heading(&self, frame: usize) -> f32 {
+        let j = &self.joints[frame];
+        let across = [0, 1].map(|k| j[joints::LEFT_HIP][k] - j[joints::RIGHT_HIP][k] + j[joints::LEFT_SHOULDER][k] - j[joints::RIGHT_SHOULDER][k]);
+        // forward = across × up, in xy: (across.y, −across.x).
+        (-across[0]).atan2(across[1])
+    }
+}
+
+/// The 2-D distance (xy) to walls and windows, on a grid (walls are vertical, so xy distance
+/// is the distance that matters for a walking body).
+pub struct WallDistance {
+    min: [f32; 2],
+    cell: f32,
+    dims: [usize; 2],
+    dist: Vec<f32>,
+}
+
+impl WallDistance {
+    /// Distances from cell centres to the wall triangles of `scene`, probed at three heights.
+    pub fn new(scene: &Mesh, wall_labels: &[u32], cell: f32) -> WallDistance {
+        let (lo, hi) = scene.bounds().unwrap_or(([0.0; 3], [0.0; 3]));
+        let pad = 0.5;
+        let min = [lo[0] - pad, lo[1] - pad];
+        let dims = [((hi[0] - lo[0] + 2.0 * pad) / cell).ceil() as usize + 1, ((hi[1] - lo[1] + 2.0 * pad) / cell).ceil() as usize + 1];
+        let walls: Vec<[u32; 3]> = match &scene.labels {
+            Some(l) => scene.triangles.iter().filter(|t| t.iter().all(|&i| wall_labels.contains(&l[i as usize]))).copied().collect(),
+            None => Vec::new(),
+        };
+        let mut dist = vec![f32::INFINITY; dims[0] * dims[1]];
+        if !walls.is_empty() {
+            let bvh = TriangleBvh::new(&scene.positions, &walls);
+            for j in 0..dims[1] {
+                for i in 0..dims[0] {
+                    let (x, y) = (min[0] + i as f32 * cell, min[1] + j as f32 * cell);
+                    let d = [0.3f32, 1.0, 1.6].iter().map(|&z| bvh.distance([x, y, z])).fold(f32::INFINITY, f32::min);
+                    dist[j * dims[0] + i] = d;
+                }
+            }
+        }
+        WallDistance { min, cell, dims, dist }
+    }
+
+    /// Distance at (x, y) (nearest node; ∞ beyond the grid or without walls).
+    pub fn at(&self, x: f32, y: f32) -> f32 {
+        let i = ((x - self.min[0]) / self.cell).round();
+        let j = ((y - self.min[1]) / self.cell).round();
+        if i < 0.0 || j < 0.0 || i >= self.dims[0] as f32 || j >= self.dims[1] as f32 {
+            return f32::INFINITY;
+        }
+        self.dist[j as usize * self.dims[0] + i as usize]
+    }
+}
+
+/// What a candidate is checked against.
+pub struct SceneView<'a> {
+    pub floor: &'a FloorHeight,
+    pub walls: &'a WallDistance,
+    pub occupied: &'a (dyn Fn([f32; 3]) -> bool + Sync),
+}
+
+/// A candidate rigid motion: p ↦ R(yaw)·(p − anchor) + end, with z unchanged.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Candidate {
+    /// Where the last frame's pelvis lands (xy).
+    pub end: [f32; 2],
+    /// Rotation about +z applied to the clip.
+    pub yaw: f32,
+    /// The last frame's pelvis (xy) in the clip's frame.
+    pub anchor: [f32; 2],
+}
+
+impl Candidate {
+    #[inline]
+    pub fn apply(&self, p: [f32; 3]) -> [f32; 3] {
+        let (s, c) = self.yaw.sin_cos();
+        let (x, y) = (p[0] - self.anchor[0], p[1] - self.anchor[1]);
+        [c * x - s * y + self.end[0], s * x + c * y + self.end[1], p[2]]
+    }
+}
+
+/// Why a candidate failed.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Reject {
+    Facing,
+    Reach,
+    PelvisOffFloor,
+    WallTooClose,
+    FootInFurniture,
+    BodyPenetration,
+}
+
+impl Reject {
+    pub fn name(self) -> &'static str {
+        match self {
+            Reject::Facing => "not facing the object",
+            Reject::Reach => "end out of arm's reach",
+            Reject::PelvisOffFloor => "pelvis not over the floor",
+            Reject::WallTooClose => "a joint too close to a wall",
+            Reject::FootInFurniture => "a foot inside furniture",
+            Reject::BodyPenetration => "body penetrates the scene",
+        }
+    }
+    const ALL: [Reject; 6] = [Reject::Facing, Reject::Reach, Reject::PelvisOffFloor, Reject::WallTooClose, Reject::FootInFurniture, Reject::BodyPenetration];
+}
+
+/// A valid candidate with its figures.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Scored {
+    pub candidate: Candidate,
+    pub end_distance_m: f32,
+    pub facing_deg: f32,
+    /// Worst frame: share of body vertices in occupied voxels, %.
+    pub scene_penetration_pct: f32,
+}
+
+fn wrap(a: f32) -> f32 {
+    let t = std::f32::consts::TAU;
+    let mut a = a % t;
+    if a > std::f32::consts::PI {
+        a -= t;
+    } else if a < -std::f32::consts::PI {
+        a += t;
+    }
+    a
+}
+
+/// Checks one candidate; `Ok` carries its score.
+pub fn check(clip: &ClipGeometry, scene: &SceneView, object: [f32; 3], c: &Candidate, s: &WalkAlignSettings) -> Result<Scored, Reject> {
+    let last = clip.frames() - 1;
+    let to_obj = [object[0] - c.end[0], object[1] - c.end[1]];
+    let end_distance = to_obj[0].hypot(to_obj[1]);
+    let heading = wrap(clip.heading(last) + c.yaw);
+    let facing = wrap(to_obj[1].atan2(to_obj[0]) - heading).abs().to_degrees();
+    if facing > s.max_facing_deg {
+        return Err(Reject::Facing);
+    }
+    if end_distance < s.min_reach_m || end_distance > s.max_reach_m {
+        return Err(Reject::Reach);
+    }
+    for f in 0..clip.frames() {
+        let p = c.apply(clip.joints[f][joints::PELVIS]);
+        if scene.floor.at(p[0], p[1]).is_none() {
+            return Err(Reject::PelvisOffFloor);
+        }
+    }
+    for f in 0..clip.frames() {
+        for j in &clip.joints[f] {
+            let p = c.apply(*j);
+            if scene.walls.at(p[0], p[1]) < s.wall_clearance_m {
+                return Err(Reject::WallTooClose);
+            }
+        }
+    }
+    let d = s.foot_clearance_m;
+    for f in 0..clip.frames() {
+        for &k in &joints::FEET {
+            let p = c.apply(clip.joints[f][k]);
+            for o in [[0.0, 0.0, 0.0], [d, 0.0, 0.0], [-d, 0.0, 0.0], [0.0, d, 0.0], [0.0, -d, 0.0], [0.0, 0.0, d]] {
+                if (scene.occupied)([p[0] + o[0], p[1] + o[1], p[2] + o[2]]) {
+                    return Err(Reject::FootInFurniture);
+                }
+            }
+        }
+    }
+    let mut worst = 0f32;
+    for f in 0..clip.frames() {
+        let n = clip.body[f].len().max(1);
+        let inside = clip.body[f].iter().filter(|v| (scene.occupied)(c.apply(**v))).count();
+        worst = worst.max(100.0 * inside as f32 / n as f32);
+    }
+    if worst > s.max_scene_penetration_pct {
+        return Err(Reject::BodyPenetration);
+    }
+    Ok(Scored { candidate: *c, end_distance_m: end_distance, facing_deg: facing, scene_penetration_pct: worst })
+}
+
+/// The outcome of a search.
+#[derive(Clone, Debug)]
+pub struct Alignment {
+    pub best: Option<Scored>,
+    pub candidates: usize,
+    pub valid: usize,
+    /// Rejections per check, in the order of [`Reject`].
+    pub rejections: [usize; 6],
+}
+
+impl Alignment {
+    pub fn reason(&self) -> String {
+        let mut parts: Vec<(usize, &str)> = Reject::ALL.iter().zip(self.rejections).map(|(r, n)| (n, r.name())).filter(|(n, _)| *n > 0).collect();
+        parts.sort_by(|a, b| b.0.cmp(&a.0));
+        let list: Vec<String> = parts.iter().map(|(n, r)| format!("{r} ({n})")).collect();
+        format!("no valid candidate among {}: {}", self.candidates, list.join(", "))
+    }
+}
+
+/// Samples the HUMANISE candidates around `object` and keeps the best of the first valid ones
+/// met in a seeded random order.
+pub fn align(clip: &ClipGeometry, scene: &SceneView, object: [f32; 3], s: &WalkAlignSettings, rng: &mut impl Rng) -> Alignment {
+    let last = clip.frames() - 1;
+    let anchor = [clip.joints[last][joints::PELVIS][0], clip.joints[last][joints::PELVIS][1]];
+    let heading = clip.heading(last);
+    let r = (s.max_reach_m / s.grid_m).ceil() as i32;
+    let mut cands = Vec::new();
+    for i in -r..=r {
+        for j in -r..=r {
+            let end = [object[0] + i as f32 * s.grid_m, object[1] + j as f32 * s.grid_m];
+            let d = (i as f32 * s.grid_m).hypot(j as f32 * s.grid_m);
+            if d < s.min_reach_m - 1e-4 || d > s.max_reach_m + 1e-4 {
+                continue;
+            }
+            for b in 0..s.yaw_bins.max(1) {
+                let target = b as f32 * std::f32::consts::TAU / s.yaw_bins.max(1) as f32;
+                cands.push(Candidate { end, yaw: wrap(target - heading), anchor });
+            }
+        }
+    }
+    cands.shuffle(rng);
+    let mut out = Alignment { best: None, candidates: cands.len(), valid: 0, rejections: [0; 6] };
+    let mut scored: Vec<Scored> = Vec::new();
+    for c in &cands {
+        match check(clip, scene, object, c, s) {
+            Ok(sc) => {
+                out.valid += 1;
+                scored.push(sc);
+                if scored.len() >= s.scored_candidates.max(1) {
+                    break;
+                }
+            }
+            Err(r) => out.rejections[Reject::ALL.iter().position(|x| *x == r).expect("listed")] += 1,
+        }
+    }
+    let mid = (s.min_reach_m + s.max_reach_m) / 2.0;
+    out.best = scored.into_iter().min_by(|a, b| {
+        (a.scene_penetration_pct, (a.end_distance_m - mid).abs()).partial_cmp(&(b.scene_penetration_pct, (b.end_distance_m - mid).abs())).unwrap_or(std::cmp::Ordering::Equal)
+    });
+    out
+}
+
+#[cfg(test)]
+pub(crate) mod tests {
+    use super::*;
+    use crate::prep::{derive, testscene, GridSettings};
+    use rand::SeedableRng;
+
+    /// A straight 2 m walk along +x ending at x = 2, as joints only (pelvis 0.9 m high).
+    pub fn straight_walk() -> ClipGeometry {
+        let mut joints = Vec::new();
+        let mut body = Vec::new();
+        for f in 0..30 {
+            let x = f as f32 * 2.0 / 29.0;
+            let mut j = [[x, 0.0, 0.9]; joints::BODY];
+            j[joints::LEFT_HIP] = [x, 0.1, 0.9];
+            j[joints::RIGHT_HIP] = [x, -0.1, 0.9];
+            j[joints::LEFT_SHOULDER] = [x, 0.18, 1.4];
+            j[joints::RIGHT_SHOULDER] = [x, -0.18, 1.4];
+            for (k, y) in [(joints::LEFT_ANKLE, 0.1), (joints::LEFT_FOOT, 0.1), (joints::RIGHT_ANKLE, -0.1), (joints::RIGHT_FOOT, -0.1)] {
+                j[k] = [x, y, 0.08];
+            }
+            joints.push(j);
+            body.push((0..20).map(|k| [x, 0.0, 0.1 + k as f32 * 0.08]).collect());
+        }
+        ClipGeometry { joints, body }
+    }
+
+    fn scene_with_wall() -> (Mesh, crate::prep::Derived) {
+        let mut m = testscene::room(|_, _| 0.0);
+        let mut wall = geom::shapes::cuboid([0.0, 2.95, 0.0], [4.0, 3.0, 2.5]);
+        let n = wall.positions.len();
+        wall.labels = Some(vec![1; n]);
+        wall.instances = Some(vec![3; n]);
+        m.append(&wall);
+        let d = derive(&m, &GridSettings::default()).unwrap();
+        (m, d)
+    }
+
+    #[test]
+    fn heading_of_a_walk_along_x_is_zero() {
+        assert!(straight_walk().heading(29).abs() < 1e-5);
+    }
+
+    #[test]
+    fn each_check_rejects_its_failing_case() {
+        let (m, d) = scene_with_wall();
+        let walls = WallDistance::new(&m, &[1, 8, 9], 0.05);
+        let occ = |p: [f32; 3]| d.occupancy.is_occupied(p);
+        let view = SceneView { floor: &d.floor, walls: &walls, occupied: &occ };
+        let clip = straight_walk();
+        let s = WalkAlignSettings::default();
+        let anchor = [2.0, 0.0];
+        // Object at (3.0, 1.5); ending at (2.6, 1.5) facing +x is valid.
+        let object = [3.0, 1.5, 0.8];
+        let good = Candidate { end: [2.6, 1.5], yaw: 0.0, anchor };
+        // The walk spans x in [0.6, 2.6] at y = 1.5: clear of the table (y 0.6..1.2) and wall.
+        let ok = check(&clip, &view, object, &good, &s).expect("valid");
+        assert!(ok.facing_deg < 1.0 && (ok.end_distance_m - 0.4).abs() < 1e-4);
+        // Facing away.
+        let away = Candidate { yaw: std::f32::consts::PI, end: [2.6, 1.5], anchor };
+        assert_eq!(check(&clip, &view, object, &away, &s), Err(Reject::Facing));
+        // A wall too close: walking along y = 2.9, next to the wall at y = 2.95.
+        let near_wall = Candidate { end: [2.6, 2.9], yaw: 0.0, anchor };
+        assert_eq!(check(&clip, &view, [3.0, 2.9, 0.8], &near_wall, &s), Err(Reject::WallTooClose));
+        // A foot inside furniture: the walk passes through the table's legs region at y = 0.9.
+        let through_table = Candidate { end: [2.6, 0.67], yaw: 0.0, anchor };
+        assert_eq!(check(&clip, &view, [3.0, 0.67, 0.8], &through_table, &s), Err(Reject::FootInFurniture));
+        // Off the floor: the walk starts outside the room.
+        let outside = Candidate { end: [1.0, 1.5], yaw: 0.0, anchor };
+        assert_eq!(check(&clip, &view, [1.4, 1.5, 0.8], &outside, &s), Err(Reject::PelvisOffFloor));
+    }
+
+    #[test]
+    fn search_finds_a_valid_candidate_deterministically() {
+        let (m, d) = scene_with_wall();
+        let walls = WallDistance::new(&m, &[1, 8, 9], 0.05);
+        let occ = |p: [f32; 3]| d.occupancy.is_occupied(p);
+        let view = SceneView { floor: &d.floor, walls: &walls, occupied: &occ };
+        let clip = straight_walk();
+        let s = WalkAlignSettings::default();
+        let object = [1.0, 0.9, 0.8]; // on the table
+        let run = |seed| align(&clip, &view, object, &s, &mut rand_chacha::ChaCha8Rng::seed_from_u64(seed));
+        let a = run(1);
+        let best = a.best.expect("a valid candidate");
+        assert!(best.facing_deg <= 30.0 && best.end_distance_m >= 0.25 && best.end_distance_m <= 0.6);
+        assert!(a.candidates > 1000 && a.valid >= 1);
+        assert_eq!(run(1).best, a.best, "same seed, same choice");
+    }
+}
