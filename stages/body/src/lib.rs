@@ -7,6 +7,7 @@ pub mod forward;
 pub mod jacobian;
 pub mod model;
 pub mod npz;
+pub mod output;
 pub mod params;
 pub mod parts;
 pub mod rotation;
