@@ -5,8 +5,11 @@
 //! Env: `MOGRAS_SHARED_MESHES` (default `../shared/data/meshes` beside the repository),
 //! `BENCH_RUNS` (timed runs per method, median reported; default 5), `BENCH_SAMPLES` (surface
 //! samples per direction for the metrics; default 200000), `BENCH_OUT` (folder for the two
-//! files; default `docs/`), `BENCH_MESHLAB_CSV` (rows written by tools/bench_meshlab.py, merged
-//! into the table when present), `BENCH_PROFILE=N` (FA-QEM alone, N runs, no metrics), `BENCH_ONLY` (comma-separated mesh-name parts to keep).
+//! files; default `docs/`), `BENCH_PROFILE=N` (FA-QEM alone, N runs, no metrics), `BENCH_ONLY`
+//! (comma-separated mesh-name parts to keep), `BENCH_MESHLAB=0` (skip MeshLab).
+//!
+//! MeshLab's quadric edge collapse runs through tools/bench_meshlab.py (pymeshlab) on the same
+//! files (the synthetic rooms exported as OBJ); its outputs are measured here like the rest.
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::fmt::Write as _;
@@ -182,6 +185,15 @@ fn synthetic_room(name: &str, seed: u64, spacing: f32) -> Mesh {
     m
 }
 
+/// CPU time of the calling thread in ms (Linux schedstat), to tell the decimation's own cost
+/// from waiting for a core on a shared machine; NaN where unavailable.
+fn thread_cpu_ms() -> f64 {
+    std::fs::read_to_string("/proc/thread-self/schedstat")
+        .ok()
+        .and_then(|s| s.split_whitespace().next().and_then(|x| x.parse::<f64>().ok()))
+        .map_or(f64::NAN, |ns| ns / 1e6)
+}
+
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
     v[v.len() / 2]
@@ -319,12 +331,19 @@ fn main() {
         let n: usize = n.parse().unwrap_or(20);
         for mesh in &meshes {
             for ratio in [0.1, 0.01] {
-                let (t, out) = time_median(n, || (), |_| run_fa(mesh, ratio, Weights::FA_QEM));
-                println!("profile {} {:.0}%: {} -> {} faces, median {:.2} ms of {n}, {:.2} Mtri/s", mesh.name, ratio * 100.0, mesh.triangles.len(), out.triangles.len(), t, mesh.triangles.len() as f64 / t / 1e3);
+                let mut cpu = Vec::new();
+                let (t, out) = time_median(n, || thread_cpu_ms(), |c0| {
+                    let o = run_fa(mesh, ratio, Weights::FA_QEM);
+                    cpu.push(thread_cpu_ms() - c0);
+                    o
+                });
+                let c = median(cpu);
+                println!("profile {} {:.0}%: {} -> {} faces, median {:.2} ms wall, {:.2} ms cpu of {n}, {:.2} Mtri/s (cpu)", mesh.name, ratio * 100.0, mesh.triangles.len(), out.triangles.len(), t, c, mesh.triangles.len() as f64 / c / 1e3);
             }
         }
         return;
     }
+    let meshlab = if std::env::var("BENCH_MESHLAB").is_ok_and(|v| v == "0") { Default::default() } else { run_meshlab(&root, &shared, &meshes, runs) };
     let serial = rayon::ThreadPoolBuilder::new().num_threads(1).build().expect("pool");
     let both = rayon::ThreadPoolBuilder::new().num_threads(cores.max(2)).build().expect("pool");
     let mut rows: Vec<Row> = Vec::new();
@@ -381,6 +400,17 @@ fn main() {
                 println!("  {:>4.0}% {:<30} {:>8} faces {:>9.2} ms {:>6.2} Mtri/s  H {:.5}  C {:.6}  NC {:.4}{}", ratio * 100.0, method, row.output_faces, t, nf as f64 / t / 1e3, row.hausdorff, row.chamfer, row.normal_consistency, if row.note.is_empty() { String::new() } else { format!("  ({})", row.note) });
                 rows.push(row);
             }
+            if let Some((t, path)) = meshlab.get(&(mesh.name.clone(), (ratio * 1000.0).round() as u32)) {
+                match geom::ply::read_ply(path) {
+                    Ok(m) => {
+                        let out = Output { positions: m.positions, triangles: m.triangles, colors: None, uvs: None, note: "tools/bench_meshlab.py".into() };
+                        let row = measure(mesh, &inf, "MeshLab quadric edge collapse", ratio, *t, 1, &out, samples, None);
+                        println!("  {:>4.0}% {:<30} {:>8} faces {:>9.2} ms {:>6.2} Mtri/s  H {:.5}  C {:.6}  NC {:.4}", ratio * 100.0, row.method, row.output_faces, t, nf as f64 / t / 1e3, row.hausdorff, row.chamfer, row.normal_consistency);
+                        rows.push(row);
+                    }
+                    Err(e) => println!("  MeshLab output {}: {e}", path.display()),
+                }
+            }
             if nf >= 300_000 {
                 let (t_par, par) = both.install(|| time_median(runs, || (), |_| {
                     let d = decimate_parallel(&mesh.view(), &fa_settings(ratio, Weights::FA_QEM), cores.max(2)).expect("parallel");
@@ -400,8 +430,63 @@ fn main() {
             ablation.push((label.to_string(), i, row));
         }
     }
-    let meshlab = std::env::var("BENCH_MESHLAB_CSV").ok().and_then(|p| std::fs::read_to_string(p).ok());
-    write_outputs(&out_dir, &cpu, cores, runs, samples, &rows, &ablation, &parallel_lines, meshlab.as_deref());
+    write_outputs(&out_dir, &cpu, cores, runs, samples, &rows, &ablation, &parallel_lines);
+}
+
+/// Writes the synthetic scenes as OBJ, runs tools/bench_meshlab.py over every mesh and reads
+/// back its (mesh, ratio ‰) → (median ms, output path) table; empty when python3 or pymeshlab
+/// is missing (the script says which).
+fn run_meshlab(root: &Path, shared: &Path, meshes: &[Mesh], runs: usize) -> std::collections::HashMap<(String, u32), (f64, PathBuf)> {
+    let mut table = std::collections::HashMap::new();
+    let dir = std::env::temp_dir().join("mogras-bench-decimate");
+    if std::fs::create_dir_all(&dir).is_err() {
+        return table;
+    }
+    let mut paths: Vec<PathBuf> = shared_meshes(shared).into_iter().filter(|p| meshes.iter().any(|m| p.file_stem().is_some_and(|s| s.to_string_lossy() == m.name))).collect();
+    for m in meshes.iter().filter(|m| m.name.starts_with("synthetic")) {
+        let path = dir.join(format!("{}.obj", m.name));
+        let mut text = String::with_capacity(m.positions.len() * 64 + m.triangles.len() * 32);
+        for (i, p) in m.positions.iter().enumerate() {
+            let c = m.colors.as_ref().map_or([0.5; 4], |c| c[i]);
+            let _ = writeln!(text, "v {} {} {} {:.4} {:.4} {:.4}", p[0], p[1], p[2], c[0], c[1], c[2]);
+        }
+        for t in &m.triangles {
+            let _ = writeln!(text, "f {} {} {}", t[0] + 1, t[1] + 1, t[2] + 1);
+        }
+        if std::fs::write(&path, text).is_ok() {
+            paths.push(path);
+        }
+    }
+    let script = root.join("tools/bench_meshlab.py");
+    let status = std::process::Command::new("python3")
+        .arg(&script)
+        .arg("--out")
+        .arg(&dir)
+        .arg("--runs")
+        .arg(runs.to_string())
+        .args(&paths)
+        .status();
+    match status {
+        Ok(s) if s.success() => {}
+        Ok(_) => {
+            println!("MeshLab rows skipped ({} did not succeed)", script.display());
+            return table;
+        }
+        Err(e) => {
+            println!("MeshLab rows skipped: python3: {e}");
+            return table;
+        }
+    }
+    let Ok(text) = std::fs::read_to_string(dir.join("meshlab.csv")) else { return table };
+    for line in text.lines().skip(1) {
+        let c: Vec<&str> = line.split(',').collect();
+        if c.len() >= 6 {
+            if let (Ok(ratio), Ok(t)) = (c[1].parse::<f64>(), c[4].parse::<f64>()) {
+                table.insert((c[0].to_string(), (ratio * 1000.0).round() as u32), (t, PathBuf::from(c[5])));
+            }
+        }
+    }
+    table
 }
 
 fn opt(x: Option<f64>, digits: usize) -> String {
@@ -409,18 +494,10 @@ fn opt(x: Option<f64>, digits: usize) -> String {
 }
 
 #[allow(clippy::too_many_arguments)]
-fn write_outputs(dir: &Path, cpu: &str, cores: usize, runs: usize, samples: usize, rows: &[Row], ablation: &[(String, usize, Row)], parallel: &[String], meshlab: Option<&str>) {
+fn write_outputs(dir: &Path, cpu: &str, cores: usize, runs: usize, samples: usize, rows: &[Row], ablation: &[(String, usize, Row)], parallel: &[String]) {
     let mut csv = String::from("mesh,input_faces,method,ratio,target_faces,output_faces,time_ms,threads,input_mtris_per_s,hausdorff,chamfer,normal_consistency,uv_error,color_error,boundary_length_kept,sharp_length_kept,sharp_edges,peak_bytes_per_input_tri,note\n");
     for r in rows {
         let _ = writeln!(csv, "{},{},{},{},{},{},{:.3},{},{:.3},{:.6},{:.7},{:.5},{},{},{:.4},{:.4},{},{},{}", r.mesh, r.input_faces, r.method, r.ratio, r.target_faces, r.output_faces, r.time_ms, r.threads, r.input_faces as f64 / r.time_ms / 1e3, r.hausdorff, r.chamfer, r.normal_consistency, opt(r.uv_error, 6), opt(r.color_error, 6), r.boundary_kept, r.sharp_kept, r.sharp_edges, opt(r.peak_bytes_per_tri, 1), r.note);
-    }
-    let mut meshlab_rows = Vec::new();
-    if let Some(text) = meshlab {
-        for line in text.lines().skip(1).filter(|l| !l.trim().is_empty()) {
-            csv.push_str(line);
-            csv.push('\n');
-            meshlab_rows.push(line.to_string());
-        }
     }
     let mut md = String::new();
     let _ = writeln!(md, "# Decimation benchmark (generated by `make bench-decimate`)\n");
@@ -431,12 +508,6 @@ fn write_outputs(dir: &Path, cpu: &str, cores: usize, runs: usize, samples: usiz
         let _ = writeln!(md, "|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
         for r in rows.iter().filter(|r| r.ratio == ratio) {
             let _ = writeln!(md, "| {} | {} | {}{} | {} | {:.2} | {:.2} | {:.5} | {:.6} | {:.4} | {:.3} | {:.3} | {} | {} |", r.mesh, r.input_faces, r.method, if r.threads > 1 { format!(" ({} threads)", r.threads) } else { String::new() }, r.output_faces, r.time_ms, r.input_faces as f64 / r.time_ms / 1e3, r.hausdorff, r.chamfer, r.normal_consistency, r.boundary_kept, r.sharp_kept, opt(r.uv_error, 5), opt(r.color_error, 5));
-        }
-        for l in meshlab_rows.iter().filter(|l| l.split(',').nth(3).and_then(|x| x.parse::<f64>().ok()) == Some(ratio)) {
-            let c: Vec<&str> = l.split(',').collect();
-            if c.len() > 11 {
-                let _ = writeln!(md, "| {} | {} | {} | {} | {} | {} | {} | {} | {} | | | | |", c[0], c[1], c[2], c[5], c[6], c[8], c[9], c[10], c[11]);
-            }
         }
         let _ = writeln!(md);
     }

@@ -207,7 +207,8 @@ impl Work {
 /// Phase 2: weld by exact position (and label), so duplicate vertices and UV/colour seams share
 /// one geometric vertex.
 fn weld_wedges(mesh: &MeshView, settings: &Settings) -> Work {
-    let (geo, rep) = weld_ids(mesh);
+    let (mut geo, rep) = weld_ids(mesh);
+    let rep = spatial_order(mesh, &mut geo, rep);
     let labels = mesh.labels;
     let g = rep.len();
     let wedged = settings.attributes && (mesh.colors.is_some() || mesh.uvs.is_some());
@@ -288,6 +289,9 @@ fn build_adjacency(work: &mut Work, mesh: &MeshView) {
             tri.push([work.rep[g[0] as usize], work.rep[g[1] as usize], work.rep[g[2] as usize]]);
         }
     }
+    // Faces in the order of their first vertex, so that a vertex's faces sit together.
+    let keys: Vec<u32> = tri.iter().map(|t| t.iter().map(|&w| work.geo[w as usize]).min().unwrap_or(0)).collect();
+    let tri: Vec<[u32; 3]> = radix_order(&keys).into_iter().map(|f| tri[f as usize]).collect();
     let nf = tri.len();
     for t in &tri {
         for &w in t {
@@ -550,6 +554,70 @@ pub(crate) fn weld_ids(mesh: &MeshView) -> (Vec<u32>, Vec<u32>) {
     (geo, rep)
 }
 
+/// Renumbers the geometric vertices along a Morton (Z-order) curve. The collapse order follows
+/// the costs and so jumps across the mesh; with neighbours close in memory each collapse
+/// touches a few cache lines instead of one per neighbour, which on scene-sized meshes (far
+/// beyond the L2 cache) roughly halves the run time.
+fn spatial_order(mesh: &MeshView, geo: &mut [u32], rep: Vec<u32>) -> Vec<u32> {
+    let mut lo = [f32::INFINITY; 3];
+    let mut hi = [f32::NEG_INFINITY; 3];
+    for &w in &rep {
+        let p = mesh.positions[w as usize];
+        for k in 0..3 {
+            lo[k] = lo[k].min(p[k]);
+            hi[k] = hi[k].max(p[k]);
+        }
+    }
+    let scale: [f32; 3] = std::array::from_fn(|k| if hi[k] > lo[k] { 1023.0 / (hi[k] - lo[k]) } else { 0.0 });
+    let spread = |x: u32| {
+        let mut x = x & 0x3ff;
+        x = (x | (x << 16)) & 0x030000ff;
+        x = (x | (x << 8)) & 0x0300f00f;
+        x = (x | (x << 4)) & 0x030c30c3;
+        (x | (x << 2)) & 0x09249249
+    };
+    let codes: Vec<u32> = rep
+        .iter()
+        .map(|&w| {
+            let p = mesh.positions[w as usize];
+            let q: [u32; 3] = std::array::from_fn(|k| ((p[k] - lo[k]) * scale[k]) as u32);
+            spread(q[0]) | spread(q[1]) << 1 | spread(q[2]) << 2
+        })
+        .collect();
+    let order = radix_order(&codes);
+    let mut new_id = vec![0u32; rep.len()];
+    for (new, &old) in order.iter().enumerate() {
+        new_id[old as usize] = new as u32;
+    }
+    for g in geo.iter_mut() {
+        *g = new_id[*g as usize];
+    }
+    order.iter().map(|&old| rep[old as usize]).collect()
+}
+
+/// The indices that sort `keys`, stably: an LSD radix sort in three 11-bit passes, because a
+/// comparison sort of 10⁶ keys would cost more than the rest of the set-up together.
+fn radix_order(keys: &[u32]) -> Vec<u32> {
+    let mut order: Vec<u32> = (0..keys.len() as u32).collect();
+    let mut tmp = vec![0u32; keys.len()];
+    for shift in [0u32, 11, 22] {
+        let mut count = [0usize; 2049];
+        for &i in &order {
+            count[((keys[i as usize] >> shift) & 0x7ff) as usize + 1] += 1;
+        }
+        for b in 1..2049 {
+            count[b] += count[b - 1];
+        }
+        for &i in &order {
+            let b = ((keys[i as usize] >> shift) & 0x7ff) as usize;
+            tmp[count[b]] = i;
+            count[b] += 1;
+        }
+        std::mem::swap(&mut order, &mut tmp);
+    }
+    order
+}
+
 /// The splitmix64 finaliser: grid coordinates (0.25, 0.5, ...) have all-zero low mantissa
 /// bits, so the bits must be mixed before masking.
 #[inline]
@@ -565,8 +633,17 @@ struct Plan {
     keep: u32,
     remove: u32,
     pos: [f64; 3],
+    /// The quadric error at `pos` (what `--max-error` bounds).
     cost: f64,
+    /// The heap key: `cost` plus a tie-break that prefers short edges (see [`TIE_BREAK`]).
+    priority: f64,
 }
+
+/// Weight of `|e|² · area` added to the heap key. Flat regions have exactly zero cost on every
+/// edge; with ties broken by index the survivor of one collapse would be collapsed into again
+/// and again, growing one huge fan (quadratic work, slivers). Preferring short edges among
+/// equals spreads the collapses evenly; at 10⁻⁶ it is far below any real geometric error.
+const TIE_BREAK: f64 = 1e-6;
 
 /// Cost and placement of collapsing the edge (u, v), or `None` when the vertices' kinds forbid
 /// it. A vertex may be removed only into one that has every feature it has (an interior vertex
@@ -586,15 +663,15 @@ fn plan_collapse(work: &Work, u: u32, v: u32) -> Option<Plan> {
     let v_into_u = fv & LOCKED == 0 && (fv & FEATURE) & !fu == 0;
     let q = work.quadric[u as usize].sum(&work.quadric[v as usize]);
     let (pu, pv) = (work.pos[u as usize], work.pos[v as usize]);
-    match (u_into_v, v_into_u) {
+    let e = sub(pv, pu);
+    let len2 = dot(e, e);
+    let plan = match (u_into_v, v_into_u) {
         (false, false) => None,
-        (true, false) => Some(Plan { keep: v, remove: u, pos: pv, cost: q.eval(pv) }),
-        (false, true) => Some(Plan { keep: u, remove: v, pos: pu, cost: q.eval(pu) }),
+        (true, false) => Some(Plan { keep: v, remove: u, pos: pv, cost: q.eval(pv), priority: 0.0 }),
+        (false, true) => Some(Plan { keep: u, remove: v, pos: pu, cost: q.eval(pu), priority: 0.0 }),
         (true, true) => {
             let (cu, cv) = (q.eval(pu), q.eval(pv));
-            let mut best = if cu < cv { Plan { keep: u, remove: v, pos: pu, cost: cu } } else { Plan { keep: v, remove: u, pos: pv, cost: cv } };
-            let e = sub(pv, pu);
-            let len2 = dot(e, e);
+            let mut best = if cu < cv { Plan { keep: u, remove: v, pos: pu, cost: cu, priority: 0.0 } } else { Plan { keep: v, remove: u, pos: pv, cost: cv, priority: 0.0 } };
             let mid = [0.5 * (pu[0] + pv[0]), 0.5 * (pu[1] + pv[1]), 0.5 * (pu[2] + pv[2])];
             // An optimum far outside the edge comes from a nearly singular quadric; using it
             // would spike the surface, so it counts as ill-conditioned.
@@ -605,115 +682,98 @@ fn plan_collapse(work: &Work, u: u32, v: u32) -> Option<Plan> {
             let c = q.eval(candidate);
             // Ties go to the endpoints: exact input positions survive (cube corners).
             if c < best.cost * (1.0 - 1e-9) {
-                best = Plan { keep: best.keep, remove: best.remove, pos: candidate, cost: c };
+                best = Plan { keep: best.keep, remove: best.remove, pos: candidate, cost: c, priority: 0.0 };
             }
             Some(best)
         }
-    }
+    };
+    plan.map(|mut p| {
+        p.priority = p.cost + TIE_BREAK * len2 * q.w;
+        p
+    })
 }
 
-/// The collapse queue: a min-heap with lazy invalidation. An entry is two words: the key
-/// `cost bits << 32 | u` (non-negative finite f32 costs order like their bit patterns, so a
-/// comparison is one integer compare) and `v << 32 | stamp_u << 16 | stamp_v`, the endpoints'
-/// version stamps at push time (low 16 bits: a wrapped stamp only lets a stale entry through,
-/// which is harmless since every popped collapse is re-planned and re-checked). The payload
-/// sits in the entry because a separate payload array cost a cache miss per pop. 4-ary: the
-/// pops dominate the loop and a wider node halves the levels that miss the cache.
+/// The collapse queue: a min-heap with lazy invalidation, as a radix heap (Ahuja et al. 1990)
+/// over the f32 bit patterns of the costs (non-negative finite floats order like their bits).
+/// Entries live in 33 buckets by the highest bit in which their key differs from the last
+/// popped key; a pop refills bucket 0 from the lowest non-empty bucket. Every access is an
+/// append or a scan of one bucket, so on scene-sized queues (10⁶ entries, far beyond the L2
+/// cache) it avoids the cache miss per level that a binary heap pays on every pop. A radix
+/// heap needs keys that never go below the last popped one: a collapse can produce a cheaper
+/// edge than itself, which is clamped to the current key and so is simply popped next, as a
+/// binary heap would also do.
+///
+/// An entry is the key, the endpoints and their version stamps at push time (low 16 bits: a
+/// wrapped stamp only lets a stale entry through, which is harmless since every popped
+/// collapse is re-planned and re-checked).
 struct CollapseQueue {
-    entries: Vec<[u64; 2]>,
+    buckets: Vec<Vec<[u32; 4]>>,
+    last: u32,
+    len: usize,
 }
 
 impl CollapseQueue {
     fn with_capacity(n: usize) -> Self {
-        CollapseQueue { entries: Vec::with_capacity(n) }
+        let mut buckets: Vec<Vec<[u32; 4]>> = (0..33).map(|_| Vec::new()).collect();
+        buckets[32].reserve(n);
+        CollapseQueue { buckets, last: 0, len: 0 }
     }
 
     #[inline]
-    fn entry(cost: f64, e: [u32; 4]) -> [u64; 2] {
-        let c = (cost as f32).min(f32::MAX);
-        [(c.to_bits() as u64) << 32 | e[0] as u64, (e[1] as u64) << 32 | ((e[2] & 0xffff) as u64) << 16 | (e[3] & 0xffff) as u64]
+    fn bucket(&self, key: u32) -> usize {
+        (32 - (key ^ self.last).leading_zeros()) as usize
     }
 
-    /// Adds without restoring the heap order; [`CollapseQueue::heapify`] must follow.
+    #[inline]
+    fn entry(&self, cost: f64, e: [u32; 4]) -> [u32; 4] {
+        let key = ((cost as f32).min(f32::MAX).to_bits()).max(self.last);
+        [key, e[0], e[1], (e[2] & 0xffff) << 16 | (e[3] & 0xffff)]
+    }
+
     #[inline]
     fn push_unordered(&mut self, cost: f64, e: [u32; 4]) {
-        self.entries.push(Self::entry(cost, e));
+        self.push(cost, e);
     }
 
-    fn heapify(&mut self) {
-        let n = self.entries.len();
-        if n > 1 {
-            for i in (0..=(n - 2) / 4).rev() {
-                let k = self.entries[i];
-                self.sift_down(i, k);
-            }
-        }
-    }
+    /// Nothing to restore: a radix heap is ordered by its buckets.
+    fn heapify(&mut self) {}
 
     #[inline]
     fn push(&mut self, cost: f64, e: [u32; 4]) {
-        let k = Self::entry(cost, e);
-        let mut i = self.entries.len();
-        self.entries.push(k);
-        while i > 0 {
-            let p = (i - 1) / 4;
-            if self.entries[p][0] <= k[0] {
-                break;
-            }
-            self.entries[i] = self.entries[p];
-            i = p;
-        }
-        self.entries[i] = k;
+        let item = self.entry(cost, e);
+        let b = self.bucket(item[0]);
+        self.buckets[b].push(item);
+        self.len += 1;
     }
 
     /// The cheapest entry as (u, v, stamp_u mod 2¹⁶, stamp_v mod 2¹⁶).
     #[inline]
     fn pop(&mut self) -> Option<[u32; 4]> {
-        let top = *self.entries.first()?;
-        let last = self.entries.pop()?;
-        if !self.entries.is_empty() {
-            self.sift_down(0, last);
+        if self.buckets[0].is_empty() {
+            let i = (1..33).find(|&i| !self.buckets[i].is_empty())?;
+            let mut moved = std::mem::take(&mut self.buckets[i]);
+            self.last = moved.iter().map(|e| e[0]).min().unwrap_or(self.last);
+            for item in moved.drain(..) {
+                let b = self.bucket(item[0]);
+                self.buckets[b].push(item);
+            }
+            // The emptied bucket keeps its allocation for the next refill.
+            self.buckets[i] = moved;
         }
-        Some([top[0] as u32, (top[1] >> 32) as u32, ((top[1] >> 16) & 0xffff) as u32, (top[1] & 0xffff) as u32])
+        let item = self.buckets[0].pop()?;
+        self.len -= 1;
+        Some([item[1], item[2], item[3] >> 16, item[3] & 0xffff])
     }
 
-    #[inline]
-    fn sift_down(&mut self, mut i: usize, k: [u64; 2]) {
-        let n = self.entries.len();
-        loop {
-            let c = 4 * i + 1;
-            if c >= n {
-                break;
-            }
-            let end = (c + 4).min(n);
-            let mut m = c;
-            let mut mk = self.entries[c][0];
-            for j in c + 1..end {
-                let kj = self.entries[j][0];
-                if kj < mk {
-                    m = j;
-                    mk = kj;
-                }
-            }
-            if mk >= k[0] {
-                break;
-            }
-            self.entries[i] = self.entries[m];
-            i = m;
-        }
-        self.entries[i] = k;
-    }
-}
-
-impl CollapseQueue {
-    /// Drops the entries that stale stamps have invalidated and restores the heap order, so
-    /// that the heap shrinks with the mesh instead of keeping every superseded cost.
+    /// Drops the entries that stale stamps have invalidated, so that the queue shrinks with
+    /// the mesh instead of keeping every superseded cost.
     fn compact(&mut self, stamp: &[u32]) {
-        self.entries.retain(|e| {
-            let (u, v) = (e[0] as u32 as usize, (e[1] >> 32) as usize);
-            stamp[u] & 0xffff == ((e[1] >> 16) & 0xffff) as u32 && stamp[v] & 0xffff == (e[1] & 0xffff) as u32
-        });
-        self.heapify();
+        let mut len = 0;
+        for b in &mut self.buckets {
+            b.retain(|e| stamp[e[1] as usize] & 0xffff == e[3] >> 16 && stamp[e[2] as usize] & 0xffff == e[3] & 0xffff);
+            len += b.len();
+        }
+        self.len = len;
     }
 }
 
@@ -737,7 +797,7 @@ fn rank_edges(work: &mut Work) -> CollapseQueue {
                 if w > v && work.mark[w as usize] != m {
                     work.mark[w as usize] = m;
                     if let Some(plan) = plan_collapse(work, v, w) {
-                        queue.push_unordered(plan.cost, entry(work, v, w));
+                        queue.push_unordered(plan.priority, entry(work, v, w));
                     }
                 }
             }
@@ -773,7 +833,7 @@ fn collapse_edges(work: &mut Work, mut heap: CollapseQueue, target_faces: usize,
             work.max_error_done = work.max_error_done.max(error);
             collapses += 1;
             push_edges_of(work, plan.keep, &mut heap);
-            if heap.entries.len() > 3 * work.alive_faces + 4096 {
+            if heap.len > 3 * work.alive_faces + 4096 {
                 heap.compact(&work.stamp);
             }
         }
@@ -1037,7 +1097,7 @@ fn push_edges_of(work: &mut Work, v: u32, heap: &mut CollapseQueue) {
             if work.mark[w as usize] != m {
                 work.mark[w as usize] = m;
                 if let Some(plan) = plan_collapse(work, v, w) {
-                    heap.push(plan.cost, entry(work, v, w));
+                    heap.push(plan.priority, entry(work, v, w));
                 }
             }
         }
