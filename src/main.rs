@@ -22,6 +22,10 @@ enum Command {
     // FA-QEM decimation and mesh comparison (src/cmd/decimate.rs)
     #[command(flatten)]
     Decimate(cmd::decimate::DecimateCommand),
+    /// Write the synthetic world (body model, motions, labels, scenes, objects)
+    Synth(cmd::synth::SynthArgs),
+    /// Pose an SMPL-X model from parameters and write its vertices
+    BodyPose(cmd::body::BodyPoseArgs),
     // Further commands are added here, one line each, dispatching to src/cmd/<name>.rs.
 }
 
@@ -37,6 +41,8 @@ fn main() {
         Command::Engine(c) => cmd::engine::run(c),
         Command::Decimate(c) => cmd::decimate::run(c),
         Command::Convert(a) => cmd::convert::run(a),
+        Command::Synth(a) => cmd::synth::run(a),
+        Command::BodyPose(a) => cmd::body::run(a),
     };
     std::process::exit(code);
 }

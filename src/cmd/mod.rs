@@ -1,3 +1,5 @@
 pub mod engine;
 pub mod convert;
 pub mod decimate;
+pub mod body;
+pub mod synth;
