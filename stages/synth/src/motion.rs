@@ -215,6 +215,12 @@ fn upper_body(pose: &mut [f64], arm_swing: f64, spine_twist: f64) {
 
 /// Generates one clip for the shaped body.
 pub fn generate(model: &BodyModel, spec: &MotionSpec) -> Result<Motion, body::BodyError> {
+    if model.num_joints() != body::SMPLX_NUM_JOINTS {
+        return Err(body::BodyError::Params(format!("motions need the SMPL-X joint layout (55 joints), the model has {}", model.num_joints())));
+    }
+    if !(spec.duration > 0.0 && spec.duration.is_finite()) {
+        return Err(body::BodyError::Params(format!("clip duration {} s", spec.duration)));
+    }
     let shaped = model.shape(&spec.betas, &[])?;
     let rig = Rig::new(&shaped);
     let n = (spec.duration * FPS).round().max(2.0) as usize;
