@@ -404,8 +404,9 @@ impl<'a> Exec<'a> {
                 would_run.push(PlannedRun { stage: node.name.clone(), item: it.task.key.clone(), reason: explain(node, self.p.seed, it, old.as_ref()) });
             }
             self.log(&format!("stage `{}` ({}): {} tasks: {} would run, {} cached", node.name, node.info.kind, state.items.len(), to_run.len(), cached));
-            state.complete = false;
-            state.clean = true;
+            // Downstream can be planned only from what is already done.
+            state.complete = state.items.iter().all(|it| it.status != Status::Pending);
+            state.clean = state.items.iter().all(|it| !matches!(it.status, Status::Failed | Status::Skipped));
             return state;
         }
         self.log(&format!(

@@ -8,7 +8,7 @@
 //! surface edge, and is reachable: its height is within the reach band and there is free floor
 //! next to the receptacle where a person can stand.
 
-use geom::spatial::{PointIndex, SignedDistance};
+use geom::spatial::{PointIndex, SignedDistance, TriangleBvh};
 use geom::Mesh;
 use rand::Rng;
 use serde::{Deserialize, Serialize};
@@ -170,7 +170,8 @@ pub struct Placement {
     pub yaw: f32,
     /// Support height above the floor, metres.
     pub surface_height_m: f32,
-    /// Smallest distance to scene geometry other than the support, metres.
+    /// Smallest distance to scene geometry other than the support, metres (infinite when
+    /// the scene has no other geometry).
     pub clearance_m: f32,
     /// Free surface between the footprint and the surface edge, metres.
     pub edge_margin_m: f32,
@@ -219,8 +220,6 @@ impl Rejections {
 /// The scene queries placement uses.
 pub struct SceneQueries<'a> {
     pub scene: &'a Mesh,
-    /// The occupying triangles of the scene (not the floor) that `sdf` was built over.
-    pub triangles: &'a [[u32; 3]],
     /// Signed distance to those triangles.
     pub sdf: &'a SignedDistance,
     /// Whether a point is in an occupied voxel.
@@ -231,16 +230,17 @@ pub struct SceneQueries<'a> {
 }
 
 /// Samples one valid placement of `object` on `top`.
+/// `others` holds the occupying triangles that are not the support (for the clearance).
 pub fn place(
     q: &SceneQueries,
     top: &TopSurface,
+    others: &TriangleBvh,
     object: &PlacedObjectShape,
     s: &PlacementSettings,
     rng: &mut impl Rng,
 ) -> Result<Placement, Rejections> {
     let mut rej = Rejections::default();
     let total_area: f32 = top.areas.iter().sum();
-    let inst = q.scene.instances.as_ref();
     for attempt in 1..=s.attempts.max(1) {
         // Area-weighted choice of a surface point, and a yaw.
         let mut pick = rng.random::<f32>() * total_area;
@@ -278,19 +278,13 @@ pub fn place(
         let mut penetrates = false;
         for &v in &object.mesh.positions {
             let w = p.transform(v);
-            let Some(hit) = q.sdf.query(w) else { continue };
-            if hit.distance < -s.max_penetration_m {
-                penetrates = true;
-                break;
+            if let Some(hit) = q.sdf.query(w) {
+                if hit.distance < -s.max_penetration_m {
+                    penetrates = true;
+                    break;
+                }
             }
-            let tri = q.triangles.get(hit.closest.triangle as usize);
-            let on_support = match (inst, tri) {
-                (Some(inst), Some(t)) => inst[t[0] as usize] == top.instance,
-                _ => false,
-            };
-            if !on_support {
-                min_other = min_other.min(hit.distance);
-            }
+            min_other = min_other.min(others.distance(w));
         }
         if penetrates {
             rej.collision += 1;
@@ -317,13 +311,22 @@ pub fn place(
             continue;
         }
         return Ok(Placement {
-            clearance_m: if min_other.is_finite() { min_other } else { 10.0 },
+            clearance_m: min_other,
             stand_spots: spots.len(),
             stand_xy: spots[0],
             ..p
         });
     }
     Err(rej)
+}
+
+/// A BVH over the triangles of `tris` that do not belong to `instance`.
+pub fn others_bvh(scene: &Mesh, tris: &[[u32; 3]], instance: u32) -> TriangleBvh {
+    let others: Vec<[u32; 3]> = match &scene.instances {
+        Some(inst) => tris.iter().filter(|t| inst[t[0] as usize] != instance).copied().collect(),
+        None => tris.to_vec(),
+    };
+    TriangleBvh::new(&scene.positions, &others)
 }
 
 /// Free floor at (x, y): floor exists there and a body column above it is unoccupied.
@@ -366,7 +369,8 @@ mod tests {
         let tris = occupying(&m);
         let sdf = SignedDistance::new(&m.positions, &tris);
         let occ = |p: [f32; 3]| d.occupancy.is_occupied(p);
-        let q = SceneQueries { scene: &m, triangles: &tris, sdf: &sdf, occupied: &occ, voxel: d.occupancy.voxel, floor: &d.floor };
+        let others = others_bvh(&m, &tris, 1);
+        let q = SceneQueries { scene: &m, sdf: &sdf, occupied: &occ, voxel: d.occupancy.voxel, floor: &d.floor };
         let s = PlacementSettings::default();
         let top = top_surface(&m, 1, &s).expect("the table has a top");
         let mut obj = geom::shapes::uv_sphere(0.04, 8, 12);
@@ -375,7 +379,7 @@ mod tests {
         }
         let shape = PlacedObjectShape::new(&obj);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
-        let p = place(&q, &top, &shape, &s, &mut rng).expect("a placement");
+        let p = place(&q, &top, &others, &shape, &s, &mut rng).expect("a placement");
         assert!((p.surface_height_m - 0.75).abs() < 0.01, "{p:?}");
         assert!(p.edge_margin_m >= s.edge_margin_m);
         // Asserted with the exact signed distance: no object vertex is inside the scene.
@@ -396,13 +400,14 @@ mod tests {
         let tris = occupying(&m);
         let sdf = SignedDistance::new(&m.positions, &tris);
         let occ = |p: [f32; 3]| d.occupancy.is_occupied(p);
-        let q = SceneQueries { scene: &m, triangles: &tris, sdf: &sdf, occupied: &occ, voxel: d.occupancy.voxel, floor: &d.floor };
+        let others = others_bvh(&m, &tris, 1);
+        let q = SceneQueries { scene: &m, sdf: &sdf, occupied: &occ, voxel: d.occupancy.voxel, floor: &d.floor };
         let s = PlacementSettings { attempts: 30, ..Default::default() };
         let top = top_surface(&m, 1, &s).unwrap();
         let big = geom::shapes::cuboid([-0.6, -0.6, 0.0], [0.6, 0.6, 0.2]);
         let shape = PlacedObjectShape::new(&big);
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2);
-        let e = place(&q, &top, &shape, &s, &mut rng).unwrap_err();
+        let e = place(&q, &top, &others, &shape, &s, &mut rng).unwrap_err();
         assert!(e.reason().contains("edge"), "{}", e.reason());
     }
 }

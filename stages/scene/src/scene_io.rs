@@ -31,6 +31,8 @@ pub struct SceneMeta {
     /// Row-major 4×4 from the scene file's frame to the prepared frame (alignment, floor
     /// offset and, after `floor_refine`, not the refinement, which is not rigid).
     pub transform: [[f32; 4]; 4],
+    /// The z offset that put the floor's mean at z = 0 (after the alignment).
+    pub floor_offset: f32,
     pub vertices: usize,
     pub triangles: usize,
     pub occupancy: GridMeta,
@@ -53,7 +55,7 @@ pub struct PreparedScene {
 }
 
 impl PreparedScene {
-    pub fn new(scene: &str, transform: [[f32; 4]; 4], mesh: Mesh, collision: Option<Mesh>, d: Derived, refined: bool) -> Self {
+    pub fn new(scene: &str, transform: [[f32; 4]; 4], floor_offset: f32, mesh: Mesh, collision: Option<Mesh>, d: Derived, refined: bool) -> Self {
         let o = &d.occupancy;
         let mut dense = vec![0u8; o.dims[0] * o.dims[1] * o.dims[2]];
         for k in 0..o.dims[2] {
@@ -68,6 +70,7 @@ impl PreparedScene {
         let meta = SceneMeta {
             scene: scene.to_string(),
             transform,
+            floor_offset,
             vertices: mesh.positions.len(),
             triangles: mesh.triangles.len(),
             occupancy: GridMeta { min: o.min, spacing: o.voxel, dims: o.dims },

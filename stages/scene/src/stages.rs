@@ -14,6 +14,9 @@ use serde::{Deserialize, Serialize};
 use crate::floor::{fit_floor, height_residual, median_edge_change, FloorRefineSettings};
 use crate::motion::Motion;
 use crate::placement::{place, top_surface, PlacedObjectShape, PlacementSettings, SceneQueries};
+
+/// Collision geometry of a scene for placement: (mesh, occupying triangles, signed distance).
+static PLACEMENT_SCENES: crate::cache::DigestCache<(Mesh, Vec<[u32; 3]>, SignedDistance)> = crate::cache::DigestCache::new(2);
 use crate::prep::{align_and_floor, collision_copy, derive, floor_points, GridSettings};
 use crate::scene_io::PreparedScene;
 
@@ -279,7 +282,7 @@ impl Stage for ScenePrep {
             None => None,
         };
         let derived = derive(&mesh, &p.grids)?;
-        let ps = PreparedScene::new(id, transform, mesh, collision, derived, false);
+        let ps = PreparedScene::new(id, transform, dz, mesh, collision, derived, false);
         let mut out = scene_outcome(&ps)?.metric("floor_offset_m", dz as f64);
         if let Some(c) = &ps.collision {
             out = out.metric("collision_triangles", c.triangles.len());
@@ -324,15 +327,24 @@ impl Default for FloorRefineParams {
     }
 }
 
-/// Ground truth of a synthetic floor: the warped floor's height on a grid, in the frame of
-/// the scene file, with the unwarped floor at `flat_z`.
+/// Ground truth of a synthetic floor (`mogras synth`'s `floor_truth.json`, format
+/// "mogras synthetic floor truth v1"): the warped floor's height on a grid, in the aligned
+/// frame (the scene file after its axisAlignment).
 #[derive(Clone, Debug, Deserialize)]
 pub struct FloorTruth {
-    pub min: [f32; 2],
-    pub cell: f32,
-    pub dims: [usize; 2],
-    /// Row-major (y, x) heights of the warped floor surface, metres.
-    pub heights: Vec<f32>,
+    pub format: String,
+    pub frame: String,
+    pub grid: FloorTruthGrid,
+}
+
+#[derive(Clone, Debug, Deserialize)]
+pub struct FloorTruthGrid {
+    pub origin: [f32; 2],
+    pub spacing: f32,
+    pub nx: usize,
+    pub ny: usize,
+    /// `heights[iy][ix]` = floor height at (origin + ix·spacing, origin + iy·spacing).
+    pub heights: Vec<Vec<f32>>,
 }
 
 impl Stage for FloorRefine {
@@ -393,14 +405,14 @@ impl Stage for FloorRefine {
             c
         });
         let derived = derive(&mesh, &p.grids)?;
-        let refined = PreparedScene::new(task.key, ps.meta.transform, mesh, collision, derived, true);
+        let refined = PreparedScene::new(task.key, ps.meta.transform, ps.meta.floor_offset, mesh, collision, derived, true);
         let mut out = scene_outcome(&refined)?
             .metric("windows", field.planes.len())
             .metric("windows_fitted", field.fitted)
             .metric("nonfloor_edge_change_median", edge.unwrap_or(f64::NAN));
         if let Some(truth) = truth_points(task, p)? {
-            // Truth in the scene file's frame → prepared frame → refined.
-            let before: Vec<[f32; 3]> = truth.iter().map(|&q| apply4(&ps.meta.transform, q)).collect();
+            // Truth in the aligned frame → prepared frame (the floor offset) → refined.
+            let before: Vec<[f32; 3]> = truth.iter().map(|&q| [q[0], q[1], q[2] + ps.meta.floor_offset]).collect();
             let after: Vec<[f32; 3]> = before.iter().map(|&q| field.apply(q)).collect();
             let (r0, m0) = height_residual(&before);
             let (r1, m1) = height_residual(&after);
@@ -410,19 +422,18 @@ impl Stage for FloorRefine {
     }
 }
 
-fn apply4(m: &[[f32; 4]; 4], p: [f32; 3]) -> [f32; 3] {
-    [0, 1, 2].map(|r| m[r][0] * p[0] + m[r][1] * p[1] + m[r][2] * p[2] + m[r][3])
-}
-
 fn truth_points(task: &TaskCtx<'_>, _p: &FloorRefineParams) -> anyhow::Result<Option<Vec<[f32; 3]>>> {
     let Some(path) = task.args["truth"].as_str() else { return Ok(None) };
     let t: FloorTruth = serde_json::from_slice(task.file("scannet", path)?).map_err(|e| anyhow::anyhow!("scannet/{path}: {e}"))?;
-    let mut pts = Vec::with_capacity(t.heights.len());
-    for j in 0..t.dims[1] {
-        for i in 0..t.dims[0] {
-            let h = t.heights[j * t.dims[0] + i];
+    anyhow::ensure!(t.format.starts_with("mogras synthetic floor truth v1"), "scannet/{path}: unknown format `{}`", t.format);
+    anyhow::ensure!(t.frame.starts_with("aligned"), "scannet/{path}: the truth must be in the aligned frame, found `{}`", t.frame);
+    let g = &t.grid;
+    anyhow::ensure!(g.heights.len() == g.ny && g.heights.iter().all(|r| r.len() == g.nx), "scannet/{path}: heights are not {} x {}", g.ny, g.nx);
+    let mut pts = Vec::with_capacity(g.nx * g.ny);
+    for (j, row) in g.heights.iter().enumerate() {
+        for (i, &h) in row.iter().enumerate() {
             if h.is_finite() {
-                pts.push([t.min[0] + (i as f32 + 0.5) * t.cell, t.min[1] + (j as f32 + 0.5) * t.cell, h]);
+                pts.push([g.origin[0] + i as f32 * g.spacing, g.origin[1] + j as f32 * g.spacing, h]);
             }
         }
     }
@@ -695,7 +706,7 @@ impl Stage for PlacementStage {
     fn info(&self) -> StageInfo {
         StageInfo {
             kind: "placement",
-            code_version: "1",
+            code_version: "2",
             shape: Shape::FanOut,
             description: "objects on receptacle tops: highest support, collision-free, edge margin, reachable",
             inputs: vec![
@@ -747,16 +758,18 @@ impl Stage for PlacementStage {
         let object = geom::gltf_io::read_gltf_bytes(obj_item.part("object.glb")?, &format!("{}/object.glb", obj_item.key))?;
         let object_id = obj_item.key.clone();
         let shape = PlacedObjectShape::new(&object);
-        let collision: &Mesh = match (&ps.collision, p.use_collision_copy) {
-            (Some(c), true) => c,
-            _ => &ps.mesh,
-        };
-        let labels = collision.labels.clone().unwrap_or_else(|| vec![0; collision.positions.len()]);
-        let free = &crate::prep::GridSettings::default().free_labels;
-        let tris: Vec<[u32; 3]> = collision.triangles.iter().filter(|t| t.iter().all(|&i| !free.contains(&labels[i as usize]))).copied().collect();
-        let sdf = SignedDistance::new(&collision.positions, &tris);
+        let use_copy = p.use_collision_copy && ps.collision.is_some();
+        let geo = PLACEMENT_SCENES.get_or_try(&format!("{}/{use_copy}", scene_item.digest), || -> anyhow::Result<_> {
+            let collision: &Mesh = if use_copy { ps.collision.as_ref().expect("checked") } else { &ps.mesh };
+            let labels = collision.labels.clone().unwrap_or_else(|| vec![0; collision.positions.len()]);
+            let free = &crate::prep::GridSettings::default().free_labels;
+            let tris: Vec<[u32; 3]> = collision.triangles.iter().filter(|t| t.iter().all(|&i| !free.contains(&labels[i as usize]))).copied().collect();
+            let sdf = SignedDistance::new(&collision.positions, &tris);
+            Ok((collision.clone(), tris, sdf))
+        })?;
+        let (collision, tris, sdf) = (&geo.0, &geo.1, &geo.2);
         let occupied = |q: [f32; 3]| ps.occupied(q);
-        let queries = SceneQueries { scene: collision, triangles: &tris, sdf: &sdf, occupied: &occupied, voxel: ps.meta.occupancy.spacing, floor: &ps.floor };
+        let queries = SceneQueries { scene: collision, sdf, occupied: &occupied, voxel: ps.meta.occupancy.spacing, floor: &ps.floor };
         // Receptacles in random order (seeded), each tried in turn.
         let mut tops: Vec<_> = ps.meta.receptacles.iter().filter_map(|r| top_surface(&ps.mesh, r.instance, &p.settings).map(|t| (r, t))).collect();
         if tops.is_empty() {
@@ -767,7 +780,8 @@ impl Stage for PlacementStage {
         let mut attempts = 0;
         for (rec, top) in &tops {
             // The collision mesh may be decimated: support is checked on the full scene's top.
-            match place(&queries, top, &shape, &p.settings, &mut task.rng) {
+            let others = crate::placement::others_bvh(collision, tris, rec.instance);
+            match place(&queries, top, &others, &shape, &p.settings, &mut task.rng) {
                 Ok(pl) => {
                     attempts += pl.attempts;
                     let schema = placement_schema();

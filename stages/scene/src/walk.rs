@@ -225,13 +225,14 @@ pub fn check(clip: &ClipGeometry, scene: &SceneView, object: [f32; 3], c: &Candi
     if end_distance < s.min_reach_m || end_distance > s.max_reach_m {
         return Err(Reject::Reach);
     }
-    for f in 0..clip.frames() {
+    // Frames from the last one back: the end, near the receptacle, fails most often.
+    for f in (0..clip.frames()).rev() {
         let p = c.apply(clip.joints[f][joints::PELVIS]);
         if scene.floor.at(p[0], p[1]).is_none() {
             return Err(Reject::PelvisOffFloor);
         }
     }
-    for f in 0..clip.frames() {
+    for f in (0..clip.frames()).rev() {
         for j in &clip.joints[f] {
             let p = c.apply(*j);
             if scene.walls.at(p[0], p[1]) < s.wall_clearance_m {
@@ -240,7 +241,7 @@ pub fn check(clip: &ClipGeometry, scene: &SceneView, object: [f32; 3], c: &Candi
         }
     }
     let d = s.foot_clearance_m;
-    for f in 0..clip.frames() {
+    for f in (0..clip.frames()).rev() {
         for &k in &joints::FEET {
             let p = c.apply(clip.joints[f][k]);
             for o in [[0.0, 0.0, 0.0], [d, 0.0, 0.0], [-d, 0.0, 0.0], [0.0, d, 0.0], [0.0, -d, 0.0], [0.0, 0.0, d]] {
@@ -251,13 +252,19 @@ pub fn check(clip: &ClipGeometry, scene: &SceneView, object: [f32; 3], c: &Candi
         }
     }
     let mut worst = 0f32;
-    for f in 0..clip.frames() {
+    for f in (0..clip.frames()).rev() {
         let n = clip.body[f].len().max(1);
-        let inside = clip.body[f].iter().filter(|v| (scene.occupied)(c.apply(**v))).count();
+        let allowed = (s.max_scene_penetration_pct / 100.0 * n as f32).floor() as usize;
+        let mut inside = 0;
+        for v in &clip.body[f] {
+            if (scene.occupied)(c.apply(*v)) {
+                inside += 1;
+                if inside > allowed {
+                    return Err(Reject::BodyPenetration);
+                }
+            }
+        }
         worst = worst.max(100.0 * inside as f32 / n as f32);
-    }
-    if worst > s.max_scene_penetration_pct {
-        return Err(Reject::BodyPenetration);
     }
     Ok(Scored { candidate: *c, end_distance_m: end_distance, facing_deg: facing, scene_penetration_pct: worst })
 }
