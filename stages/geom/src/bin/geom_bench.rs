@@ -136,19 +136,19 @@ fn bench_distance() {
     let t = Instant::now();
     let sdf = SignedDistance::new(&m.positions, &m.triangles);
     let sdf_build = t.elapsed().as_secs_f64();
-    let t = Instant::now();
+    let cpu = thread_cpu_seconds();
     let mut acc = 0.0f32;
     for &q in near.iter() {
         acc += sdf.distance(q);
     }
-    let s = t.elapsed().as_secs_f64();
+    let cpu = thread_cpu_seconds() - cpu;
     black_box(acc);
     println!(
-        "signed_distance: pseudo-normals, {} triangles, build {:.3} s, {} queries near the surface, 1 thread: {:.2} M queries/s",
+        "signed_distance: pseudo-normals, {} triangles, build {:.3} s, {} queries within 2 cm of the surface, surface order, 1 thread: {:.2} M queries/s per CPU-second",
         m.triangle_count(),
         sdf_build,
         near.len(),
-        near.len() as f64 / s / 1e6
+        near.len() as f64 / cpu / 1e6
     );
     let t = Instant::now();
     let g = SdfGrid::new(&sdf, qlo, qhi, 0.02);

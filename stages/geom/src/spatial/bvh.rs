@@ -5,7 +5,7 @@
 //! and a flat binned-SAH tree over `f32` arrays is small enough to own and to tune for the
 //! one query the project needs millions of times (Hausdorff sampling, contact tests).
 
-use glam::Vec3A;
+use glam::{Vec3A, Vec4};
 
 /// The closest point on a mesh to a query point.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -30,15 +30,36 @@ struct Node {
     count: u32,
 }
 
-/// A triangle BVH (binned surface-area heuristic, up to 4 triangles a leaf).
+/// A node of the 4-wide tree the queries walk: the boxes of its four children in
+/// structure-of-arrays form, so that one SIMD pass measures the query's distance to all
+/// four.
+#[derive(Debug, Clone, Copy)]
+struct Node4 {
+    min_x: Vec4,
+    min_y: Vec4,
+    min_z: Vec4,
+    max_x: Vec4,
+    max_y: Vec4,
+    max_z: Vec4,
+    /// Inner child: index into `nodes4`; leaf child: first entry in `corners`.
+    child: [u32; 4],
+    /// 0 for an inner child, the triangle count for a leaf, `EMPTY` for an unused slot
+    /// (whose box is inverted, so that its distance is infinite).
+    count: [u32; 4],
+}
+
+const EMPTY: u32 = u32::MAX;
+
+/// A triangle BVH (binned surface-area heuristic, up to 4 triangles a leaf), built as a
+/// binary tree and collapsed into a 4-wide one for queries.
 #[derive(Debug, Clone)]
 pub struct TriangleBvh {
-    nodes: Vec<Node>,
+    nodes4: Vec<Node4>,
     /// Triangle corners in leaf order, so that a leaf's triangles are contiguous in memory.
     corners: Vec<[Vec3A; 3]>,
     /// The original triangle index of each entry of `corners`.
     order: Vec<u32>,
-    /// Depth of the deepest leaf, which bounds the traversal stack.
+    /// Depth of the 4-wide tree, which bounds the traversal stack (3 entries a level).
     depth: usize,
 }
 
@@ -64,10 +85,8 @@ impl TriangleBvh {
         let mut nodes = Vec::with_capacity(2 * ids.len() / LEAF_SIZE + 1);
         nodes.push(Node { min: [0.0; 3], max: [0.0; 3], start: 0, count: ids.len() as u32 });
         // (node index, start, end) ranges of `ids` still to split.
-        let mut todo = vec![(0usize, 0usize, ids.len(), 0usize)];
-        let mut depth = 0;
-        while let Some((node, start, end, level)) = todo.pop() {
-            depth = depth.max(level);
+        let mut todo = vec![(0usize, 0usize, ids.len())];
+        while let Some((node, start, end)) = todo.pop() {
             let (lo, hi) = ids[start..end].iter().fold(
                 (Vec3A::splat(f32::INFINITY), Vec3A::splat(f32::NEG_INFINITY)),
                 |(lo, hi), &t| (lo.min(boxes[t as usize].0), hi.max(boxes[t as usize].1)),
@@ -92,11 +111,12 @@ impl TriangleBvh {
             nodes.push(Node { min: [0.0; 3], max: [0.0; 3], start: 0, count: 0 });
             nodes[node].start = left as u32;
             nodes[node].count = 0;
-            todo.push((left, start, mid, level + 1));
-            todo.push((left + 1, mid, end, level + 1));
+            todo.push((left, start, mid));
+            todo.push((left + 1, mid, end));
         }
         let corners = ids.iter().map(|&t| tri(t)).collect();
-        TriangleBvh { nodes, corners, order: ids, depth }
+        let (nodes4, depth) = collapse_to_4_wide(&nodes);
+        TriangleBvh { nodes4, corners, order: ids, depth }
     }
 
     /// Number of triangles in the tree.
@@ -122,26 +142,40 @@ impl TriangleBvh {
         let mut best_bary = [0.0f32; 3];
         // A fixed array covers every tree the SAH builds in practice; a degenerate tree
         // deeper than that gets a heap stack instead of a wrong answer.
-        let mut small = [(0u32, 0f32); 64];
+        let mut small = [(0u32, 0f32); 96];
         let mut large = Vec::new();
-        let stack: &mut [(u32, f32)] = if self.depth < small.len() {
+        let stack: &mut [(u32, f32)] = if 3 * self.depth + 4 < small.len() {
             &mut small
         } else {
-            large.resize(self.depth + 1, (0, 0.0));
+            large.resize(3 * self.depth + 4, (0, 0.0));
             &mut large
         };
         let mut sp = 0usize;
-        let root = &self.nodes[0];
-        if box_dist_sq(q, root) > best {
-            return None;
-        }
+        let (qx, qy, qz) = (Vec4::splat(q.x), Vec4::splat(q.y), Vec4::splat(q.z));
         let mut node_idx = 0u32;
         loop {
-            let node = &self.nodes[node_idx as usize];
-            if node.count > 0 {
-                let s = node.start as usize;
-                for k in s..s + node.count as usize {
-                    let [a, b, c] = self.corners[k];
+            let node = &self.nodes4[node_idx as usize];
+            let dx = (node.min_x - qx).max(qx - node.max_x).max(Vec4::ZERO);
+            let dy = (node.min_y - qy).max(qy - node.max_y).max(Vec4::ZERO);
+            let dz = (node.min_z - qz).max(qz - node.max_z).max(Vec4::ZERO);
+            let d = (dx * dx + dy * dy + dz * dz).to_array();
+            // Leaves are tested at once (they tighten `best`), inner children kept for
+            // descending nearest first. Sorting the four slots by distance first was
+            // measured slower than this.
+            let mut inner = [(0u32, 0f32); 4];
+            let mut n_inner = 0;
+            for k in 0..4 {
+                if !(d[k] <= best) || node.count[k] == EMPTY {
+                    continue;
+                }
+                if node.count[k] == 0 {
+                    inner[n_inner] = (node.child[k], d[k]);
+                    n_inner += 1;
+                    continue;
+                }
+                let s = node.child[k] as usize;
+                for e in s..s + node.count[k] as usize {
+                    let [a, b, c] = self.corners[e];
                     // A triangle whose box is already farther than the best cannot win;
                     // this cheap test skips most exact tests near the surface.
                     let lo = a.min(b).min(c);
@@ -151,27 +185,33 @@ impl TriangleBvh {
                         continue;
                     }
                     let (cp, bary) = closest_on_triangle(q, a, b, c);
-                    let d = (cp - q).length_squared();
-                    if d < best || (d == best && best_entry == u32::MAX) {
-                        best = d;
-                        best_entry = k as u32;
+                    let dist = (cp - q).length_squared();
+                    if dist < best || (dist == best && best_entry == u32::MAX) {
+                        best = dist;
+                        best_entry = e as u32;
                         best_point = cp;
                         best_bary = bary;
                     }
                 }
-            } else {
-                let l = node.start;
-                let dl = box_dist_sq(q, &self.nodes[l as usize]);
-                let dr = box_dist_sq(q, &self.nodes[l as usize + 1]);
-                let (near, far, dn, df) = if dl <= dr { (l, l + 1, dl, dr) } else { (l + 1, l, dr, dl) };
-                if dn <= best {
-                    if df <= best {
-                        stack[sp] = (far, df);
-                        sp += 1;
-                    }
-                    node_idx = near;
+            }
+            // Sort the inner candidates farthest first, push all but the nearest.
+            let inner = &mut inner[..n_inner];
+            inner.sort_unstable_by(|a, b| b.1.total_cmp(&a.1));
+            let mut next = None;
+            for (k, &(child, dist)) in inner.iter().enumerate() {
+                if dist > best {
                     continue;
                 }
+                if k + 1 == n_inner {
+                    next = Some(child);
+                } else {
+                    stack[sp] = (child, dist);
+                    sp += 1;
+                }
+            }
+            if let Some(child) = next {
+                node_idx = child;
+                continue;
             }
             // Pop the next subtree that can still hold something nearer.
             loop {
@@ -201,12 +241,70 @@ impl TriangleBvh {
     }
 }
 
-#[inline]
-fn box_dist_sq(q: Vec3A, node: &Node) -> f32 {
-    let lo = Vec3A::from(node.min);
-    let hi = Vec3A::from(node.max);
-    let d = (lo - q).max(q - hi).max(Vec3A::ZERO);
-    d.length_squared()
+fn half_area(n: &Node) -> f32 {
+    let d = [0, 1, 2].map(|k| (n.max[k] - n.min[k]).max(0.0));
+    d[0] * d[1] + d[1] * d[2] + d[2] * d[0]
+}
+
+/// Collapses the binary tree into a 4-wide one: each 4-wide node takes the up to four
+/// largest descendants reachable by opening inner children of its binary node. Returns
+/// the nodes (root first) and the depth.
+fn collapse_to_4_wide(bin: &[Node]) -> (Vec<Node4>, usize) {
+    let empty = Node4 {
+        min_x: Vec4::INFINITY,
+        min_y: Vec4::INFINITY,
+        min_z: Vec4::INFINITY,
+        max_x: Vec4::NEG_INFINITY,
+        max_y: Vec4::NEG_INFINITY,
+        max_z: Vec4::NEG_INFINITY,
+        child: [0; 4],
+        count: [EMPTY; 4],
+    };
+    let mut out = vec![empty];
+    if bin.len() == 1 && bin[0].count == 0 {
+        // No triangles: a root whose slots are all empty.
+        return (out, 1);
+    }
+    let mut depth = 0;
+    // (binary node, 4-wide slot, level); a binary leaf at the root becomes one leaf child.
+    let mut todo = vec![(0usize, 0usize, 1usize)];
+    while let Some((b, slot, level)) = todo.pop() {
+        depth = depth.max(level);
+        let mut kids: Vec<usize> = if bin[b].count > 0 { vec![b] } else { vec![bin[b].start as usize, bin[b].start as usize + 1] };
+        while kids.len() < 4 {
+            let open = kids.iter().enumerate().filter(|(_, &k)| bin[k].count == 0).max_by(|a, b| half_area(&bin[*a.1]).total_cmp(&half_area(&bin[*b.1])));
+            let Some((pos, &k)) = open else { break };
+            kids.swap_remove(pos);
+            kids.push(bin[k].start as usize);
+            kids.push(bin[k].start as usize + 1);
+        }
+        let mut node = empty;
+        let (mut nx, mut ny, mut nz) = (node.min_x.to_array(), node.min_y.to_array(), node.min_z.to_array());
+        let (mut xx, mut xy, mut xz) = (node.max_x.to_array(), node.max_y.to_array(), node.max_z.to_array());
+        for (i, &k) in kids.iter().enumerate() {
+            let n = &bin[k];
+            [nx[i], ny[i], nz[i]] = n.min;
+            [xx[i], xy[i], xz[i]] = n.max;
+            if n.count > 0 {
+                node.child[i] = n.start;
+                node.count[i] = n.count;
+            } else {
+                let idx = out.len();
+                out.push(empty);
+                node.child[i] = idx as u32;
+                node.count[i] = 0;
+                todo.push((k, idx, level + 1));
+            }
+        }
+        node.min_x = Vec4::from_array(nx);
+        node.min_y = Vec4::from_array(ny);
+        node.min_z = Vec4::from_array(nz);
+        node.max_x = Vec4::from_array(xx);
+        node.max_y = Vec4::from_array(xy);
+        node.max_z = Vec4::from_array(xz);
+        out[slot] = node;
+    }
+    (out, depth)
 }
 
 /// Partitions `ids` by the best binned-SAH plane; returns the split position, or `None`
