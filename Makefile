@@ -11,7 +11,7 @@ VENV    := .venv
 PY      := $(VENV)/bin/python
 SHARED_MESHES ?= $(abspath ../shared/data/meshes)
 
-.PHONY: all build test demo engine-demo bench-engine bench-decimate bench-geom bench-body schemas tools clean help
+.PHONY: all build test demo engine-demo bench-engine bench-decimate bench-geom bench-body bench-scene schemas tools clean help
 
 all: build
 
@@ -48,10 +48,15 @@ test: tools
 	MOGRAS_REQUIRE_TOOLS=1 \
 	$(CARGO) test --profile $(PROFILE) --workspace
 
-# Until the dataset stages are wired in, the demo runs the engine's test-stage pipeline.
+# The MOGRAS pipeline on the synthetic world (synthesised into data/synth when absent).
 demo: build
-	$(BIN) run configs/engine-demo.toml --out out/demo
-	@cat out/demo/summary/summary.txt
+	@test -f data/synth/manifest.json || $(BIN) synth --out data/synth
+	$(BIN) run configs/demo.toml --out out/demo
+
+# The engine's test-stage pipeline.
+engine-demo: build
+	$(BIN) run configs/engine-demo.toml --out out/engine-demo
+	@cat out/engine-demo/summary/summary.txt
 
 bench-engine:
 	$(CARGO) run --profile $(PROFILE) --example bench_engine
@@ -64,6 +69,13 @@ bench-geom:
 
 bench-body:
 	$(CARGO) run --profile $(PROFILE) -p mogras-body --example bench_body
+
+# Per-item stage costs on the synthetic world, one core (scene_prep, floor_refine, placement, walk_align).
+bench-scene: build $(VENV)/.installed
+	@test -f data/synth/manifest.json || $(BIN) synth --out data/synth
+	rm -rf out/bench-scene
+	$(BIN) run configs/demo.toml --out out/bench-scene --jobs 1 -q
+	$(PY) tools/stage_times.py out/bench-scene scenes floors placements walks
 
 # Rewrites schemas/ from the schemas defined in code (a test checks they agree).
 schemas: build

@@ -194,25 +194,30 @@ pub fn fit_floor(floor: &[[f32; 3]], s: &FloorRefineSettings) -> Result<FloorFie
     if fitted == 0 {
         return Err(FloorError::TooFewFloorVertices { found: floor.len(), needed: s.min_points });
     }
-    // Windows without enough floor (under furniture, outside the room) borrow the plane of
-    // the nearest fitted window, re-expressed about their own centre.
-    let fitted_idx: Vec<usize> = (0..planes.len()).filter(|&k| planes[k].is_some()).collect();
+    // Windows without enough floor (under furniture, outside the room) take a plane blended
+    // from the nearest fitted windows (inverse-distance weights over the 4 nearest), each
+    // re-expressed about the window's own centre, so the field stays smooth there.
+    let fitted_planes: Vec<WindowPlane> = planes.iter().flatten().copied().collect();
     let planes: Vec<WindowPlane> = (0..planes.len())
         .map(|k| match planes[k] {
             Some(p) => p,
             None => {
                 let c = [lo[0] + (k % nx) as f64 * s.stride_m, lo[1] + (k / nx) as f64 * s.stride_m];
-                let near = fitted_idx
+                let mut near: Vec<(f64, &WindowPlane)> = fitted_planes
                     .iter()
-                    .map(|&f| planes[f].expect("fitted"))
-                    .min_by(|x, y| {
-                        let dx = (x.centre[0] - c[0]).powi(2) + (x.centre[1] - c[1]).powi(2);
-                        let dy = (y.centre[0] - c[0]).powi(2) + (y.centre[1] - c[1]).powi(2);
-                        dx.total_cmp(&dy)
-                    })
-                    .expect("at least one fitted window");
-                let h = near.h + near.a * (c[0] - near.centre[0]) + near.b * (c[1] - near.centre[1]);
-                WindowPlane { centre: c, h, a: near.a, b: near.b, points: 0 }
+                    .map(|f| ((f.centre[0] - c[0]).powi(2) + (f.centre[1] - c[1]).powi(2), f))
+                    .collect();
+                near.sort_by(|a, b| a.0.total_cmp(&b.0));
+                near.truncate(4);
+                let (mut h, mut a, mut b, mut wsum) = (0.0, 0.0, 0.0, 0.0);
+                for (d2, f) in &near {
+                    let w = 1.0 / (d2.sqrt() + 1e-6);
+                    h += w * (f.h + f.a * (c[0] - f.centre[0]) + f.b * (c[1] - f.centre[1]));
+                    a += w * f.a;
+                    b += w * f.b;
+                    wsum += w;
+                }
+                WindowPlane { centre: c, h: h / wsum, a: a / wsum, b: b / wsum, points: 0 }
             }
         })
         .collect();

@@ -335,6 +335,22 @@ pub struct FloorTruth {
     pub format: String,
     pub frame: String,
     pub grid: FloorTruthGrid,
+    /// The room's floor outline (xy); grid points outside it are not floor.
+    #[serde(default)]
+    pub floor_polygon: Vec<[f32; 2]>,
+}
+
+/// Even-odd point-in-polygon test.
+fn inside_polygon(poly: &[[f32; 2]], x: f32, y: f32) -> bool {
+    let mut inside = false;
+    let n = poly.len();
+    for i in 0..n {
+        let (a, b) = (poly[i], poly[(i + n - 1) % n]);
+        if (a[1] > y) != (b[1] > y) && x < (b[0] - a[0]) * (y - a[1]) / (b[1] - a[1]) + a[0] {
+            inside = !inside;
+        }
+    }
+    inside
 }
 
 #[derive(Clone, Debug, Deserialize)]
@@ -362,7 +378,7 @@ impl Stage for FloorRefine {
         ]);
         StageInfo {
             kind: "floor_refine",
-            code_version: "1",
+            code_version: "3",
             shape: Shape::Map,
             description: "piecewise-rigid floor refinement: robust plane per window, transforms blended",
             inputs: vec![Slot { name: "scenes", accepts: "scene", description: "prepared scenes" }],
@@ -432,8 +448,9 @@ fn truth_points(task: &TaskCtx<'_>, _p: &FloorRefineParams) -> anyhow::Result<Op
     let mut pts = Vec::with_capacity(g.nx * g.ny);
     for (j, row) in g.heights.iter().enumerate() {
         for (i, &h) in row.iter().enumerate() {
-            if h.is_finite() {
-                pts.push([g.origin[0] + i as f32 * g.spacing, g.origin[1] + j as f32 * g.spacing, h]);
+            let (x, y) = (g.origin[0] + i as f32 * g.spacing, g.origin[1] + j as f32 * g.spacing);
+            if h.is_finite() && (t.floor_polygon.len() < 3 || inside_polygon(&t.floor_polygon, x, y)) {
+                pts.push([x, y, h]);
             }
         }
     }
@@ -826,6 +843,14 @@ pub fn schemas() -> Vec<TableSchema> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn point_in_an_l_shaped_room() {
+        let l = [[0.0, 0.0], [4.0, 0.0], [4.0, 2.0], [2.0, 2.0], [2.0, 4.0], [0.0, 4.0]];
+        assert!(inside_polygon(&l, 1.0, 3.0));
+        assert!(inside_polygon(&l, 3.0, 1.0));
+        assert!(!inside_polygon(&l, 3.0, 3.0));
+    }
 
     #[test]
     fn split_counts_follow_ratios_and_fill_every_split() {
