@@ -1,9 +1,9 @@
 //! PLY reader (ascii, binary little- and big-endian) and binary writer.
 //!
 //! Written here rather than through `ply-rs-bw`: that crate parses every element into a
-//! generic property map (one heap-allocated map per vertex), which costs far more than the
-//! 0.5 s budget for a 1M-vertex scan, and its errors do not say which element or row was
-//! short. This reader plans each element once from the header (property offsets and
+//! generic property map (one heap-allocated map per vertex); on a 1M-vertex binary scan it
+//! took 1.73 s against 0.14 s here (`examples/ply_crate_compare.rs`), over the 0.5 s
+//! budget, and its errors do not say which element or row was short. This reader plans each element once from the header (property offsets and
 //! types) and then decodes rows without allocation.
 //!
 //! Vertex properties read: `x y z`, `nx ny nz`, `red green blue [alpha]` (integer types
