@@ -1,0 +1,163 @@
+//! The MOGRAS stages end to end on a small synthetic world, through the `mogras` binary.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+use geom::spatial::SignedDistance;
+use pipeline::run::audit_schema_for;
+use pipeline::table::Table;
+use pipeline::{Registry, Stage};
+
+fn bin() -> &'static str {
+    env!("CARGO_BIN_EXE_mogras")
+}
+
+fn mogras(args: &[&str]) -> std::process::Output {
+    Command::new(bin()).args(args).output().expect("runs mogras")
+}
+
+fn ok(o: std::process::Output) -> std::process::Output {
+    assert!(o.status.success(), "{}\n{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+    o
+}
+
+const STAGES: &[&str] = &["clips", "scenes", "floors", "objects", "split", "placements", "walks"];
+
+/// A small world and a config pointing at it, made once per test binary.
+fn world() -> (PathBuf, PathBuf) {
+    static WORLD: std::sync::OnceLock<(PathBuf, PathBuf)> = std::sync::OnceLock::new();
+    WORLD
+        .get_or_init(|| {
+            let d = std::env::temp_dir().join(format!("mogras-pipeline-{}", std::process::id()));
+            let _ = std::fs::remove_dir_all(&d);
+            let w = d.join("world");
+            ok(mogras(&["synth", "--out", w.to_str().unwrap(), "--scenes", "2", "--clips", "24", "--objects", "3", "--seed", "3"]));
+            let demo = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/demo.toml")).unwrap();
+            let cfg = demo.replace("../data/synth", w.to_str().unwrap());
+            let cfg_path = d.join("pipeline.toml");
+            std::fs::write(&cfg_path, cfg).unwrap();
+            (d, cfg_path)
+        })
+        .clone()
+}
+
+fn run(cfg: &Path, out: &Path, jobs: &str) {
+    ok(mogras(&["run", cfg.to_str().unwrap(), "--out", out.to_str().unwrap(), "-q", "--jobs", jobs]));
+}
+
+fn index(out: &Path, stage: &str) -> serde_json::Value {
+    serde_json::from_slice(&std::fs::read(out.join("index").join(format!("{stage}.json"))).unwrap()).unwrap()
+}
+
+fn blob(out: &Path, digest: &str) -> Vec<u8> {
+    std::fs::read(out.join("store").join(&digest[..2]).join(digest)).unwrap()
+}
+
+fn item_data(out: &Path, stage: &str, key: &str) -> pipeline::ItemData {
+    let idx = index(out, stage);
+    let it = idx["items"].as_array().unwrap().iter().find(|i| i["item"] == key).unwrap_or_else(|| panic!("{stage}: no item {key}"));
+    let parts = it["parts"].as_object().unwrap().iter().map(|(k, v)| (k.clone(), std::sync::Arc::new(blob(out, v.as_str().unwrap())))).collect();
+    pipeline::ItemData { key: key.to_string(), digest: it["result"].as_str().unwrap_or_default().to_string(), parts, metrics: BTreeMap::new() }
+}
+
+fn audit(out: &Path, stage: &str, info: pipeline::StageInfo) -> Table {
+    let bytes = std::fs::read(out.join("audit").join(format!("{stage}.parquet"))).unwrap();
+    Table::from_parquet(&bytes, &audit_schema_for(stage, &info)).unwrap()
+}
+
+fn info_of(kind: &str) -> pipeline::StageInfo {
+    let mut r = Registry::new();
+    scene::register(&mut r);
+    r.get(kind).unwrap().info()
+}
+
+#[test]
+fn synthetic_world_runs_end_to_end_within_targets() {
+    let (d, cfg) = world();
+    let out = d.join("run");
+    run(&cfg, &out, "2");
+    let st: serde_json::Value = serde_json::from_slice(&ok(mogras(&["status", out.to_str().unwrap(), "--json"])).stdout).unwrap();
+    for s in st["stages"].as_array().unwrap() {
+        assert_eq!(s["failed"], 0, "{s}");
+        assert_eq!(s["pending"], 0, "{s}");
+        assert!(s["total"].as_u64().unwrap() > 0, "{s}");
+    }
+    let by_name: BTreeMap<String, serde_json::Value> = st["stages"].as_array().unwrap().iter().map(|s| (s["name"].as_str().unwrap().to_string(), s.clone())).collect();
+    assert!(by_name["walks"]["done"].as_u64().unwrap() > by_name["walks"]["rejected"].as_u64().unwrap(), "some walks align: {}", by_name["walks"]);
+
+    // Floor refinement targets on the synthetic warps (1-5 cm): RMS <= 5 mm, max <= 15 mm,
+    // median non-floor edge-length change <= 1 %.
+    let floors = audit(&out, "floors", info_of("floor_refine"));
+    let (rms, max, before, edge) = (floors.f64s("residual_rms_m").unwrap(), floors.f64s("residual_max_m").unwrap(), floors.f64s("residual_max_before_m").unwrap(), floors.f64s("nonfloor_edge_change_median").unwrap());
+    for i in 0..floors.rows() {
+        assert!(before[i] > 0.01, "the world has a warp to remove: {}", before[i]);
+        assert!(rms[i] <= 0.005, "residual RMS {} m", rms[i]);
+        assert!(max[i] <= 0.015, "residual max {} m", max[i]);
+        assert!(edge[i] <= 0.01, "edge change {}", edge[i]);
+    }
+
+    // Every placement is clear of the scene, asserted with the exact signed distance.
+    let pl_idx = index(&out, "placements");
+    let mut checked = 0;
+    for it in pl_idx["items"].as_array().unwrap().iter().filter(|i| i["outcome"] == "ok") {
+        let key = it["item"].as_str().unwrap();
+        let row = scene::stages::read_placement(item_data(&out, "placements", key).part("placement.parquet").unwrap()).unwrap();
+        let ps = scene::scene_io::PreparedScene::decode(&item_data(&out, "floors", &row.scene)).unwrap();
+        let obj = item_data(&out, "objects", &row.object);
+        let object = geom::gltf_io::read_gltf_bytes(obj.part("object.glb").unwrap(), "object").unwrap();
+        let labels = ps.mesh.labels.clone().unwrap();
+        let free = scene::prep::GridSettings::default().free_labels;
+        let tris: Vec<[u32; 3]> = ps.mesh.triangles.iter().filter(|t| t.iter().all(|&i| !free.contains(&labels[i as usize]))).copied().collect();
+        let sdf = SignedDistance::new(&ps.mesh.positions, &tris);
+        let (s, c) = row.yaw.sin_cos();
+        for v in &object.positions {
+            let w = [c * v[0] - s * v[1] + row.translation[0], s * v[0] + c * v[1] + row.translation[1], v[2] + row.translation[2]];
+            let dist = sdf.distance(w);
+            assert!(dist >= -0.002, "{key}: object vertex {w:?} is {dist} m inside the scene");
+        }
+        checked += 1;
+    }
+    assert!(checked > 0, "no placement to check");
+
+    // Aligned walks end facing the object within arm's reach.
+    let walks = audit(&out, "walks", info_of("walk_align"));
+    let (outcome, facing, dist) = (walks.strings("outcome").unwrap(), walks.f64s("facing_deg").unwrap(), walks.f64s("end_distance_m").unwrap());
+    for i in 0..walks.rows() {
+        if outcome[i] == "ok" {
+            assert!(facing[i] <= 30.0 && (0.25..=0.6).contains(&dist[i]), "walk {i}: facing {} deg, end distance {} m", facing[i], dist[i]);
+        }
+    }
+
+    // Reproducible: another run with one job gives the same result digests everywhere.
+    let out1 = d.join("run-jobs1");
+    run(&cfg, &out1, "1");
+    for s in STAGES {
+        let (a, b) = (index(&out, s), index(&out1, s));
+        let pick = |v: &serde_json::Value| v["items"].as_array().unwrap().iter().map(|i| (i["item"].to_string(), i["result"].to_string())).collect::<Vec<_>>();
+        assert_eq!(pick(&a), pick(&b), "stage {s} differs between --jobs 2 and --jobs 1");
+    }
+
+    // Every table of the run reads with pyarrow and DuckDB against its published schema.
+    if let Ok(py) = std::env::var("MOGRAS_PYTHON") {
+        let schemas = Path::new(env!("CARGO_MANIFEST_DIR")).join("schemas");
+        let mut args = Vec::new();
+        let kinds = [("clips", "walk_clips"), ("scenes", "scene_prep"), ("floors", "floor_refine"), ("objects", "object_prep"), ("split", "split"), ("placements", "placement"), ("walks", "walk_align")];
+        for (stage, kind) in kinds {
+            args.push(format!("{}={}", out.join("audit").join(format!("{stage}.parquet")).display(), schemas.join(format!("audit_{kind}.json")).display()));
+        }
+        for (stage, part, schema) in [("walks", "motion.parquet", "smplx_motion"), ("clips", "motion.parquet", "smplx_motion"), ("placements", "placement.parquet", "placement"), ("split", "split.parquet", "split")] {
+            let idx = index(&out, stage);
+            if let Some(it) = idx["items"].as_array().unwrap().iter().find(|i| i["parts"].get(part).is_some()) {
+                let digest = it["parts"][part].as_str().unwrap();
+                args.push(format!("{}={}", out.join("store").join(&digest[..2]).join(digest).display(), schemas.join(format!("{schema}.json")).display()));
+            }
+        }
+        let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/python/check_tables.py");
+        let o = Command::new(py).arg(script).args(&args).output().unwrap();
+        assert!(o.status.success(), "{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+    } else {
+        assert!(std::env::var("MOGRAS_REQUIRE_TOOLS").as_deref() != Ok("1"), "MOGRAS_PYTHON is not set but MOGRAS_REQUIRE_TOOLS=1");
+        eprintln!("skipped the pyarrow/DuckDB table check: MOGRAS_PYTHON is not set (run through `make test`)");
+    }
+}
