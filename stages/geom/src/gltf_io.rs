@@ -207,6 +207,9 @@ pub fn top4_skin(weights: &[f32], joints: usize) -> (Vec<[u16; 4]>, Vec<[f32; 4]
 /// Accumulates meshes, nodes, skins and animations, then writes one GLB.
 #[derive(Debug, Default)]
 pub struct GlbWriter {
+    images: Vec<Value>,
+    textures: Vec<Value>,
+    samplers: Vec<Value>,
     bin: Vec<u8>,
     buffer_views: Vec<Value>,
     accessors: Vec<Value>,
@@ -305,19 +308,25 @@ impl GlbWriter {
         // Vertex colours multiply the base colour; a plain white, rough, non-metal material
         // shows them as they are.
         mesh.colors.as_ref()?;
-        if self.materials.is_empty() {
-            self.materials.push(json!({"name": "vertex_colors", "pbrMetallicRoughness": {"baseColorFactor": [1.0, 1.0, 1.0, 1.0], "metallicFactor": 0.0, "roughnessFactor": 1.0}, "doubleSided": true}));
+        if let Some(i) = self.materials.iter().position(|m| m["name"] == "vertex_colors") {
+            return Some(i);
         }
-        Some(0)
+        self.materials.push(json!({"name": "vertex_colors", "pbrMetallicRoughness": {"baseColorFactor": [1.0, 1.0, 1.0, 1.0], "metallicFactor": 0.0, "roughnessFactor": 1.0}, "doubleSided": true}));
+        Some(self.materials.len() - 1)
     }
 
     fn push_mesh(&mut self, name: &str, mesh: &Mesh, extra_attrs: serde_json::Map<String, Value>) -> Result<MeshId> {
+        let material = self.material(mesh);
+        self.push_mesh_with_material(name, mesh, extra_attrs, material)
+    }
+
+    fn push_mesh_with_material(&mut self, name: &str, mesh: &Mesh, extra_attrs: serde_json::Map<String, Value>, material: Option<usize>) -> Result<MeshId> {
         let mut attrs = self.primitive_attributes(mesh)?;
         attrs.extend(extra_attrs);
         let idx: Vec<u8> = mesh.triangles.iter().flatten().flat_map(|i| i.to_le_bytes()).collect();
         let indices = self.accessor(&idx, Some(ELEMENT_ARRAY_BUFFER), UNSIGNED_INT, "SCALAR", mesh.triangles.len() * 3, json!({}));
         let mut prim = json!({"attributes": attrs, "indices": indices, "mode": 4});
-        if let Some(m) = self.material(mesh) {
+        if let Some(m) = material {
             prim["material"] = json!(m);
         }
         self.meshes.push(json!({"name": name, "primitives": [prim]}));
@@ -327,6 +336,31 @@ impl GlbWriter {
     /// Adds a mesh (one triangle primitive with every attribute the mesh has).
     pub fn add_mesh(&mut self, name: &str, mesh: &Mesh) -> Result<MeshId> {
         self.push_mesh(name, mesh, serde_json::Map::new())
+    }
+
+    /// Adds a mesh textured with a PNG image through its UVs (the image is embedded in the
+    /// GLB's binary chunk). The mesh must have UVs.
+    pub fn add_textured_mesh(&mut self, name: &str, mesh: &Mesh, png: &[u8]) -> Result<MeshId> {
+        if mesh.uvs.is_none() {
+            return Err(gltf_err(format!("textured mesh `{name}` has no UVs")));
+        }
+        if !png.starts_with(b"\x89PNG\r\n\x1a\n") {
+            return Err(gltf_err(format!("texture of mesh `{name}` is not a PNG image")));
+        }
+        let view = self.view(png, None);
+        self.images.push(json!({"bufferView": view, "mimeType": "image/png"}));
+        if self.samplers.is_empty() {
+            // Linear filtering with mipmaps, repeat wrapping: the glTF defaults made explicit.
+            self.samplers.push(json!({"magFilter": 9729, "minFilter": 9987, "wrapS": 10497, "wrapT": 10497}));
+        }
+        self.textures.push(json!({"sampler": 0, "source": self.images.len() - 1}));
+        self.materials.push(json!({
+            "name": format!("{name}_texture"),
+            "pbrMetallicRoughness": {"baseColorTexture": {"index": self.textures.len() - 1, "texCoord": 0}, "metallicFactor": 0.0, "roughnessFactor": 1.0},
+            "doubleSided": true,
+        }));
+        let material = self.materials.len() - 1;
+        self.push_mesh_with_material(name, mesh, serde_json::Map::new(), Some(material))
     }
 
     /// Adds a node; nodes without a parent are roots of the scene.
@@ -532,6 +566,9 @@ impl GlbWriter {
         put("skins", &self.skins);
         put("animations", &self.animations);
         put("materials", &self.materials);
+        put("images", &self.images);
+        put("textures", &self.textures);
+        put("samplers", &self.samplers);
         let mut bin = self.bin.clone();
         while bin.len() % 4 != 0 {
             bin.push(0);
@@ -698,6 +735,24 @@ pub(crate) mod tests {
         assert_eq!(times.len(), 10);
         let mesh = read_gltf_bytes(&bytes, "body.glb").unwrap();
         assert_eq!(mesh.vertex_count(), 21);
+    }
+
+    #[test]
+    fn textured_mesh_embeds_its_png() {
+        let mut png = Vec::new();
+        let img = image::RgbImage::from_fn(8, 8, |x, y| image::Rgb([(x * 30) as u8, (y * 30) as u8, 128]));
+        img.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png).unwrap();
+        let m = crate::shapes::grid(1.0, 1.0, 0.0, 2, 2);
+        let mut w = GlbWriter::new();
+        let id = w.add_textured_mesh("floor", &m, &png).unwrap();
+        let mut node = NodeDesc::named("floor");
+        node.mesh = Some(id);
+        w.add_node(node).unwrap();
+        let bytes = w.to_bytes();
+        khronos_validate(&bytes, "textured");
+        let (doc, _, images) = gltf::import_slice(&bytes).unwrap();
+        assert_eq!((doc.textures().count(), images.len(), images[0].width), (1, 1, 8));
+        assert!(w.add_textured_mesh("bad", &m, b"GIF89a").is_err());
     }
 
     #[test]

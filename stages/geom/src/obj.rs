@@ -205,6 +205,13 @@ mod public_meshes {
                 // Seams: more vertices than distinct positions.
                 let welded: std::collections::HashSet<u32> = m.weld_map().into_iter().collect();
                 assert!(welded.len() < m.vertex_count(), "spot's UV seams are kept as split vertices");
+                let png = std::fs::read(dir.join("spot/spot_texture.png")).unwrap();
+                let mut w = crate::gltf_io::GlbWriter::new();
+                let id = w.add_textured_mesh("spot", &m, &png).unwrap();
+                let mut node = crate::gltf_io::NodeDesc::named("spot");
+                node.mesh = Some(id);
+                w.add_node(node).unwrap();
+                crate::gltf_io::tests::khronos_validate(&w.to_bytes(), "spot_textured");
             }
             // Round trip through binary PLY keeps the mesh bit for bit.
             let back = crate::ply::read_ply_bytes(&crate::ply::write_ply_bytes(&m), file).unwrap();
