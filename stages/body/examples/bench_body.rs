@@ -6,11 +6,19 @@ use body::BodyModel;
 use random_model::{random_model_arrays, random_poses, RandomModelOptions};
 use std::time::Instant;
 
-fn time_batch(m: &BodyModel, frames: usize, repeats: usize, threads: usize) -> (f64, f64) {
-    let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("thread pool");
+/// Process CPU time in ms: on a shared machine the wall time also counts waiting for a core.
+fn cpu_ms() -> f64 {
+    let mut t = libc::timespec { tv_sec: 0, tv_nsec: 0 };
+    // SAFETY: clock_gettime writes the timespec it is given and nothing else.
+    unsafe { libc::clock_gettime(libc::CLOCK_PROCESS_CPUTIME_ID, &mut t) };
+    t.tv_sec as f64 * 1e3 + t.tv_nsec as f64 * 1e-6
+}
+
+fn time_batch(m: &BodyModel, frames: usize, repeats: usize, pool: &rayon::ThreadPool) -> (f64, f64, f64) {
     let shaped = m.shape(&[0.5, -0.3, 0.2], &[]).expect("valid betas");
     let (poses, transl) = random_poses(frames, 0.6, 1);
     let mut times = Vec::with_capacity(repeats);
+    let mut cpu = Vec::with_capacity(repeats);
     // Output buffers are reused across batches, as a pipeline does; their first-touch page
     // faults would otherwise be timed too.
     let mut vertices = vec![0.0; frames * m.num_vertices() * 3];
@@ -19,13 +27,16 @@ fn time_batch(m: &BodyModel, frames: usize, repeats: usize, threads: usize) -> (
         m.forward_batch_into(&shaped, poses.view(), transl.view(), &mut vertices, &mut joints).expect("warm-up");
         for _ in 0..repeats {
             let t = Instant::now();
+            let c = cpu_ms();
             m.forward_batch_into(&shaped, poses.view(), transl.view(), &mut vertices, &mut joints).expect("forward");
+            cpu.push(cpu_ms() - c);
             times.push(t.elapsed().as_secs_f64() * 1e3);
             std::hint::black_box(&vertices);
         }
     });
     times.sort_by(|a, b| a.total_cmp(b));
-    (times[times.len() / 2], times[0])
+    cpu.sort_by(|a, b| a.total_cmp(b));
+    (times[times.len() / 2], times[0], cpu[cpu.len() / 2])
 }
 
 fn main() {
@@ -34,16 +45,20 @@ fn main() {
     let frames = args.get(1).copied().unwrap_or(100);
     let repeats = args.get(2).copied().unwrap_or(20);
     let threads = rayon::current_num_threads();
-    println!("bench_body: V = {nv}, J = 55, frames = {frames}, repeats = {repeats}, float64, skinning joints per vertex <= 3");
+    // With one thread the work runs on this thread, so the process CPU time is its time.
+    let one = rayon::ThreadPoolBuilder::new().num_threads(1).use_current_thread().build().expect("one-thread pool");
+    let all = rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("thread pool");
+    println!("bench_body: V = {nv}, {} cores available", std::thread::available_parallelism().map_or(1, |n| n.get()));
+    println!("  settings: V = {nv}, J = 55, frames = {frames}, repeats = {repeats}, float64, skinning joints per vertex <= 3");
     for dense in [false, true] {
         let m = BodyModel::from_arrays(random_model_arrays(&RandomModelOptions { num_vertices: nv, dense_posedirs: dense, seed: 2 })).expect("model");
         let what = if dense { "dense posedirs (official layout, every vertex x 486 features)" } else { "local posedirs (each vertex corrected by its own joint)" };
         println!("  {what}: density {:.3}, {} layout", m.pose_dirs_density(), if m.pose_dirs_are_sparse() { "sparse" } else { "dense" });
-        let (med, min) = time_batch(&m, frames, repeats, 1);
-        println!("    1 thread : median {med:.2} ms, min {min:.2} ms per {frames} frames ({:.3} ms/frame)", med / frames as f64);
+        let (med, min, cpu) = time_batch(&m, frames, repeats, &one);
+        println!("    1 thread : wall median {med:.2} ms, min {min:.2} ms, CPU median {cpu:.2} ms per {frames} frames ({:.3} ms/frame)", cpu / frames as f64);
         if threads > 1 {
-            let (med, min) = time_batch(&m, frames, repeats, threads);
-            println!("    {threads} threads: median {med:.2} ms, min {min:.2} ms per {frames} frames");
+            let (med, min, cpu) = time_batch(&m, frames, repeats, &all);
+            println!("    {threads} threads: wall median {med:.2} ms, min {min:.2} ms, CPU (all threads) median {cpu:.2} ms per {frames} frames");
         }
     }
 }

@@ -136,19 +136,12 @@ impl BodyModel {
 
     /// Adds the pose correctives of one frame to `v` (3V) for the sparse layout.
     fn add_sparse_pose_offsets(&self, features: &[f64], v: &mut [f64]) {
-        if let PoseDirs::Sparse { offsets, features: idx, coeffs } = &self.pose_dirs {
-            for (vi, w) in offsets.windows(2).enumerate() {
-                let (mut dx, mut dy, mut dz) = (0.0, 0.0, 0.0);
-                for i in w[0] as usize..w[1] as usize {
-                    let f = features[idx[i] as usize];
-                    let c = coeffs[i];
-                    dx += c[0] * f;
-                    dy += c[1] * f;
-                    dz += c[2] * f;
-                }
-                v[3 * vi] += dx;
-                v[3 * vi + 1] += dy;
-                v[3 * vi + 2] += dz;
+        if let PoseDirs::Sparse { offsets, blocks, coeffs } = &self.pose_dirs {
+            for vi in 0..self.num_vertices() {
+                let d = PoseDirs::sparse_offset(offsets, blocks, coeffs, vi, features);
+                v[3 * vi] += d[0];
+                v[3 * vi + 1] += d[1];
+                v[3 * vi + 2] += d[2];
             }
         }
     }
@@ -196,9 +189,8 @@ impl BodyModel {
     fn skin_vertex(&self, transforms: &[[f64; 12]], vi: usize, p: [f64; 3], out: &mut [f64]) {
         let (s, e) = (self.skin_offsets[vi] as usize, self.skin_offsets[vi + 1] as usize);
         let mut m = [0.0f64; 12];
-        for i in s..e {
-            let a = &transforms[self.skin_joints[i] as usize];
-            let wt = self.skin_weights[i];
+        for (&j, &wt) in self.skin_joints[s..e].iter().zip(&self.skin_weights[s..e]) {
+            let a = &transforms[j as usize];
             for t in 0..12 {
                 m[t] += wt * a[t];
             }
@@ -212,17 +204,11 @@ impl BodyModel {
     /// Sparse correctives and skinning in one pass over the vertices, so that the posed rest
     /// mesh is never stored: the frame's cost is then dominated by arithmetic, not memory.
     fn correct_and_skin_sparse(&self, shaped: &ShapedBody, features: &[f64], transforms: &[[f64; 12]], out: &mut [f64]) {
-        if let PoseDirs::Sparse { offsets, features: idx, coeffs } = &self.pose_dirs {
-            for vi in 0..self.num_vertices() {
-                let (mut x, mut y, mut z) = (shaped.v_shaped[3 * vi], shaped.v_shaped[3 * vi + 1], shaped.v_shaped[3 * vi + 2]);
-                for i in offsets[vi] as usize..offsets[vi + 1] as usize {
-                    let f = features[idx[i] as usize];
-                    let c = coeffs[i];
-                    x += c[0] * f;
-                    y += c[1] * f;
-                    z += c[2] * f;
-                }
-                self.skin_vertex(transforms, vi, [x, y, z], &mut out[3 * vi..3 * vi + 3]);
+        if let PoseDirs::Sparse { offsets, blocks, coeffs } = &self.pose_dirs {
+            let rows = out.chunks_exact_mut(3).zip(shaped.v_shaped.chunks_exact(3)).enumerate();
+            for (vi, (o, v)) in rows {
+                let d = PoseDirs::sparse_offset(offsets, blocks, coeffs, vi, features);
+                self.skin_vertex(transforms, vi, [v[0] + d[0], v[1] + d[1], v[2] + d[2]], o);
             }
         }
     }

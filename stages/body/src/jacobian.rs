@@ -67,8 +67,9 @@ impl BodyModel {
     /// Pose-corrective coefficients of vertex `v`: (feature index, 3 coordinates).
     fn vertex_pose_coeffs(&self, v: usize) -> Vec<(usize, DVec3)> {
         match &self.pose_dirs {
-            PoseDirs::Sparse { offsets, features, coeffs } => (offsets[v] as usize..offsets[v + 1] as usize)
-                .map(|i| (features[i] as usize, DVec3::from(coeffs[i])))
+            PoseDirs::Sparse { offsets, blocks, coeffs } => (offsets[v] as usize..offsets[v + 1] as usize)
+                .flat_map(|i| (0..9).map(move |m| (9 * blocks[i] as usize + m, DVec3::new(coeffs[i][0][m], coeffs[i][1][m], coeffs[i][2][m]))))
+                .filter(|(_, c)| *c != DVec3::ZERO)
                 .collect(),
             PoseDirs::Dense(m) => (0..m.nrows())
                 .map(|k| (k, DVec3::new(m[[k, 3 * v]], m[[k, 3 * v + 1]], m[[k, 3 * v + 2]])))

@@ -40,8 +40,10 @@ const SPARSE_POSEDIRS_MAX_DENSITY: f64 = 0.2;
 pub(crate) enum PoseDirs {
     /// 9(J-1) x 3V, so that features (N x 9(J-1)) times it gives all frames' offsets.
     Dense(Array2<f64>),
-    /// Per vertex, the pose features that move it and the 3 coordinates' coefficients.
-    Sparse { offsets: Vec<u32>, features: Vec<u16>, coeffs: Vec<[f64; 3]> },
+    /// Per vertex, the non-root joints whose rotation moves it (block b = joint b + 1) with
+    /// the 3 x 9 coefficients of that joint's features: contiguous, so that a block is a
+    /// small matrix-vector product rather than a gather per feature.
+    Sparse { offsets: Vec<u32>, blocks: Vec<u16>, coeffs: Vec<[[f64; 9]; 3]> },
 }
 
 /// An SMPL-family body model ready for the forward pass. Nothing here assumes a vertex
@@ -86,6 +88,27 @@ fn split_shapedirs(total: usize) -> Result<(usize, usize), BodyError> {
         Ok((total / 2, total / 2))
     } else {
         Err(bad("shapedirs", format!("{total} blend shapes: expected 300 + 100 or an even split such as 10 + 10")))
+    }
+}
+
+impl PoseDirs {
+    /// Corrective offset of vertex `v` in the sparse layout for the given pose features.
+    #[inline(always)]
+    pub(crate) fn sparse_offset(offsets: &[u32], blocks: &[u16], coeffs: &[[[f64; 9]; 3]], v: usize, features: &[f64]) -> [f64; 3] {
+        let mut d = [0.0f64; 3];
+        let (s, e) = (offsets[v] as usize, offsets[v + 1] as usize);
+        for (&b, c) in blocks[s..e].iter().zip(&coeffs[s..e]) {
+            let b = b as usize;
+            let f = &features[9 * b..9 * b + 9];
+            for (axis, row) in c.iter().enumerate() {
+                let mut acc = 0.0;
+                for m in 0..9 {
+                    acc += row[m] * f[m];
+                }
+                d[axis] += acc;
+            }
+        }
+        d
     }
 }
 
@@ -148,19 +171,24 @@ impl BodyModel {
         let density = nonzero as f64 / (a.posedirs.len().max(1)) as f64;
         let pose_dirs = if density <= SPARSE_POSEDIRS_MAX_DENSITY {
             let mut offsets = vec![0u32];
-            let mut features = Vec::new();
+            let mut blocks = Vec::new();
             let mut coeffs = Vec::new();
             for v in 0..nv {
-                for k in 0..nf {
-                    let c = [a.posedirs[[v, 0, k]], a.posedirs[[v, 1, k]], a.posedirs[[v, 2, k]]];
-                    if c != [0.0; 3] {
-                        features.push(k as u16);
+                for b in 0..nj - 1 {
+                    let mut c = [[0.0; 9]; 3];
+                    for (axis, row) in c.iter_mut().enumerate() {
+                        for (m, x) in row.iter_mut().enumerate() {
+                            *x = a.posedirs[[v, axis, 9 * b + m]];
+                        }
+                    }
+                    if c.iter().flatten().any(|&x| x != 0.0) {
+                        blocks.push(b as u16);
                         coeffs.push(c);
                     }
                 }
-                offsets.push(features.len() as u32);
+                offsets.push(blocks.len() as u32);
             }
-            PoseDirs::Sparse { offsets, features, coeffs }
+            PoseDirs::Sparse { offsets, blocks, coeffs }
         } else {
             let mut m = Array2::zeros((nf, 3 * nv));
             for v in 0..nv {
