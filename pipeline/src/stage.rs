@@ -268,6 +268,33 @@ pub struct TaskCtx<'a> {
 }
 
 impl<'a> TaskCtx<'a> {
+    /// A context for running a stage outside the engine (unit tests, benchmarks): the items
+    /// and files are given directly, the generator is seeded as the engine would seed it.
+    pub fn detached(
+        stage: &str,
+        key: &'a str,
+        args: &'a serde_json::Value,
+        deps: &'a [Dep],
+        items: Vec<(String, ItemData)>,
+        files: Vec<(String, String, Vec<u8>)>,
+        run_seed: u64,
+    ) -> TaskCtx<'a> {
+        TaskCtx {
+            key,
+            args,
+            items: items.into_iter().map(|(slot, d)| ((slot, d.key.clone()), d)).collect(),
+            files: files
+                .into_iter()
+                .map(|(input, path, bytes)| {
+                    let digest = crate::hash::digest_bytes(&bytes);
+                    ((input, path), (Arc::new(bytes), digest))
+                })
+                .collect(),
+            deps,
+            rng: crate::hash::task_rng(run_seed, stage, key),
+        }
+    }
+
     /// The declared upstream item `key` read through `slot`.
     pub fn item(&self, slot: &str, key: &str) -> anyhow::Result<&ItemData> {
         self.items

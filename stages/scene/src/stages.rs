@@ -127,7 +127,15 @@ impl Stage for WalkClips {
         let a = task.args;
         let path = a["path"].as_str().unwrap_or_default();
         let (start, end) = (a["start_t"].as_f64().unwrap_or(0.0), a["end_t"].as_f64().unwrap_or(0.0));
-        let amass = geom::npz::read_amass_bytes(task.file("amass", path)?, &format!("amass/{path}"))?;
+        let amass = match geom::npz::read_amass_bytes(task.file("amass", path)?, &format!("amass/{path}")) {
+            Ok(m) => m,
+            // The reader refuses non-finite arrays (a format error); for clip selection that
+            // is a rejection with its reason (METHOD.md 1), not a failure of the run.
+            Err(geom::Error::Format { problem, .. }) if problem.contains("not finite") => {
+                return Ok(Outcome::rejected(format!("NaN or inf in the motion: {problem}")).metric("babel_sid", a["sid"].as_str().unwrap_or_default()));
+            }
+            Err(e) => return Err(e.into()),
+        };
         let base = Outcome::ok()
             .metric("duration_s", end - start)
             .metric("source_fps", amass.mocap_frame_rate)
@@ -843,6 +851,62 @@ pub fn schemas() -> Vec<TableSchema> {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use pipeline::Dep;
+
+    /// An AMASS motion walking along +x at `speed` m/s (pose zero), `seconds` long.
+    fn amass(seconds: f64, fps: f64, speed: f32) -> geom::npz::AmassMotion {
+        let n = (seconds * fps) as usize + 1;
+        let poses = ndarray::Array2::<f32>::zeros((n, 165));
+        let trans = ndarray::Array2::from_shape_fn((n, 3), |(i, k)| if k == 0 { speed * i as f32 / fps as f32 } else if k == 2 { 0.9 } else { 0.0 });
+        geom::npz::AmassMotion { poses, trans, betas: vec![0.0; 16], mocap_frame_rate: fps, gender: Some("neutral".into()), surface_model_type: Some("smplx".into()) }
+    }
+
+    fn run_clip(m: &geom::npz::AmassMotion, start: f64, end: f64) -> Outcome {
+        let bytes = geom::npz::write_amass_bytes(m).unwrap();
+        let args = serde_json::json!({ "sid": "1", "path": "S/a_stageii.npz", "start_t": start, "end_t": end, "label": "walk" });
+        let deps = vec![Dep::File { input: "amass".into(), path: "S/a_stageii.npz".into() }];
+        let mut ctx = TaskCtx::detached("clips", "walk_1_00000", &args, &deps, vec![], vec![("amass".into(), "S/a_stageii.npz".into(), bytes)], 0);
+        WalkClips.run(&WalkClipsParams::default(), &mut ctx).unwrap()
+    }
+
+    #[test]
+    fn walk_clips_rejects_with_reasons() {
+        let good = run_clip(&amass(3.0, 120.0, 1.2), 0.5, 2.5);
+        assert!(good.rejected.is_none(), "{:?}", good.rejected);
+        assert!(good.parts.contains_key("motion.parquet"));
+        let mut nan = amass(3.0, 120.0, 1.2);
+        nan.trans[[10, 1]] = f32::NAN;
+        assert!(run_clip(&nan, 0.5, 2.5).rejected.unwrap().contains("NaN"));
+        assert!(run_clip(&amass(3.0, 24.0, 1.2), 0.5, 2.5).rejected.unwrap().contains("low frame rate"));
+        let mut jump = amass(3.0, 120.0, 1.2);
+        for i in 150..jump.trans.nrows() {
+            jump.trans[[i, 1]] += 1.0;
+        }
+        assert!(run_clip(&jump, 0.5, 2.5).rejected.unwrap().contains("teleporting root"));
+        assert!(run_clip(&amass(3.0, 120.0, 0.05), 0.5, 2.5).rejected.unwrap().contains("not walking"));
+        // The segment runs past the end of the motion file: too short once resampled.
+        assert!(run_clip(&amass(1.2, 120.0, 1.2), 0.9, 2.9).rejected.unwrap().contains("too short"));
+    }
+
+    #[test]
+    fn split_is_disjoint_deterministic_and_proportional() {
+        let scenes: Vec<String> = (0..20).map(|i| format!("scene{i:04}_00")).collect();
+        let objects: Vec<String> = (0..9).map(|i| format!("obj{i}")).collect();
+        let args = serde_json::json!({ "scenes": scenes, "objects": objects });
+        let run = |seed| {
+            let mut ctx = TaskCtx::detached("split", "all", &args, &[], vec![], vec![], seed);
+            let out = Split.run(&SplitParams::default(), &mut ctx).unwrap();
+            read_split(&out.parts["split.parquet"]).unwrap()
+        };
+        let a = run(1);
+        assert_eq!(a, run(1), "deterministic for a seed");
+        assert_ne!(a, run(2), "another seed shuffles");
+        assert_eq!(a.len(), 29, "each scene and object exactly once");
+        let count = |kind: &str, split: &str| a.iter().filter(|((k, _), s)| k == kind && s.as_str() == split).count();
+        assert_eq!(count("scene", "train") + count("scene", "val") + count("scene", "test"), 20);
+        assert!(count("scene", "train") > count("scene", "test") && count("scene", "test") >= 1 && count("scene", "val") >= 1);
+        assert!(count("object", "val") >= 1 && count("object", "test") >= 1);
+    }
 
     #[test]
     fn point_in_an_l_shaped_room() {
