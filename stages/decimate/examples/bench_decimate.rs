@@ -6,7 +6,9 @@
 //! `BENCH_RUNS` (timed runs per method, median reported; default 5), `BENCH_SAMPLES` (surface
 //! samples per direction for the metrics; default 200000), `BENCH_OUT` (folder for the two
 //! files; default `docs/`), `BENCH_PROFILE=N` (FA-QEM alone, N runs, no metrics), `BENCH_ONLY`
-//! (comma-separated mesh-name parts to keep), `BENCH_MESHLAB=0` (skip MeshLab).
+//! (comma-separated mesh-name parts to keep), `BENCH_MESHLAB=0` (skip MeshLab), `BENCH_WEIGHTS`
+//! (FA-QEM weights over the defaults, `area=..,boundary=..`), `BENCH_RATIOS` (default `0.1,0.01`),
+//! `BENCH_ABLATION=0` (skip the ablation).
 //!
 //! MeshLab's quadric edge collapse runs through tools/bench_meshlab.py (pymeshlab) on the same
 //! files (the synthetic rooms exported as OBJ); its outputs are measured here like the rest.
@@ -282,6 +284,11 @@ fn fa_settings(ratio: f64, weights: Weights) -> Settings {
     Settings { weights, ..Settings::new(Target::Ratio(ratio)) }
 }
 
+fn fa_weights() -> Weights {
+    let spec = std::env::var("BENCH_WEIGHTS").unwrap_or_default();
+    Weights::FA_QEM.parse_over(&spec).expect("BENCH_WEIGHTS")
+}
+
 fn run_fa(mesh: &Mesh, ratio: f64, weights: Weights) -> Output {
     let d = decimate(&mesh.view(), &fa_settings(ratio, weights)).expect("decimate");
     let note = if d.report.stop == decimate::Stop::ConstraintLimit { "constraint limit".into() } else { String::new() };
@@ -333,7 +340,7 @@ fn main() {
             for ratio in [0.1, 0.01] {
                 let mut cpu = Vec::new();
                 let (t, out) = time_median(n, || thread_cpu_ms(), |c0| {
-                    let o = run_fa(mesh, ratio, Weights::FA_QEM);
+                    let o = run_fa(mesh, ratio, fa_weights());
                     cpu.push(thread_cpu_ms() - c0);
                     o
                 });
@@ -349,8 +356,10 @@ fn main() {
     let mut rows: Vec<Row> = Vec::new();
     let mut ablation: Vec<(String, usize, Row)> = Vec::new();
     let mut parallel_lines = Vec::new();
+    let ratios: Vec<f64> = std::env::var("BENCH_RATIOS").unwrap_or_else(|_| "0.1,0.01".into()).split(',').filter_map(|x| x.trim().parse().ok()).collect();
+    let ablate = !std::env::var("BENCH_ABLATION").is_ok_and(|v| v == "0");
     let ablation_steps: [(&str, Weights); 5] = {
-        let f = Weights::FA_QEM;
+        let f = fa_weights();
         let z = Weights::PLAIN_QEM;
         [
             ("(1) FA-QEM, all w = 0 (plain QEM)", z),
@@ -366,7 +375,7 @@ fn main() {
         println!("\n{}: {} vertices, {} triangles{}{}{}", mesh.name, mesh.positions.len(), nf,
             if mesh.uvs.is_some() { ", uvs" } else { "" }, if mesh.colors.is_some() { ", colours" } else { "" }, if mesh.labels.is_some() { ", labels" } else { "" });
         let indices = flat(&mesh.triangles);
-        for ratio in [0.1, 0.01] {
+        for &ratio in &ratios {
             let target = (ratio * nf as f64).round() as usize;
             let mut peak_fa = None;
             let (t_fa, fa) = serial.install(|| {
@@ -374,7 +383,7 @@ fn main() {
                     PEAK.store(LIVE.load(Ordering::Relaxed), Ordering::Relaxed);
                     LIVE.load(Ordering::Relaxed)
                 }, |base| {
-                    let o = run_fa(mesh, ratio, Weights::FA_QEM);
+                    let o = run_fa(mesh, ratio, fa_weights());
                     peak_fa = Some((PEAK.load(Ordering::Relaxed) - base) as f64 / nf as f64);
                     o
                 })
@@ -413,7 +422,7 @@ fn main() {
             }
             if nf >= 300_000 {
                 let (t_par, par) = both.install(|| time_median(runs, || (), |_| {
-                    let d = decimate_parallel(&mesh.view(), &fa_settings(ratio, Weights::FA_QEM), cores.max(2)).expect("parallel");
+                    let d = decimate_parallel(&mesh.view(), &fa_settings(ratio, fa_weights()), cores.max(2)).expect("parallel");
                     Output { positions: d.positions, triangles: d.triangles, colors: d.colors, uvs: d.uvs, note: String::new() }
                 }));
                 let row = measure(mesh, &inf, "FA-QEM parallel", ratio, t_par, cores.max(2), &par, samples, None);
@@ -424,7 +433,7 @@ fn main() {
             }
             let _ = target;
         }
-        for (i, (label, w)) in ablation_steps.iter().enumerate() {
+        for (i, (label, w)) in ablation_steps.iter().enumerate().filter(|_| ablate) {
             let out = serial.install(|| run_fa(mesh, 0.1, *w));
             let row = measure(mesh, &inf, label, 0.1, f64::NAN, 1, &out, samples, None);
             ablation.push((label.to_string(), i, row));

@@ -66,7 +66,7 @@ impl Weights {
     pub const PLAIN_QEM: Weights = Weights { area: 0.0, plane_area: 0.0, boundary: 0.0, normal: 0.0, curvature: 0.0 };
 
     /// The defaults, chosen on the public test meshes (docs/decimation.md).
-    pub const FA_QEM: Weights = Weights { area: 1.0, plane_area: 1.0, boundary: 10.0, normal: 0.01, curvature: 1.0 };
+    pub const FA_QEM: Weights = Weights { area: 1.0, plane_area: 1.0, boundary: 3.0, normal: 0.01, curvature: 1.0 };
 
     /// Parses `area=..,plane_area=..,boundary=..,normal=..,curvature=..` over these weights.
     pub fn parse_over(mut self, spec: &str) -> Result<Weights, DecimateError> {

@@ -144,6 +144,9 @@ pub(crate) struct Work {
     face_alive: Vec<bool>,
     /// Unit normal of each face at input (zero for slivers), for the normal-rotation limit.
     normal0: Vec<[f32; 3]>,
+    /// Scratch buffers for the stars of a collapse's two ends.
+    star_remove: Vec<StarFace>,
+    star_keep: Vec<StarFace>,
     alive_faces: usize,
     degenerate_dropped: usize,
     diagonal: f64,
@@ -264,6 +267,8 @@ fn weld_wedges(mesh: &MeshView, settings: &Settings) -> Work {
         tri: Vec::new(),
         face_alive: Vec::new(),
         normal0: Vec::new(),
+        star_remove: Vec::with_capacity(64),
+        star_keep: Vec::with_capacity(64),
         alive_faces: 0,
         degenerate_dropped: 0,
         diagonal,
@@ -327,8 +332,8 @@ pub(crate) struct Features {
     max_dihedral: Vec<f64>,
     /// Turning of the feature line through each vertex (1 at junctions and ends).
     turning: Vec<f64>,
-    /// Feature edges as (a, b, face); one entry per adjacent face that the feature faces.
-    feature_edges: Vec<(u32, u32, u32)>,
+    /// Feature edges as (a, b, face, open border?); one entry per adjacent face.
+    feature_edges: Vec<(u32, u32, u32, bool)>,
 }
 
 #[derive(Clone, Copy)]
@@ -401,9 +406,11 @@ fn classify_vertices(work: &mut Work, _mesh: &MeshView) -> Features {
                     let t1 = work.tri[f1];
                     let (kv0, kv1) = (work.corner(f0, v), work.corner(f1, v));
                     let (kw0, kw1) = (work.corner(f0, e.w), work.corner(f1, e.w));
+                    // A seam gets no quadric of its own: the wedge mapping and the feature
+                    // rule already keep its vertices on it, and on the test meshes extra seam
+                    // planes cost more geometric error than they saved UV error.
                     if t0[kv0] != t1[kv1] || t0[kw0] != t1[kw1] {
                         fl |= SEAM;
-                        edge_feature = true;
                     }
                 }
             }
@@ -425,7 +432,7 @@ fn classify_vertices(work: &mut Work, _mesh: &MeshView) -> Features {
                 feature_nb_count[v as usize] = c.saturating_add(1);
                 if v < e.w {
                     for &f in &e.f[..e.faces.min(2) as usize] {
-                        feature_edges.push((v, e.w, f));
+                        feature_edges.push((v, e.w, f, e.faces == 1));
                     }
                 }
             }
@@ -480,15 +487,17 @@ fn fill_quadrics(work: &mut Work, mesh: &MeshView, w: &Weights, features: &Featu
         }
     }
     if w.plane_area > 0.0 || w.boundary > 0.0 {
-        for &(a, b, f) in &features.feature_edges {
-            let kappa = 0.5 * (features.turning[a as usize] + features.turning[b as usize]);
+        for &(a, b, f, open) in &features.feature_edges {
+            // Label lines are held on their line by the planar-area plane; the curvature
+            // stiffening is for open borders, whose shape is the geometry (a label line
+            // zigzags along mesh edges, so its "turning" is tessellation, not shape).
             let q = terms::boundary_curvature_quadric(
                 work.pos[a as usize],
                 work.pos[b as usize],
                 features.face_normal[f as usize],
-                kappa,
+                [features.turning[a as usize], features.turning[b as usize]],
                 w.plane_area,
-                w.boundary,
+                if open { w.boundary } else { 0.0 },
             );
             work.quadric[a as usize].add(&q);
             work.quadric[b as usize].add(&q);
@@ -832,7 +841,7 @@ fn collapse_edges(work: &mut Work, mut heap: CollapseQueue, target_faces: usize,
             perform_collapse(work, &plan, shared, &maps[..nmaps]);
             work.max_error_done = work.max_error_done.max(error);
             collapses += 1;
-            push_edges_of(work, plan.keep, &mut heap);
+            push_edges_of(work, &plan, &mut heap);
             if heap.len > 3 * work.alive_faces + 4096 {
                 heap.compact(&work.stamp);
             }
@@ -847,36 +856,74 @@ fn collapse_edges(work: &mut Work, mut heap: CollapseQueue, target_faces: usize,
     }
 }
 
-/// The constraints of thesis §5.3.5, on the current topology. Returns the faces the collapse
-/// removes and the wedge mapping (removed wedge → kept wedge) for attribute transfer.
-#[inline]
-fn check_collapse(work: &mut Work, plan: &Plan, maps: &mut [(u32, u32); 2]) -> Option<([u32; 2], usize)> {
-    let (keep, remove) = (plan.keep, plan.remove);
-    // Faces on the edge, and their third vertices.
-    let mut shared = [NONE; 2];
-    let mut opp = [NONE; 2];
-    let mut nshared = 0usize;
-    let mut others = 0usize;
-    for r in work.faces_of(remove) {
+/// The alive faces around one vertex, gathered once per popped collapse: the checks and the
+/// collapse then read this buffer instead of chasing face → wedge → vertex indices several
+/// times (each chase a cache miss on scene-sized meshes).
+#[derive(Clone, Copy)]
+struct StarFace {
+    face: u32,
+    /// Geometric vertices of the face.
+    geo: [u32; 3],
+    /// Corner of the star's centre.
+    corner: u8,
+}
+
+fn gather_star(work: &Work, v: u32, star: &mut Vec<StarFace>) {
+    star.clear();
+    for r in work.faces_of(v) {
         let f = work.refs[r] as usize;
         if !work.face_alive[f] {
             continue;
         }
         let fg = work.face_geo(f);
-        if fg.contains(&keep) {
+        let corner = if fg[0] == v { 0 } else if fg[1] == v { 1 } else { 2 };
+        star.push(StarFace { face: f as u32, geo: fg, corner });
+    }
+}
+
+/// The constraints of thesis §5.3.5, on the current topology (the stars of both ends in
+/// `work.star_remove` / `work.star_keep`). Returns the faces the collapse removes and the
+/// wedge mapping (removed wedge → kept wedge) for attribute transfer.
+#[inline]
+fn check_collapse(work: &mut Work, plan: &Plan, maps: &mut [(u32, u32); 2]) -> Option<([u32; 2], usize)> {
+    let mut star_r = std::mem::take(&mut work.star_remove);
+    let mut star_k = std::mem::take(&mut work.star_keep);
+    gather_star(work, plan.remove, &mut star_r);
+    gather_star(work, plan.keep, &mut star_k);
+    let result = check_stars(work, plan, maps, &star_r, &star_k, plan.keep, plan.remove);
+    work.star_remove = star_r;
+    work.star_keep = star_k;
+    result
+}
+
+#[inline]
+fn check_stars(
+    work: &mut Work,
+    plan: &Plan,
+    maps: &mut [(u32, u32); 2],
+    star_r: &[StarFace],
+    star_k: &[StarFace],
+    keep: u32,
+    remove: u32,
+) -> Option<([u32; 2], usize)> {
+    // Faces on the edge, and their third vertices.
+    let mut shared = [NONE; 2];
+    let mut opp = [NONE; 2];
+    let mut nshared = 0usize;
+    for s in star_r {
+        if s.geo.contains(&keep) {
             if nshared == 2 {
                 return None; // non-manifold edge
             }
-            shared[nshared] = f as u32;
-            opp[nshared] = fg.iter().copied().find(|&x| x != keep && x != remove).unwrap_or(NONE);
+            shared[nshared] = s.face;
+            opp[nshared] = s.geo.iter().copied().find(|&x| x != keep && x != remove).unwrap_or(NONE);
             nshared += 1;
-        } else {
-            others += 1;
         }
     }
     if nshared == 0 {
         return None;
     }
+    let others = star_r.len() - nshared;
     // Feature edges: two border vertices may only merge along a border edge (else the mesh
     // pinches), two seam vertices along a seam, two label-boundary vertices along their line.
     let required = work.flags[keep as usize] & work.flags[remove as usize] & FEATURE;
@@ -918,45 +965,34 @@ fn check_collapse(work: &mut Work, plan: &Plan, maps: &mut [(u32, u32); 2]) -> O
                 }
             }
         }
-        for r in work.faces_of(remove) {
-            let f = work.refs[r] as usize;
-            if work.face_alive[f] {
-                let wr = work.tri[f][work.corner(f, remove)];
-                if !maps[..nmaps].iter().any(|m| m.0 == wr) {
-                    return None;
-                }
+        for s in star_r {
+            let wr = work.tri[s.face as usize][s.corner as usize];
+            if !maps[..nmaps].iter().any(|m| m.0 == wr) {
+                return None;
             }
         }
     }
     // Link condition: the only common neighbours of the two ends are the third vertices of the
     // faces on the edge; anything else would make the result non-manifold.
     let m = work.next_mark();
-    for r in work.faces_of(remove) {
-        let f = work.refs[r] as usize;
-        if work.face_alive[f] {
-            for x in work.face_geo(f) {
-                work.mark[x as usize] = m;
-            }
+    for s in star_r {
+        for x in s.geo {
+            work.mark[x as usize] = m;
         }
     }
     let mut keep_others = 0usize;
     let mut duplicate_risk = false;
-    for r in work.faces_of(keep) {
-        let f = work.refs[r] as usize;
-        if !work.face_alive[f] {
-            continue;
-        }
-        let fg = work.face_geo(f);
-        if fg.contains(&remove) {
+    for s in star_k {
+        if s.geo.contains(&remove) {
             continue;
         }
         keep_others += 1;
-        for x in fg {
+        for x in s.geo {
             if x != keep && work.mark[x as usize] == m && !opp[..nshared].contains(&x) {
                 return None;
             }
         }
-        if nshared == 2 && fg.contains(&opp[0]) && fg.contains(&opp[1]) {
+        if nshared == 2 && s.geo.contains(&opp[0]) && s.geo.contains(&opp[1]) {
             duplicate_risk = true;
         }
     }
@@ -966,35 +1002,29 @@ fn check_collapse(work: &mut Work, plan: &Plan, maps: &mut [(u32, u32); 2]) -> O
     if duplicate_risk {
         // The keep side already has the face (keep, a, b); a remove-side face (remove, a, b)
         // would become its twin (the tetrahedron case).
-        for r in work.faces_of(remove) {
-            let f = work.refs[r] as usize;
-            if work.face_alive[f] {
-                let fg = work.face_geo(f);
-                if !fg.contains(&keep) && fg.contains(&opp[0]) && fg.contains(&opp[1]) {
-                    return None;
-                }
+        for s in star_r {
+            if !s.geo.contains(&keep) && s.geo.contains(&opp[0]) && s.geo.contains(&opp[1]) {
+                return None;
             }
         }
     }
-    // Normal rotation: no remaining face may flip or turn by more than the limit.
-    let cos_lim = work.cos_max_rotation;
-    for (vertex, other) in [(remove, keep), (keep, remove)] {
-        if vertex == keep && work.pos[keep as usize] == plan.pos {
+    // Normal rotation: no remaining face may flip, nor turn by more than the limit from its
+    // input normal (so that rotations cannot add up over successive collapses).
+    let cos2 = work.cos_max_rotation * work.cos_max_rotation;
+    let keep_moves = work.pos[keep as usize] != plan.pos;
+    for (star, vertex, other) in [(star_r, remove, keep), (star_k, keep, remove)] {
+        if vertex == keep && !keep_moves {
             continue;
         }
-        for r in work.faces_of(vertex) {
-            let f = work.refs[r] as usize;
-            if !work.face_alive[f] {
+        let pv = work.pos[vertex as usize];
+        for s in star {
+            if s.geo.contains(&other) {
                 continue;
             }
-            let fg = work.face_geo(f);
-            if fg.contains(&other) {
-                continue;
-            }
-            let k = fg.iter().position(|&x| x == vertex).unwrap_or(0);
-            let p1 = work.pos[fg[(k + 1) % 3] as usize];
-            let p2 = work.pos[fg[(k + 2) % 3] as usize];
-            let old = cross(sub(p1, work.pos[vertex as usize]), sub(p2, work.pos[vertex as usize]));
+            let k = s.corner as usize;
+            let p1 = work.pos[s.geo[(k + 1) % 3] as usize];
+            let p2 = work.pos[s.geo[(k + 2) % 3] as usize];
+            let old = cross(sub(p1, pv), sub(p2, pv));
             let new = cross(sub(p1, plan.pos), sub(p2, plan.pos));
             let (lo, ln) = (dot(old, old), dot(new, new));
             if lo <= 0.0 {
@@ -1004,12 +1034,10 @@ fn check_collapse(work: &mut Work, plan: &Plan, maps: &mut [(u32, u32); 2]) -> O
             if d <= 0.0 || ln <= 1e-16 * lo {
                 return None;
             }
-            // The limit is against the face's input normal, so that rotations cannot add up
-            // over successive collapses.
-            let n0 = work.normal0[f];
+            let n0 = work.normal0[s.face as usize];
             if n0 != [0.0; 3] {
                 let d0 = dot([n0[0] as f64, n0[1] as f64, n0[2] as f64], new);
-                if d0 <= 0.0 || d0 * d0 < cos_lim * cos_lim * ln {
+                if d0 <= 0.0 || d0 * d0 < cos2 * ln {
                     return None;
                 }
             }
@@ -1019,7 +1047,7 @@ fn check_collapse(work: &mut Work, plan: &Plan, maps: &mut [(u32, u32); 2]) -> O
 }
 
 /// Moves `remove`'s faces to `keep`, kills the faces on the edge, transfers attributes along
-/// the wedge mapping and merges the quadrics.
+/// the wedge mapping and merges the quadrics (the stars are those `check_collapse` gathered).
 fn perform_collapse(work: &mut Work, plan: &Plan, shared: [u32; 2], maps: &[(u32, u32)]) {
     let (keep, remove) = (plan.keep as usize, plan.remove as usize);
     for &f in &shared {
@@ -1049,22 +1077,25 @@ fn perform_collapse(work: &mut Work, plan: &Plan, shared: [u32; 2], maps: &[(u32
     }
     let keep_wedge = work.rep[keep];
     let start = work.refs.len() as u32;
-    for r in work.faces_of(plan.remove) {
-        let f = work.refs[r] as usize;
+    let star_r = std::mem::take(&mut work.star_remove);
+    for s in &star_r {
+        let f = s.face as usize;
         if !work.face_alive[f] {
             continue;
         }
-        let k = work.corner(f, plan.remove);
+        let k = s.corner as usize;
         let wr = work.tri[f][k];
         work.tri[f][k] = if work.wedged { maps.iter().find(|m| m.0 == wr).map_or(wr, |m| m.1) } else { keep_wedge };
         work.refs.push(f as u32);
     }
-    for r in work.faces_of(plan.keep) {
-        let f = work.refs[r];
-        if work.face_alive[f as usize] {
-            work.refs.push(f);
+    work.star_remove = star_r;
+    let star_k = std::mem::take(&mut work.star_keep);
+    for s in &star_k {
+        if work.face_alive[s.face as usize] {
+            work.refs.push(s.face);
         }
     }
+    work.star_keep = star_k;
     if work.wedged {
         // The removed wedges now continue as the kept ones.
         for &(wr, wk) in maps {
@@ -1083,25 +1114,29 @@ fn perform_collapse(work: &mut Work, plan: &Plan, shared: [u32; 2], maps: &[(u32
     work.stamp[remove] = work.stamp[remove].wrapping_add(1);
 }
 
-/// Re-ranks the edges of a collapse's survivor.
+/// Re-ranks the edges of a collapse's survivor: its neighbours are those of the two stars.
 #[inline]
-fn push_edges_of(work: &mut Work, v: u32, heap: &mut CollapseQueue) {
+fn push_edges_of(work: &mut Work, plan: &Plan, heap: &mut CollapseQueue) {
+    let (v, removed) = (plan.keep, plan.remove);
     let m = work.next_mark();
     work.mark[v as usize] = m;
-    for r in work.faces_of(v) {
-        let f = work.refs[r] as usize;
-        if !work.face_alive[f] {
-            continue;
-        }
-        for w in work.face_geo(f) {
-            if work.mark[w as usize] != m {
-                work.mark[w as usize] = m;
-                if let Some(plan) = plan_collapse(work, v, w) {
-                    heap.push(plan.priority, entry(work, v, w));
+    work.mark[removed as usize] = m;
+    let stars = [std::mem::take(&mut work.star_remove), std::mem::take(&mut work.star_keep)];
+    for star in &stars {
+        for s in star {
+            for w in s.geo {
+                if work.mark[w as usize] != m {
+                    work.mark[w as usize] = m;
+                    if let Some(plan) = plan_collapse(work, v, w) {
+                        heap.push(plan.priority, entry(work, v, w));
+                    }
                 }
             }
         }
     }
+    let [a, b] = stars;
+    work.star_remove = a;
+    work.star_keep = b;
 }
 
 /// Phase 8: the surviving faces over renumbered wedges.

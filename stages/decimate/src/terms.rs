@@ -39,18 +39,22 @@ pub fn normal_alignment_quadric(x: [f64; 3], vertex_normal: [f64; 3], vertex_are
 }
 
 /// Boundary-curvature term for one feature edge (open border, UV seam or label boundary) in
-/// one adjacent face: the plane through the edge perpendicular to the face. Its weight has two
-/// parts, both in units of |e|² so that it compares with the area-weighted base planes:
-/// `w_plane_area` is the Lindstrom–Turk planar-area term (the squared area swept in the face
-/// plane when the edge moves sideways is exactly this plane's quadric times |e|²/4), and
-/// `w_boundary · κ` adds stiffness where the feature line turns (corners, hole rims), so
-/// straight borders may still slide along themselves but corners hold.
+/// one adjacent face, in units of |e|² so that it compares with the area-weighted base planes:
+/// - the plane through the edge perpendicular to the face, weighted `w_plane_area +
+///   w_boundary · κ̄`: `w_plane_area` is the Lindstrom–Turk planar-area term (the squared area
+///   swept in the face plane when the edge moves sideways is exactly this quadric times
+///   |e|²/4), the curvature part stiffens it where the line bends;
+/// - at each end, the plane through that end across the line (normal along the edge), weighted
+///   `w_boundary · κ_end`: where the feature line turns (a rectangle's corner, a notch in a hole's
+///   rim) the vertex must not slide along the line, which the sideways plane alone allows (it
+///   is the same plane on both sides of a corner whose faces are perpendicular to it, like a
+///   box standing open on the floor). On straight lines κ = 0 and the line may still slide.
 #[inline]
 pub fn boundary_curvature_quadric(
     a: [f64; 3],
     b: [f64; 3],
     face_normal: [f64; 3],
-    curvature: f64,
+    turning: [f64; 2],
     w_plane_area: f64,
     w_boundary: f64,
 ) -> Quadric {
@@ -59,8 +63,17 @@ pub fn boundary_curvature_quadric(
     let Some(m) = normalize(cross(e, face_normal)) else {
         return Quadric::default();
     };
-    let weight = len2 * (w_plane_area + w_boundary * curvature);
-    let mut q = Quadric::from_point_normal(a, m, weight);
+    let kappa = 0.5 * (turning[0] + turning[1]);
+    let mut q = Quadric::from_point_normal(a, m, len2 * (w_plane_area + w_boundary * kappa));
+    if w_boundary > 0.0 {
+        if let Some(t) = normalize(e) {
+            for (end, k) in [(a, turning[0]), (b, turning[1])] {
+                if k > 0.0 {
+                    q.add(&Quadric::from_point_normal(end, t, len2 * w_boundary * k));
+                }
+            }
+        }
+    }
     q.w = 0.0;
     q
 }
@@ -130,10 +143,19 @@ mod tests {
 
     #[test]
     fn boundary_plane_holds_the_edge_sideways_only() {
-        let q = boundary_curvature_quadric([0.0; 3], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0], 0.0, 1.0, 0.0);
+        let q = boundary_curvature_quadric([0.0; 3], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0; 2], 1.0, 0.0);
         assert!(q.eval([0.5, 0.0, 0.0]) < 1e-15, "sliding along the edge is free");
         assert!(q.eval([0.5, 0.0, 0.3]) < 1e-15, "lifting off the face is the base term's job");
         assert!((q.eval([0.5, 0.2, 0.0]) - 0.04).abs() < 1e-12, "sideways costs |e|²·d²");
+    }
+
+    #[test]
+    fn turning_ends_hold_along_the_line() {
+        let q = boundary_curvature_quadric([0.0; 3], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0], 0.0, 2.0);
+        // Sliding the corner end along the edge costs w_boundary·κ·|e|²·d²; the far end is free.
+        assert!((q.eval([0.25, 0.0, 0.0]) - 2.0 * 0.0625).abs() < 1e-12);
+        let straight = boundary_curvature_quadric([0.0; 3], [1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, 0.0], 0.0, 2.0);
+        assert!(straight.eval([0.25, 0.0, 0.0]) < 1e-15);
     }
 
     #[test]
