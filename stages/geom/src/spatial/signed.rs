@@ -85,7 +85,14 @@ impl SignedDistance {
 
     /// Signed distance and closest point; `None` for a mesh without triangles.
     pub fn query(&self, p: [f32; 3]) -> Option<SignedClosest> {
-        let closest = self.bvh.closest(p)?;
+        self.query_within(p, f32::INFINITY)
+    }
+
+    /// As [`SignedDistance::query`], but only looks for surface points nearer than
+    /// `sqrt(max_dist_sq)` (`None` when there is none), which prunes the search when a
+    /// bound is known.
+    pub fn query_within(&self, p: [f32; 3], max_dist_sq: f32) -> Option<SignedClosest> {
+        let closest = self.bvh.closest_within(p, max_dist_sq)?;
         let t = closest.triangle as usize;
         let b = closest.bary;
         let normal = match (b[0] == 0.0, b[1] == 0.0, b[2] == 0.0) {
@@ -128,17 +135,24 @@ impl SdfGrid {
         let spacing = if spacing > 0.0 && spacing.is_finite() { spacing } else { 1.0 };
         let dims = [0, 1, 2].map(|k| (((max[k] - min[k]).max(0.0) / spacing).ceil() as usize + 1).max(2));
         let (nx, ny) = (dims[0], dims[1]);
-        let values = (0..dims[0] * dims[1] * dims[2])
-            .into_par_iter()
-            .map(|i| {
-                let (x, y, z) = (i % nx, (i / nx) % ny, i / (nx * ny));
-                sdf.distance([
-                    min[0] + x as f32 * spacing,
-                    min[1] + y as f32 * spacing,
-                    min[2] + z as f32 * spacing,
-                ])
-            })
-            .collect();
+        let mut values = vec![0f32; dims[0] * dims[1] * dims[2]];
+        // Rows along x in parallel. Distance is 1-Lipschitz, so the previous node's
+        // distance plus the spacing bounds the next one; searching only within that bound
+        // skips most of the tree for nodes far from the surface.
+        values.par_chunks_mut(nx).enumerate().for_each(|(row, out)| {
+            let (y, z) = (row % ny, row / ny);
+            let mut bound = f32::INFINITY;
+            for (x, v) in out.iter_mut().enumerate() {
+                let p = [min[0] + x as f32 * spacing, min[1] + y as f32 * spacing, min[2] + z as f32 * spacing];
+                let r = (bound * 1.001 + 1e-6).powi(2);
+                let d = match sdf.query_within(p, r) {
+                    Some(q) => q.distance,
+                    None => sdf.distance(p),
+                };
+                *v = d;
+                bound = d.abs() + spacing;
+            }
+        });
         SdfGrid { min, spacing, dims, values }
     }
 
@@ -258,8 +272,13 @@ mod tests {
             let exact = sdf.distance(p);
             assert!((grid.sample(p) - exact).abs() < 0.03, "{p:?}: {} vs {exact}", grid.sample(p));
         }
-        // Node values are exact.
-        assert_eq!(grid.sample([-1.5, -1.5, -1.5]), sdf.distance([-1.5, -1.5, -1.5]));
+        // Node values are exact (the bounded search finds the same closest point).
+        for (i, &v) in grid.values.iter().enumerate().step_by(97) {
+            let (nx, ny) = (grid.dims[0], grid.dims[1]);
+            let (x, y, z) = (i % nx, (i / nx) % ny, i / (nx * ny));
+            let p = [-1.5 + x as f32 * 0.05, -1.5 + y as f32 * 0.05, -1.5 + z as f32 * 0.05];
+            assert_eq!(v, sdf.distance(p), "node {x},{y},{z}");
+        }
         // Outside the grid the value grows with the distance to it.
         assert!(grid.sample([3.0, 0.0, 0.0]) > grid.sample([1.5, 0.0, 0.0]) + 1.4);
         let g = grid.gradient([0.0, 0.0, 0.5]);
