@@ -19,8 +19,14 @@ pub enum SynthError {
     Geom { what: String, source: geom::Error },
     #[error("body model: {0}")]
     Body(#[from] body::BodyError),
+    #[error("writing {what}: {source}")]
+    Json { what: String, source: serde_json::Error },
     #[error("{0}")]
     Options(String),
+}
+
+fn json_err(what: &str) -> impl FnOnce(serde_json::Error) -> SynthError + '_ {
+    move |source| SynthError::Json { what: what.to_string(), source }
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -81,7 +87,7 @@ impl Writer {
         Ok(())
     }
     fn json(&mut self, rel: &str, v: &impl Serialize) -> Result<(), SynthError> {
-        let s = serde_json::to_string_pretty(v).map_err(|e| SynthError::Options(format!("{rel}: {e}")))?;
+        let s = serde_json::to_string_pretty(v).map_err(json_err(rel))?;
         self.put(rel, s.as_bytes())
     }
 }
@@ -102,6 +108,9 @@ pub struct ClipTruth {
     pub smplx_path: String,
     pub duration: f64,
     pub motion: MotionKind,
+    /// Largest distance (m) by which an ankle target was beyond the leg's reach (the foot then
+    /// slides by up to that much), for audit.
+    pub max_reach_deficit_m: f64,
     /// Segments (start, end, act_cat) as labelled, and whether the walk filter should keep each.
     pub segments: Vec<SegmentTruth>,
 }
@@ -245,7 +254,7 @@ fn plan_clips(n: usize, seed: u64) -> Vec<ClipPlan> {
             heading: round3(rng.random_range(-PI_..PI_)),
             betas: (0..10).map(|k| if k < 4 { round3(rng.random_range(-1.5..1.5)) } else { 0.0 }).collect(),
         };
-        out.push(ClipPlan { truth: ClipTruth { sid, split: split.into(), feat_p, smplx_path, duration: dur, motion: kind, segments }, babel, spec });
+        out.push(ClipPlan { truth: ClipTruth { sid, split: split.into(), feat_p, smplx_path, duration: dur, motion: kind, max_reach_deficit_m: 0.0, segments }, babel, spec });
     }
     out
 }
@@ -262,10 +271,10 @@ fn write_scene(w: &mut Writer, s: &Scene) -> Result<usize, SynthError> {
     let ply = geom::ply::write_ply_bytes_with(&mesh, geom::ply::PlyLayout::ScanNetLabels).map_err(geom_err(&s.name))?;
     w.put(&format!("{dir}/{}_vh_clean_2.labels.ply", s.name), &ply)?;
     let segs = json!({"params": {"kThresh": "0.0001", "segMinVerts": "20", "minPoints": "750", "maxPoints": "30000", "thinThresh": "0.05", "flatThresh": "0.001", "minLength": "0.02", "maxLength": "1"}, "sceneId": s.name, "segIndices": s.segments});
-    w.put(&format!("{dir}/{}_vh_clean_2.0.010000.segs.json", s.name), serde_json::to_string(&segs).map_err(|e| SynthError::Options(e.to_string()))?.as_bytes())?;
+    w.put(&format!("{dir}/{}_vh_clean_2.0.010000.segs.json", s.name), serde_json::to_string(&segs).map_err(json_err("segs.json"))?.as_bytes())?;
     let groups: Vec<Value> = s.groups.iter().map(|(id, raw, segs)| json!({"id": id - 1, "objectId": id - 1, "segments": segs, "label": raw})).collect();
     let agg = json!({"sceneId": format!("scannet.{}", s.name), "appId": "synth", "segGroups": groups, "segmentsFile": format!("scannet.{}_vh_clean_2.0.010000.segs.json", s.name)});
-    w.put(&format!("{dir}/{}.aggregation.json", s.name), serde_json::to_string(&agg).map_err(|e| SynthError::Options(e.to_string()))?.as_bytes())?;
+    w.put(&format!("{dir}/{}.aggregation.json", s.name), serde_json::to_string(&agg).map_err(json_err("aggregation.json"))?.as_bytes())?;
     let mut txt = format!("sceneType = {}\nnumColorFrames = 0\nnumDepthFrames = 0\n", s.room_kind);
     if let Some(m) = s.axis_alignment {
         txt = format!("axisAlignment = {}\n{txt}", m.iter().flatten().map(|x| format!("{x:.9}")).collect::<Vec<_>>().join(" "));
@@ -324,8 +333,10 @@ pub fn generate(opts: &SynthOptions, out_dir: &Path) -> Result<Manifest, SynthEr
     let mut train = serde_json::Map::new();
     let mut val = serde_json::Map::new();
     let mut total_frames = 0;
-    for p in &plans {
+    let mut plans = plans;
+    for p in plans.iter_mut() {
         let motion = generate_motion(&model, &p.spec)?;
+        p.truth.max_reach_deficit_m = (motion.max_reach_deficit * 1e6).round() / 1e6;
         total_frames += motion.poses.len();
         let bytes = geom::npz::write_amass_bytes(&to_amass(&motion, &p.spec.betas)).map_err(geom_err(&p.truth.smplx_path))?;
         w.put(&format!("amass/{}", p.truth.smplx_path), &bytes)?;
@@ -362,11 +373,11 @@ pub fn generate(opts: &SynthOptions, out_dir: &Path) -> Result<Manifest, SynthEr
     files.sort_by(|a, b| a.path.cmp(&b.path));
     let manifest = Manifest {
         generator: format!("mogras-synth {}", env!("CARGO_PKG_VERSION")),
-        options: serde_json::to_value(opts).map_err(|e| SynthError::Options(e.to_string()))?,
+        options: serde_json::to_value(opts).map_err(json_err("manifest.json"))?,
         counts: json!({"scenes": opts.scenes, "clips": opts.clips, "frames": total_frames, "objects": opts.objects, "scene_triangles": triangles}),
         files,
     };
-    let bytes = serde_json::to_string_pretty(&manifest).map_err(|e| SynthError::Options(e.to_string()))?;
+    let bytes = serde_json::to_string_pretty(&manifest).map_err(json_err("manifest.json"))?;
     let path = out_dir.join("manifest.json");
     std::fs::write(&path, bytes).map_err(|source| SynthError::Io { path, source })?;
     Ok(manifest)

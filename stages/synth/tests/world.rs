@@ -54,6 +54,7 @@ fn the_world_reads_back_with_the_expected_statistics() {
         assert_eq!(m.mocap_frame_rate, 120.0);
         assert!((dur - clip["duration"].as_f64().unwrap()).abs() < 0.01, "{path}: {dur} s");
         assert_eq!(m.betas.len(), 16);
+        assert!(clip["max_reach_deficit_m"].as_f64().unwrap() < 0.005, "{path}: a foot target out of reach");
         for s in clip["segments"].as_array().unwrap() {
             if s["keep"].as_bool().unwrap() {
                 expect.push((clip["sid"].as_str().unwrap().to_string(), s["start_t"].as_f64().unwrap(), s["end_t"].as_f64().unwrap()));
