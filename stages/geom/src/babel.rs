@@ -186,15 +186,28 @@ pub fn walking_segments(babel: &BTreeMap<String, BabelSequence>, rules: &WalkRul
 /// source frames (axis-angle in and out), translations linearly; output frame i is at
 /// `start_t + i / fps`. Slerp rather than nearest-frame, so that 120 → 30 fps keeps the
 /// exact source poses at common instants and never duplicates frames from 25 → 30 fps.
+///
+/// A motion without frames, or a non-positive rate on either side, gives a motion without
+/// frames.
 pub fn resample(motion: &AmassMotion, start_t: f64, end_t: f64, fps: f64) -> AmassMotion {
     let n = motion.frame_count();
     let src = motion.mocap_frame_rate;
+    let width = motion.poses.ncols();
+    if n == 0 || !(fps > 0.0 && fps.is_finite()) || !(src > 0.0 && src.is_finite()) || motion.trans.nrows() < n {
+        return AmassMotion {
+            poses: Array2::zeros((0, width)),
+            trans: Array2::zeros((0, 3)),
+            betas: motion.betas.clone(),
+            mocap_frame_rate: fps,
+            gender: motion.gender.clone(),
+            surface_model_type: motion.surface_model_type.clone(),
+        };
+    }
     let last_t = (n.saturating_sub(1)) as f64 / src;
     let start = start_t.clamp(0.0, last_t);
     let end = end_t.clamp(start, last_t);
     // A little slack so that an end time on a frame boundary keeps that frame.
     let out_n = ((end - start) * fps + 1e-6).floor() as usize + 1;
-    let width = motion.poses.ncols();
     let joints = width / 3;
     let mut poses = Array2::<f32>::zeros((out_n, width));
     let mut trans = Array2::<f32>::zeros((out_n, 3));
@@ -316,5 +329,7 @@ mod tests {
         }
         // Past the clip end the interval is clamped.
         assert_eq!(resample(&m, 0.5, 9.0, 30.0).frame_count(), 16);
+        assert_eq!(resample(&m, 0.0, 1.0, 0.0).frame_count(), 0);
+        assert_eq!(resample(&motion(0, 30.0), 0.0, 1.0, 30.0).frame_count(), 0);
     }
 }

@@ -10,7 +10,7 @@ use std::fmt::Write as _;
 use std::path::Path;
 
 fn load_options() -> tobj::LoadOptions {
-    tobj::LoadOptions { single_index: true, triangulate: true, ignore_points: true, ignore_lines: true, ..Default::default() }
+    tobj::LoadOptions { single_index: true, triangulate: true, ignore_points: true, ignore_lines: true }
 }
 
 /// Reads every object of an OBJ file as one named mesh each.
