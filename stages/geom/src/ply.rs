@@ -722,4 +722,118 @@ mod tests {
         let err = read_ply_bytes(text.as_bytes(), "huge.ply").unwrap_err().to_string();
         assert!(err.contains("huge.ply") && err.contains("too short"), "{err}");
     }
+
+    /// Random layouts (property order and types, list count and index types, an ignored
+    /// property and an ignored list) written as ascii, binary LE and binary BE must all
+    /// read back to the same mesh.
+    #[test]
+    fn random_layouts_read_the_same_in_every_encoding() {
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(21);
+        let scalar_types = ["char", "uchar", "short", "ushort", "int", "uint", "float", "double"];
+        let put = |out: &mut Vec<u8>, ty: &str, v: f64, enc: Encoding| {
+            if enc == Encoding::Ascii {
+                out.extend_from_slice(format!("{v} ").as_bytes());
+                return;
+            }
+            let be = enc == Encoding::BinaryBe;
+            macro_rules! w {
+                ($t:ty) => {{
+                    let x = v as $t;
+                    out.extend_from_slice(&if be { x.to_be_bytes() } else { x.to_le_bytes() });
+                }};
+            }
+            match ty {
+                "char" => w!(i8),
+                "uchar" => w!(u8),
+                "short" => w!(i16),
+                "ushort" => w!(u16),
+                "int" => w!(i32),
+                "uint" => w!(u32),
+                "float" => w!(f32),
+                _ => w!(f64),
+            }
+        };
+        for case in 0..40 {
+            let n = rng.random_range(3..12usize);
+            // Values every type holds exactly: small non-negative integers.
+            let pos: Vec<[f32; 3]> = (0..n).map(|_| [0, 1, 2].map(|_| rng.random_range(0..100) as f32)).collect();
+            let labels: Vec<u32> = (0..n).map(|_| rng.random_range(0..100)).collect();
+            let tris: Vec<Vec<u32>> = (0..rng.random_range(1..6)).map(|_| (0..rng.random_range(3..6)).map(|_| rng.random_range(0..n as u32)).collect()).collect();
+            let mut props: Vec<(&str, &str)> = vec![("x", ""), ("y", ""), ("z", ""), ("label", ""), ("extra", "")];
+            for p in props.iter_mut() {
+                p.1 = scalar_types[rng.random_range(0..scalar_types.len())];
+            }
+            for i in (1..props.len()).rev() {
+                props.swap(i, rng.random_range(0..=i));
+            }
+            let count_ty = ["uchar", "ushort", "int", "uint"][rng.random_range(0..4)];
+            let index_ty = ["int", "uint", "ushort"][rng.random_range(0..3)];
+            let flags_first = rng.random_bool(0.5);
+            let mut meshes = Vec::new();
+            for enc in [Encoding::Ascii, Encoding::BinaryLe, Encoding::BinaryBe] {
+                let name = match enc {
+                    Encoding::Ascii => "ascii",
+                    Encoding::BinaryLe => "binary_little_endian",
+                    Encoding::BinaryBe => "binary_big_endian",
+                };
+                let mut out = format!("ply\nformat {name} 1.0\nelement vertex {n}\n").into_bytes();
+                for (p, ty) in &props {
+                    out.extend_from_slice(format!("property {ty} {p}\n").as_bytes());
+                }
+                out.extend_from_slice(format!("element face {}\n", tris.len()).as_bytes());
+                let flags = "property list uchar float texcoord\n";
+                if flags_first {
+                    out.extend_from_slice(flags.as_bytes());
+                }
+                out.extend_from_slice(format!("property list {count_ty} {index_ty} vertex_indices\n").as_bytes());
+                if !flags_first {
+                    out.extend_from_slice(flags.as_bytes());
+                }
+                out.extend_from_slice(b"end_header\n");
+                for v in 0..n {
+                    for (p, ty) in &props {
+                        let value = match *p {
+                            "x" => pos[v][0] as f64,
+                            "y" => pos[v][1] as f64,
+                            "z" => pos[v][2] as f64,
+                            "label" => labels[v] as f64,
+                            _ => 7.0,
+                        };
+                        put(&mut out, ty, value, enc);
+                    }
+                    if enc == Encoding::Ascii {
+                        out.push(b'\n');
+                    }
+                }
+                for t in &tris {
+                    let texcoords = |out: &mut Vec<u8>| {
+                        put(out, "uchar", 2.0, enc);
+                        put(out, "float", 0.5, enc);
+                        put(out, "float", 0.25, enc);
+                    };
+                    if flags_first {
+                        texcoords(&mut out);
+                    }
+                    put(&mut out, count_ty, t.len() as f64, enc);
+                    for &i in t {
+                        put(&mut out, index_ty, i as f64, enc);
+                    }
+                    if !flags_first {
+                        texcoords(&mut out);
+                    }
+                    if enc == Encoding::Ascii {
+                        out.push(b'\n');
+                    }
+                }
+                meshes.push(read_ply_bytes(&out, name).unwrap_or_else(|e| panic!("case {case}: {e}")));
+            }
+            let expected_tris: Vec<[u32; 3]> = tris.iter().flat_map(|t| (1..t.len() - 1).map(move |j| [t[0], t[j], t[j + 1]])).collect();
+            for m in &meshes {
+                assert_eq!(m.positions, pos, "case {case}");
+                assert_eq!(m.labels.as_ref(), Some(&labels), "case {case}");
+                assert_eq!(m.triangles, expected_tris, "case {case}");
+            }
+        }
+    }
 }
