@@ -1,4 +1,6 @@
-//! Forward-pass speed: `cargo run --profile fast -p mogras-body --example bench_body [V] [FRAMES] [REPEATS]`.
+//! Forward-pass speed: `cargo run --profile fast -p mogras-body --example bench_body [V] [FRAMES] [REPEATS] [MODEL.npz]`.
+//! Random models of V vertices in the sparse (local correctives) and dense (official) layouts,
+//! and the model file when one is given (e.g. the synthetic or the official SMPLX_NEUTRAL.npz).
 //! Runs on a one-thread rayon pool (the one-core figure) and on the default pool.
 #[path = "../tests/support/random_model.rs"]
 mod random_model;
@@ -41,6 +43,7 @@ fn time_batch(m: &BodyModel, frames: usize, repeats: usize, pool: &rayon::Thread
 
 fn main() {
     let args: Vec<usize> = std::env::args().skip(1).filter_map(|a| a.parse().ok()).collect();
+    let model_file = std::env::args().skip(1).find(|a| a.ends_with(".npz"));
     let nv = args.first().copied().unwrap_or(10_000);
     let frames = args.get(1).copied().unwrap_or(100);
     let repeats = args.get(2).copied().unwrap_or(20);
@@ -50,9 +53,21 @@ fn main() {
     let all = rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("thread pool");
     println!("bench_body: V = {nv}, {} cores available", std::thread::available_parallelism().map_or(1, |n| n.get()));
     println!("  settings: V = {nv}, J = 55, frames = {frames}, repeats = {repeats}, float64, skinning joints per vertex <= 3");
-    for dense in [false, true] {
-        let m = BodyModel::from_arrays(random_model_arrays(&RandomModelOptions { num_vertices: nv, dense_posedirs: dense, seed: 2 })).expect("model");
-        let what = if dense { "dense posedirs (official layout, every vertex x 486 features)" } else { "local posedirs (each vertex corrected by its own joint)" };
+    let mut models: Vec<(String, BodyModel)> = [false, true]
+        .iter()
+        .map(|&dense| {
+            let m = BodyModel::from_arrays(random_model_arrays(&RandomModelOptions { num_vertices: nv, dense_posedirs: dense, seed: 2 })).expect("model");
+            let what = if dense { "dense posedirs (official layout, every vertex x 486 features)" } else { "local posedirs (each vertex corrected by its own joint)" };
+            (what.to_string(), m)
+        })
+        .collect();
+    if let Some(path) = &model_file {
+        let m = BodyModel::load(std::path::Path::new(path)).expect("model file");
+        let w = m.weights();
+        let nnz = w.iter().filter(|&&x| x != 0.0).count() as f64 / m.num_vertices() as f64;
+        models.push((format!("{path}: V = {}, {nnz:.2} skinning joints per vertex", m.num_vertices()), m));
+    }
+    for (what, m) in models {
         println!("  {what}: density {:.3}, {} layout", m.pose_dirs_density(), if m.pose_dirs_are_sparse() { "sparse" } else { "dense" });
         let (med, min, cpu) = time_batch(&m, frames, repeats, &one);
         println!("    1 thread : wall median {med:.2} ms, min {min:.2} ms, CPU median {cpu:.2} ms per {frames} frames ({:.3} ms/frame)", cpu / frames as f64);

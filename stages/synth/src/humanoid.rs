@@ -401,7 +401,7 @@ pub fn synthetic_model_arrays() -> ModelArrays {
         for jj in 1..NJ {
             let w = h.weights[v][jj];
             let b = 4.0 * w * (1.0 - w);
-            if b < 0.02 {
+            if b < 0.15 {
                 continue;
             }
             let u = h.vertices[v] - h.joints[jj];
