@@ -4,6 +4,9 @@ use synth::humanoid::synthetic_model_arrays;
 use synth::motion::{generate, MotionKind, MotionSpec, PathShape, FPS};
 
 struct Stats {
+    /// knee flexion range (rad) and the worst alignment of the knee axis with the model's x axis
+    knee_range: (f64, f64),
+    knee_axis_min_cos: f64,
     stance_slide_max: f64,
     stance_slide_mean: f64,
     min_sole_z: f64,
@@ -44,7 +47,22 @@ fn measure(model: &BodyModel, spec: &MotionSpec) -> Stats {
     let p = joint_index("pelvis").unwrap();
     let h = joint_index("head").unwrap();
     let dist = (out.joints[[n - 1, p, 0]] - out.joints[[0, p, 0]]).hypot(out.joints[[n - 1, p, 1]] - out.joints[[0, p, 1]]);
+    let mut knee_range = (f64::INFINITY, f64::NEG_INFINITY);
+    let mut knee_axis_min_cos: f64 = 1.0;
+    for pose in &m.poses {
+        for k in [joint_index("left_knee").unwrap(), joint_index("right_knee").unwrap()] {
+            let aa = glam::DVec3::new(pose[3 * k], pose[3 * k + 1], pose[3 * k + 2]);
+            let angle = aa.length();
+            let signed = if aa.x >= 0.0 { angle } else { -angle };
+            knee_range = (knee_range.0.min(signed), knee_range.1.max(signed));
+            if angle > 0.05 {
+                knee_axis_min_cos = knee_axis_min_cos.min(aa.x.abs() / angle);
+            }
+        }
+    }
     Stats {
+        knee_range,
+        knee_axis_min_cos,
         stance_slide_max: slide.iter().copied().fold(0.0, f64::max),
         stance_slide_mean: slide.iter().sum::<f64>() / slide.len().max(1) as f64,
         min_sole_z,
@@ -72,6 +90,9 @@ fn walks_keep_stance_feet_planted_and_move_at_their_speed() {
         assert!(s.stance_slide_max < 0.03, "{name}: planted feet slide at up to {} m/s", s.stance_slide_max);
         assert!(s.min_sole_z > -0.01 && s.min_sole_z < 0.02, "{name}: soles reach z = {}", s.min_sole_z);
         assert!(s.head_above_pelvis, "{name}: the body stays upright");
+        eprintln!("{name}: knee flexion {:.2} to {:.2} rad, knee axis within {:.1} deg of the model x axis", s.knee_range.0, s.knee_range.1, s.knee_axis_min_cos.acos().to_degrees());
+        assert!(s.knee_range.0 > -0.05 && s.knee_range.1 < 1.4 && s.knee_range.1 > 0.2, "{name}: knees bend forward only, within a walking range");
+        assert!(s.knee_axis_min_cos > 0.9, "{name}: knees hinge about their lateral axis");
         let expect = speed + 0.5 * change;
         if matches!(spec.kind, MotionKind::Walk { path: PathShape::Straight, .. }) {
             assert!((s.mean_speed - expect).abs() < 0.25 * expect, "{name}: speed {} vs {expect}", s.mean_speed);
