@@ -46,12 +46,14 @@ test: tools
 	MOGRAS_GLTF_VALIDATOR=$(abspath tools/gltf/validate.mjs) \
 	MOGRAS_SHARED_MESHES=$(SHARED_MESHES) \
 	MOGRAS_REQUIRE_TOOLS=1 \
-	$(CARGO) test --profile $(PROFILE) --workspace
+	$(CARGO) test --profile $(PROFILE) --workspace --no-fail-fast
 
 # The MOGRAS pipeline on the synthetic world (synthesised into data/synth when absent).
 demo: build
 	@test -f data/synth/manifest.json || $(BIN) synth --out data/synth
 	$(BIN) run configs/demo.toml --out out/demo
+	@sed -n '/^## Table 4.1/,/^## Stages/p' out/demo/dataset/README.md | sed '$$d'
+	@echo "dataset: out/demo/dataset (card: out/demo/dataset/README.md)"
 
 # The engine's test-stage pipeline.
 engine-demo: build

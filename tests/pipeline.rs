@@ -22,7 +22,7 @@ fn ok(o: std::process::Output) -> std::process::Output {
     o
 }
 
-const STAGES: &[&str] = &["clips", "scenes", "floors", "objects", "split", "placements", "walks"];
+const STAGES: &[&str] = &["clips", "scenes", "floors", "objects", "split", "placements", "walks", "export"];
 
 /// A small world and a config pointing at it, made once per test binary.
 fn world() -> (PathBuf, PathBuf) {
@@ -138,11 +138,45 @@ fn synthetic_world_runs_end_to_end_within_targets() {
         assert_eq!(pick(&a), pick(&b), "stage {s} differs between --jobs 2 and --jobs 1");
     }
 
+    // The published dataset: byte-identical between the two runs, GLBs valid.
+    let ds = out.join("dataset");
+    for split in ["train", "val", "test"] {
+        for t in ["sequences.parquet", "frames.parquet"] {
+            let (a, b) = (std::fs::read(ds.join(split).join(t)).unwrap(), std::fs::read(out1.join("dataset").join(split).join(t)).unwrap());
+            assert_eq!(a, b, "{split}/{t} differs between runs");
+        }
+    }
+    let card = std::fs::read_to_string(ds.join("README.md")).unwrap();
+    assert!(card.contains("## Table 4.1") && card.contains("| train |"), "{card}");
+    let glbs: Vec<PathBuf> = ["train", "val", "test"]
+        .iter()
+        .flat_map(|s| ["scenes", "objects"].map(|k| ds.join(s).join(k)))
+        .filter_map(|d| std::fs::read_dir(d).ok())
+        .flatten()
+        .flatten()
+        .map(|e| e.path())
+        .collect();
+    assert!(!glbs.is_empty());
+    match std::env::var("MOGRAS_GLTF_VALIDATOR") {
+        Ok(v) if Path::new(&v).exists() => {
+            let o = Command::new("node").arg(&v).args(&glbs).output().unwrap();
+            assert!(o.status.success(), "glTF-Validator: {}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+        }
+        _ => {
+            assert!(std::env::var("MOGRAS_REQUIRE_TOOLS").as_deref() != Ok("1"), "MOGRAS_GLTF_VALIDATOR is not set but MOGRAS_REQUIRE_TOOLS=1");
+            eprintln!("skipped glTF validation of the dataset: MOGRAS_GLTF_VALIDATOR is not set (run through `make test`)");
+        }
+    }
+
     // Every table of the run reads with pyarrow and DuckDB against its published schema.
     if let Ok(py) = std::env::var("MOGRAS_PYTHON") {
         let schemas = Path::new(env!("CARGO_MANIFEST_DIR")).join("schemas");
         let mut args = Vec::new();
-        let kinds = [("clips", "walk_clips"), ("scenes", "scene_prep"), ("floors", "floor_refine"), ("objects", "object_prep"), ("split", "split"), ("placements", "placement"), ("walks", "walk_align")];
+        let kinds = [("clips", "walk_clips"), ("scenes", "scene_prep"), ("floors", "floor_refine"), ("objects", "object_prep"), ("split", "split"), ("placements", "placement"), ("walks", "walk_align"), ("export", "export")];
+        for split in ["train", "val", "test"] {
+            args.push(format!("{}={}", ds.join(split).join("sequences.parquet").display(), schemas.join("sequences.json").display()));
+            args.push(format!("{}={}", ds.join(split).join("frames.parquet").display(), schemas.join("frames.json").display()));
+        }
         for (stage, kind) in kinds {
             args.push(format!("{}={}", out.join("audit").join(format!("{stage}.parquet")).display(), schemas.join(format!("audit_{kind}.json")).display()));
         }
@@ -154,8 +188,14 @@ fn synthetic_world_runs_end_to_end_within_targets() {
             }
         }
         let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/python/check_tables.py");
-        let o = Command::new(py).arg(script).args(&args).output().unwrap();
+        let o = Command::new(&py).arg(script).args(&args).output().unwrap();
         assert!(o.status.success(), "{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+        // The example reader loads a split and poses one frame from the published parameters.
+        let example = Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/read_dataset.py");
+        let model = d.join("world/body/SMPLX_NEUTRAL.npz");
+        let o = Command::new(&py).arg(example).arg(&ds).arg("--model").arg(&model).output().unwrap();
+        assert!(o.status.success(), "{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+        assert!(String::from_utf8_lossy(&o.stdout).contains("posed frame 0 of"), "{}", String::from_utf8_lossy(&o.stdout));
     } else {
         assert!(std::env::var("MOGRAS_REQUIRE_TOOLS").as_deref() != Ok("1"), "MOGRAS_PYTHON is not set but MOGRAS_REQUIRE_TOOLS=1");
         eprintln!("skipped the pyarrow/DuckDB table check: MOGRAS_PYTHON is not set (run through `make test`)");

@@ -988,4 +988,17 @@ impl<'e, 'a> PlanView for View<'e, 'a> {
     fn rng(&self, salt: &str) -> rand_chacha::ChaCha8Rng {
         task_rng(self.exec.p.seed, &self.node.name, &format!("plan:{salt}"))
     }
+    fn run_info(&self) -> serde_json::Value {
+        let p = self.exec.p;
+        let file = std::path::Path::new(&p.config.file).file_name().map(|f| f.to_string_lossy().to_string()).unwrap_or_default();
+        serde_json::json!({
+            "seed": p.seed,
+            "config_file": file,
+            "config": p.config.source,
+            "overrides": p.config.overrides,
+            "stages": p.nodes.iter().map(|n| serde_json::json!({
+                "name": n.name, "kind": n.info.kind, "code_version": n.info.code_version, "params": n.params_json,
+            })).collect::<Vec<_>>(),
+        })
+    }
 }

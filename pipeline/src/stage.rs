@@ -254,6 +254,10 @@ pub trait PlanView {
     fn file_exists(&self, input: &str, path: &str) -> bool;
     /// A random generator for planning choices, seeded by (run seed, stage name, `salt`).
     fn rng(&self, salt: &str) -> ChaCha8Rng;
+    /// What the run is: `{seed, config_file (file name), config (text), overrides, stages:
+    /// [{name, kind, code_version, params}]}`, for provenance records such as a dataset card.
+    /// A task that uses it must carry it in its args, so that it is part of the task's key.
+    fn run_info(&self) -> serde_json::Value;
 }
 
 /// What a stage sees while running one task.
@@ -318,6 +322,10 @@ impl<'a> TaskCtx<'a> {
             (Some(i), None) => Ok(i),
             _ => anyhow::bail!("task `{}` expects exactly one item in slot `{slot}`", self.key),
         }
+    }
+    /// (slot, key, result digest) of every declared item, in key order.
+    pub fn item_digests(&self) -> Vec<(String, String, String)> {
+        self.items.iter().map(|((slot, key), d)| (slot.clone(), key.clone(), d.digest.clone())).collect()
     }
     /// A declared dataset file.
     pub fn file(&self, input: &str, path: &str) -> anyhow::Result<&[u8]> {

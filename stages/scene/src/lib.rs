@@ -14,3 +14,4 @@ pub mod stages;
 pub use stages::{register, schemas};
 pub mod walk;
 pub mod cache;
+pub mod export;

@@ -26,7 +26,7 @@ fn m(name: &'static str, ty: MetricType, unit: &'static str, description: &'stat
 
 /// Registers the scene stage kinds.
 pub fn register(r: &mut Registry) {
-    r.register(WalkClips).register(ScenePrep).register(FloorRefine).register(ObjectPrep).register(Split).register(PlacementStage).register(WalkAlign);
+    r.register(WalkClips).register(ScenePrep).register(FloorRefine).register(ObjectPrep).register(Split).register(PlacementStage).register(WalkAlign).register(crate::export::Export);
 }
 
 // ---------------------------------------------------------------------------------------
@@ -845,7 +845,7 @@ impl Stage for PlacementStage {
 
 /// Every table schema of these stages.
 pub fn schemas() -> Vec<TableSchema> {
-    vec![crate::motion::motion_schema(), split_schema(), placement_schema()]
+    vec![crate::motion::motion_schema(), split_schema(), placement_schema(), crate::export::sequences_schema(), crate::export::frames_schema()]
 }
 
 #[cfg(test)]

@@ -1,0 +1,269 @@
+//! `export` (global): the dataset folder and its card.
+//!
+//! `dataset/{train,val,test}/` hold `sequences.parquet` (one row per accepted sequence),
+//! `frames.parquet` (per frame the SMPL-X parameters under their standard names and the
+//! object pose), `scenes/<scene>.glb` and `objects/<object>.glb` (each once per split, z up
+//! converted to glTF's y up by the root node), and `dataset/README.md` is the dataset card.
+//!
+//! The sequences exported today are the aligned walks ending at a placed object; the grasp,
+//! infill and penetration-filter stages, when present upstream, extend the same tables.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::fmt::Write as _;
+
+use pipeline::table::{Cell, ColumnType, Field, TableBuilder, TableSchema};
+use pipeline::{Metric, MetricType, MetricValue, Outcome, PlanView, Shape, Slot, Stage, StageInfo, TaskCtx, TaskSpec};
+use serde::{Deserialize, Serialize};
+
+use crate::motion::{Motion, BETAS};
+use crate::stages::{read_placement, SPLITS};
+
+pub struct Export;
+
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ExportParams {
+    /// Title of the dataset card.
+    pub title: String,
+}
+
+/// `sequences.parquet`.
+pub fn sequences_schema() -> TableSchema {
+    TableSchema::new(
+        "sequences",
+        "one row per accepted sequence of a split",
+        vec![
+            Field::new("sequence_id", ColumnType::Utf8, "scene/object/placement/clip"),
+            Field::new("split", ColumnType::Utf8, "train, val or test"),
+            Field::new("scene", ColumnType::Utf8, "scene id (scenes/<scene>.glb)"),
+            Field::new("object", ColumnType::Utf8, "object name (objects/<object>.glb)"),
+            Field::new("clip", ColumnType::Utf8, "walking clip id (BABEL sequence and segment start)"),
+            Field::new("frames", ColumnType::Int64, "frames of the sequence"),
+            Field::new("fps", ColumnType::Float64, "frame rate").unit("Hz"),
+            Field::new("receptacle", ColumnType::Utf8, "NYU40 name of the object's support"),
+            Field::new("object_translation", ColumnType::F32Vec(3), "object origin (resting frame)").unit("m").frame("scene, z up"),
+            Field::new("object_yaw", ColumnType::Float32, "object rotation about +z").unit("rad"),
+            Field::new("end_distance_m", ColumnType::Float64, "last-frame pelvis to object, xy").unit("m"),
+            Field::new("facing_deg", ColumnType::Float64, "last-frame heading to object angle").unit("deg"),
+            Field::new("scene_penetration_pct", ColumnType::Float64, "body vertices in occupied voxels, worst frame").unit("%"),
+        ],
+    )
+}
+
+/// `frames.parquet`: the SMPL-X parameters under their standard names.
+pub fn frames_schema() -> TableSchema {
+    let r = |name: &str, n: usize, desc: &str| Field::new(name, ColumnType::F32Vec(n), desc).unit("rad").frame("scene, z up");
+    TableSchema::new(
+        "frames",
+        "per frame of every sequence: SMPL-X parameters (smplx naming; axis-angle, no hand PCA) and the object pose",
+        vec![
+            Field::new("sequence_id", ColumnType::Utf8, "sequence (sequences.parquet)"),
+            Field::new("frame", ColumnType::Int64, "frame index from 0"),
+            Field::new("transl", ColumnType::F32Vec(3), "root translation").unit("m").frame("scene, z up"),
+            r("global_orient", 3, "root orientation"),
+            r("body_pose", 63, "21 body joints"),
+            r("jaw_pose", 3, "jaw"),
+            r("leye_pose", 3, "left eye"),
+            r("reye_pose", 3, "right eye"),
+            r("left_hand_pose", 45, "15 left-hand joints"),
+            r("right_hand_pose", 45, "15 right-hand joints"),
+            Field::new("betas", ColumnType::F32Vec(BETAS), "shape coefficients"),
+            Field::new("expression", ColumnType::F32Vec(10), "expression coefficients (zero)"),
+            Field::new("object_translation", ColumnType::F32Vec(3), "object origin").unit("m").frame("scene, z up"),
+            Field::new("object_orient", ColumnType::F32Vec(3), "object rotation, axis-angle").unit("rad").frame("scene, z up"),
+        ],
+    )
+}
+
+fn metric_f64(m: &BTreeMap<String, MetricValue>, k: &str) -> f64 {
+    match m.get(k) {
+        Some(MetricValue::F64(x)) => *x,
+        Some(MetricValue::I64(x)) => *x as f64,
+        _ => f64::NAN,
+    }
+}
+
+/// The root node that turns the z-up scene frame into glTF's y-up frame (−90° about x).
+fn y_up_glb(mesh_glb: &[u8], name: &str) -> anyhow::Result<Vec<u8>> {
+    let mesh = geom::gltf_io::read_gltf_bytes(mesh_glb, name)?;
+    let mut w = geom::gltf_io::GlbWriter::new();
+    let m = w.add_mesh(name, &mesh)?;
+    let mut root = geom::gltf_io::NodeDesc::named("z_up");
+    let h = std::f32::consts::FRAC_1_SQRT_2;
+    root.rotation = [-h, 0.0, 0.0, h];
+    let root = w.add_node(root)?;
+    let mut node = geom::gltf_io::NodeDesc::named(name);
+    node.parent = Some(root);
+    node.mesh = Some(m);
+    w.add_node(node)?;
+    Ok(w.to_bytes())
+}
+
+impl Stage for Export {
+    type Params = ExportParams;
+    fn info(&self) -> StageInfo {
+        StageInfo {
+            kind: "export",
+            code_version: "1",
+            shape: Shape::Global,
+            description: "the dataset folder: per split sequences, frames, scenes and objects, and the dataset card",
+            inputs: vec![
+                Slot { name: "sequences", accepts: "aligned_walk", description: "accepted sequences" },
+                Slot { name: "placements", accepts: "placement", description: "their placements" },
+                Slot { name: "scenes", accepts: "scene", description: "their scenes" },
+                Slot { name: "objects", accepts: "object", description: "their objects" },
+            ],
+            output: "dataset",
+            metrics: vec![
+                Metric { name: "sequences", ty: MetricType::I64, unit: "", description: "sequences exported" },
+                Metric { name: "frames", ty: MetricType::I64, unit: "", description: "frames exported" },
+            ],
+            datasets: vec![],
+        }
+    }
+    fn plan(&self, _p: &ExportParams, view: &dyn PlanView) -> anyhow::Result<Vec<TaskSpec>> {
+        let mut t = TaskSpec::new("dataset").args(view.run_info());
+        let mut scenes = BTreeSet::new();
+        let mut objects = BTreeSet::new();
+        let mut placements = BTreeSet::new();
+        for s in view.upstream("sequences")? {
+            let parts: Vec<&str> = s.key.split('/').collect();
+            anyhow::ensure!(parts.len() >= 4, "sequence key `{}` is not scene/object/placement/clip", s.key);
+            t = t.item("sequences", &s.key);
+            placements.insert(parts[..3].join("/"));
+            scenes.insert(parts[0].to_string());
+            objects.insert(parts[1].to_string());
+        }
+        for p in &placements {
+            t = t.item("placements", p);
+        }
+        for s in &scenes {
+            t = t.item("scenes", s);
+        }
+        for o in &objects {
+            t = t.item("objects", o);
+        }
+        Ok(vec![t])
+    }
+    fn run(&self, p: &ExportParams, task: &mut TaskCtx<'_>) -> anyhow::Result<Outcome> {
+        let seq_schema = sequences_schema();
+        let frame_schema = frames_schema();
+        // In SPLITS order (train, val, test) for the card.
+        let mut per_split: Vec<(&str, (TableBuilder, TableBuilder, BTreeSet<String>, BTreeSet<String>, usize, Vec<f64>))> =
+            SPLITS.iter().map(|s| (*s, (TableBuilder::new(&seq_schema), TableBuilder::new(&frame_schema), BTreeSet::new(), BTreeSet::new(), 0, Vec::new()))).collect();
+        let mut total_frames = 0usize;
+        let sequences = task.items("sequences");
+        for seq in &sequences {
+            let parts: Vec<&str> = seq.key.split('/').collect();
+            let placement_key = parts[..3].join("/");
+            let pl = read_placement(task.item("placements", &placement_key)?.part("placement.parquet")?)?;
+            let motion = Motion::from_parquet(seq.part("motion.parquet")?)?;
+            let split = SPLITS.iter().find(|s| **s == pl.split).copied().ok_or_else(|| anyhow::anyhow!("placement `{placement_key}` has split `{}`", pl.split))?;
+            let e = &mut per_split.iter_mut().find(|(s, _)| *s == split).expect("three splits").1;
+            let pen = metric_f64(&seq.metrics, "scene_penetration_pct");
+            e.0.push(vec![
+                Cell::Str(seq.key.clone()),
+                Cell::Str(split.into()),
+                Cell::Str(pl.scene.clone()),
+                Cell::Str(pl.object.clone()),
+                Cell::Str(parts[3..].join("/")),
+                Cell::I64(motion.frames() as i64),
+                Cell::F64(motion.fps),
+                Cell::Str(pl.receptacle.clone()),
+                Cell::F32Vec(pl.translation.to_vec()),
+                Cell::F32(pl.yaw),
+                Cell::F64(metric_f64(&seq.metrics, "end_distance_m")),
+                Cell::F64(metric_f64(&seq.metrics, "facing_deg")),
+                Cell::F64(pen),
+            ])?;
+            for (f, (pose, t)) in motion.poses.iter().zip(&motion.transl).enumerate() {
+                e.1.push(vec![
+                    Cell::Str(seq.key.clone()),
+                    Cell::I64(f as i64),
+                    Cell::F32Vec(t.to_vec()),
+                    Cell::F32Vec(pose[0..3].to_vec()),
+                    Cell::F32Vec(pose[3..66].to_vec()),
+                    Cell::F32Vec(pose[66..69].to_vec()),
+                    Cell::F32Vec(pose[69..72].to_vec()),
+                    Cell::F32Vec(pose[72..75].to_vec()),
+                    Cell::F32Vec(pose[75..120].to_vec()),
+                    Cell::F32Vec(pose[120..165].to_vec()),
+                    Cell::F32Vec(motion.betas.to_vec()),
+                    Cell::F32Vec(vec![0.0; 10]),
+                    Cell::F32Vec(pl.translation.to_vec()),
+                    Cell::F32Vec(vec![0.0, 0.0, pl.yaw]),
+                ])?;
+            }
+            e.2.insert(pl.scene.clone());
+            e.3.insert(pl.object.clone());
+            e.4 += motion.frames();
+            e.5.push(pen);
+            total_frames += motion.frames();
+        }
+        let mut out = Outcome::ok().metric("sequences", sequences.len()).metric("frames", total_frames);
+        let mut card_rows = Vec::new();
+        for (split, (seqs, frames, scenes, objects, nframes, pens)) in per_split {
+            let n = seqs.rows();
+            out = out.part(&format!("{split}/sequences.parquet"), seqs.to_parquet()?);
+            out = out.part(&format!("{split}/frames.parquet"), frames.to_parquet()?);
+            for s in &scenes {
+                let item = task.item("scenes", s)?;
+                out = out.part(&format!("{split}/scenes/{s}.glb"), y_up_glb(item.part("scene.glb")?, s)?);
+            }
+            for o in &objects {
+                let item = task.item("objects", o)?;
+                out = out.part(&format!("{split}/objects/{o}.glb"), y_up_glb(item.part("object.glb")?, o)?);
+            }
+            let mean_pen = if pens.is_empty() { f64::NAN } else { pens.iter().sum::<f64>() / pens.len() as f64 };
+            card_rows.push((split, n, nframes, scenes.len(), objects.len(), mean_pen));
+        }
+        out = out.part("README.md", card(p, task, &card_rows).into_bytes());
+        Ok(out)
+    }
+}
+
+fn card(p: &ExportParams, task: &TaskCtx<'_>, rows: &[(&str, usize, usize, usize, usize, f64)]) -> String {
+    let info = task.args;
+    let title = if p.title.is_empty() { "MOGRAS-style dataset" } else { p.title.as_str() };
+    let mut s = String::new();
+    let _ = writeln!(s, "# {title}\n");
+    let _ = writeln!(s, "Generated by `mogras run {}` (seed {}).\n", info["config_file"].as_str().unwrap_or("?"), info["seed"]);
+    let _ = writeln!(s, "Sequences are walks that end facing a placed object within arm's reach; scenes and objects are disjoint across splits.\n");
+    let _ = writeln!(s, "## Table 4.1: size\n\n| split | samples | frames | scenes | objects |\n|---|---:|---:|---:|---:|");
+    let (mut ts, mut tf, mut tsc, mut to) = (0, 0, 0, 0);
+    for (split, n, f, sc, o, _) in rows {
+        let _ = writeln!(s, "| {split} | {n} | {f} | {sc} | {o} |");
+        ts += n;
+        tf += f;
+        tsc += sc;
+        to += o;
+    }
+    let _ = writeln!(s, "| total | {ts} | {tf} | {tsc} | {to} |\n");
+    let _ = writeln!(s, "## Table 4.2: split shares\n\n| split | samples % | scenes % | objects % |\n|---|---:|---:|---:|");
+    let pct = |a: usize, b: usize| if b == 0 { 0.0 } else { 100.0 * a as f64 / b as f64 };
+    for (split, n, _, sc, o, _) in rows {
+        let _ = writeln!(s, "| {split} | {:.1} | {:.1} | {:.1} |", pct(*n, ts), pct(*sc, tsc), pct(*o, to));
+    }
+    let _ = writeln!(s, "\n## Table 4.3: metric means\n\nHuman-scene penetration: share of body vertices inside occupied voxels (voxel grid of the prepared scene, every voxel under an occupied one occupied), worst frame of each sequence, mean over sequences. Object, floor and contact metrics come with the grasp and penetration-filter stages.\n\n| split | scene penetration % |\n|---|---:|");
+    for (split, _, _, _, _, pen) in rows {
+        let _ = writeln!(s, "| {split} | {} |", if pen.is_finite() { format!("{pen:.3}") } else { "-".into() });
+    }
+    let _ = writeln!(s, "\n## Stages\n\n| stage | kind | code version |\n|---|---|---|");
+    if let Some(stages) = info["stages"].as_array() {
+        for st in stages {
+            let _ = writeln!(s, "| {} | {} | {} |", st["name"].as_str().unwrap_or(""), st["kind"].as_str().unwrap_or(""), st["code_version"].as_str().unwrap_or(""));
+        }
+    }
+    let _ = writeln!(s, "\n## Inputs\n\nContent digests (blake3) of the upstream results this export read, per stage slot:\n");
+    let mut by_slot: BTreeMap<String, blake3::Hasher> = BTreeMap::new();
+    for (slot, key, digest) in task.item_digests() {
+        let h = by_slot.entry(slot).or_default();
+        h.update(key.as_bytes());
+        h.update(digest.as_bytes());
+    }
+    for (slot, h) in by_slot {
+        let _ = writeln!(s, "- `{slot}`: {}", h.finalize().to_hex());
+    }
+    let _ = writeln!(s, "\n## Config\n\n```toml\n{}```", info["config"].as_str().unwrap_or(""));
+    s
+}
