@@ -60,3 +60,38 @@ pub fn run(args: BodyPoseArgs) -> i32 {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn poses_the_synthetic_model_into_npy_ply_and_glb() {
+        let dir = std::env::temp_dir().join(format!("mogras-cmd-body-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let model = dir.join("SMPLX_NEUTRAL.npz");
+        std::fs::write(&model, synth::humanoid::model_npz_bytes(&synth::humanoid::synthetic_model_arrays()).unwrap()).unwrap();
+        let params = dir.join("params.json");
+        std::fs::write(&params, r#"{"global_orient": [1.5708, 0, 0], "transl": [0, 0, 1], "betas": [0.5], "body_pose": [0.1, 0, 0, 0, 0, 0, 0, 0, 0, 0.4, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0, 0]}"#).unwrap();
+        for ext in ["npy", "ply", "glb"] {
+            let out = dir.join(format!("posed.{ext}"));
+            let joints = dir.join("joints.npy");
+            body_pose(&BodyPoseArgs { model: model.clone(), params: params.clone(), out: out.clone(), joints: Some(joints.clone()) }).unwrap();
+            let bytes = std::fs::read(&out).unwrap();
+            match ext {
+                "npy" => {
+                    let header = String::from_utf8_lossy(&bytes[..128]);
+                    assert!(bytes.starts_with(b"\x93NUMPY") && header.contains("'<f4'") && header.contains("(7410, 3)"), "{header}");
+                }
+                "ply" => assert_eq!(geom::ply::read_ply_bytes(&bytes, "posed.ply").unwrap().vertex_count(), 7410),
+                _ => assert_eq!(geom::gltf_io::read_gltf_bytes(&bytes, "posed.glb").unwrap().vertex_count(), 7410),
+            }
+            let j = std::fs::read(&joints).unwrap();
+            assert!(String::from_utf8_lossy(&j[..128]).contains("(55, 3)"));
+        }
+        std::fs::write(&params, r#"{"body_pose": [0.1, 0.2]}"#).unwrap();
+        let err = body_pose(&BodyPoseArgs { model: model.clone(), params: params.clone(), out: dir.join("x.npy"), joints: None }).unwrap_err();
+        assert!(format!("{err:#}").contains("body_pose has 2 values, expected 63"), "{err:#}");
+        std::fs::remove_dir_all(&dir).ok();
+    }
+}

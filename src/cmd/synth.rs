@@ -56,3 +56,27 @@ pub fn run(args: SynthArgs) -> i32 {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn two_runs_with_one_seed_write_identical_bytes() {
+        let base = std::env::temp_dir().join(format!("mogras-cmd-synth-{}", std::process::id()));
+        let run = |name: &str| {
+            let out = base.join(name);
+            synth(&SynthArgs { out: out.clone(), scenes: Some(1), clips: Some(3), objects: Some(2), seed: 9, preset: PresetArg::Demo }).unwrap();
+            out
+        };
+        let (a, b) = (run("a"), run("b"));
+        let manifest = std::fs::read(a.join("manifest.json")).unwrap();
+        assert_eq!(manifest, std::fs::read(b.join("manifest.json")).unwrap());
+        let m: serde_json::Value = serde_json::from_slice(&manifest).unwrap();
+        for f in m["files"].as_array().unwrap() {
+            let p = f["path"].as_str().unwrap();
+            assert_eq!(std::fs::read(a.join(p)).unwrap(), std::fs::read(b.join(p)).unwrap(), "{p}");
+        }
+        std::fs::remove_dir_all(&base).ok();
+    }
+}
