@@ -74,6 +74,35 @@ fn part_sets_find_every_part() {
 }
 
 #[test]
+fn hand_pca_is_orthonormal_and_mirrored() {
+    let m = load("pca");
+    let h = m.hands().unwrap();
+    for c in [&h.hands_componentsl, &h.hands_componentsr] {
+        let g = c.dot(&c.t());
+        for i in 0..45 {
+            for k in 0..45 {
+                assert!((g[[i, k]] - if i == k { 1.0 } else { 0.0 }).abs() < 1e-5);
+            }
+        }
+    }
+    for k in 0..45 {
+        let sign = if k % 3 == 0 { 1.0 } else { -1.0 };
+        assert!((h.hands_componentsr[[0, k]] - sign * h.hands_componentsl[[0, k]]).abs() < 1e-6);
+        assert!((h.hands_meanr[k] - sign * h.hands_meanl[k]).abs() < 1e-6);
+    }
+    // the first component curls the fingers toward the palm: fingertips move down (-y)
+    let curl = m.hand_pose_from_pca(body::Hand::Left, &[1.0], true).unwrap();
+    let mut pose = vec![0.0; 165];
+    pose[75..120].copy_from_slice(&curl);
+    let shaped = m.shape(&[], &[]).unwrap();
+    let (v, _) = m.forward(&shaped, &pose, [0.0; 3]).unwrap();
+    let tips = m.part_sets(&PartOptions::default()).unwrap().left_fingertips;
+    let t = m.v_template();
+    let drop: f64 = tips.iter().map(|&i| t[[i as usize, 1]] - v[3 * i as usize + 1]).sum::<f64>() / tips.len() as f64;
+    assert!(drop > 0.01, "fingertips drop by {drop} m");
+}
+
+#[test]
 fn skinning_weights_blend_smoothly_and_shape_directions_mean_something() {
     let m = load("weights");
     let w = m.weights();
