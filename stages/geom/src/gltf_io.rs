@@ -40,11 +40,13 @@ pub fn read_gltf_bytes(bytes: &[u8], name: &str) -> Result<Mesh> {
             stack.push((node, Mat4::IDENTITY));
         }
     }
-    let mut visited = 0usize;
+    // glTF nodes form trees: a node seen twice has two parents or closes a cycle, which
+    // would otherwise repeat its mesh without end.
+    let mut visited = vec![false; doc.nodes().len()];
     while let Some((node, parent)) = stack.pop() {
-        visited += 1;
-        if visited > 1_000_000 {
-            return Err(Error::format(name, "glTF node hierarchy is cyclic or too large"));
+        match visited.get_mut(node.index()) {
+            Some(seen) if !*seen => *seen = true,
+            _ => return Err(Error::format(name, format!("glTF node {} has more than one parent or is part of a cycle", node.index()))),
         }
         let world = parent * Mat4::from_cols_array_2d(&node.transform().matrix());
         if let Some(mesh) = node.mesh() {
@@ -753,6 +755,23 @@ pub(crate) mod tests {
         let (doc, _, images) = gltf::import_slice(&bytes).unwrap();
         assert_eq!((doc.textures().count(), images.len(), images[0].width), (1, 1, 8));
         assert!(w.add_textured_mesh("bad", &m, b"GIF89a").is_err());
+    }
+
+    #[test]
+    fn cyclic_node_hierarchy_is_refused() {
+        let mut w = GlbWriter::new();
+        let tri = Mesh::new(vec![[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [0.0, 1.0, 0.0]], vec![[0, 1, 2]]);
+        let mesh = w.add_mesh("tri", &tri).unwrap();
+        let mut a = NodeDesc::named("a");
+        a.mesh = Some(mesh);
+        let a = w.add_node(a).unwrap();
+        let mut b = NodeDesc::named("b");
+        b.parent = Some(a);
+        w.add_node(b).unwrap();
+        // Make `b` the parent of `a` as well: a → b → a.
+        w.nodes[1]["children"] = json!([0]);
+        let e = read_gltf_bytes(&w.to_bytes(), "cycle.glb").unwrap_err().to_string();
+        assert!(e.contains("cycle.glb") && e.contains("cycle"), "{e}");
     }
 
     #[test]
