@@ -32,7 +32,7 @@ const NONE: u32 = u32::MAX;
 /// Decimates `mesh` on the calling thread.
 pub fn decimate(mesh: &MeshView, settings: &Settings) -> Result<Decimated, DecimateError> {
     validate(mesh, settings)?;
-    let mut work = Work::new(mesh, settings)?;
+    let mut work = Work::new(mesh, settings);
     let target_faces = work.target_faces(settings.target, mesh.triangles.len());
     let max_error = match settings.target {
         Target::MaxError(e) => Some(e),
@@ -155,12 +155,12 @@ pub(crate) struct Work {
 }
 
 impl Work {
-    fn new(mesh: &MeshView, settings: &Settings) -> Result<Work, DecimateError> {
+    fn new(mesh: &MeshView, settings: &Settings) -> Work {
         let mut work = weld_wedges(mesh, settings);
         build_adjacency(&mut work, mesh);
-        let features = classify_vertices(&mut work, mesh);
+        let features = classify_vertices(&mut work);
         fill_quadrics(&mut work, mesh, &settings.weights, &features);
-        Ok(work)
+        work
     }
 
     fn target_faces(&self, target: Target, input_faces: usize) -> usize {
@@ -347,7 +347,7 @@ struct EdgeScan {
 /// Phase 4: per vertex, scan its edges: 1 face = border, > 2 faces or inconsistent orientation
 /// = non-manifold (locked), 2 faces with different wedges = seam, an edge between same-label
 /// vertices facing a differently labelled vertex = label boundary.
-fn classify_vertices(work: &mut Work, _mesh: &MeshView) -> Features {
+fn classify_vertices(work: &mut Work) -> Features {
     let nf = work.tri.len();
     let g = work.pos.len();
     let mut face_normal = Vec::with_capacity(nf);
@@ -740,14 +740,6 @@ impl CollapseQueue {
     }
 
     #[inline]
-    fn push_unordered(&mut self, cost: f64, e: [u32; 4]) {
-        self.push(cost, e);
-    }
-
-    /// Nothing to restore: a radix heap is ordered by its buckets.
-    fn heapify(&mut self) {}
-
-    #[inline]
     fn push(&mut self, cost: f64, e: [u32; 4]) {
         let item = self.entry(cost, e);
         let b = self.bucket(item[0]);
@@ -791,7 +783,7 @@ fn entry(work: &Work, u: u32, v: u32) -> [u32; 4] {
     [u, v, work.stamp[u as usize], work.stamp[v as usize]]
 }
 
-/// Phase 6: every edge once, with its cost, heapified in O(n).
+/// Phase 6: every edge once, with its cost.
 fn rank_edges(work: &mut Work) -> CollapseQueue {
     let g = work.pos.len();
     let mut queue = CollapseQueue::with_capacity(work.tri.len() * 2 + 16);
@@ -806,13 +798,12 @@ fn rank_edges(work: &mut Work) -> CollapseQueue {
                 if w > v && work.mark[w as usize] != m {
                     work.mark[w as usize] = m;
                     if let Some(plan) = plan_collapse(work, v, w) {
-                        queue.push_unordered(plan.priority, entry(work, v, w));
+                        queue.push(plan.priority, entry(work, v, w));
                     }
                 }
             }
         }
     }
-    queue.heapify();
     queue
 }
 
