@@ -11,7 +11,7 @@ VENV    := .venv
 PY      := $(VENV)/bin/python
 SHARED_MESHES ?= $(abspath ../shared/data/meshes)
 
-.PHONY: all build test demo engine-demo bench-engine bench-decimate bench-geom bench-body bench-scene schemas tools clean help
+.PHONY: all build test demo engine-demo bench-engine bench-decimate bench-geom bench-body bench-scene bench-pipeline schemas tools clean help
 
 all: build
 
@@ -78,6 +78,13 @@ bench-scene: build $(VENV)/.installed
 	rm -rf out/bench-scene
 	$(BIN) run configs/demo.toml --out out/bench-scene --jobs 1 -q
 	$(PY) tools/stage_times.py out/bench-scene scenes floors placements walks
+
+# Throughput of the whole pipeline on the `mogras` preset of the synthetic world, both cores.
+bench-pipeline: build $(VENV)/.installed
+	@test -f data/synth-mogras/manifest.json || $(BIN) synth --preset mogras --out data/synth-mogras
+	sed 's#../data/synth#../data/synth-mogras#' configs/demo.toml > configs/.bench-pipeline.toml
+	rm -rf out/bench-pipeline
+	$(PY) tools/bench_pipeline.py $(BIN) configs/.bench-pipeline.toml out/bench-pipeline 2
 
 # Rewrites schemas/ from the schemas defined in code (a test checks they agree).
 schemas: build

@@ -17,6 +17,8 @@ use crate::placement::{place, top_surface, PlacedObjectShape, PlacementSettings,
 
 /// Collision geometry of a scene for placement: (mesh, occupying triangles, signed distance).
 static PLACEMENT_SCENES: crate::cache::DigestCache<(Mesh, Vec<[u32; 3]>, SignedDistance)> = crate::cache::DigestCache::new(2);
+/// Per (scene, receptacle): the scene's occupying geometry without that receptacle.
+static PLACEMENT_OTHERS: crate::cache::DigestCache<geom::spatial::TriangleBvh> = crate::cache::DigestCache::new(16);
 use crate::prep::{align_and_floor, collision_copy, derive, floor_points, GridSettings};
 use crate::scene_io::PreparedScene;
 
@@ -779,12 +781,13 @@ impl Stage for PlacementStage {
         let scene_item = task.one("scenes")?;
         let ps = PreparedScene::decode(scene_item)?;
         let scene_id = scene_item.key.clone();
+        let scene_digest = scene_item.digest.clone();
         let obj_item = task.one("objects")?;
         let object = geom::gltf_io::read_gltf_bytes(obj_item.part("object.glb")?, &format!("{}/object.glb", obj_item.key))?;
         let object_id = obj_item.key.clone();
         let shape = PlacedObjectShape::new(&object);
         let use_copy = p.use_collision_copy && ps.collision.is_some();
-        let geo = PLACEMENT_SCENES.get_or_try(&format!("{}/{use_copy}", scene_item.digest), || -> anyhow::Result<_> {
+        let geo = PLACEMENT_SCENES.get_or_try(&format!("{scene_digest}/{use_copy}"), || -> anyhow::Result<_> {
             let collision: &Mesh = if use_copy { ps.collision.as_ref().expect("checked") } else { &ps.mesh };
             let labels = collision.labels.clone().unwrap_or_else(|| vec![0; collision.positions.len()]);
             let free = &crate::prep::GridSettings::default().free_labels;
@@ -805,7 +808,7 @@ impl Stage for PlacementStage {
         let mut attempts = 0;
         for (rec, top) in &tops {
             // The collision mesh may be decimated: support is checked on the full scene's top.
-            let others = crate::placement::others_bvh(collision, tris, rec.instance);
+            let others = PLACEMENT_OTHERS.get_or_try(&format!("{scene_digest}/{use_copy}/{}", rec.instance), || -> anyhow::Result<_> { Ok(crate::placement::others_bvh(collision, tris, rec.instance)) })?;
             match place(&queries, top, &others, &shape, &p.settings, &mut task.rng) {
                 Ok(pl) => {
                     attempts += pl.attempts;
