@@ -84,7 +84,7 @@ fn check_finite(key: &'static str, values: impl IntoIterator<Item = f64>) -> Res
 fn split_shapedirs(total: usize) -> Result<(usize, usize), BodyError> {
     if total >= 400 {
         Ok((300, 100))
-    } else if total % 2 == 0 {
+    } else if total.is_multiple_of(2) {
         Ok((total / 2, total / 2))
     } else {
         Err(bad("shapedirs", format!("{total} blend shapes: expected 300 + 100 or an even split such as 10 + 10")))

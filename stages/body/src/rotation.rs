@@ -68,8 +68,7 @@ pub fn matrix_derivatives(aa: DVec3) -> [DMat3; 3] {
 
 /// Row-major flattening of a 3x3 matrix, the layout of `posedirs`' pose features.
 pub fn row_major(m: DMat3) -> [f64; 9] {
-    let r = m.transpose().to_cols_array();
-    r
+    m.transpose().to_cols_array()
 }
 
 #[cfg(test)]

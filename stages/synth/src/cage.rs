@@ -266,7 +266,7 @@ impl Cage {
                 }
             } else {
                 for i in 1..f.len() - 1 {
-                    t.push([f[0], f[i as usize], f[i + 1]]);
+                    t.push([f[0], f[i], f[i + 1]]);
                 }
             }
         }
