@@ -758,8 +758,11 @@ impl CollapseQueue {
                 let b = self.bucket(item[0]);
                 self.buckets[b].push(item);
             }
-            // The emptied bucket keeps its allocation for the next refill.
-            self.buckets[i] = moved;
+            // A large emptied bucket is released rather than kept: it would hold a second copy
+            // of the queue's peak size.
+            if moved.capacity() <= 1024 {
+                self.buckets[i] = moved;
+            }
         }
         let item = self.buckets[0].pop()?;
         self.len -= 1;
@@ -1067,6 +1070,10 @@ fn perform_collapse(work: &mut Work, plan: &Plan, shared: [u32; 2], maps: &[(u32
         }
     }
     let keep_wedge = work.rep[keep];
+    let needed = work.star_remove.len() + work.star_keep.len();
+    if work.refs.len() + needed > work.refs.capacity() {
+        compact_refs(work);
+    }
     let start = work.refs.len() as u32;
     let star_r = std::mem::take(&mut work.star_remove);
     for s in &star_r {
@@ -1103,6 +1110,28 @@ fn perform_collapse(work: &mut Work, plan: &Plan, shared: [u32; 2], maps: &[(u32
     work.flags[remove] |= DEAD;
     work.stamp[keep] = work.stamp[keep].wrapping_add(1);
     work.stamp[remove] = work.stamp[remove].wrapping_add(1);
+}
+
+/// Moves every live face list to the front of the store, in place, when appending would
+/// grow it: the lists only shrink as the mesh does, so the store never needs more than its
+/// initial capacity, and doubling it would cost ~20 bytes per input triangle at the peak.
+fn compact_refs(work: &mut Work) {
+    let keys: Vec<u32> = work.first.clone();
+    let order = radix_order(&keys);
+    let mut at = 0usize;
+    for v in order {
+        let v = v as usize;
+        let (s, n) = (work.first[v] as usize, work.count[v] as usize);
+        if n == 0 {
+            work.first[v] = 0;
+            continue;
+        }
+        // Lists are visited by ascending start, so the destination never passes the source.
+        work.refs.copy_within(s..s + n, at);
+        work.first[v] = at as u32;
+        at += n;
+    }
+    work.refs.truncate(at);
 }
 
 /// Re-ranks the edges of a collapse's survivor: its neighbours are those of the two stars.
