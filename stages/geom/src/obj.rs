@@ -65,26 +65,31 @@ pub fn read_obj(path: &Path) -> Result<Mesh> {
 pub fn write_obj_bytes(mesh: &Mesh) -> Vec<u8> {
     let mut s = String::with_capacity(mesh.positions.len() * 40 + mesh.triangles.len() * 30);
     s.push_str("# mogras\n");
+    // An attribute with the wrong length is left out rather than half written.
+    let n = mesh.positions.len();
+    let colors = mesh.colors.as_ref().filter(|c| c.len() == n);
+    let uvs = mesh.uvs.as_ref().filter(|c| c.len() == n);
+    let normals = mesh.normals.as_ref().filter(|c| c.len() == n);
     for (i, p) in mesh.positions.iter().enumerate() {
         // `{}` prints the shortest representation that reads back to the same f32.
         let _ = write!(s, "v {} {} {}", p[0], p[1], p[2]);
-        if let Some(c) = &mesh.colors {
+        if let Some(c) = colors {
             let c = c[i];
             let _ = write!(s, " {} {} {}", c[0] as f32 / 255.0, c[1] as f32 / 255.0, c[2] as f32 / 255.0);
         }
         s.push('\n');
     }
-    if let Some(uvs) = &mesh.uvs {
+    if let Some(uvs) = uvs {
         for t in uvs {
             let _ = writeln!(s, "vt {} {}", t[0], t[1]);
         }
     }
-    if let Some(normals) = &mesh.normals {
+    if let Some(normals) = normals {
         for n in normals {
             let _ = writeln!(s, "vn {} {} {}", n[0], n[1], n[2]);
         }
     }
-    let (has_uv, has_n) = (mesh.uvs.is_some(), mesh.normals.is_some());
+    let (has_uv, has_n) = (uvs.is_some(), normals.is_some());
     for t in &mesh.triangles {
         s.push('f');
         for &i in t {

@@ -488,17 +488,28 @@ pub enum PlyLayout {
 }
 
 /// Writes a binary little-endian PLY with every attribute the mesh has; faces as
-/// `list uchar int vertex_indices`.
+/// `list uchar int vertex_indices`. The mesh is written as it is, without validation (an
+/// attribute whose length differs from the vertex count is left out);
+/// [`write_ply_bytes_with`] validates first and reports problems.
 pub fn write_ply_bytes(mesh: &Mesh) -> Vec<u8> {
-    // The full layout has no precondition beyond a valid mesh, which callers hold.
-    write_ply_bytes_with(mesh, PlyLayout::Full).unwrap_or_default()
+    let n = mesh.positions.len();
+    let fits = |len: usize| len == n;
+    encode(
+        mesh,
+        PlyLayout::Full,
+        mesh.normals.as_deref().filter(|v| fits(v.len())),
+        mesh.colors.as_deref().filter(|v| fits(v.len())),
+        mesh.uvs.as_deref().filter(|v| fits(v.len())),
+        mesh.labels.as_deref().filter(|v| fits(v.len())),
+        mesh.instances.as_deref().filter(|v| fits(v.len())),
+    )
 }
 
-/// Writes a binary little-endian PLY in the given layout.
+/// Writes a binary little-endian PLY in the given layout, after [`Mesh::validate`] and the
+/// layout's own checks (ScanNet layouts need colours, the labels layout labels < 65536).
 pub fn write_ply_bytes_with(mesh: &Mesh, layout: PlyLayout) -> Result<Vec<u8>> {
     let file = "<PLY writer>";
     mesh.validate().map_err(|e| Error::invalid_mesh(file, e))?;
-    let n = mesh.positions.len();
     let (normals, uvs, instances) = match layout {
         PlyLayout::Full => (mesh.normals.as_deref(), mesh.uvs.as_deref(), mesh.instances.as_deref()),
         _ => (None, None, None),
@@ -519,6 +530,20 @@ pub fn write_ply_bytes_with(mesh: &Mesh, layout: PlyLayout) -> Result<Vec<u8>> {
         }
     }
     let labels = if layout == PlyLayout::ScanNetMesh { None } else { labels };
+    Ok(encode(mesh, layout, normals, colors, uvs, labels, instances))
+}
+
+/// Encodes the chosen attributes, each of which has one entry per vertex.
+fn encode(
+    mesh: &Mesh,
+    layout: PlyLayout,
+    normals: Option<&[[f32; 3]]>,
+    colors: Option<&[[u8; 4]]>,
+    uvs: Option<&[[f32; 2]]>,
+    labels: Option<&[u32]>,
+    instances: Option<&[u32]>,
+) -> Vec<u8> {
+    let n = mesh.positions.len();
     let mut h = String::from("ply\nformat binary_little_endian 1.0\n");
     h += &format!("element vertex {n}\nproperty float x\nproperty float y\nproperty float z\n");
     if normals.is_some() {
@@ -574,7 +599,7 @@ pub fn write_ply_bytes_with(mesh: &Mesh, layout: PlyLayout) -> Result<Vec<u8>> {
             out.extend_from_slice(&(*i as i32).to_le_bytes());
         }
     }
-    Ok(out)
+    out
 }
 
 /// Writes a binary PLY to disk (through a temporary file and a rename).
@@ -615,6 +640,15 @@ mod tests {
         let m = sample_mesh();
         let back = read_ply_bytes(&write_ply_bytes(&m), "rt.ply").unwrap();
         assert_eq!(back, m);
+    }
+
+    #[test]
+    fn unvalidated_writer_leaves_out_mismatched_attributes() {
+        let mut m = sample_mesh();
+        m.colors.as_mut().unwrap().pop();
+        let back = read_ply_bytes(&write_ply_bytes(&m), "w.ply").unwrap();
+        assert!(back.colors.is_none() && back.normals.is_some());
+        assert!(write_ply_bytes_with(&m, PlyLayout::Full).unwrap_err().to_string().contains("colors"));
     }
 
     #[test]
