@@ -131,3 +131,30 @@ fn skinning_weights_blend_smoothly_and_shape_directions_mean_something() {
     };
     assert!(leg(&[0.0, 0.0, 1.0]) > leg(&[]) * 1.04, "beta 2 lengthens the legs");
 }
+
+#[test]
+fn rotating_a_joint_moves_only_the_vertices_it_skins() {
+    let m = load("locality");
+    let shaped = m.shape(&[], &[]).unwrap();
+    let (rest, _) = m.forward(&shaped, &[0.0; 165], [0.0; 3]).unwrap();
+    let w = m.weights();
+    for name in ["left_elbow", "right_knee", "left_index2", "neck"] {
+        let k = joint_index(name).unwrap();
+        let mut pose = vec![0.0; 165];
+        pose[3 * k..3 * k + 3].copy_from_slice(&[0.3, 0.5, -0.4]);
+        let (moved, _) = m.forward(&shaped, &pose, [0.0; 3]).unwrap();
+        let (mut still, mut moving) = (0, 0);
+        for v in 0..m.num_vertices() {
+            let below: f64 = (0..55).filter(|&c| m.is_ancestor_or_self(k, c)).map(|c| w[[v, c]]).sum();
+            let d = (0..3).map(|c| (moved[3 * v + c] - rest[3 * v + c]).abs()).fold(0.0, f64::max);
+            if below == 0.0 {
+                assert!(d == 0.0, "{name}: vertex {v} has no weight below the joint but moved {d} m");
+                still += 1;
+            } else if below > 0.01 {
+                assert!(d > 0.0, "{name}: vertex {v} did not move");
+                moving += 1;
+            }
+        }
+        assert!(still > 1000 && moving > 10, "{name}: {still} still, {moving} moving");
+    }
+}
