@@ -28,6 +28,18 @@ const UNSIGNED_INT: u32 = 5125;
 /// read in their bind pose. Only GLB files and `.gltf` files with embedded (data URI)
 /// buffers can be read from bytes.
 pub fn read_gltf_bytes(bytes: &[u8], name: &str) -> Result<Mesh> {
+    // The `gltf` crate subtracts the header size from the declared length unchecked (an
+    // overflow panic in debug builds), so the GLB header is checked here first.
+    if bytes.starts_with(b"glTF") {
+        let declared = bytes.get(8..12).map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as usize);
+        match declared {
+            None => return Err(Error::format(name, "truncated GLB header")),
+            Some(d) if d < 12 || d > bytes.len() => {
+                return Err(Error::format(name, format!("GLB header declares {d} bytes but the file has {}", bytes.len())))
+            }
+            Some(_) => {}
+        }
+    }
     let (doc, buffers, _images) = gltf::import_slice(bytes).map_err(|e| Error::format(name, format!("glTF: {e}")))?;
     let mut out = Mesh::default();
     let scenes: Vec<gltf::Scene> = match doc.default_scene() {
@@ -777,7 +789,13 @@ pub(crate) mod tests {
     #[test]
     fn bad_gltf_input_names_the_file() {
         let bytes = write_glb_bytes(&attributed_mesh()).unwrap();
-        for (cut, what) in [(&bytes[..bytes.len() / 2], "truncated"), (&b"glTF\x02\0\0\0"[..], "short header"), (&b"not a gltf"[..], "garbage")] {
+        // The last case was found by fuzzing: a declared length below the header size.
+        for (cut, what) in [
+            (&bytes[..bytes.len() / 2], "truncated"),
+            (&b"glTF\x02\0\0\0"[..], "short header"),
+            (&b"not a gltf"[..], "garbage"),
+            (&b"glTF\x02\0\0\0\x04\0\0\0JSON"[..], "length below the header"),
+        ] {
             let err = read_gltf_bytes(cut, "bad.glb").unwrap_err().to_string();
             assert!(err.starts_with("bad.glb: "), "{what}: {err}");
         }
