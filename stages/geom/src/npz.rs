@@ -80,8 +80,9 @@ impl<'a> NpzArchive<'a> {
         };
         let name = self.name.clone();
         let mut file = self.zip.by_index(idx).map_err(|e| Error::format(&name, format!("key `{key}`: cannot open member: {e}")))?;
-        // The declared size bounds the allocation; a lying header fails on read instead.
-        let mut bytes = Vec::with_capacity((file.size() as usize).min(1 << 30));
+        // The declared size only sizes the first allocation (capped, since the header may
+        // lie); the buffer grows with what actually decompresses.
+        let mut bytes = Vec::with_capacity((file.size() as usize).min(64 << 20));
         file.read_to_end(&mut bytes).map_err(|e| Error::format(&name, format!("key `{key}`: cannot decompress member: {e}")))?;
         let header = parse_npy_header(&bytes).map_err(|p| Error::format(&name, format!("key `{key}`: {p}")))?;
         Ok(Some((header, bytes)))
