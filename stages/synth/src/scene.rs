@@ -517,7 +517,8 @@ pub fn generate_scene(o: &SceneOptions) -> Scene {
     }
     // furniture: against walls where they belong, else free-standing, never overlapping
     let mut placed: Vec<Rect> = openings_xy.clone();
-    let mut receptacle_tops: Vec<(u32, Rect, f64)> = Vec::new();
+    // (instance, footprint, top height, free height above it)
+    let mut receptacle_tops: Vec<(u32, Rect, f64, f64)> = Vec::new();
     for kind in furniture {
         let (fw, fd, at_wall) = kind.footprint(&mut rng);
         let mut chosen = None;
@@ -555,8 +556,12 @@ pub fn generate_scene(o: &SceneOptions) -> Scene {
         let tops = build_furniture(&mut b, kind, id, rect, &mut rng);
         let top = tops.iter().copied().fold(None, |m: Option<f64>, t| Some(m.map_or(t, |m| m.max(t))));
         if kind.is_receptacle() {
-            for &t in &tops {
-                receptacle_tops.push((id, rect, t));
+            let mut sorted = tops.clone();
+            sorted.sort_by(|a, b| a.total_cmp(b));
+            for (k, &t) in sorted.iter().enumerate() {
+                // a shelf board's clutter must fit under the board above (boards are 2 cm thick)
+                let clearance = sorted.get(k + 1).map_or(f64::INFINITY, |&above| above - 0.02 - t);
+                receptacle_tops.push((id, rect, t, clearance));
             }
         }
         truth.push(InstanceTruth {
@@ -570,14 +575,15 @@ pub fn generate_scene(o: &SceneOptions) -> Scene {
         });
     }
     // clutter on some receptacle tops, blocking part of them
-    for (rid, rect, top) in receptacle_tops.clone() {
+    for (rid, rect, top, clearance) in receptacle_tops.clone() {
         if !rng.random_bool(0.6) {
             continue;
         }
         let count = rng.random_range(1..4);
+        let mut on_this_top: Vec<Rect> = Vec::new();
         for _ in 0..count {
             let raw = ["box", "books", "lamp", "bag"][rng.random_range(0..4)];
-            let (cw, cd, ch) = match raw {
+            let (cw, cd, ch): (f64, f64, f64) = match raw {
                 "books" => (rng.random_range(0.15..0.3), 0.2, rng.random_range(0.1..0.25)),
                 "lamp" => (0.15, 0.15, rng.random_range(0.25..0.45)),
                 _ => (rng.random_range(0.15..0.35), rng.random_range(0.15..0.3), rng.random_range(0.1..0.3)),
@@ -585,8 +591,14 @@ pub fn generate_scene(o: &SceneOptions) -> Scene {
             if rect.x1 - rect.x0 < cw + 0.1 || rect.y1 - rect.y0 < cd + 0.1 {
                 continue;
             }
+            let ch = ch.min(clearance - 0.03);
             let x = rng.random_range(rect.x0 + 0.05..rect.x1 - cw - 0.05);
             let y = rng.random_range(rect.y0 + 0.05..rect.y1 - cd - 0.05);
+            let footprint = Rect { x0: x, y0: y, x1: x + cw, y1: y + cd };
+            if ch < 0.05 || on_this_top.iter().any(|r| r.overlaps(&footprint, 0.01)) {
+                continue;
+            }
+            on_this_top.push(footprint);
             let id = new_id(&mut b, raw);
             let color = [rng.random_range(40..230), rng.random_range(40..230), rng.random_range(40..230)];
             b.cuboid(DVec3::new(x, y, top), DVec3::new(x + cw, y + cd, top + ch), id, color);
