@@ -599,6 +599,22 @@ fn write_outputs(dir: &Path, cpu: &str, cores: usize, runs: usize, samples: usiz
             }
         }
     }
+    {
+        let (mut n, mut c, mut h, mut t, mut mem) = (0, 0, 0, 0, 0);
+        for m in &meshes {
+            for ratio in [0.1, 0.01] {
+                let find = |method: &str| rows.iter().find(|r| r.mesh == *m && r.ratio == ratio && r.method == method);
+                if let (Some(fa), Some(qem), Some(mo)) = (find("FA-QEM"), find("plain QEM"), find("meshopt simplify")) {
+                    n += 1;
+                    c += (fa.chamfer < qem.chamfer.min(mo.chamfer)) as usize;
+                    h += (fa.hausdorff < qem.hausdorff.min(mo.hausdorff)) as usize;
+                    t += (fa.time_ms <= 2.0 * mo.time_ms) as usize;
+                    mem += fa.peak_bytes_per_tri.is_some_and(|b| b <= 300.0) as usize;
+                }
+            }
+        }
+        let _ = writeln!(md, "\nOf {n} mesh × ratio cases: Chamfer below both baselines in {c}, Hausdorff below both in {h}, time at most 2× meshopt `simplify` in {t}, peak at most 300 bytes per input triangle in {mem}.");
+    }
     let _ = writeln!(md, "\n## Feature preservation on fandisk and teapot\n");
     let _ = writeln!(md, "Output over input total length of open-border edges and of sharp edges (dihedral > 30°), and the sharp-edge count; 1.000 = kept. \"Best\" marks the method closest to 1.\n");
     let _ = writeln!(md, "| mesh | ratio | method | boundary kept | sharp kept | sharp edges |");

@@ -49,9 +49,13 @@ pub fn decimate_parallel(mesh: &MeshView, settings: &Settings, blocks: usize) ->
         .map(|b| {
             let sub = extract_block(mesh, &block_of_face, b, |i| owner[geo[i] as usize] == SHARED);
             let view = sub.view();
+            // The faces touching the locked border cannot be decimated here; they are added
+            // to the block's share so that the block does not make up for them by decimating
+            // its interior harder, and the finishing pass removes them where they are cheapest.
+            let strip = sub.triangles.iter().filter(|t| t.iter().any(|&i| sub.locked[i as usize])).count();
             let block_target = match settings.target {
                 Target::MaxError(e) => Target::MaxError(e),
-                _ => Target::Faces(((sub.triangles.len() as f64) * target_faces as f64 / nf as f64).round() as usize),
+                _ => Target::Faces(((sub.triangles.len() as f64) * target_faces as f64 / nf as f64).round() as usize + strip),
             };
             let out = decimate(&view, &Settings { target: block_target, ..*settings })?;
             Ok((out, sub.source))
