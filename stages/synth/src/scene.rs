@@ -118,8 +118,11 @@ pub struct InstanceTruth {
     pub top_height: Option<f64>,
     /// xy footprint in the aligned frame: [xmin, ymin, xmax, ymax].
     pub footprint: [f64; 4],
-    /// Clutter instances standing on this one's top.
+    /// Clutter instances standing on this one's top (or shelf boards).
     pub clutter_on_top: Vec<u32>,
+    /// For clutter: bottom and top height above the unwarped floor.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub height_range: Option<[f64; 2]>,
 }
 
 /// A generated scene in the aligned, unwarped-frame description plus its mesh.
@@ -467,7 +470,7 @@ pub fn generate_scene(o: &SceneOptions) -> Scene {
     let floor_id = new_id(&mut b, "floor");
     let poly = polygon.clone();
     b.patch(DVec3::ZERO, DVec3::X * w, DVec3::Y * d, FINE, floor_id, [128, 118, 105], &move |x, y| point_in_polygon(x, y, &poly));
-    truth.push(InstanceTruth { object_id: floor_id, label: "floor".into(), nyu40id: nyu40::FLOOR, receptacle: false, top_height: None, footprint: [0.0, 0.0, w, d], clutter_on_top: vec![] });
+    truth.push(InstanceTruth { object_id: floor_id, label: "floor".into(), nyu40id: nyu40::FLOOR, receptacle: false, top_height: None, footprint: [0.0, 0.0, w, d], clutter_on_top: vec![], height_range: None });
     // walls with one door and some windows
     let n = polygon.len();
     let longest = (0..n).max_by(|&a, &c| {
@@ -499,7 +502,7 @@ pub fn generate_scene(o: &SceneOptions) -> Scene {
         let ops = openings.clone();
         // the wall sheet faces into the room (the polygon is counter-clockwise)
         b.patch(origin, DVec3::Z * wall_h, dir * len, WALL_STEP, wall_id, [215, 210, 200], &move |z, s| !ops.iter().any(|o| s > o.0 && s < o.1 && z > o.2 && z < o.3));
-        truth.push(InstanceTruth { object_id: wall_id, label: "wall".into(), nyu40id: nyu40::WALL, receptacle: false, top_height: None, footprint: bbox2(a, c), clutter_on_top: vec![] });
+        truth.push(InstanceTruth { object_id: wall_id, label: "wall".into(), nyu40id: nyu40::WALL, receptacle: false, top_height: None, footprint: bbox2(a, c), clutter_on_top: vec![], height_range: None });
         let inward = DVec3::new(-dir.y, dir.x, 0.0);
         for (s0, s1, z0, z1, kind) in openings {
             let id = new_id(&mut b, kind);
@@ -512,7 +515,7 @@ pub fn generate_scene(o: &SceneOptions) -> Scene {
                 // keep the doorway free of furniture
                 openings_xy.push(Rect { x0: p0.x.min(p1.x) - 0.9, y0: p0.y.min(p1.y) - 0.9, x1: p0.x.max(p1.x) + 0.9, y1: p0.y.max(p1.y) + 0.9 });
             }
-            truth.push(InstanceTruth { object_id: id, label: kind.into(), nyu40id: nyu_of(kind), receptacle: false, top_height: None, footprint: bbox2([p0.x, p0.y], [p1.x, p1.y]), clutter_on_top: vec![] });
+            truth.push(InstanceTruth { object_id: id, label: kind.into(), nyu40id: nyu_of(kind), receptacle: false, top_height: None, footprint: bbox2([p0.x, p0.y], [p1.x, p1.y]), clutter_on_top: vec![], height_range: None });
         }
     }
     // furniture: against walls where they belong, else free-standing, never overlapping
@@ -572,6 +575,7 @@ pub fn generate_scene(o: &SceneOptions) -> Scene {
             top_height: if kind.is_receptacle() { top } else { None },
             footprint: [rect.x0, rect.y0, rect.x1, rect.y1],
             clutter_on_top: vec![],
+            height_range: None,
         });
     }
     // clutter on some receptacle tops, blocking part of them
@@ -605,7 +609,7 @@ pub fn generate_scene(o: &SceneOptions) -> Scene {
             if let Some(t) = truth.iter_mut().find(|t| t.object_id == rid) {
                 t.clutter_on_top.push(id);
             }
-            truth.push(InstanceTruth { object_id: id, label: raw.into(), nyu40id: nyu_of(raw), receptacle: false, top_height: None, footprint: [x, y, x + cw, y + cd], clutter_on_top: vec![] });
+            truth.push(InstanceTruth { object_id: id, label: raw.into(), nyu40id: nyu_of(raw), receptacle: false, top_height: None, footprint: [x, y, x + cw, y + cd], clutter_on_top: vec![], height_range: Some([top, top + ch]) });
         }
     }
     // warp (tilt and bumps), noise along normals, then the unaligned storage frame

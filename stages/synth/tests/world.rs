@@ -144,13 +144,17 @@ fn the_world_reads_back_with_the_expected_statistics() {
         assert!(scene.instances.len() >= 10, "{id}: {} instances", scene.instances.len());
         // clutter pieces on one top do not overlap each other
         let inst = truth["instances"].as_array().unwrap();
-        let fp = |oid: u64| -> Vec<f64> { inst.iter().find(|i| i["object_id"].as_u64() == Some(oid)).unwrap()["footprint"].as_array().unwrap().iter().map(|x| x.as_f64().unwrap()).collect() };
+        let fp = |oid: u64| -> Vec<f64> {
+            let i = inst.iter().find(|i| i["object_id"].as_u64() == Some(oid)).unwrap();
+            i["footprint"].as_array().unwrap().iter().chain(i["height_range"].as_array().unwrap()).map(|x| x.as_f64().unwrap()).collect()
+        };
         for r in inst {
             let c: Vec<u64> = r["clutter_on_top"].as_array().unwrap().iter().map(|x| x.as_u64().unwrap()).collect();
             for a in 0..c.len() {
                 for b in a + 1..c.len() {
                     let (p, q) = (fp(c[a]), fp(c[b]));
-                    assert!(p[2] <= q[0] || q[2] <= p[0] || p[3] <= q[1] || q[3] <= p[1], "{id}: clutter {} and {} overlap", c[a], c[b]);
+                    let apart = p[2] <= q[0] || q[2] <= p[0] || p[3] <= q[1] || q[3] <= p[1] || p[5] <= q[4] || q[5] <= p[4];
+                    assert!(apart, "{id}: clutter {} and {} overlap", c[a], c[b]);
                 }
             }
         }
