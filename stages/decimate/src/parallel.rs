@@ -250,3 +250,29 @@ impl Stitched {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::simplify::tests::{check_manifold, noisy_sphere};
+
+    #[test]
+    fn blocks_reach_the_target_and_stay_manifold() {
+        let (p, t) = noisy_sphere(7, 0.02, 3);
+        let labels: Vec<u32> = p.iter().map(|q| (q[2] > 0.5) as u32).collect();
+        let mesh = MeshView { labels: Some(&labels), ..MeshView::new(&p, &t) };
+        for ratio in [0.1, 0.01] {
+            let settings = Settings::new(Target::Ratio(ratio));
+            let par = decimate_parallel(&mesh, &settings, 2).expect("parallel");
+            let target = (ratio * t.len() as f64).round() as usize;
+            assert_eq!(par.report.stop, Stop::Target, "{:?}", par.report);
+            assert!(par.triangles.len() <= target && par.triangles.len() + target / 100 + 2 >= target);
+            check_manifold(&par.positions, &par.triangles).expect("manifold");
+            let mut set = par.labels.clone().expect("labels");
+            set.sort();
+            set.dedup();
+            assert_eq!(set, vec![0, 1]);
+            assert!(par.source_vertex.iter().all(|&s| (s as usize) < p.len()));
+        }
+    }
+}

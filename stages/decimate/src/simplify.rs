@@ -1217,7 +1217,7 @@ fn compact(work: &Work, mesh: &MeshView, settings: &Settings, target_faces: usiz
 }
 
 #[cfg(test)]
-mod tests {
+pub(crate) mod tests {
     use super::*;
     use crate::{MeshView, Settings, Target, Weights};
     use std::collections::HashMap;
@@ -1607,6 +1607,41 @@ mod tests {
         assert_eq!(out.report.stop, Stop::MaxError);
         assert!(out.report.max_error <= 1e-3);
         assert!(out.triangles.len() < t.len() && out.triangles.len() > 8);
+    }
+
+    #[test]
+    fn real_meshes_keep_their_invariants() {
+        let dir = std::env::var("MOGRAS_SHARED_MESHES")
+            .map(std::path::PathBuf::from)
+            .unwrap_or_else(|_| std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../../shared/data/meshes"));
+        let Ok(entries) = std::fs::read_dir(&dir) else {
+            eprintln!("skipping: no test meshes in {} (set MOGRAS_SHARED_MESHES)", dir.display());
+            return;
+        };
+        let opts = tobj::LoadOptions { single_index: true, triangulate: true, ..Default::default() };
+        let mut tested = 0;
+        for path in entries.flatten().map(|e| e.path()).filter(|p| p.extension().is_some_and(|x| x == "obj")) {
+            let Ok((models, _)) = tobj::load_obj(&path, &opts) else { continue };
+            let mut p: Vec<[f32; 3]> = Vec::new();
+            let mut t: Vec<[u32; 3]> = Vec::new();
+            for m in &models {
+                let base = p.len() as u32;
+                p.extend(m.mesh.positions.chunks_exact(3).map(|c| [c[0], c[1], c[2]]));
+                t.extend(m.mesh.indices.chunks_exact(3).map(|c| [c[0] + base, c[1] + base, c[2] + base]));
+            }
+            let manifold_in = check_manifold(&p, &t).is_ok();
+            let loops_in = border_loops(&p, &t);
+            let out = decimate(&MeshView::new(&p, &t), &settings(Target::Ratio(0.1))).expect("decimate");
+            let target = (0.1 * t.len() as f64).round() as usize;
+            let name = path.display();
+            assert!(out.triangles.len() <= target + target / 100 + 1, "{name}: {:?}", out.report);
+            if manifold_in {
+                check_manifold(&out.positions, &out.triangles).unwrap_or_else(|e| panic!("{name}: {e}"));
+                assert_eq!(border_loops(&out.positions, &out.triangles), loops_in, "{name}: border loops");
+            }
+            tested += 1;
+        }
+        eprintln!("checked {tested} meshes from {}", dir.display());
     }
 
     #[test]
