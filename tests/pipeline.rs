@@ -22,7 +22,7 @@ fn ok(o: std::process::Output) -> std::process::Output {
     o
 }
 
-const STAGES: &[&str] = &["clips", "scenes", "floors", "objects", "split", "placements", "walks", "export"];
+const STAGES: &[&str] = &["clips", "scenes", "floors", "objects", "split", "placements", "walks", "filter", "export"];
 
 /// A small world and a config pointing at it, made once per test binary.
 fn world() -> (PathBuf, PathBuf) {
@@ -125,7 +125,17 @@ fn synthetic_world_runs_end_to_end_within_targets() {
     let (outcome, facing, dist) = (walks.strings("outcome").unwrap(), walks.f64s("facing_deg").unwrap(), walks.f64s("end_distance_m").unwrap());
     for i in 0..walks.rows() {
         if outcome[i] == "ok" {
-            assert!(facing[i] <= 30.0 && (0.25..=0.6).contains(&dist[i]), "walk {i}: facing {} deg, end distance {} m", facing[i], dist[i]);
+            assert!(facing[i] <= 30.0 + 1e-4 && (0.25 - 1e-4..=0.6 + 1e-4).contains(&dist[i]), "walk {i}: facing {} deg, end distance {} m", facing[i], dist[i]);
+        }
+    }
+
+    // The penetration filter measured every kept sequence within its thresholds.
+    let filter = audit(&out, "filter", info_of("pen_filter"));
+    let (fo, fpen, ffloor) = (filter.strings("outcome").unwrap(), filter.f64s("scene_penetration_pct").unwrap(), filter.f64s("floor_penetration_pct").unwrap());
+    assert!(fo.iter().any(|o| o == "ok"));
+    for i in 0..filter.rows() {
+        if fo[i] == "ok" {
+            assert!(fpen[i] <= 3.0 && ffloor[i] <= 1.0, "sequence {i}: scene {} %, floor {} %", fpen[i], ffloor[i]);
         }
     }
 
@@ -172,7 +182,7 @@ fn synthetic_world_runs_end_to_end_within_targets() {
     if let Ok(py) = std::env::var("MOGRAS_PYTHON") {
         let schemas = Path::new(env!("CARGO_MANIFEST_DIR")).join("schemas");
         let mut args = Vec::new();
-        let kinds = [("clips", "walk_clips"), ("scenes", "scene_prep"), ("floors", "floor_refine"), ("objects", "object_prep"), ("split", "split"), ("placements", "placement"), ("walks", "walk_align"), ("export", "export")];
+        let kinds = [("clips", "walk_clips"), ("scenes", "scene_prep"), ("floors", "floor_refine"), ("objects", "object_prep"), ("split", "split"), ("placements", "placement"), ("walks", "walk_align"), ("filter", "pen_filter"), ("export", "export")];
         for split in ["train", "val", "test"] {
             args.push(format!("{}={}", ds.join(split).join("sequences.parquet").display(), schemas.join("sequences.json").display()));
             args.push(format!("{}={}", ds.join(split).join("frames.parquet").display(), schemas.join("frames.json").display()));

@@ -45,7 +45,12 @@ pub fn sequences_schema() -> TableSchema {
             Field::new("object_yaw", ColumnType::Float32, "object rotation about +z").unit("rad"),
             Field::new("end_distance_m", ColumnType::Float64, "last-frame pelvis to object, xy").unit("m"),
             Field::new("facing_deg", ColumnType::Float64, "last-frame heading to object angle").unit("deg"),
-            Field::new("scene_penetration_pct", ColumnType::Float64, "body vertices in occupied voxels, worst frame").unit("%"),
+            Field::new("scene_penetration_pct", ColumnType::Float64, "body vertices in occupied voxels (pen_filter: mean over frames; walk_align: worst frame)").unit("%").nullable(),
+            Field::new("object_penetration_pct", ColumnType::Float64, "body vertices inside the object, mean over frames (pen_filter)").unit("%").nullable(),
+            Field::new("floor_penetration_pct", ColumnType::Float64, "foot vertices below the floor (pen_filter)").unit("%").nullable(),
+            Field::new("floor_contact_f1", ColumnType::Float64, "foot contacts against the source clip's (pen_filter)").nullable(),
+            Field::new("object_contact_f1", ColumnType::Float64, "hand contacts against the grasp's (pen_filter, with a grasp stage)").nullable(),
+            Field::new("foot_skate_cm", ColumnType::Float64, "foot travel per frame in contact (pen_filter)").unit("cm").nullable(),
         ],
     )
 }
@@ -74,6 +79,17 @@ pub fn frames_schema() -> TableSchema {
         ],
     )
 }
+
+fn opt(x: f64) -> Cell {
+    if x.is_finite() {
+        Cell::F64(x)
+    } else {
+        Cell::Null
+    }
+}
+
+/// The metric columns of thesis table 4.3, as the card reports their means.
+const TABLE_43: [&str; 6] = ["scene_penetration_pct", "object_penetration_pct", "floor_penetration_pct", "object_contact_f1", "floor_contact_f1", "foot_skate_cm"];
 
 fn metric_f64(m: &BTreeMap<String, MetricValue>, k: &str) -> f64 {
     match m.get(k) {
@@ -104,7 +120,7 @@ impl Stage for Export {
     fn info(&self) -> StageInfo {
         StageInfo {
             kind: "export",
-            code_version: "1",
+            code_version: "2",
             shape: Shape::Global,
             description: "the dataset folder: per split sequences, frames, scenes and objects, and the dataset card",
             inputs: vec![
@@ -149,7 +165,7 @@ impl Stage for Export {
         let seq_schema = sequences_schema();
         let frame_schema = frames_schema();
         // In SPLITS order (train, val, test) for the card.
-        let mut per_split: Vec<(&str, (TableBuilder, TableBuilder, BTreeSet<String>, BTreeSet<String>, usize, Vec<f64>))> =
+        let mut per_split: Vec<(&str, (TableBuilder, TableBuilder, BTreeSet<String>, BTreeSet<String>, usize, Vec<[f64; 6]>))> =
             SPLITS.iter().map(|s| (*s, (TableBuilder::new(&seq_schema), TableBuilder::new(&frame_schema), BTreeSet::new(), BTreeSet::new(), 0, Vec::new()))).collect();
         let mut total_frames = 0usize;
         let sequences = task.items("sequences");
@@ -174,7 +190,12 @@ impl Stage for Export {
                 Cell::F32(pl.yaw),
                 Cell::F64(metric_f64(&seq.metrics, "end_distance_m")),
                 Cell::F64(metric_f64(&seq.metrics, "facing_deg")),
-                Cell::F64(pen),
+                opt(pen),
+                opt(metric_f64(&seq.metrics, "object_penetration_pct")),
+                opt(metric_f64(&seq.metrics, "floor_penetration_pct")),
+                opt(metric_f64(&seq.metrics, "floor_contact_f1")),
+                opt(metric_f64(&seq.metrics, "object_contact_f1")),
+                opt(metric_f64(&seq.metrics, "foot_skate_cm")),
             ])?;
             for (f, (pose, t)) in motion.poses.iter().zip(&motion.transl).enumerate() {
                 e.1.push(vec![
@@ -197,7 +218,7 @@ impl Stage for Export {
             e.2.insert(pl.scene.clone());
             e.3.insert(pl.object.clone());
             e.4 += motion.frames();
-            e.5.push(pen);
+            e.5.push(TABLE_43.map(|k| metric_f64(&seq.metrics, k)));
             total_frames += motion.frames();
         }
         let mut out = Outcome::ok().metric("sequences", sequences.len()).metric("frames", total_frames);
@@ -214,15 +235,18 @@ impl Stage for Export {
                 let item = task.item("objects", o)?;
                 out = out.part(&format!("{split}/objects/{o}.glb"), y_up_glb(item.part("object.glb")?, o)?);
             }
-            let mean_pen = if pens.is_empty() { f64::NAN } else { pens.iter().sum::<f64>() / pens.len() as f64 };
-            card_rows.push((split, n, nframes, scenes.len(), objects.len(), mean_pen));
+            let means = [0, 1, 2, 3, 4, 5].map(|k| {
+                let v: Vec<f64> = pens.iter().map(|r| r[k]).filter(|x| x.is_finite()).collect();
+                if v.is_empty() { f64::NAN } else { v.iter().sum::<f64>() / v.len() as f64 }
+            });
+            card_rows.push((split, n, nframes, scenes.len(), objects.len(), means));
         }
         out = out.part("README.md", card(p, task, &card_rows).into_bytes());
         Ok(out)
     }
 }
 
-fn card(p: &ExportParams, task: &TaskCtx<'_>, rows: &[(&str, usize, usize, usize, usize, f64)]) -> String {
+fn card(p: &ExportParams, task: &TaskCtx<'_>, rows: &[(&str, usize, usize, usize, usize, [f64; 6])]) -> String {
     let info = task.args;
     let title = if p.title.is_empty() { "MOGRAS-style dataset" } else { p.title.as_str() };
     let mut s = String::new();
@@ -244,9 +268,10 @@ fn card(p: &ExportParams, task: &TaskCtx<'_>, rows: &[(&str, usize, usize, usize
     for (split, n, _, sc, o, _) in rows {
         let _ = writeln!(s, "| {split} | {:.1} | {:.1} | {:.1} |", pct(*n, ts), pct(*sc, tsc), pct(*o, to));
     }
-    let _ = writeln!(s, "\n## Table 4.3: metric means\n\nHuman-scene penetration: share of body vertices inside occupied voxels (voxel grid of the prepared scene, every voxel under an occupied one occupied), worst frame of each sequence, mean over sequences. Object, floor and contact metrics come with the grasp and penetration-filter stages.\n\n| split | scene penetration % |\n|---|---:|");
-    for (split, _, _, _, _, pen) in rows {
-        let _ = writeln!(s, "| {split} | {} |", if pen.is_finite() { format!("{pen:.3}") } else { "-".into() });
+    let _ = writeln!(s, "\n## Table 4.3: metric means over sequences\n\nDefinitions (the `pen_filter` stage, over every frame): scene penetration = share of body vertices inside occupied voxels of the prepared scene (every voxel under an occupied one occupied), mean over frames; object penetration = share of body vertices with a negative signed distance to the object; floor penetration = share of foot vertices more than 1 cm below the floor; floor-contact F1 against the source clip's contacts (lowest foot vertex within 3 cm of the floor and foot speed below 0.25 m/s); foot skate = horizontal foot travel per frame while in contact. `-`: not measured (object contact needs the grasp stage).\n\n| split | scene pen. % | object pen. % | floor pen. % | object-contact F1 | floor-contact F1 | foot skate cm |\n|---|---:|---:|---:|---:|---:|---:|");
+    for (split, _, _, _, _, means) in rows {
+        let cells: Vec<String> = means.iter().map(|x| if x.is_finite() { format!("{x:.3}") } else { "-".into() }).collect();
+        let _ = writeln!(s, "| {split} | {} |", cells.join(" | "));
     }
     let _ = writeln!(s, "\n## Stages\n\n| stage | kind | code version |\n|---|---|---|");
     if let Some(stages) = info["stages"].as_array() {

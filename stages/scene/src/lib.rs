@@ -15,3 +15,4 @@ pub use stages::{register, schemas};
 pub mod walk;
 pub mod cache;
 pub mod export;
+pub mod filter;

@@ -28,7 +28,7 @@ fn m(name: &'static str, ty: MetricType, unit: &'static str, description: &'stat
 
 /// Registers the scene stage kinds.
 pub fn register(r: &mut Registry) {
-    r.register(WalkClips).register(ScenePrep).register(FloorRefine).register(ObjectPrep).register(Split).register(PlacementStage).register(WalkAlign).register(crate::export::Export);
+    r.register(WalkClips).register(ScenePrep).register(FloorRefine).register(ObjectPrep).register(Split).register(PlacementStage).register(WalkAlign).register(crate::filter::PenFilter).register(crate::export::Export);
 }
 
 // ---------------------------------------------------------------------------------------
