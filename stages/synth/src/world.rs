@@ -319,11 +319,35 @@ fn split_counts(n: usize, props: [f64; 3]) -> [usize; 3] {
     [n - val - test, val, test]
 }
 
+/// Removes the files a previous run listed in `out_dir/manifest.json`, so that a smaller world
+/// written over a larger one leaves no stale scenes or clips for the readers to find. Only
+/// relative paths inside `out_dir` are touched; anything else there is left alone.
+fn remove_previous_world(out_dir: &Path) -> Result<(), SynthError> {
+    let path = out_dir.join("manifest.json");
+    let Ok(bytes) = std::fs::read(&path) else { return Ok(()) };
+    let old: Manifest = serde_json::from_slice(&bytes).map_err(json_err("the previous manifest.json"))?;
+    for f in &old.files {
+        let rel = Path::new(&f.path);
+        if rel.is_absolute() || rel.components().any(|c| !matches!(c, std::path::Component::Normal(_))) {
+            continue;
+        }
+        let file = out_dir.join(rel);
+        match std::fs::remove_file(&file) {
+            Ok(()) => {}
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+            Err(source) => return Err(SynthError::Io { path: file, source }),
+        }
+    }
+    Ok(())
+}
+
 /// Writes the world under `out_dir` and returns its manifest (also written as `manifest.json`).
+/// Files of an earlier world listed in an existing `manifest.json` there are removed first.
 pub fn generate(opts: &SynthOptions, out_dir: &Path) -> Result<Manifest, SynthError> {
     if opts.objects > OBJECT_NAMES.len() {
         return Err(SynthError::Options(format!("--objects {} is more than the {} object kinds", opts.objects, OBJECT_NAMES.len())));
     }
+    remove_previous_world(out_dir)?;
     let mut w = Writer { root: out_dir.to_path_buf(), files: Vec::new() };
     let arrays = synthetic_model_arrays();
     w.put("body/SMPLX_NEUTRAL.npz", &model_npz_bytes(&arrays).map_err(geom_err("body model"))?)?;

@@ -182,6 +182,12 @@ fn one_seed_gives_identical_bytes() {
     assert_eq!(read(&a.join("manifest.json")), read(&b.join("manifest.json")));
     let other = generate(&SynthOptions { seed: 6, ..o.clone() }, &b).unwrap();
     assert_ne!(ma.files, other.files, "another seed gives another world");
+    // a smaller world written over a larger one leaves none of the larger one's files
+    let smaller = generate(&SynthOptions { scenes: 0, clips: 2, objects: 1, ..o.clone() }, &b).unwrap();
+    for f in &other.files {
+        let listed = smaller.files.iter().any(|g| g.path == f.path);
+        assert_eq!(b.join(&f.path).exists(), listed, "{}", f.path);
+    }
     std::fs::remove_dir_all(&a).ok();
     std::fs::remove_dir_all(&b).ok();
 }
