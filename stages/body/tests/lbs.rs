@@ -218,3 +218,22 @@ fn malformed_arrays_are_refused_with_the_key() {
     let err = BodyModel::from_arrays(a).unwrap_err().to_string();
     assert!(err.contains("kintree_table"), "{err}");
 }
+
+#[test]
+fn official_blend_shape_split_is_300_plus_100() {
+    let mut a = random_model_arrays(&RandomModelOptions { num_vertices: 120, dense_posedirs: false, seed: 4 });
+    a.shapedirs = ndarray::Array3::from_shape_fn((120, 3, 400), |(v, c, k)| ((v * 3 + c + k) % 7) as f64 * 1e-3);
+    let m = BodyModel::from_arrays(a.clone()).unwrap();
+    assert_eq!((m.num_betas(), m.num_expression()), (300, 100));
+    // expression coefficient 0 uses blend shape 300
+    let s = m.shape(&[], &[1.0]).unwrap();
+    let t = m.v_template();
+    for v in 0..120 {
+        for c in 0..3 {
+            assert!((s.v_shaped[3 * v + c] - t[[v, c]] - a.shapedirs[[v, c, 300]]).abs() < 1e-12);
+        }
+    }
+    a.shapedirs = ndarray::Array3::zeros((120, 3, 21));
+    let err = BodyModel::from_arrays(a).unwrap_err().to_string();
+    assert!(err.contains("shapedirs"), "{err}");
+}
