@@ -40,7 +40,12 @@ pub fn read_gltf_bytes(bytes: &[u8], name: &str) -> Result<Mesh> {
             Some(_) => {}
         }
     }
-    let (doc, buffers, _images) = gltf::import_slice(bytes).map_err(|e| Error::format(name, format!("glTF: {e}")))?;
+    check_position_accessors(bytes, name)?;
+    // The checks above cover the panics of `gltf` that fuzzing found; any other panic
+    // inside the crate on hostile input still becomes an error here.
+    let imported = std::panic::catch_unwind(|| gltf::import_slice(bytes))
+        .map_err(|_| Error::format(name, "malformed glTF (the glTF parser gave up on it)"))?;
+    let (doc, buffers, _images) = imported.map_err(|e| Error::format(name, format!("glTF: {e}")))?;
     let mut out = Mesh::default();
     let scenes: Vec<gltf::Scene> = match doc.default_scene() {
         Some(s) => vec![s],
@@ -77,6 +82,32 @@ pub fn read_gltf_bytes(bytes: &[u8], name: &str) -> Result<Mesh> {
     }
     out.validate().map_err(|e| Error::invalid_mesh(name, e))?;
     Ok(out)
+}
+
+/// `gltf-json` validates a primitive's POSITION accessor by indexing the accessor list
+/// without a bounds check, so a dangling index panics inside the crate; refuse it first.
+fn check_position_accessors(bytes: &[u8], name: &str) -> Result<()> {
+    let json = if bytes.starts_with(b"glTF") {
+        let len = bytes.get(12..16).map(|b| u32::from_le_bytes([b[0], b[1], b[2], b[3]]) as usize).unwrap_or(0);
+        bytes.get(20..20usize.saturating_add(len)).unwrap_or(&[])
+    } else {
+        bytes
+    };
+    // Unparsable JSON is left to the glTF parser, which reports it.
+    let Ok(doc) = serde_json::from_slice::<Value>(json) else { return Ok(()) };
+    let accessors = doc.get("accessors").and_then(Value::as_array).map_or(0, Vec::len);
+    let meshes = doc.get("meshes").and_then(Value::as_array).map(Vec::as_slice).unwrap_or(&[]);
+    for (m, mesh) in meshes.iter().enumerate() {
+        let prims = mesh.get("primitives").and_then(Value::as_array).map(Vec::as_slice).unwrap_or(&[]);
+        for (p, prim) in prims.iter().enumerate() {
+            if let Some(i) = prim.get("attributes").and_then(|a| a.get("POSITION")).and_then(Value::as_u64) {
+                if i as usize >= accessors {
+                    return Err(Error::format(name, format!("glTF mesh {m} primitive {p}: POSITION refers to accessor {i}, but there are {accessors}")));
+                }
+            }
+        }
+    }
+    Ok(())
 }
 
 fn read_primitive(prim: &gltf::Primitive, buffers: &[gltf::buffer::Data], world: &Mat4, name: &str) -> Result<Mesh> {
@@ -795,6 +826,7 @@ pub(crate) mod tests {
             (&b"glTF\x02\0\0\0"[..], "short header"),
             (&b"not a gltf"[..], "garbage"),
             (&b"glTF\x02\0\0\0\x04\0\0\0JSON"[..], "length below the header"),
+            (&include_bytes!("../testdata/gltf_missing_accessors.glb")[..], "POSITION without accessors (found by fuzzing)"),
         ] {
             let err = read_gltf_bytes(cut, "bad.glb").unwrap_err().to_string();
             assert!(err.starts_with("bad.glb: "), "{what}: {err}");
