@@ -299,6 +299,7 @@ fn is_io_error(e: &anyhow::Error) -> bool {
 
 impl<'a> Exec<'a> {
     fn log(&self, msg: &str) {
+        tracing::info!("{msg}");
         if self.opts.progress == Progress::Quiet {
             return;
         }
@@ -520,6 +521,7 @@ impl<'a> Exec<'a> {
                 }
                 match self.cached(node, &action, &st.task.key) {
                     Some(m) => {
+                        tracing::trace!(stage = %node.name, item = %st.task.key, "cached");
                         st.status = if m.outcome == "ok" { Status::Ok } else { Status::Rejected };
                         st.reason = m.reason.clone();
                         st.manifest = Some(Arc::new(m));
@@ -758,6 +760,7 @@ impl<'a> Exec<'a> {
             wall_ms,
         };
         self.store.put_manifest(action, &m)?;
+        tracing::debug!(stage = %node.name, item = %it.task.key, outcome = %m.outcome, wall_ms, "task executed");
         Ok(m)
     }
 
