@@ -323,6 +323,19 @@ fn failures_are_recorded_and_dependants_skipped() {
 }
 
 #[test]
+fn retries_cover_io_errors() {
+    let d = tmp("retries");
+    let cfg = write(&d, "c.toml", &PIPELINE.replace("reject_every = 31", "reject_every = 31\nio_error_first = true"));
+    let o = mogras(&["run", cfg.to_str().unwrap(), "--out", d.join("no-retry").to_str().unwrap(), "-q"]);
+    assert_eq!(o.status.code(), Some(1), "without retries the I/O errors fail their tasks");
+    assert_eq!(status(&d.join("no-retry"))["scaled"]["failed"].as_u64().unwrap(), 900);
+    run_ok(&cfg, &d.join("retry"), &["--retries", "1"]);
+    let st = status(&d.join("retry"));
+    assert_eq!(st["scaled"]["failed"].as_u64().unwrap(), 0);
+    assert_eq!(st["scaled"]["done"].as_u64().unwrap(), 900);
+}
+
+#[test]
 fn crash_resume_with_sigkill() {
     let d = tmp("crash");
     let text = "seed = 5\n[stages.numbers]\nuses = \"toy_source\"\ncount = 2000\n[stages.children]\nuses = \"toy_fanout\"\ninputs = [\"numbers\"]\nchildren = 2\n[stages.total]\nuses = \"toy_reduce\"\ninputs = [\"children\"]\npublish = \"summary\"\n";

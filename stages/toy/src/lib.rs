@@ -126,7 +126,14 @@ pub struct MapParams {
     /// Fail items whose value is divisible by this.
     #[serde(default)]
     pub fail_every: Option<i64>,
+    /// The first attempt at each item in this process fails with an I/O error (tests of
+    /// `--retries`).
+    #[serde(default)]
+    pub io_error_first: bool,
 }
+
+/// Items that already had their simulated I/O error in this process.
+static IO_FAILED_ONCE: std::sync::Mutex<Option<std::collections::HashSet<String>>> = std::sync::Mutex::new(None);
 
 fn default_factor() -> i64 {
     3
@@ -150,6 +157,12 @@ impl Stage for ToyMap {
         Ok(view.upstream("values")?.iter().map(|u| TaskSpec::new(u.key.clone()).item("values", &u.key)).collect())
     }
     fn run(&self, p: &MapParams, task: &mut TaskCtx<'_>) -> anyhow::Result<Outcome> {
+        if p.io_error_first {
+            let mut seen = IO_FAILED_ONCE.lock().expect("lock");
+            if seen.get_or_insert_with(Default::default).insert(task.key.to_string()) {
+                return Err(std::io::Error::new(std::io::ErrorKind::Interrupted, "simulated I/O error on the first attempt").into());
+            }
+        }
         let vals = decode(task.one("values")?.part("values.parquet")?)?;
         let v: i64 = vals.iter().sum::<i64>() * p.factor + busy_work(vals[0], p.work);
         if let Some(n) = p.fail_every {
