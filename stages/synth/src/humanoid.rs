@@ -115,6 +115,14 @@ fn build_cage() -> Cage {
         (1.745, 0.06, 0.075, -0.005, one_hot(head)),
     ] {
         c.extrude(neck, DVec3::new(0.0, y, z), DVec3::Y, DVec3::X, hw, hd, w);
+        if y == 1.54 {
+            // the front of the chin ring carries the jaw, so that jaw_pose opens the lower face
+            for &v in &c.faces[neck].clone() {
+                if c.pos[v as usize].z > 0.0 {
+                    c.weights[v as usize] = one_hot(j("jaw"));
+                }
+            }
+        }
     }
     for s in [1.0, -1.0] {
         let n = |part: &str| j(&side_name(s, part));

@@ -71,6 +71,11 @@ fn part_sets_find_every_part() {
     assert!(p.right_fingertips.iter().all(|&v| t[[v as usize, 0]] < -0.7));
     let n = m.template_normals();
     assert!(p.left_palm.iter().chain(&p.right_palm).all(|&v| n[v as usize].y < -0.4));
+    // the jaw moves the lower face
+    let jaw = joint_index("jaw").unwrap();
+    let on_jaw = m.dominant_joints().iter().filter(|&&d| d == jaw).count();
+    assert!(on_jaw >= 20, "{on_jaw} vertices follow the jaw");
+    assert!(p.head.len() > 100);
 }
 
 #[test]
