@@ -106,9 +106,7 @@ fn synthetic_world_runs_end_to_end_within_targets() {
         let ps = scene::scene_io::PreparedScene::decode(&item_data(&out, "floors", &row.scene)).unwrap();
         let obj = item_data(&out, "objects", &row.object);
         let object = geom::gltf_io::read_gltf_bytes(obj.part("object.glb").unwrap(), "object").unwrap();
-        let labels = ps.mesh.labels.clone().unwrap();
-        let free = scene::prep::GridSettings::default().free_labels;
-        let tris: Vec<[u32; 3]> = ps.mesh.triangles.iter().filter(|t| t.iter().all(|&i| !free.contains(&labels[i as usize]))).copied().collect();
+        let tris = scene::prep::occupying_triangles(&ps.mesh, &scene::prep::GridSettings::default().free_labels);
         let sdf = SignedDistance::new(&ps.mesh.positions, &tris);
         let (s, c) = row.yaw.sin_cos();
         for v in &object.positions {

@@ -170,16 +170,8 @@ impl Stage for PenFilter {
         let model = body_model(task, &p.model_file)?;
         let parts = PARTS.get_or_try(task.file_digest("body", &p.model_file)?, || model.part_sets(&body::PartOptions::default()))?;
         let feet = [&parts.left_foot, &parts.right_foot];
-        let forward = |mo: &Motion| -> anyhow::Result<body::PosedBatch> {
-            let betas: Vec<f64> = mo.betas.iter().map(|&b| b as f64).collect();
-            let shaped = model.shape(&betas, &[])?;
-            let n = mo.frames();
-            let poses = ndarray::Array2::from_shape_fn((n, 165), |(i, k)| mo.poses[i][k] as f64);
-            let transl = ndarray::Array2::from_shape_fn((n, 3), |(i, k)| mo.transl[i][k] as f64);
-            Ok(model.forward_batch(&shaped, poses.view(), transl.view())?)
-        };
-        let posed = forward(&motion)?;
-        let src = forward(&source)?;
+        let posed = motion.pose(&model)?.1;
+        let src = source.pose(&model)?.1;
         let (n, nv) = (motion.frames(), model.num_vertices());
         let (sy, cy) = pl.yaw.sin_cos();
         let to_object = |v: [f32; 3]| {

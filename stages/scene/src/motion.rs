@@ -61,6 +61,17 @@ impl Motion {
         Motion { fps: m.mocap_frame_rate, poses, transl, betas }
     }
 
+    /// The body's vertices and joints in every frame (and the shaped body, for its pelvis).
+    pub fn pose(&self, model: &body::BodyModel) -> anyhow::Result<(body::ShapedBody, body::PosedBatch)> {
+        let betas: Vec<f64> = self.betas.iter().map(|&b| b as f64).collect();
+        let shaped = model.shape(&betas, &[])?;
+        let n = self.frames();
+        let poses = ndarray::Array2::from_shape_fn((n, 165), |(i, k)| self.poses[i][k] as f64);
+        let transl = ndarray::Array2::from_shape_fn((n, 3), |(i, k)| self.transl[i][k] as f64);
+        let posed = model.forward_batch(&shaped, poses.view(), transl.view())?;
+        Ok((shaped, posed))
+    }
+
     pub fn to_parquet(&self) -> anyhow::Result<Vec<u8>> {
         let schema = motion_schema();
         let mut b = TableBuilder::new(&schema);

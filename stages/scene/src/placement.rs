@@ -358,8 +358,7 @@ mod tests {
     use rand::SeedableRng;
 
     fn occupying(m: &Mesh) -> Vec<[u32; 3]> {
-        let l = m.labels.as_ref().unwrap();
-        m.triangles.iter().filter(|t| t.iter().all(|&i| l[i as usize] != 2)).copied().collect()
+        crate::prep::occupying_triangles(m, &GridSettings::default().free_labels)
     }
 
     #[test]

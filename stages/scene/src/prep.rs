@@ -182,17 +182,20 @@ pub fn floor_points(mesh: &Mesh, floor_labels: &[u32]) -> Vec<[f32; 3]> {
     mesh.positions.iter().zip(labels).filter(|(_, l)| floor_labels.contains(l)).map(|(p, _)| *p).collect()
 }
 
+/// The triangles whose three vertices are occupying geometry (label not in `free_labels`);
+/// all triangles when the mesh has no labels.
+pub fn occupying_triangles(mesh: &Mesh, free_labels: &[u32]) -> Vec<[u32; 3]> {
+    match &mesh.labels {
+        Some(labels) => mesh.triangles.iter().filter(|t| t.iter().all(|&i| !free_labels.contains(&labels[i as usize]))).copied().collect(),
+        None => mesh.triangles.clone(),
+    }
+}
+
 /// Occupancy, floor height field, receptacles and their signed-distance grids.
 pub fn derive(mesh: &Mesh, s: &GridSettings) -> Result<Derived, PrepError> {
     let labels = mesh.labels.as_ref().ok_or(PrepError::NoLabels)?;
     let (lo, hi) = mesh.bounds().unwrap_or(([0.0; 3], [0.0; 3]));
-    // Occupancy from the triangles whose vertices are all occupying geometry.
-    let occupying: Vec<[u32; 3]> = mesh
-        .triangles
-        .iter()
-        .filter(|t| t.iter().all(|&i| !s.free_labels.contains(&labels[i as usize])))
-        .copied()
-        .collect();
+    let occupying = occupying_triangles(mesh, &s.free_labels);
     let occ = occupancy(
         &mesh.positions,
         &occupying,

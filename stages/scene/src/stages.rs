@@ -789,9 +789,7 @@ impl Stage for PlacementStage {
         let use_copy = p.use_collision_copy && ps.collision.is_some();
         let geo = PLACEMENT_SCENES.get_or_try(&format!("{scene_digest}/{use_copy}"), || -> anyhow::Result<_> {
             let collision: &Mesh = if use_copy { ps.collision.as_ref().expect("checked") } else { &ps.mesh };
-            let labels = collision.labels.clone().unwrap_or_else(|| vec![0; collision.positions.len()]);
-            let free = &crate::prep::GridSettings::default().free_labels;
-            let tris: Vec<[u32; 3]> = collision.triangles.iter().filter(|t| t.iter().all(|&i| !free.contains(&labels[i as usize]))).copied().collect();
+            let tris = crate::prep::occupying_triangles(collision, &crate::prep::GridSettings::default().free_labels);
             let sdf = SignedDistance::new(&collision.positions, &tris);
             Ok((collision.clone(), tris, sdf))
         })?;
@@ -1048,12 +1046,8 @@ impl Stage for WalkAlign {
         let model = body_model(task, &p.model_file)?;
         let (ps, walls) = (&scene.0, &scene.1);
         // The clip's joints and a body subsample, per frame.
-        let betas: Vec<f64> = clip.betas.iter().map(|&b| b as f64).collect();
-        let shaped = model.shape(&betas, &[])?;
+        let (shaped, posed) = clip.pose(&model)?;
         let n = clip.frames();
-        let poses = ndarray::Array2::from_shape_fn((n, 165), |(i, k)| clip.poses[i][k] as f64);
-        let transl = ndarray::Array2::from_shape_fn((n, 3), |(i, k)| clip.transl[i][k] as f64);
-        let posed = model.forward_batch(&shaped, poses.view(), transl.view())?;
         let nv = model.num_vertices();
         let step = (nv / p.body_samples.max(1)).max(1);
         let mut geo = ClipGeometry { joints: Vec::with_capacity(n), body: Vec::with_capacity(n) };
