@@ -153,8 +153,12 @@ fn synthetic_room(name: &str, seed: u64, spacing: f32) -> Mesh {
                     let p: [f32; 3] = std::array::from_fn(|k| lo[k] + size[k] * c[k] as f32 / n[k] as f32 + 0.003 * (rng.random::<f32>() - 0.5) * 2.0);
                     let shade = 0.06 * (rng.random::<f32>() - 0.5) + 0.04 * (p[0] * 7.0).sin() * (p[1] * 5.0).cos();
                     m.positions.push(p);
-                    m.colors.as_mut().map(|c| c.push([(color[0] + shade).clamp(0.0, 1.0), (color[1] + shade).clamp(0.0, 1.0), (color[2] + shade).clamp(0.0, 1.0), 1.0]));
-                    m.labels.as_mut().map(|l| l.push(label));
+                    if let Some(c) = m.colors.as_mut() {
+                        c.push([(color[0] + shade).clamp(0.0, 1.0), (color[1] + shade).clamp(0.0, 1.0), (color[2] + shade).clamp(0.0, 1.0), 1.0]);
+                    }
+                    if let Some(l) = m.labels.as_mut() {
+                        l.push(label);
+                    }
                     m.positions.len() as u32 - 1
                 })
             };
@@ -339,7 +343,7 @@ fn main() {
         for mesh in &meshes {
             for ratio in [0.1, 0.01] {
                 let mut cpu = Vec::new();
-                let (t, out) = time_median(n, || thread_cpu_ms(), |c0| {
+                let (t, out) = time_median(n, thread_cpu_ms, |c0| {
                     let o = run_fa(mesh, ratio, fa_weights());
                     cpu.push(thread_cpu_ms() - c0);
                     o

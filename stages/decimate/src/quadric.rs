@@ -109,7 +109,8 @@ impl Quadric {
         // Relative test: the determinant scales with the cube of the matrix, so compare with the
         // cube of its trace (all eigenvalues are >= 0, so the trace bounds the largest one).
         let tr = a00 + a11 + a22;
-        if !(det.abs() > 1e-9 * tr * tr * tr) {
+        // Written so that a NaN determinant also counts as ill-conditioned.
+        if det.abs().partial_cmp(&(1e-9 * tr * tr * tr)) != Some(std::cmp::Ordering::Greater) {
             return None;
         }
         let c11 = a00 * a22 - a02 * a02;
