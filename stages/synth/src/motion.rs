@@ -123,17 +123,26 @@ fn smoothstep(t: f64) -> f64 {
 /// Where a foot is at a time: ground point under the ankle, yaw, lift above the ground.
 #[derive(Clone, Copy, Debug)]
 struct FootState {
-    ground: DVec3,
-    yaw: f64,
-    lift: f64,
+    /// Ankle joint target (world).
+    ankle: DVec3,
+    /// World rotation of the foot (the ankle joint's frame).
+    foot_world: DMat3,
+    /// Heel-off pitch (rad) that the toes undo, so that they stay flat on the floor.
+    toe_pitch: f64,
     stance: bool,
 }
+
+/// Heel-off: the heel rises over the last part of stance, the foot rolling about the ball.
+const HEEL_OFF_START: f64 = 0.4;
+const HEEL_OFF_PITCH: f64 = 0.45;
 
 const STANCE: f64 = 0.6;
 
 /// Leg geometry of the shaped body in model coordinates.
 struct Rig {
     rest: Vec<DVec3>,
+    /// Ball of the foot (the `foot` joint) relative to the ankle, model frame.
+    ankle_to_ball: DVec3,
     ankle_height: f64,
     pelvis_height: f64,
 }
@@ -142,7 +151,7 @@ impl Rig {
     fn new(shaped: &ShapedBody) -> Rig {
         let rest = shaped.joints_rest.clone();
         let floor = shaped.v_shaped.chunks(3).map(|c| c[1]).fold(f64::INFINITY, f64::min);
-        Rig { ankle_height: rest[j("left_ankle")].y - floor, pelvis_height: rest[j("pelvis")].y - floor, rest }
+        Rig { ankle_to_ball: rest[j("left_foot")] - rest[j("left_ankle")], ankle_height: rest[j("left_ankle")].y - floor, pelvis_height: rest[j("pelvis")].y - floor, rest }
     }
     fn leg_length(&self, side: &str) -> (f64, f64) {
         let h = self.rest[j(&format!("{side}_hip"))];
@@ -258,6 +267,16 @@ pub fn generate(model: &BodyModel, spec: &MotionSpec) -> Result<Motion, body::Bo
     phase.iter_mut().for_each(|x| *x -= p_ref - 0.15);
     let path = Path::new(walk.as_ref().map(|w| &w.0).unwrap_or(&PathShape::Straight), spec.start, spec.heading, s[0] - 1.0, s[m - 1] + 1.0);
     let time_of_phase = |ph: f64| -> usize { phase.partition_point(|&x| x < ph).min(m - 1) };
+    // The foot flat at ground point `g` (under the ankle) with yaw `h`, pitched by `pitch`
+    // about its ball: the ankle target and the foot's world rotation.
+    let placed = |g: DVec3, h: f64, pitch: f64, side: f64| -> (DVec3, DMat3) {
+        let flat = world_from_model(h);
+        let ball_offset = DVec3::new(rig.ankle_to_ball.x * side.signum(), rig.ankle_to_ball.y, rig.ankle_to_ball.z);
+        let ankle_flat = g + DVec3::Z * rig.ankle_height;
+        let ball = ankle_flat + flat * ball_offset;
+        let w = flat * DMat3::from_rotation_x(pitch);
+        (ball - w * ball_offset, w)
+    };
     let foot_at = |side: f64, i: usize| -> FootState {
         let offset_phase = if side > 0.0 { 0.0 } else { 0.5 };
         let ph = phase[i] - offset_phase;
@@ -272,17 +291,30 @@ pub fn generate(model: &BodyModel, spec: &MotionSpec) -> Result<Motion, body::Bo
         if walk.is_none() {
             let (p, h) = path.at(0.0);
             let left = DVec3::new(-h.sin(), h.cos(), 0.0);
-            return FootState { ground: p + left * half_width * side, yaw: h, lift: 0.0, stance: true };
+            let (ankle, foot_world) = placed(p + left * half_width * side, h, 0.0, side);
+            return FootState { ankle, foot_world, toe_pitch: 0.0, stance: true };
         }
         if within < STANCE {
             let (p, h) = step(k);
-            FootState { ground: p, yaw: h, lift: 0.0, stance: true }
+            let pitch = HEEL_OFF_PITCH * smoothstep((within - HEEL_OFF_START) / (STANCE - HEEL_OFF_START));
+            let (ankle, foot_world) = placed(p, h, pitch, side);
+            FootState { ankle, foot_world, toe_pitch: pitch, stance: true }
         } else {
             let u = (within - STANCE) / (1.0 - STANCE);
             let (a, ha) = step(k);
             let (b, hb) = step(k + 1.0);
             let e = smoothstep(u);
-            FootState { ground: a.lerp(b, e), yaw: ha + (hb - ha) * e, lift: 0.06 * (PI * u).sin(), stance: false }
+            let (start, _) = placed(a, ha, HEEL_OFF_PITCH, side);
+            let (end, _) = placed(b, hb, 0.0, side);
+            // toes drop back after toe-off and rise a little before the heel lands
+            let pitch = HEEL_OFF_PITCH * (1.0 - smoothstep(u / 0.5)) - 0.12 * (PI * u).sin() * smoothstep((u - 0.4) / 0.3);
+            let yaw = ha + (hb - ha) * e;
+            FootState {
+                ankle: start.lerp(end, e) + DVec3::Z * 0.06 * (PI * u).sin(),
+                foot_world: world_from_model(yaw) * DMat3::from_rotation_x(pitch),
+                toe_pitch: HEEL_OFF_PITCH * (1.0 - smoothstep(u / 0.3)),
+                stance: false,
+            }
         }
     };
     let mut out = Motion { poses: Vec::with_capacity(n), trans: Vec::with_capacity(n), stance: Vec::with_capacity(n), max_reach_deficit: 0.0 };
@@ -316,8 +348,7 @@ pub fn generate(model: &BodyModel, spec: &MotionSpec) -> Result<Motion, body::Bo
             let mut deficit = 0.0f64;
             for (k, side) in ["left", "right"].iter().enumerate() {
                 let hip = pelvis_pos + pelvis_rot * (rig.rest[j(&format!("{side}_hip"))] - pelvis_rest);
-                let target = feet[k].ground + DVec3::Z * (rig.ankle_height + feet[k].lift);
-                deficit = deficit.max(hip.distance(target) - (l1 + l2) * 0.995);
+                deficit = deficit.max(hip.distance(feet[k].ankle) - (l1 + l2) * 0.995);
             }
             if deficit <= 0.0 {
                 break;
@@ -343,9 +374,10 @@ pub fn generate(model: &BodyModel, spec: &MotionSpec) -> Result<Motion, body::Bo
         }
         let mut worst = 0.0f64;
         for (k, side) in ["left", "right"].iter().enumerate() {
-            let target = feet[k].ground + DVec3::Z * (rig.ankle_height + feet[k].lift);
-            let knee_dir = DVec3::new(feet[k].yaw.cos(), feet[k].yaw.sin(), 0.0);
-            let d = solve_leg(&rig, &mut pose, side, pelvis_rot, pelvis_pos, target, world_from_model(feet[k].yaw), knee_dir + forward);
+            let knee_dir = feet[k].foot_world * DVec3::Z;
+            let knee_dir = DVec3::new(knee_dir.x, knee_dir.y, 0.0).normalize_or(forward);
+            let d = solve_leg(&rig, &mut pose, side, pelvis_rot, pelvis_pos, feet[k].ankle, feet[k].foot_world, knee_dir + forward);
+            set(&mut pose, j(&format!("{side}_foot")), DMat3::from_rotation_x(-feet[k].toe_pitch));
             worst = worst.max(d);
         }
         out.max_reach_deficit = out.max_reach_deficit.max(worst);

@@ -30,17 +30,22 @@ fn measure(model: &BodyModel, spec: &MotionSpec) -> Stats {
                 min_sole_z = min_sole_z.min(out.vertices[[f, v as usize, 2]]);
             }
             if m.stance[f][side] && m.stance[f - 1][side] {
-                // horizontal speed of the sole's centroid while planted
-                let c = |k: usize| {
-                    let (mut x, mut y) = (0.0, 0.0);
-                    for &v in sole.iter() {
-                        x += out.vertices[[k, v as usize, 0]];
-                        y += out.vertices[[k, v as usize, 1]];
-                    }
-                    (x / sole.len() as f64, y / sole.len() as f64)
-                };
-                let (a, b) = (c(f), c(f - 1));
-                slide.push(((a.0 - b.0).hypot(a.1 - b.1)) * FPS);
+                // horizontal speed of the sole vertices touching the floor in both frames
+                // (the heel leaves the floor in late stance; the ball and toes stay)
+                let z = |k: usize, v: u32| out.vertices[[k, v as usize, 2]];
+                let touching: Vec<u32> = sole.iter().copied().filter(|&v| z(f, v) < 0.012 && z(f - 1, v) < 0.012).collect();
+                if touching.is_empty() {
+                    continue;
+                }
+                let speed = touching
+                    .iter()
+                    .map(|&v| {
+                        let (a, b) = ((out.vertices[[f, v as usize, 0]], out.vertices[[f, v as usize, 1]]), (out.vertices[[f - 1, v as usize, 0]], out.vertices[[f - 1, v as usize, 1]]));
+                        (a.0 - b.0).hypot(a.1 - b.1) * FPS
+                    })
+                    .sum::<f64>()
+                    / touching.len() as f64;
+                slide.push(speed);
             }
         }
     }
