@@ -553,8 +553,10 @@ Queue: a radix heap (monotone min-heap over the costs' f32 bits) with lazy inval
 A short-edge tie-break (10⁻⁶ · |e|² · area) spreads collapses over exactly flat regions.
 
 Parallel mode (`decimate_parallel`): slabs of equal face count along the longest axis, every
-vertex used by two slabs locked, slabs decimated with rayon, then one serial pass over the
-stitched mesh to the exact target (its quadrics are rebuilt from the stitched mesh).
+vertex used by two slabs locked, each slab decimated with rayon to its share of the target plus
+the faces touching its locked border (so it does not decimate its interior harder to make up
+for them), then one serial pass over the stitched mesh to the exact target (its quadrics are
+rebuilt from the stitched mesh).
 
 Memory: peak heap bytes allocated during one `decimate` call (a counting global allocator in
 the benchmark), divided by the input triangles; the input arrays themselves are not counted.
@@ -660,6 +662,8 @@ fn write_outputs(dir: &Path, cpu: &str, cores: usize, runs: usize, samples: usiz
     for (label, _, r) in ablation {
         let _ = writeln!(md, "| {} | {} | {:.5} | {:.6} | {} | {:.4} |", r.mesh, label, r.hausdorff, r.chamfer, opt(r.uv_error, 5), r.normal_consistency);
     }
+    // Ratios of absent features (no open border, no sharp edge) read as a dash, not NaN.
+    let md = md.replace("| NaN |", "| – |").replace("| NaN |", "| – |").replace("| NaN (best) |", "| – |");
     for (name, text) in [("decimation.csv", &csv), ("decimation.md", &md)] {
         let path = dir.join(name);
         match std::fs::write(&path, text) {
