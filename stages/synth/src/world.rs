@@ -251,7 +251,7 @@ fn plan_clips(n: usize, seed: u64) -> Vec<ClipPlan> {
             kind: kind.clone(),
             duration: dur,
             start: [round3(rng.random_range(-2.0..2.0)), round3(rng.random_range(-2.0..2.0))],
-            heading: round3(rng.random_range(-PI_..PI_)),
+            heading: round3(rng.random_range(-std::f64::consts::PI..std::f64::consts::PI)),
             betas: (0..10).map(|k| if k < 4 { round3(rng.random_range(-1.5..1.5)) } else { 0.0 }).collect(),
         };
         out.push(ClipPlan { truth: ClipTruth { sid, split: split.into(), feat_p, smplx_path, duration: dur, motion: kind, max_reach_deficit_m: 0.0, segments }, babel, spec });
@@ -259,7 +259,6 @@ fn plan_clips(n: usize, seed: u64) -> Vec<ClipPlan> {
     out
 }
 
-const PI_: f64 = std::f64::consts::PI;
 
 fn write_scene(w: &mut Writer, s: &Scene) -> Result<usize, SynthError> {
     let dir = format!("scannet/scans/{}", s.name);
