@@ -422,3 +422,34 @@ fn tables_read_with_pyarrow_and_duckdb() {
     assert!(o.status.success(), "{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
     assert!(String::from_utf8_lossy(&o.stdout).contains("checked 6 tables"));
 }
+
+#[test]
+fn slurm_script_runs_shards_concurrently_then_assembles() {
+    let d = tmp("slurm");
+    let cfg = write(&d, "c.toml", PIPELINE);
+    let reference = d.join("reference");
+    run_ok(&cfg, &reference, &["--jobs", "1"]);
+    // `sbatch` on PATH is a test double that runs the array tasks at once, concurrently.
+    let bin_dir = d.join("bin");
+    std::fs::create_dir_all(&bin_dir).unwrap();
+    let fake = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/support/fake-sbatch");
+    std::fs::copy(&fake, bin_dir.join("sbatch")).unwrap();
+    let log = d.join("sbatch.log");
+    let path = format!("{}:{}", bin_dir.display(), std::env::var("PATH").unwrap_or_default());
+    let out = d.join("cluster");
+    let o = Command::new(bin())
+        .args(["slurm", cfg.to_str().unwrap(), "--out", out.to_str().unwrap(), "--shards", "3", "--cpus", "1", "--submit"])
+        .env("PATH", path)
+        .env("FAKE_SBATCH_LOG", &log)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+    let calls = std::fs::read_to_string(&log).unwrap();
+    assert_eq!(calls.lines().count(), 2, "one array, one assembling run: {calls}");
+    assert!(calls.contains("--array=0-2") && calls.contains("--dependency=afterany:4242"), "{calls}");
+    for i in 0..3 {
+        assert!(out.join(format!("status.shard-{i}-of-3.json")).exists(), "shard {i} ran");
+    }
+    assert_store_consistent(&out);
+    assert_eq!(digests(&out, STAGES), digests(&reference, STAGES), "concurrent shards + assembly differ from one process");
+}

@@ -30,6 +30,97 @@ pub enum EngineCommand {
     Stages,
     /// Writes the JSON schema of every table the engine and the stages write.
     Schemas(SchemasArgs),
+    /// Writes (or submits) a SLURM batch script: one array of shard tasks sharing the run
+    /// directory, then one assembling run that finishes the global stages.
+    Slurm(SlurmArgs),
+}
+
+#[derive(Args)]
+pub struct SlurmArgs {
+    #[command(flatten)]
+    pub cfg: ConfigArgs,
+    /// The run directory (shared by every task; on a shared file system).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Shard tasks in the array.
+    #[arg(long, default_value_t = 16)]
+    pub shards: u32,
+    /// Array tasks running at once (`--array=0-N%K`); 0 = no limit.
+    #[arg(long, default_value_t = 0)]
+    pub max_running: u32,
+    /// CPUs per task (also the `--jobs` of each run).
+    #[arg(long, default_value_t = 4)]
+    pub cpus: u32,
+    #[arg(long)]
+    pub partition: Option<String>,
+    /// Time limit per task, SLURM syntax (e.g. 02:00:00).
+    #[arg(long)]
+    pub time: Option<String>,
+    /// Submits the script with bash (it calls sbatch) instead of printing it.
+    #[arg(long)]
+    pub submit: bool,
+}
+
+/// Quotes a string for a POSIX shell.
+fn sh(s: &str) -> String {
+    format!("'{}'", s.replace('\'', "'\\''"))
+}
+
+/// The batch script: no polling; SLURM's dependency chain sequences the two steps.
+pub fn slurm_script(a: &SlurmArgs, exe: &Path) -> String {
+    let abs = |p: &Path| std::fs::canonicalize(p).unwrap_or_else(|_| std::env::current_dir().map(|d| d.join(p)).unwrap_or(p.to_path_buf()));
+    let config = abs(&a.cfg.config);
+    let out = abs(&a.out);
+    let sets: String = a.cfg.set.iter().map(|s| format!(" --set {}", sh(s))).collect();
+    let mut common = format!("--cpus-per-task={}", a.cpus);
+    if let Some(p) = &a.partition {
+        common.push_str(&format!(" --partition={}", sh(p)));
+    }
+    if let Some(t) = &a.time {
+        common.push_str(&format!(" --time={}", sh(t)));
+    }
+    let limit = if a.max_running > 0 { format!("%{}", a.max_running) } else { String::new() };
+    let run = format!("{} run {}{sets} --out {} --jobs {} --no-progress", sh(&exe.display().to_string()), sh(&config.display().to_string()), sh(&out.display().to_string()), a.cpus);
+    let n = a.shards.max(1);
+    format!(
+        "#!/usr/bin/env bash\n\
+         # mogras on SLURM: {n} shard tasks share {out}, then one run assembles the global stages.\n\
+         # The assembling run starts after every shard ended (afterany): it computes what a failed\n\
+         # or pre-empted shard left, and its exit code and status.json report any failure.\n\
+         set -euo pipefail\n\
+         mkdir -p {logs}\n\
+         array=$(sbatch --parsable --job-name=mogras-shards --array=0-{last}{limit} {common} --output={logs}/shard-%a.log --wrap={shard_cmd})\n\
+         sbatch --parsable --job-name=mogras-assemble --dependency=afterany:\"$array\" {common} --output={logs}/assemble.log --wrap={assemble_cmd}\n\
+         echo \"submitted array $array and its assembling run\"\n",
+        out = out.display(),
+        logs = sh(&out.join("slurm").display().to_string()),
+        last = n - 1,
+        shard_cmd = sh(&format!("{run} --shard \"$SLURM_ARRAY_TASK_ID/{n}\"")),
+        assemble_cmd = sh(&run),
+    )
+}
+
+fn cmd_slurm(a: SlurmArgs) -> i32 {
+    if let Err(c) = load(&a.cfg) {
+        return c;
+    }
+    let exe = std::env::current_exe().unwrap_or_else(|_| PathBuf::from("mogras"));
+    let script = slurm_script(&a, &exe);
+    if !a.submit {
+        print!("{script}");
+        return 0;
+    }
+    match std::process::Command::new("bash").arg("-c").arg(&script).status() {
+        Ok(s) if s.success() => 0,
+        Ok(s) => {
+            eprintln!("error: submitting the SLURM jobs failed ({s})");
+            EXIT_FAILED
+        }
+        Err(e) => {
+            eprintln!("error: cannot run bash to submit the SLURM jobs: {e}");
+            EXIT_IO
+        }
+    }
 }
 
 #[derive(Args)]
@@ -147,6 +238,7 @@ pub fn run(cmd: EngineCommand) -> i32 {
             0
         }
         EngineCommand::Schemas(a) => cmd_schemas(a),
+        EngineCommand::Slurm(a) => cmd_slurm(a),
     }
 }
 
