@@ -67,6 +67,24 @@ fn main() {
         let nnz = w.iter().filter(|&&x| x != 0.0).count() as f64 / m.num_vertices() as f64;
         models.push((format!("{path}: V = {}, {nnz:.2} skinning joints per vertex", m.num_vertices()), m));
     }
+    for (what, m) in &models {
+        // the solver's use: Jacobians of a subsample of vertices (FLEX uses ~625) per iteration
+        let shaped = m.shape(&[0.5, -0.3, 0.2], &[]).expect("valid betas");
+        let (poses, transl) = random_poses(1, 0.6, 3);
+        let pose = poses.row(0).to_vec();
+        let ids: Vec<usize> = (0..m.num_vertices()).step_by((m.num_vertices() / 625).max(1)).take(625).collect();
+        let mut t = Vec::new();
+        one.install(|| {
+            for _ in 0..repeats {
+                let c = cpu_ms();
+                std::hint::black_box(m.vertex_jacobian(&shaped, &pose, [0.0; 3], &ids).expect("jacobian"));
+                std::hint::black_box(m.joint_jacobian(&shaped, &pose, [transl[[0, 0]], 0.0, 0.0]).expect("jacobian"));
+                t.push(cpu_ms() - c);
+            }
+        });
+        t.sort_by(|a, b| a.total_cmp(b));
+        println!("  {what}: vertex Jacobian of {} vertices + joint Jacobian (168 columns): CPU median {:.2} ms", ids.len(), t[t.len() / 2]);
+    }
     for (what, m) in models {
         println!("  {what}: density {:.3}, {} layout", m.pose_dirs_density(), if m.pose_dirs_are_sparse() { "sparse" } else { "dense" });
         let (med, min, cpu) = time_batch(&m, frames, repeats, &one);

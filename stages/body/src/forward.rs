@@ -153,7 +153,7 @@ impl BodyModel {
         match &self.pose_dirs {
             PoseDirs::Sparse { .. } => self.add_sparse_pose_offsets(&features, &mut v),
             PoseDirs::Dense(m) => {
-                let off = ndarray::ArrayView1::from(&features).dot(m);
+                let off = m.dot(&ndarray::ArrayView1::from(&features));
                 for (a, b) in v.iter_mut().zip(off.iter()) {
                     *a += b;
                 }
@@ -273,11 +273,11 @@ impl BodyModel {
         // Dense correctives: one matrix product for all frames beats N matrix-vector products.
         let dense_offsets = match &self.pose_dirs {
             PoseDirs::Dense(m) => {
-                let mut feats = Array2::zeros((n, m.nrows()));
+                let mut feats = Array2::zeros((n, m.ncols()));
                 for (i, k) in kins.iter().enumerate() {
                     feats.row_mut(i).assign(&ndarray::ArrayView1::from(&self.pose_features(k)));
                 }
-                Some(feats.dot(m))
+                Some(feats.dot(&m.t()))
             }
             PoseDirs::Sparse { .. } => None,
         };

@@ -71,8 +71,8 @@ impl BodyModel {
                 .flat_map(|i| (0..9).map(move |m| (9 * blocks[i] as usize + m, DVec3::new(coeffs[i][0][m], coeffs[i][1][m], coeffs[i][2][m]))))
                 .filter(|(_, c)| *c != DVec3::ZERO)
                 .collect(),
-            PoseDirs::Dense(m) => (0..m.nrows())
-                .map(|k| (k, DVec3::new(m[[k, 3 * v]], m[[k, 3 * v + 1]], m[[k, 3 * v + 2]])))
+            PoseDirs::Dense(m) => (0..m.ncols())
+                .map(|k| (k, DVec3::new(m[[3 * v, k]], m[[3 * v + 1, k]], m[[3 * v + 2, k]])))
                 .filter(|(_, c)| *c != DVec3::ZERO)
                 .collect(),
         }
@@ -99,6 +99,7 @@ impl BodyModel {
         let mut points = Vec::with_capacity(vertices.len());
         let mut moment = vec![DVec3::ZERO; nj];
         let mut mass = vec![0.0f64; nj];
+        let mut rest_rate = vec![[DVec3::ZERO; 3]; nj];
         for (row, &v) in vertices.iter().enumerate() {
             let coeffs = self.vertex_pose_coeffs(v);
             let mut vp = DVec3::new(shaped.v_shaped[3 * v], shaped.v_shaped[3 * v + 1], shaped.v_shaped[3 * v + 2]);
@@ -130,14 +131,23 @@ impl BodyModel {
                     put_block(&mut jac, r0, 3 * j, -skew(moment[j] - mass[j] * kin.world_pos[j]) * rate[j]);
                 }
             }
-            // Correctives: v_posed moves by posedirs . d vec(R_j - I), then is skinned by `blended`.
+            // Correctives: v_posed moves by posedirs . d vec(R_j - I), then is skinned by
+            // `blended`; summed per joint first, so that the 3x3 product runs once per column.
+            rest_rate.iter_mut().for_each(|r| *r = [DVec3::ZERO; 3]);
             for (k, c) in &coeffs {
                 let j = k / 9 + 1;
                 let m = k % 9;
                 for i in 0..3 {
-                    let d = blended * (*c * dvec[j][i][m]);
-                    for r in 0..3 {
-                        jac[[r0 + r, 3 * j + i]] += d[r];
+                    rest_rate[j][i] += *c * dvec[j][i][m];
+                }
+            }
+            for (j, rates) in rest_rate.iter().enumerate().skip(1) {
+                for (i, r) in rates.iter().enumerate() {
+                    if *r != DVec3::ZERO {
+                        let d = blended * *r;
+                        for row in 0..3 {
+                            jac[[r0 + row, 3 * j + i]] += d[row];
+                        }
                     }
                 }
             }

@@ -38,7 +38,8 @@ const SPARSE_POSEDIRS_MAX_DENSITY: f64 = 0.2;
 
 #[derive(Clone, Debug)]
 pub(crate) enum PoseDirs {
-    /// 9(J-1) x 3V, so that features (N x 9(J-1)) times it gives all frames' offsets.
+    /// 3V x 9(J-1), the file's layout: a vertex's coefficients are contiguous (for the
+    /// Jacobians), and features (N x 9(J-1)) times its transpose gives all frames' offsets.
     Dense(Array2<f64>),
     /// Per vertex, the non-root joints whose rotation moves it (block b = joint b + 1) with
     /// the 3 x 9 coefficients of that joint's features: contiguous, so that a block is a
@@ -190,12 +191,9 @@ impl BodyModel {
             }
             PoseDirs::Sparse { offsets, blocks, coeffs }
         } else {
-            let mut m = Array2::zeros((nf, 3 * nv));
-            for v in 0..nv {
-                for c in 0..3 {
-                    m.column_mut(3 * v + c).assign(&a.posedirs.slice(ndarray::s![v, c, ..]));
-                }
-            }
+            let m = a.posedirs.to_shape((3 * nv, nf)).map(|v| v.to_owned()).unwrap_or_else(|_| {
+                Array2::from_shape_fn((3 * nv, nf), |(r, k)| a.posedirs[[r / 3, r % 3, k]])
+            });
             PoseDirs::Dense(m)
         };
 
