@@ -141,7 +141,10 @@ pub(crate) struct Work {
     refs: Vec<u32>,
     // Per face.
     tri: Vec<[u32; 3]>,
-    face_alive: Vec<bool>,
+    /// The geometric vertices of each face (a copy of `geo` through `tri`, kept so that the
+    /// loop reads a face's vertices in one access instead of three dependent ones); `NONE`
+    /// marks a collapsed face.
+    face_vertices: Vec<[u32; 3]>,
     /// Unit normal of each face at input (zero for slivers), for the normal-rotation limit.
     normal0: Vec<[f32; 3]>,
     /// Scratch buffers for the stars of a collapse's two ends.
@@ -190,10 +193,10 @@ impl Work {
     /// The corner of face `f` at geometric vertex `v`.
     #[inline]
     fn corner(&self, f: usize, v: u32) -> usize {
-        let t = self.tri[f];
-        if self.geo[t[0] as usize] == v {
+        let t = self.face_vertices[f];
+        if t[0] == v {
             0
-        } else if self.geo[t[1] as usize] == v {
+        } else if t[1] == v {
             1
         } else {
             2
@@ -202,8 +205,12 @@ impl Work {
 
     #[inline]
     fn face_geo(&self, f: usize) -> [u32; 3] {
-        let t = self.tri[f];
-        [self.geo[t[0] as usize], self.geo[t[1] as usize], self.geo[t[2] as usize]]
+        self.face_vertices[f]
+    }
+
+    #[inline]
+    fn face_alive(&self, f: usize) -> bool {
+        self.face_vertices[f][0] != NONE
     }
 }
 
@@ -265,7 +272,7 @@ fn weld_wedges(mesh: &MeshView, settings: &Settings) -> Work {
         count: vec![0; g],
         refs: Vec::new(),
         tri: Vec::new(),
-        face_alive: Vec::new(),
+        face_vertices: Vec::new(),
         normal0: Vec::new(),
         star_remove: Vec::with_capacity(64),
         star_keep: Vec::with_capacity(64),
@@ -319,7 +326,7 @@ fn build_adjacency(work: &mut Work, mesh: &MeshView) {
         }
     }
     work.refs = refs;
-    work.face_alive = vec![true; nf];
+    work.face_vertices = tri.iter().map(|t| t.map(|w| work.geo[w as usize])).collect();
     work.alive_faces = nf;
     work.tri = tri;
 }
@@ -794,7 +801,7 @@ fn rank_edges(work: &mut Work) -> CollapseQueue {
         let m = work.next_mark();
         for r in work.faces_of(v) {
             let f = work.refs[r] as usize;
-            if !work.face_alive[f] {
+            if !work.face_alive(f) {
                 continue;
             }
             for w in work.face_geo(f) {
@@ -866,7 +873,7 @@ fn gather_star(work: &Work, v: u32, star: &mut Vec<StarFace>) {
     star.clear();
     for r in work.faces_of(v) {
         let f = work.refs[r] as usize;
-        if !work.face_alive[f] {
+        if !work.face_alive(f) {
             continue;
         }
         let fg = work.face_geo(f);
@@ -1046,7 +1053,7 @@ fn perform_collapse(work: &mut Work, plan: &Plan, shared: [u32; 2], maps: &[(u32
     let (keep, remove) = (plan.keep as usize, plan.remove as usize);
     for &f in &shared {
         if f != NONE {
-            work.face_alive[f as usize] = false;
+            work.face_vertices[f as usize] = [NONE; 3];
             work.alive_faces -= 1;
         }
     }
@@ -1078,18 +1085,19 @@ fn perform_collapse(work: &mut Work, plan: &Plan, shared: [u32; 2], maps: &[(u32
     let star_r = std::mem::take(&mut work.star_remove);
     for s in &star_r {
         let f = s.face as usize;
-        if !work.face_alive[f] {
+        if !work.face_alive(f) {
             continue;
         }
         let k = s.corner as usize;
         let wr = work.tri[f][k];
         work.tri[f][k] = if work.wedged { maps.iter().find(|m| m.0 == wr).map_or(wr, |m| m.1) } else { keep_wedge };
+        work.face_vertices[f][k] = plan.keep;
         work.refs.push(f as u32);
     }
     work.star_remove = star_r;
     let star_k = std::mem::take(&mut work.star_keep);
     for s in &star_k {
-        if work.face_alive[s.face as usize] {
+        if work.face_alive(s.face as usize) {
             work.refs.push(s.face);
         }
     }
@@ -1166,7 +1174,7 @@ fn compact(work: &Work, mesh: &MeshView, settings: &Settings, target_faces: usiz
     let mut source_vertex = Vec::new();
     let mut triangles = Vec::with_capacity(work.alive_faces);
     for (f, t) in work.tri.iter().enumerate() {
-        if !work.face_alive[f] {
+        if !work.face_alive(f) {
             continue;
         }
         let mut out = [0u32; 3];
