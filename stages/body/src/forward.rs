@@ -277,7 +277,20 @@ impl BodyModel {
                 for (i, k) in kins.iter().enumerate() {
                     feats.row_mut(i).assign(&ndarray::ArrayView1::from(&self.pose_features(k)));
                 }
-                Some(feats.dot(&m.t()))
+                // vertex blocks in parallel: the product is single-threaded on its own
+                let rows = m.nrows();
+                let block = rows.div_ceil(4 * rayon::current_num_threads()).max(3).next_multiple_of(3);
+                let parts: Vec<(usize, Array2<f64>)> = (0..rows)
+                    .step_by(block)
+                    .collect::<Vec<_>>()
+                    .into_par_iter()
+                    .map(|r0| (r0, feats.dot(&m.slice(ndarray::s![r0..(r0 + block).min(rows), ..]).t())))
+                    .collect();
+                let mut off = Array2::zeros((n, rows));
+                for (r0, p) in parts {
+                    off.slice_mut(ndarray::s![.., r0..r0 + p.ncols()]).assign(&p);
+                }
+                Some(off)
             }
             PoseDirs::Sparse { .. } => None,
         };
