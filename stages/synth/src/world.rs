@@ -111,8 +111,39 @@ pub struct ClipTruth {
     /// Largest distance (m) by which an ankle target was beyond the leg's reach (the foot then
     /// slides by up to that much), for audit.
     pub max_reach_deficit_m: f64,
+    /// Ground-truth foot contact: per foot, the [first, last] frame ranges (inclusive, 120 fps
+    /// frame indices of the clip) during which that foot is planted.
+    pub foot_contact: FootContact,
     /// Segments (start, end, act_cat) as labelled, and whether the walk filter should keep each.
     pub segments: Vec<SegmentTruth>,
+}
+
+#[derive(Clone, Debug, Default, Serialize)]
+pub struct FootContact {
+    pub left: Vec<[usize; 2]>,
+    pub right: Vec<[usize; 2]>,
+}
+
+/// Frame ranges where `flags` holds.
+fn runs(flags: impl Iterator<Item = bool>) -> Vec<[usize; 2]> {
+    let mut out = Vec::new();
+    let mut start = None;
+    let mut last = 0;
+    for (i, f) in flags.enumerate() {
+        match (f, start) {
+            (true, None) => start = Some(i),
+            (false, Some(s)) => {
+                out.push([s, i - 1]);
+                start = None;
+            }
+            _ => {}
+        }
+        last = i;
+    }
+    if let Some(s) = start {
+        out.push([s, last]);
+    }
+    out
 }
 
 #[derive(Clone, Debug, Serialize)]
@@ -254,7 +285,7 @@ fn plan_clips(n: usize, seed: u64) -> Vec<ClipPlan> {
             heading: round3(rng.random_range(-std::f64::consts::PI..std::f64::consts::PI)),
             betas: (0..10).map(|k| if k < 4 { round3(rng.random_range(-1.5..1.5)) } else { 0.0 }).collect(),
         };
-        out.push(ClipPlan { truth: ClipTruth { sid, split: split.into(), feat_p, smplx_path, duration: dur, motion: kind, max_reach_deficit_m: 0.0, segments }, babel, spec });
+        out.push(ClipPlan { truth: ClipTruth { sid, split: split.into(), feat_p, smplx_path, duration: dur, motion: kind, max_reach_deficit_m: 0.0, foot_contact: FootContact::default(), segments }, babel, spec });
     }
     out
 }
@@ -360,6 +391,7 @@ pub fn generate(opts: &SynthOptions, out_dir: &Path) -> Result<Manifest, SynthEr
     for p in plans.iter_mut() {
         let motion = generate_motion(&model, &p.spec)?;
         p.truth.max_reach_deficit_m = (motion.max_reach_deficit * 1e6).round() / 1e6;
+        p.truth.foot_contact = FootContact { left: runs(motion.stance.iter().map(|s| s[0])), right: runs(motion.stance.iter().map(|s| s[1])) };
         total_frames += motion.poses.len();
         let bytes = geom::npz::write_amass_bytes(&to_amass(&motion, &p.spec.betas)).map_err(geom_err(&p.truth.smplx_path))?;
         w.put(&format!("amass/{}", p.truth.smplx_path), &bytes)?;
@@ -404,4 +436,16 @@ pub fn generate(opts: &SynthOptions, out_dir: &Path) -> Result<Manifest, SynthEr
     let path = out_dir.join("manifest.json");
     std::fs::write(&path, bytes).map_err(|source| SynthError::Io { path, source })?;
     Ok(manifest)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::runs;
+
+    #[test]
+    fn contact_runs() {
+        assert_eq!(runs([true, true, false, true].into_iter()), vec![[0, 1], [3, 3]]);
+        assert_eq!(runs([false, false].into_iter()), Vec::<[usize; 2]>::new());
+        assert_eq!(runs([false, true, true].into_iter()), vec![[1, 2]]);
+    }
 }

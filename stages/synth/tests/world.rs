@@ -55,6 +55,14 @@ fn the_world_reads_back_with_the_expected_statistics() {
         assert!((dur - clip["duration"].as_f64().unwrap()).abs() < 0.01, "{path}: {dur} s");
         assert_eq!(m.betas.len(), 16);
         assert!(clip["max_reach_deficit_m"].as_f64().unwrap() < 0.005, "{path}: a foot target out of reach");
+        // walks alternate their feet; standing clips keep both down throughout
+        let contact = &clip["foot_contact"];
+        let (l, r) = (contact["left"].as_array().unwrap().len(), contact["right"].as_array().unwrap().len());
+        if clip["motion"].get("walk").is_some() {
+            assert!(l >= 2 && r >= 2, "{path}: {l} left and {r} right stances");
+        } else {
+            assert_eq!((l, r), (1, 1), "{path}");
+        }
         for s in clip["segments"].as_array().unwrap() {
             if s["keep"].as_bool().unwrap() {
                 expect.push((clip["sid"].as_str().unwrap().to_string(), s["start_t"].as_f64().unwrap(), s["end_t"].as_f64().unwrap()));
