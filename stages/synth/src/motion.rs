@@ -362,8 +362,9 @@ pub fn generate(model: &BodyModel, spec: &MotionSpec) -> Result<Motion, body::Bo
         match &spec.kind {
             MotionKind::Wave => {
                 let w = (TAU * 1.5 * t).sin();
-                set(&mut pose, j("right_shoulder"), DMat3::from_rotation_z(-0.4 + 0.1 * w));
-                set(&mut pose, j("right_elbow"), DMat3::from_rotation_y(1.6 + 0.35 * w));
+                // upper arm out and a little up, forearm raised and swinging side to side
+                set(&mut pose, j("right_shoulder"), DMat3::from_rotation_z(-0.3 + 0.05 * w));
+                set(&mut pose, j("right_elbow"), DMat3::from_rotation_z(-(1.3 + 0.3 * w)));
             }
             MotionKind::Reach => {
                 let e = smoothstep(2.0 * t / spec.duration) * smoothstep(2.0 - 2.0 * t / spec.duration);

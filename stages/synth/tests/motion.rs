@@ -115,3 +115,27 @@ fn standing_clips_stay_in_place() {
         assert!(s.min_sole_z > -0.01 && s.min_sole_z < 0.02, "{kind:?}: soles at {}", s.min_sole_z);
     }
 }
+
+#[test]
+fn waving_raises_the_right_hand_and_reaching_extends_it_forward() {
+    let model = BodyModel::from_arrays(synthetic_model_arrays()).unwrap();
+    let joints_of = |kind: MotionKind| {
+        let spec = MotionSpec { kind, duration: 2.0, start: [0.0, 0.0], heading: 0.5, betas: vec![] };
+        let m = generate(&model, &spec).unwrap();
+        let n = m.poses.len();
+        let poses = Array2::from_shape_fn((n, 165), |(i, k)| m.poses[i][k]);
+        let trans = Array2::from_shape_fn((n, 3), |(i, k)| m.trans[i][k]);
+        let shaped = model.shape(&[], &[]).unwrap();
+        model.forward_batch(&shaped, poses.view(), trans.view()).unwrap().joints
+    };
+    let (wrist, shoulder, pelvis) = (joint_index("right_wrist").unwrap(), joint_index("right_shoulder").unwrap(), joint_index("pelvis").unwrap());
+    let j = joints_of(MotionKind::Wave);
+    for f in 0..j.shape()[0] {
+        assert!(j[[f, wrist, 2]] > j[[f, shoulder, 2]] + 0.1, "frame {f}: the waving hand is above the shoulder");
+    }
+    let j = joints_of(MotionKind::Reach);
+    let mid = j.shape()[0] / 2;
+    let forward = glam::DVec2::new(0.5f64.cos(), 0.5f64.sin());
+    let reach = |f: usize| glam::DVec2::new(j[[f, wrist, 0]] - j[[f, pelvis, 0]], j[[f, wrist, 1]] - j[[f, pelvis, 1]]).dot(forward);
+    assert!(reach(mid) > reach(0) + 0.2, "reaching moves the hand forward: {} -> {}", reach(0), reach(mid));
+}
