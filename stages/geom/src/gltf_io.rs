@@ -110,7 +110,35 @@ fn check_position_accessors(bytes: &[u8], name: &str) -> Result<()> {
     Ok(())
 }
 
+/// The `gltf` readers trust the spec's accessor types and hit `unreachable!` otherwise, so
+/// each attribute's type is checked before it is read.
+fn check_accessor_types(prim: &gltf::Primitive, name: &str) -> Result<()> {
+    use gltf::accessor::{DataType as T, Dimensions as D};
+    use gltf::Semantic as S;
+    let bad = |what: &str, a: &gltf::Accessor| {
+        Err(Error::format(name, format!("glTF {what} accessor {} has type {:?} {:?}, which the spec does not allow", a.index(), a.data_type(), a.dimensions())))
+    };
+    for (semantic, a) in prim.attributes() {
+        let ok = match semantic {
+            S::Positions | S::Normals => (a.data_type(), a.dimensions()) == (T::F32, D::Vec3),
+            S::Colors(_) => matches!(a.data_type(), T::U8 | T::U16 | T::F32) && matches!(a.dimensions(), D::Vec3 | D::Vec4),
+            S::TexCoords(_) => matches!(a.data_type(), T::U8 | T::U16 | T::F32) && a.dimensions() == D::Vec2,
+            _ => true,
+        };
+        if !ok {
+            return bad(&format!("{semantic:?}"), &a);
+        }
+    }
+    if let Some(a) = prim.indices() {
+        if !matches!(a.data_type(), T::U8 | T::U16 | T::U32) || a.dimensions() != D::Scalar {
+            return bad("index", &a);
+        }
+    }
+    Ok(())
+}
+
 fn read_primitive(prim: &gltf::Primitive, buffers: &[gltf::buffer::Data], world: &Mat4, name: &str) -> Result<Mesh> {
+    check_accessor_types(prim, name)?;
     let get = |b: gltf::Buffer| buffers.get(b.index()).map(|d| &d.0[..]);
     let reader = prim.reader(get);
     let positions: Vec<[f32; 3]> = reader
@@ -827,6 +855,7 @@ pub(crate) mod tests {
             (&b"not a gltf"[..], "garbage"),
             (&b"glTF\x02\0\0\0\x04\0\0\0JSON"[..], "length below the header"),
             (&include_bytes!("../testdata/gltf_missing_accessors.glb")[..], "POSITION without accessors (found by fuzzing)"),
+            (&include_bytes!("../testdata/gltf_color_wrong_type.glb")[..], "COLOR_0 of a type the spec forbids (found by fuzzing)"),
         ] {
             let err = read_gltf_bytes(cut, "bad.glb").unwrap_err().to_string();
             assert!(err.starts_with("bad.glb: "), "{what}: {err}");
