@@ -137,6 +137,25 @@ fn synthetic_world_runs_end_to_end_within_targets() {
         }
     }
 
+    // One animated GLB per sequence on request, each valid.
+    let out_glb = d.join("run-glb");
+    ok(mogras(&["run", cfg.to_str().unwrap(), "--out", out_glb.to_str().unwrap(), "-q", "--set", "stages.export.glb_per_sequence=true"]));
+    let seq_glbs: Vec<PathBuf> = ["train", "val", "test"]
+        .iter()
+        .filter_map(|s| std::fs::read_dir(out_glb.join("dataset").join(s).join("sequences")).ok())
+        .flatten()
+        .flatten()
+        .map(|e| e.path())
+        .collect();
+    let sequences: u64 = ["train", "val", "test"]
+        .iter()
+        .map(|s| {
+            let bytes = std::fs::read(out_glb.join("dataset").join(s).join("sequences.parquet")).unwrap();
+            Table::from_parquet(&bytes, &scene::export::sequences_schema()).unwrap().rows() as u64
+        })
+        .sum();
+    assert_eq!(seq_glbs.len() as u64, sequences, "one GLB per sequence");
+
     // Reproducible: another run with one job gives the same result digests everywhere.
     let out1 = d.join("run-jobs1");
     run(&cfg, &out1, "1");
@@ -167,7 +186,7 @@ fn synthetic_world_runs_end_to_end_within_targets() {
     assert!(!glbs.is_empty());
     match std::env::var("MOGRAS_GLTF_VALIDATOR") {
         Ok(v) if Path::new(&v).exists() => {
-            let o = Command::new("node").arg(&v).args(&glbs).output().unwrap();
+            let o = Command::new("node").arg(&v).args(&glbs).args(&seq_glbs).output().unwrap();
             assert!(o.status.success(), "glTF-Validator: {}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
         }
         _ => {

@@ -20,11 +20,22 @@ use crate::stages::{read_placement, SPLITS};
 
 pub struct Export;
 
-#[derive(Clone, Debug, Default, Serialize, Deserialize)]
+#[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ExportParams {
     /// Title of the dataset card.
     pub title: String,
+    /// Also write one animated GLB per sequence (skinned body, object, scene) under
+    /// `<split>/sequences/<sequence with / as __>.glb`.
+    pub glb_per_sequence: bool,
+    /// The SMPL-X model file inside the `body` input (for `glb_per_sequence`).
+    pub model_file: String,
+}
+
+impl Default for ExportParams {
+    fn default() -> Self {
+        ExportParams { title: String::new(), glb_per_sequence: false, model_file: "SMPLX_NEUTRAL.npz".into() }
+    }
 }
 
 /// `sequences.parquet`.
@@ -120,7 +131,7 @@ impl Stage for Export {
     fn info(&self) -> StageInfo {
         StageInfo {
             kind: "export",
-            code_version: "2",
+            code_version: "3",
             shape: Shape::Global,
             description: "the dataset folder: per split sequences, frames, scenes and objects, and the dataset card",
             inputs: vec![
@@ -134,11 +145,14 @@ impl Stage for Export {
                 Metric { name: "sequences", ty: MetricType::I64, unit: "", description: "sequences exported" },
                 Metric { name: "frames", ty: MetricType::I64, unit: "", description: "frames exported" },
             ],
-            datasets: vec![],
+            datasets: vec!["body"],
         }
     }
-    fn plan(&self, _p: &ExportParams, view: &dyn PlanView) -> anyhow::Result<Vec<TaskSpec>> {
+    fn plan(&self, p: &ExportParams, view: &dyn PlanView) -> anyhow::Result<Vec<TaskSpec>> {
         let mut t = TaskSpec::new("dataset").args(view.run_info());
+        if p.glb_per_sequence {
+            t = t.file("body", &p.model_file);
+        }
         let mut scenes = BTreeSet::new();
         let mut objects = BTreeSet::new();
         let mut placements = BTreeSet::new();
@@ -168,6 +182,7 @@ impl Stage for Export {
         let mut per_split: Vec<(&str, (TableBuilder, TableBuilder, BTreeSet<String>, BTreeSet<String>, usize, Vec<[f64; 6]>))> =
             SPLITS.iter().map(|s| (*s, (TableBuilder::new(&seq_schema), TableBuilder::new(&frame_schema), BTreeSet::new(), BTreeSet::new(), 0, Vec::new()))).collect();
         let mut total_frames = 0usize;
+        let mut out_glbs: Vec<(String, Vec<u8>)> = Vec::new();
         let sequences = task.items("sequences");
         for seq in &sequences {
             let parts: Vec<&str> = seq.key.split('/').collect();
@@ -215,6 +230,10 @@ impl Stage for Export {
                     Cell::F32Vec(vec![0.0, 0.0, pl.yaw]),
                 ])?;
             }
+            if p.glb_per_sequence {
+                let glb = sequence_glb(task, &p.model_file, &motion, &pl, &seq.key)?;
+                out_glbs.push((format!("{split}/sequences/{}.glb", seq.key.replace('/', "__")), glb));
+            }
             e.2.insert(pl.scene.clone());
             e.3.insert(pl.object.clone());
             e.4 += motion.frames();
@@ -222,6 +241,9 @@ impl Stage for Export {
             total_frames += motion.frames();
         }
         let mut out = Outcome::ok().metric("sequences", sequences.len()).metric("frames", total_frames);
+        for (name, bytes) in out_glbs {
+            out = out.part(&name, bytes);
+        }
         let mut card_rows = Vec::new();
         for (split, (seqs, frames, scenes, objects, nframes, pens)) in per_split {
             let n = seqs.rows();
@@ -244,6 +266,73 @@ impl Stage for Export {
         out = out.part("README.md", card(p, task, &card_rows).into_bytes());
         Ok(out)
     }
+}
+
+/// z up → y up: −90° about x.
+const Z_TO_Y: glam::DQuat = glam::DQuat::from_xyzw(-std::f64::consts::FRAC_1_SQRT_2, 0.0, 0.0, std::f64::consts::FRAC_1_SQRT_2);
+
+/// One sequence as an animated GLB: the skinned body (linear blend skinning with the model's
+/// four strongest weights per vertex; pose correctives are not expressible in glTF), the
+/// object at its pose and the scene, converted from z up to glTF's y up. The conversion C is
+/// applied as a change of basis: rest geometry and joints by C, every local joint rotation
+/// as C·R·Cᵀ, so the skinned result is C applied to the SMPL-X result.
+fn sequence_glb(task: &TaskCtx<'_>, model_file: &str, motion: &Motion, pl: &crate::stages::PlacementRow, key: &str) -> anyhow::Result<Vec<u8>> {
+    use geom::gltf_io::{top4_skin, BodyAnimation, GlbWriter, NodeDesc, SkinnedBody};
+    let model = crate::stages::body_model(task, model_file)?;
+    let betas: Vec<f64> = motion.betas.iter().map(|&b| b as f64).collect();
+    let shaped = model.shape(&betas, &[])?;
+    let c = Z_TO_Y;
+    let conv = |v: glam::DVec3| (c * v).as_vec3().to_array();
+    let tris: Vec<[u32; 3]> = model.faces().outer_iter().map(|r| [r[0], r[1], r[2]]).collect();
+    let rest = geom::Mesh::new(shaped.v_shaped.chunks(3).map(|p| conv(glam::DVec3::new(p[0], p[1], p[2]))).collect(), tris);
+    let weights: Vec<f32> = model.weights().iter().map(|&w| w as f32).collect();
+    let (sj, sw) = top4_skin(&weights, model.num_joints());
+    let names: Vec<String> = body::SMPLX_JOINT_NAMES.iter().map(|s| s.to_string()).collect();
+    let joints: Vec<[f32; 3]> = shaped.joints_rest.iter().map(|j| conv(*j)).collect();
+    let times: Vec<f32> = (0..motion.frames()).map(|i| (i as f64 / motion.fps) as f32).collect();
+    let rotations: Vec<[f32; 4]> = motion
+        .poses
+        .iter()
+        .flat_map(|p| p.chunks(3).map(|aa| (c * glam::DQuat::from_scaled_axis(glam::DVec3::new(aa[0] as f64, aa[1] as f64, aa[2] as f64)) * c.conjugate()).as_quat().to_array()).collect::<Vec<_>>())
+        .collect();
+    let root: Vec<[f32; 3]> = motion.transl.iter().map(|t| conv(shaped.pelvis() + glam::DVec3::new(t[0] as f64, t[1] as f64, t[2] as f64))).collect();
+    let mut w = GlbWriter::new();
+    w.add_skinned_body(&SkinnedBody {
+        name: key,
+        mesh: &rest,
+        joint_names: &names,
+        parents: model.parents(),
+        joint_positions: &joints,
+        skin_joints: &sj,
+        skin_weights: &sw,
+        animation: Some(BodyAnimation { name: key, times: &times, rotations: &rotations, root_translations: &root }),
+    })?;
+    let up = |w: &mut GlbWriter, name: &str, mesh: &geom::Mesh, t: [f32; 3], q: glam::DQuat| -> anyhow::Result<()> {
+        let id = w.add_mesh(name, mesh)?;
+        let mut node = NodeDesc::named(name);
+        node.translation = conv(glam::DVec3::new(t[0] as f64, t[1] as f64, t[2] as f64));
+        node.rotation = (c * q * c.conjugate()).as_quat().to_array();
+        node.mesh = Some(id);
+        w.add_node(node)?;
+        Ok(())
+    };
+    let obj = task.item("objects", &pl.object)?;
+    let object = geom::gltf_io::read_gltf_bytes(obj.part("object.glb")?, &pl.object)?;
+    // The object mesh is in its resting frame: convert its vertices, place it by node.
+    let mut object_y = object.clone();
+    for p in &mut object_y.positions {
+        *p = conv(glam::DVec3::new(p[0] as f64, p[1] as f64, p[2] as f64));
+    }
+    object_y.normals = None;
+    up(&mut w, &pl.object, &object_y, pl.translation, glam::DQuat::from_rotation_z(pl.yaw as f64))?;
+    let scene = task.item("scenes", &pl.scene)?;
+    let mut scene_mesh = geom::gltf_io::read_gltf_bytes(scene.part("scene.glb")?, &pl.scene)?;
+    for p in &mut scene_mesh.positions {
+        *p = conv(glam::DVec3::new(p[0] as f64, p[1] as f64, p[2] as f64));
+    }
+    scene_mesh.normals = None;
+    up(&mut w, &pl.scene, &scene_mesh, [0.0; 3], glam::DQuat::IDENTITY)?;
+    Ok(w.to_bytes())
 }
 
 fn card(p: &ExportParams, task: &TaskCtx<'_>, rows: &[(&str, usize, usize, usize, usize, [f64; 6])]) -> String {
