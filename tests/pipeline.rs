@@ -223,6 +223,13 @@ fn synthetic_world_runs_end_to_end_within_targets() {
         let o = Command::new(&py).arg(example).arg(&ds).arg("--model").arg(&model).output().unwrap();
         assert!(o.status.success(), "{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
         assert!(String::from_utf8_lossy(&o.stdout).contains("posed frame 0 of"), "{}", String::from_utf8_lossy(&o.stdout));
+        // A sequence GLB's skin, evaluated as a viewer would, matches the published parameters.
+        let glb = &seq_glbs[0];
+        let split = glb.parent().unwrap().parent().unwrap();
+        let id = glb.file_stem().unwrap().to_string_lossy().replace("__", "/");
+        let check = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/python/check_sequence_glb.py");
+        let o = Command::new(&py).arg(check).arg(glb).arg(split.join("frames.parquet")).arg(&id).arg(&model).output().unwrap();
+        assert!(o.status.success(), "{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
     } else {
         assert!(std::env::var("MOGRAS_REQUIRE_TOOLS").as_deref() != Ok("1"), "MOGRAS_PYTHON is not set but MOGRAS_REQUIRE_TOOLS=1");
         eprintln!("skipped the pyarrow/DuckDB table check: MOGRAS_PYTHON is not set (run through `make test`)");
