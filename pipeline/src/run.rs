@@ -251,7 +251,9 @@ pub fn run(pipeline: &Pipeline, out: &std::path::Path, opts: &RunOptions) -> Res
         let status = exec.stage_status(node, &state, ts.elapsed().as_secs_f64());
         exec.log_stage_end(&status);
         if !opts.dry_run {
+            let tw = Instant::now();
             exec.write_stage_files(node, &state)?;
+            tracing::debug!(stage = %node.name, ms = tw.elapsed().as_secs_f64() * 1e3, "wrote the audit table, index and published files");
         }
         report.stages.push(status);
         states.push(state);
@@ -825,7 +827,7 @@ impl<'a> Exec<'a> {
             }
         }
         match b.to_parquet() {
-            Ok(bytes) => self.store.write_atomic(&root.join("audit").join(format!("{}{suffix}.parquet", node.name)), &bytes)?,
+            Ok(bytes) => self.store.write_if_changed(&root.join("audit").join(format!("{}{suffix}.parquet", node.name)), &bytes)?,
             Err(e) => self.log(&format!("audit table of `{}`: {e}", node.name)),
         }
         if !s.planned {
@@ -856,8 +858,9 @@ impl<'a> Exec<'a> {
                 })
                 .collect(),
         };
-        let bytes = serde_json::to_vec_pretty(&index).expect("index serialises");
-        self.store.write_atomic(&root.join("index").join(format!("{}{suffix}.json", node.name)), &bytes)?;
+        // Compact: an index has one entry per item (tens of thousands on a real run).
+        let bytes = serde_json::to_vec(&index).expect("index serialises");
+        self.store.write_if_changed(&root.join("index").join(format!("{}{suffix}.json", node.name)), &bytes)?;
         if let Some(dir) = &node.publish {
             if s.complete && s.clean {
                 self.publish(node, s, dir)?;

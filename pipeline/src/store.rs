@@ -131,6 +131,17 @@ impl Store {
         })
     }
 
+    /// [`Store::write_atomic`], skipped when the file already holds exactly these bytes (a
+    /// no-op re-run then rewrites no summary file).
+    pub fn write_if_changed(&self, path: &Path, bytes: &[u8]) -> Result<(), StoreError> {
+        if let Ok(m) = fs::metadata(path) {
+            if m.len() == bytes.len() as u64 && fs::read(path).map(|b| b == bytes).unwrap_or(false) {
+                return Ok(());
+            }
+        }
+        self.write_atomic(path, bytes)
+    }
+
     /// Stores an artifact; returns its reference. Writing an artifact that is already stored
     /// (same digest, same size) is skipped, so concurrent writers are harmless.
     pub fn put_blob(&self, bytes: &[u8]) -> Result<PartRef, StoreError> {
