@@ -73,7 +73,9 @@ pub fn read_gltf_bytes(bytes: &[u8], name: &str) -> Result<Mesh> {
                 if prim.mode() != gltf::mesh::Mode::Triangles {
                     return Err(Error::unsupported(name, format!("glTF mesh `{}` has a {:?} primitive; only triangles are read", mesh.name().unwrap_or(""), prim.mode())));
                 }
-                out.append(&read_primitive(&prim, &buffers, &m, name)?);
+                let read = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| read_primitive(&prim, &buffers, &m, name)))
+                    .map_err(|_| Error::format(name, "malformed glTF primitive (the glTF reader gave up on it)"))?;
+                out.append(&read?);
             }
         }
         for child in node.children() {
@@ -134,7 +136,38 @@ fn check_accessor_types(prim: &gltf::Primitive, name: &str) -> Result<()> {
             return bad("index", &a);
         }
     }
+    for a in prim.attributes().map(|(_, a)| a).chain(prim.indices()) {
+        check_accessor_range(&a, name)?;
+    }
     Ok(())
+}
+
+/// The `gltf` accessor iterators compute `offset + stride·(count − 1) + size` unchecked
+/// (an empty accessor underflows) and assume the stride holds an element, so the range of
+/// every accessor to be read is checked here, with checked arithmetic.
+fn check_accessor_range(a: &gltf::Accessor, name: &str) -> Result<()> {
+    let fail = |problem: String| Err(Error::format(name, format!("glTF accessor {}: {problem}", a.index())));
+    if a.sparse().is_some() {
+        return fail("sparse accessors are not read".into());
+    }
+    let Some(view) = a.view() else { return fail("has no bufferView".into()) };
+    let size = a.size();
+    if a.count() == 0 {
+        return fail("has no elements".into());
+    }
+    let stride = view.stride().unwrap_or(size);
+    if stride < size {
+        return fail(format!("byteStride {stride} is smaller than its element size {size}"));
+    }
+    let end = stride.checked_mul(a.count() - 1).and_then(|x| x.checked_add(size)).and_then(|x| x.checked_add(a.offset()));
+    match end {
+        Some(end) if end <= view.length() => {}
+        _ => return fail(format!("{} elements at offset {} with stride {stride} do not fit its bufferView of {} bytes", a.count(), a.offset(), view.length())),
+    }
+    match view.offset().checked_add(view.length()) {
+        Some(end) if end <= view.buffer().length() => Ok(()),
+        _ => fail(format!("bufferView {} does not fit its buffer", view.index())),
+    }
 }
 
 fn read_primitive(prim: &gltf::Primitive, buffers: &[gltf::buffer::Data], world: &Mat4, name: &str) -> Result<Mesh> {
@@ -856,6 +889,7 @@ pub(crate) mod tests {
             (&b"glTF\x02\0\0\0\x04\0\0\0JSON"[..], "length below the header"),
             (&include_bytes!("../testdata/gltf_missing_accessors.glb")[..], "POSITION without accessors (found by fuzzing)"),
             (&include_bytes!("../testdata/gltf_color_wrong_type.glb")[..], "COLOR_0 of a type the spec forbids (found by fuzzing)"),
+            (&include_bytes!("../testdata/gltf_zero_count_accessor.glb")[..], "an accessor without elements (found by fuzzing)"),
         ] {
             let err = read_gltf_bytes(cut, "bad.glb").unwrap_err().to_string();
             assert!(err.starts_with("bad.glb: "), "{what}: {err}");
