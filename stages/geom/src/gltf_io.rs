@@ -95,8 +95,9 @@ fn check_position_accessors(bytes: &[u8], name: &str) -> Result<()> {
     } else {
         bytes
     };
-    // Unparsable JSON is left to the glTF parser, which reports it.
-    let Ok(doc) = serde_json::from_slice::<Value>(json) else { return Ok(()) };
+    // The spec requires UTF-8 JSON. The glTF parser skips unknown keys without checking
+    // them, so a file this check could not read would reach its unchecked indexing.
+    let doc = serde_json::from_slice::<Value>(json).map_err(|e| Error::format(name, format!("glTF JSON is not valid UTF-8 JSON: {e}")))?;
     let accessors = doc.get("accessors").and_then(Value::as_array).map_or(0, Vec::len);
     let meshes = doc.get("meshes").and_then(Value::as_array).map(Vec::as_slice).unwrap_or(&[]);
     for (m, mesh) in meshes.iter().enumerate() {
@@ -890,6 +891,7 @@ pub(crate) mod tests {
             (&include_bytes!("../testdata/gltf_missing_accessors.glb")[..], "POSITION without accessors (found by fuzzing)"),
             (&include_bytes!("../testdata/gltf_color_wrong_type.glb")[..], "COLOR_0 of a type the spec forbids (found by fuzzing)"),
             (&include_bytes!("../testdata/gltf_zero_count_accessor.glb")[..], "an accessor without elements (found by fuzzing)"),
+            (&include_bytes!("../testdata/gltf_invalid_utf8_key.glb")[..], "a key that is not UTF-8 (found by fuzzing)"),
         ] {
             let err = read_gltf_bytes(cut, "bad.glb").unwrap_err().to_string();
             assert!(err.starts_with("bad.glb: "), "{what}: {err}");
