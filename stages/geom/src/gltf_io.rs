@@ -43,9 +43,15 @@ pub fn read_gltf_bytes(bytes: &[u8], name: &str) -> Result<Mesh> {
     check_position_accessors(bytes, name)?;
     // The checks above cover the panics of `gltf` that fuzzing found; any other panic
     // inside the crate on hostile input still becomes an error here.
-    let imported = std::panic::catch_unwind(|| gltf::import_slice(bytes))
-        .map_err(|_| Error::format(name, "malformed glTF (the glTF parser gave up on it)"))?;
-    let (doc, buffers, _images) = imported.map_err(|e| Error::format(name, format!("glTF: {e}")))?;
+    // Buffers only: images are not needed for geometry, and decoding them is where the
+    // crate's importer unwraps on broken image data (found by fuzzing).
+    let imported = std::panic::catch_unwind(|| -> std::result::Result<_, gltf::Error> {
+        let gltf = gltf::Gltf::from_slice(bytes)?;
+        let buffers = gltf::import_buffers(&gltf.document, None, gltf.blob.clone())?;
+        Ok((gltf.document, buffers))
+    })
+    .map_err(|_| Error::format(name, "malformed glTF (the glTF parser gave up on it)"))?;
+    let (doc, buffers) = imported.map_err(|e| Error::format(name, format!("glTF: {e}")))?;
     let mut out = Mesh::default();
     let scenes: Vec<gltf::Scene> = match doc.default_scene() {
         Some(s) => vec![s],
@@ -896,6 +902,8 @@ pub(crate) mod tests {
             let err = read_gltf_bytes(cut, "bad.glb").unwrap_err().to_string();
             assert!(err.starts_with("bad.glb: "), "{what}: {err}");
         }
+        // Broken embedded image data (found by fuzzing) is never decoded: no panic.
+        let _ = read_gltf_bytes(include_bytes!("../testdata/gltf_bad_image.glb"), "image.glb");
         let mut w = GlbWriter::new();
         let mut node = NodeDesc::named("n");
         node.parent = Some(NodeId(3));
