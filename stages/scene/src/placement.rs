@@ -357,56 +357,53 @@ mod tests {
     use crate::prep::{derive, testscene, GridSettings};
     use rand::SeedableRng;
 
-    fn occupying(m: &Mesh) -> Vec<[u32; 3]> {
-        crate::prep::occupying_triangles(m, &GridSettings::default().free_labels)
+    /// Runs `f` on the test room's scene queries and its table's clearance BVH.
+    fn with_room(f: impl FnOnce(&Mesh, &SceneQueries, &TriangleBvh)) {
+        let m = testscene::room(|_, _| 0.0);
+        let d = derive(&m, &GridSettings::default()).unwrap();
+        let tris = crate::prep::occupying_triangles(&m, &GridSettings::default().free_labels);
+        let sdf = SignedDistance::new(&m.positions, &tris);
+        let occ = |p: [f32; 3]| d.occupancy.is_occupied(p);
+        let others = others_bvh(&m, &tris, 1);
+        let q = SceneQueries { scene: &m, sdf: &sdf, occupied: &occ, voxel: d.occupancy.voxel, floor: &d.floor };
+        f(&m, &q, &others);
     }
 
     #[test]
     fn places_an_object_on_the_table_without_intersection() {
-        let m = testscene::room(|_, _| 0.0);
-        let d = derive(&m, &GridSettings::default()).unwrap();
-        let tris = occupying(&m);
-        let sdf = SignedDistance::new(&m.positions, &tris);
-        let occ = |p: [f32; 3]| d.occupancy.is_occupied(p);
-        let others = others_bvh(&m, &tris, 1);
-        let q = SceneQueries { scene: &m, sdf: &sdf, occupied: &occ, voxel: d.occupancy.voxel, floor: &d.floor };
-        let s = PlacementSettings::default();
-        let top = top_surface(&m, 1, &s).expect("the table has a top");
-        let mut obj = geom::shapes::uv_sphere(0.04, 8, 12);
-        for p in &mut obj.positions {
-            p[2] += 0.04;
-        }
-        let shape = PlacedObjectShape::new(&obj);
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
-        let p = place(&q, &top, &others, &shape, &s, &mut rng).expect("a placement");
-        assert!((p.surface_height_m - 0.75).abs() < 0.01, "{p:?}");
-        assert!(p.edge_margin_m >= s.edge_margin_m);
-        // Asserted with the exact signed distance: no object vertex is inside the scene.
-        let full = SignedDistance::new(&m.positions, &occupying(&m));
-        for &v in &obj.positions {
-            let w = p.transform(v);
-            assert!(full.distance(w) >= -s.max_penetration_m, "vertex {w:?} penetrates");
-        }
-        assert!(p.translation[0] > 0.6 && p.translation[0] < 1.4 && p.translation[1] > 0.6 && p.translation[1] < 1.2);
-        assert!(p.stand_spots > 0);
-        assert!(standable(&q, p.stand_xy[0], p.stand_xy[1], &s));
+        with_room(|m, q, others| {
+            let s = PlacementSettings::default();
+            let top = top_surface(m, 1, &s).expect("the table has a top");
+            let mut obj = geom::shapes::uv_sphere(0.04, 8, 12);
+            for p in &mut obj.positions {
+                p[2] += 0.04;
+            }
+            let shape = PlacedObjectShape::new(&obj);
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+            let p = place(q, &top, others, &shape, &s, &mut rng).expect("a placement");
+            assert!((p.surface_height_m - 0.75).abs() < 0.01, "{p:?}");
+            assert!(p.edge_margin_m >= s.edge_margin_m);
+            // Asserted with the exact signed distance: no object vertex is inside the scene.
+            for &v in &obj.positions {
+                let w = p.transform(v);
+                assert!(q.sdf.distance(w) >= -s.max_penetration_m, "vertex {w:?} penetrates");
+            }
+            assert!(p.translation[0] > 0.6 && p.translation[0] < 1.4 && p.translation[1] > 0.6 && p.translation[1] < 1.2);
+            assert!(p.stand_spots > 0);
+            assert!(standable(q, p.stand_xy[0], p.stand_xy[1], &s));
+        });
     }
 
     #[test]
     fn an_object_larger_than_the_top_is_rejected_with_a_reason() {
-        let m = testscene::room(|_, _| 0.0);
-        let d = derive(&m, &GridSettings::default()).unwrap();
-        let tris = occupying(&m);
-        let sdf = SignedDistance::new(&m.positions, &tris);
-        let occ = |p: [f32; 3]| d.occupancy.is_occupied(p);
-        let others = others_bvh(&m, &tris, 1);
-        let q = SceneQueries { scene: &m, sdf: &sdf, occupied: &occ, voxel: d.occupancy.voxel, floor: &d.floor };
-        let s = PlacementSettings { attempts: 30, ..Default::default() };
-        let top = top_surface(&m, 1, &s).unwrap();
-        let big = geom::shapes::cuboid([-0.6, -0.6, 0.0], [0.6, 0.6, 0.2]);
-        let shape = PlacedObjectShape::new(&big);
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2);
-        let e = place(&q, &top, &others, &shape, &s, &mut rng).unwrap_err();
-        assert!(e.reason().contains("edge"), "{}", e.reason());
+        with_room(|m, q, others| {
+            let s = PlacementSettings { attempts: 30, ..Default::default() };
+            let top = top_surface(m, 1, &s).unwrap();
+            let big = geom::shapes::cuboid([-0.6, -0.6, 0.0], [0.6, 0.6, 0.2]);
+            let shape = PlacedObjectShape::new(&big);
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(2);
+            let e = place(q, &top, others, &shape, &s, &mut rng).unwrap_err();
+            assert!(e.reason().contains("edge"), "{}", e.reason());
+        });
     }
 }
