@@ -131,7 +131,7 @@ impl Stage for Export {
     fn info(&self) -> StageInfo {
         StageInfo {
             kind: "export",
-            code_version: "3",
+            code_version: "4",
             shape: Shape::Global,
             description: "the dataset folder: per split sequences, frames, scenes and objects, and the dataset card",
             inputs: vec![
@@ -379,5 +379,9 @@ fn card(p: &ExportParams, task: &TaskCtx<'_>, rows: &[(&str, usize, usize, usize
         let _ = writeln!(s, "- `{slot}`: {}", h.finalize().to_hex());
     }
     let _ = writeln!(s, "\n## Config\n\n```toml\n{}```", info["config"].as_str().unwrap_or(""));
+    if let Some(o) = info["overrides"].as_array().filter(|o| !o.is_empty()) {
+        let list: Vec<String> = o.iter().filter_map(|v| v.as_str().map(|s| format!("`--set {s}`"))).collect();
+        let _ = writeln!(s, "\nOverrides on the command line: {}", list.join(", "));
+    }
     s
 }
