@@ -7,6 +7,8 @@ use std::time::Duration;
 
 use rand::{Rng, SeedableRng};
 
+mod support;
+
 fn bin() -> &'static str {
     env!("CARGO_BIN_EXE_mogras")
 }
@@ -386,25 +388,9 @@ fn schemas_in_repo_match_the_code() {
     assert!(o.status.success(), "schemas/ is out of date: {}", String::from_utf8_lossy(&o.stderr));
 }
 
-/// The interpreter of the test virtual environment (`make test` sets it), or `None` with a
-/// message when it is not set and not required.
-fn python() -> Option<String> {
-    match std::env::var("MOGRAS_PYTHON") {
-        Ok(p) if !p.is_empty() => Some(p),
-        _ => {
-            assert!(
-                std::env::var("MOGRAS_REQUIRE_TOOLS").as_deref() != Ok("1"),
-                "MOGRAS_PYTHON is not set but MOGRAS_REQUIRE_TOOLS=1"
-            );
-            eprintln!("skipped: MOGRAS_PYTHON is not set (run through `make test` to read the tables with pyarrow and DuckDB)");
-            None
-        }
-    }
-}
-
 #[test]
 fn tables_read_with_pyarrow_and_duckdb() {
-    let Some(py) = python() else { return };
+    let Some(py) = support::tool("MOGRAS_PYTHON", "reading the tables with pyarrow and DuckDB") else { return };
     let d = tmp("tables");
     let cfg = write(&d, "c.toml", PIPELINE);
     let out = d.join("out");

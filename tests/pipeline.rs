@@ -7,7 +7,9 @@ use std::process::Command;
 use geom::spatial::SignedDistance;
 use pipeline::run::audit_schema_for;
 use pipeline::table::Table;
-use pipeline::{Registry, Stage};
+use pipeline::Registry;
+
+mod support;
 
 fn bin() -> &'static str {
     env!("CARGO_BIN_EXE_mogras")
@@ -184,19 +186,13 @@ fn synthetic_world_runs_end_to_end_within_targets() {
         .map(|e| e.path())
         .collect();
     assert!(!glbs.is_empty());
-    match std::env::var("MOGRAS_GLTF_VALIDATOR") {
-        Ok(v) if Path::new(&v).exists() => {
-            let o = Command::new("node").arg(&v).args(&glbs).args(&seq_glbs).output().unwrap();
-            assert!(o.status.success(), "glTF-Validator: {}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
-        }
-        _ => {
-            assert!(std::env::var("MOGRAS_REQUIRE_TOOLS").as_deref() != Ok("1"), "MOGRAS_GLTF_VALIDATOR is not set but MOGRAS_REQUIRE_TOOLS=1");
-            eprintln!("skipped glTF validation of the dataset: MOGRAS_GLTF_VALIDATOR is not set (run through `make test`)");
-        }
+    if let Some(v) = support::tool("MOGRAS_GLTF_VALIDATOR", "glTF validation of the dataset") {
+        let o = Command::new("node").arg(&v).args(&glbs).args(&seq_glbs).output().unwrap();
+        assert!(o.status.success(), "glTF-Validator: {}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
     }
 
     // Every table of the run reads with pyarrow and DuckDB against its published schema.
-    if let Ok(py) = std::env::var("MOGRAS_PYTHON") {
+    if let Some(py) = support::tool("MOGRAS_PYTHON", "the pyarrow/DuckDB table check and the example reader") {
         let schemas = Path::new(env!("CARGO_MANIFEST_DIR")).join("schemas");
         let mut args = Vec::new();
         let kinds = [("clips", "walk_clips"), ("scenes", "scene_prep"), ("floors", "floor_refine"), ("objects", "object_prep"), ("split", "split"), ("placements", "placement"), ("walks", "walk_align"), ("filter", "pen_filter"), ("export", "export")];
@@ -230,8 +226,5 @@ fn synthetic_world_runs_end_to_end_within_targets() {
         let check = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/python/check_sequence_glb.py");
         let o = Command::new(&py).arg(check).arg(glb).arg(split.join("frames.parquet")).arg(&id).arg(&model).output().unwrap();
         assert!(o.status.success(), "{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
-    } else {
-        assert!(std::env::var("MOGRAS_REQUIRE_TOOLS").as_deref() != Ok("1"), "MOGRAS_PYTHON is not set but MOGRAS_REQUIRE_TOOLS=1");
-        eprintln!("skipped the pyarrow/DuckDB table check: MOGRAS_PYTHON is not set (run through `make test`)");
     }
 }

@@ -373,49 +373,53 @@ pub(crate) mod tests {
         assert!(straight_walk().heading(29).abs() < 1e-5);
     }
 
-    #[test]
-    fn each_check_rejects_its_failing_case() {
+    /// Runs `f` on the walled test room's scene view.
+    fn with_view(f: impl FnOnce(&SceneView)) {
         let (m, d) = scene_with_wall();
         let walls = WallDistance::new(&m, &[1, 8, 9], 0.05);
         let occ = |p: [f32; 3]| d.occupancy.is_occupied(p);
-        let view = SceneView { floor: &d.floor, walls: &walls, occupied: &occ };
-        let clip = straight_walk();
-        let s = WalkAlignSettings::default();
-        let anchor = [2.0, 0.0];
-        // Object at (3.0, 1.5); ending at (2.6, 1.5) facing +x is valid.
-        let object = [3.0, 1.5, 0.8];
-        let good = Candidate { end: [2.6, 1.5], yaw: 0.0, anchor };
-        // The walk spans x in [0.6, 2.6] at y = 1.5: clear of the table (y 0.6..1.2) and wall.
-        let ok = check(&clip, &view, object, &good, &s).expect("valid");
-        assert!(ok.facing_deg < 1.0 && (ok.end_distance_m - 0.4).abs() < 1e-4);
-        // Facing away.
-        let away = Candidate { yaw: std::f32::consts::PI, end: [2.6, 1.5], anchor };
-        assert_eq!(check(&clip, &view, object, &away, &s), Err(Reject::Facing));
-        // A wall too close: walking along y = 2.9, next to the wall at y = 2.95.
-        let near_wall = Candidate { end: [2.6, 2.9], yaw: 0.0, anchor };
-        assert_eq!(check(&clip, &view, [3.0, 2.9, 0.8], &near_wall, &s), Err(Reject::WallTooClose));
-        // A foot inside furniture: the walk passes through the table's legs region at y = 0.9.
-        let through_table = Candidate { end: [2.6, 0.67], yaw: 0.0, anchor };
-        assert_eq!(check(&clip, &view, [3.0, 0.67, 0.8], &through_table, &s), Err(Reject::FootInFurniture));
-        // Off the floor: the walk starts outside the room.
-        let outside = Candidate { end: [1.0, 1.5], yaw: 0.0, anchor };
-        assert_eq!(check(&clip, &view, [1.4, 1.5, 0.8], &outside, &s), Err(Reject::PelvisOffFloor));
+        f(&SceneView { floor: &d.floor, walls: &walls, occupied: &occ });
+    }
+
+    #[test]
+    fn each_check_rejects_its_failing_case() {
+        with_view(|view| {
+            let clip = straight_walk();
+            let s = WalkAlignSettings::default();
+            let anchor = [2.0, 0.0];
+            // Object at (3.0, 1.5); ending at (2.6, 1.5) facing +x is valid.
+            let object = [3.0, 1.5, 0.8];
+            let good = Candidate { end: [2.6, 1.5], yaw: 0.0, anchor };
+            // The walk spans x in [0.6, 2.6] at y = 1.5: clear of the table (y 0.6..1.2) and wall.
+            let ok = check(&clip, view, object, &good, &s).expect("valid");
+            assert!(ok.facing_deg < 1.0 && (ok.end_distance_m - 0.4).abs() < 1e-4);
+            // Facing away.
+            let away = Candidate { yaw: std::f32::consts::PI, end: [2.6, 1.5], anchor };
+            assert_eq!(check(&clip, view, object, &away, &s), Err(Reject::Facing));
+            // A wall too close: walking along y = 2.9, next to the wall at y = 2.95.
+            let near_wall = Candidate { end: [2.6, 2.9], yaw: 0.0, anchor };
+            assert_eq!(check(&clip, view, [3.0, 2.9, 0.8], &near_wall, &s), Err(Reject::WallTooClose));
+            // A foot inside furniture: the walk passes through the table's legs region at y = 0.9.
+            let through_table = Candidate { end: [2.6, 0.67], yaw: 0.0, anchor };
+            assert_eq!(check(&clip, view, [3.0, 0.67, 0.8], &through_table, &s), Err(Reject::FootInFurniture));
+            // Off the floor: the walk starts outside the room.
+            let outside = Candidate { end: [1.0, 1.5], yaw: 0.0, anchor };
+            assert_eq!(check(&clip, view, [1.4, 1.5, 0.8], &outside, &s), Err(Reject::PelvisOffFloor));
+        });
     }
 
     #[test]
     fn search_finds_a_valid_candidate_deterministically() {
-        let (m, d) = scene_with_wall();
-        let walls = WallDistance::new(&m, &[1, 8, 9], 0.05);
-        let occ = |p: [f32; 3]| d.occupancy.is_occupied(p);
-        let view = SceneView { floor: &d.floor, walls: &walls, occupied: &occ };
-        let clip = straight_walk();
-        let s = WalkAlignSettings::default();
-        let object = [1.0, 0.9, 0.8]; // on the table
-        let run = |seed| align(&clip, &view, object, &s, &mut rand_chacha::ChaCha8Rng::seed_from_u64(seed));
-        let a = run(1);
-        let best = a.best.expect("a valid candidate");
-        assert!(best.facing_deg <= 30.0 && best.end_distance_m >= 0.25 && best.end_distance_m <= 0.6);
-        assert!(a.candidates > 1000 && a.valid >= 1);
-        assert_eq!(run(1).best, a.best, "same seed, same choice");
+        with_view(|view| {
+            let clip = straight_walk();
+            let s = WalkAlignSettings::default();
+            let object = [1.0, 0.9, 0.8]; // on the table
+            let run = |seed| align(&clip, view, object, &s, &mut rand_chacha::ChaCha8Rng::seed_from_u64(seed));
+            let a = run(1);
+            let best = a.best.expect("a valid candidate");
+            assert!(best.facing_deg <= 30.0 && best.end_distance_m >= 0.25 && best.end_distance_m <= 0.6);
+            assert!(a.candidates > 1000 && a.valid >= 1);
+            assert_eq!(run(1).best, a.best, "same seed, same choice");
+        });
     }
 }
