@@ -41,7 +41,12 @@ GLTF_DEPS := $(if $(wildcard tools/gltf/package.json),tools/gltf/node_modules/.i
 
 tools: $(VENV)/.installed $(GLTF_DEPS)
 
+# ORT_DYLIB_PATH: the ONNX Runtime library of the onnxruntime wheel in the venv (the infill
+# stage's onnx backend loads it at run time).
+ORT_DYLIB = $(shell $(PY) -c 'import glob, os, onnxruntime; print(sorted(glob.glob(os.path.join(os.path.dirname(onnxruntime.__file__), "capi", "libonnxruntime.so*")))[-1])' 2>/dev/null)
+
 test: tools
+	ORT_DYLIB_PATH=$(ORT_DYLIB) \
 	MOGRAS_PYTHON=$(abspath $(PY)) \
 	MOGRAS_GLTF_VALIDATOR=$(abspath tools/gltf/validate.mjs) \
 	MOGRAS_SHARED_MESHES=$(SHARED_MESHES) \
