@@ -17,3 +17,6 @@ pub mod metrics;
 pub mod rot;
 pub mod diffusion;
 pub mod onnx;
+pub mod stage;
+
+pub use stage::{register, Backend, Infill, InfillParams};

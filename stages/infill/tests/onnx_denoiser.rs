@@ -3,6 +3,8 @@
 //! Skipped with a message when `MOGRAS_PYTHON` or `ORT_DYLIB_PATH` is unset; failing then when
 //! `MOGRAS_REQUIRE_TOOLS=1` (`make test` sets all three).
 
+mod fixture;
+
 use std::path::PathBuf;
 use std::process::Command;
 
@@ -110,5 +112,23 @@ fn onnx_inpainting_keeps_known_frames_and_fills_the_gap() {
     let e = OnnxDenoiser::from_bytes(&wrong, "wrong.onnx").err().expect("a 10-feature model is refused");
     assert!(e.to_string().contains("contract"), "{e}");
     assert!(OnnxDenoiser::from_bytes(b"not a model", "junk.onnx").is_err());
+    // The stage with the onnx backend: the model comes from the `infill_model` input.
+    let model = fixture::model();
+    let (w, g) = (fixture::walk(&model), fixture::grasp(&model, &fixture::walk(&model)));
+    let p = infill::InfillParams { backend: infill::Backend::Onnx, model: "tiny.onnx".into(), ..Default::default() };
+    let files = vec![("infill_model".to_string(), "tiny.onnx".to_string(), bytes.clone())];
+    let out = fixture::run(&infill::Infill::default(), &p, fixture::sequence_item(&w, &g, "a"), files.clone()).unwrap();
+    let m = Motion::from_parquet(&out.parts["motion.parquet"]).unwrap();
+    let n = w.frames();
+    assert_eq!(m.frames(), n + 40);
+    assert_eq!(m.poses[0].map(f32::to_bits), w.poses[0].map(f32::to_bits));
+    assert_eq!(m.poses[n - 1].map(f32::to_bits), w.poses[n - 1].map(f32::to_bits));
+    for i in n + 30..n + 40 {
+        assert_eq!(m.poses[i].map(f32::to_bits), g.poses[0].map(f32::to_bits), "held frame {i}");
+        assert_eq!(m.transl[i].map(f32::to_bits), g.transl[0].map(f32::to_bits), "held frame {i}");
+    }
+    assert!(m.poses[n..n + 30].iter().flatten().all(|v| v.is_finite()));
+    let again = fixture::run(&infill::Infill::default(), &p, fixture::sequence_item(&w, &g, "a"), files).unwrap();
+    assert_eq!(again.parts["motion.parquet"], out.parts["motion.parquet"], "seeded by the task");
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -1,0 +1,305 @@
+//! The `infill` stage kind (map, one task per sequence): the aligned walk, then
+//! `transition_frames` infilled frames, then the grasp pose held for `hold_frames` frames.
+//!
+//! Inputs: slot `sequences` (type `grasp`: parts `motion.parquet`, the aligned walk;
+//! `grasp.parquet`, one row, the whole-body grasp pose with the walk's betas;
+//! `contacts.parquet`, passed through), slot `scenes` (the item of the key's first segment:
+//! floor height for foot contacts, occupancy for the penetration metric), the dataset input
+//! `body` (`model_file`) and, for `backend = "onnx"`, the dataset input `infill_model` with
+//! the denoiser at the path `model` inside it (a dataset input, so that the model's content
+//! is part of every task's action key and a new model reruns the stage).
+//!
+//! Metrics over the transition (the steps from the last walk frame to the first held frame,
+//! the frames between them, every jerk window touching them), defined as `pen_filter`
+//! defines them: `foot_skate_cm`, `jerk`, `max_root_speed_mps`, `scene_penetration_pct`.
+
+use std::sync::Mutex;
+
+use anyhow::{bail, ensure, Context};
+use pipeline::{Metric, MetricType, Outcome, PlanView, Registry, Shape, Slot, Stage, StageInfo, TaskCtx, TaskSpec};
+use scene::cache::DigestCache;
+use scene::motion::Motion;
+use scene::scene_io::PreparedScene;
+use serde::{Deserialize, Serialize};
+
+use crate::classical::{infill_classical, BodyContext, ClassicalSettings};
+use crate::diffusion::{infill_diffusion, SamplerSettings};
+use crate::metrics::{quality, ContactRule, Spans};
+use crate::onnx::OnnxDenoiser;
+
+/// Registers the `infill` stage kind, passing through `end_distance_m` and `facing_deg`.
+pub fn register(r: &mut Registry) {
+    r.register(Infill::default());
+}
+
+/// The dataset input that holds ONNX denoisers.
+pub const MODEL_INPUT: &str = "infill_model";
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum Backend {
+    Classical,
+    Onnx,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct InfillParams {
+    pub backend: Backend,
+    /// The denoiser (onnx backend): a path inside the dataset input `infill_model`.
+    pub model: String,
+    /// Frames between the last walk frame and the first grasp frame.
+    pub transition_frames: usize,
+    /// Frames the grasp pose is held at the end.
+    pub hold_frames: usize,
+    /// Diffusion sampling steps (onnx backend).
+    pub steps: usize,
+    /// Length of the denoiser's training schedule (onnx backend).
+    pub train_steps: usize,
+    /// DDIM eta (onnx backend): 1 = ancestral sampling, 0 = deterministic.
+    pub eta: f64,
+    /// The SMPL-X model file inside the `body` input.
+    pub model_file: String,
+    /// Classical backend: lock feet in contact at the transition start.
+    pub foot_lock: bool,
+    /// Foot contact: lowest sole (metrics: foot) vertex within this height of the floor...
+    pub contact_height_m: f64,
+    /// ...moving slower than this.
+    pub contact_speed_mps: f64,
+    /// A locked foot is released once the interpolated ankle is this far from it (xy).
+    pub release_distance_m: f64,
+    /// ...or once the leg would be stretched past this share of its length.
+    pub max_leg_extension: f64,
+    /// Frames of a released foot's step.
+    pub step_frames: usize,
+    /// Peak lift of that step.
+    pub step_height_m: f64,
+    /// Smallest share of the transition over which the root may come to rest.
+    pub min_root_share: f64,
+}
+
+impl Default for InfillParams {
+    fn default() -> Self {
+        let c = ClassicalSettings::default();
+        let d = SamplerSettings::default();
+        InfillParams {
+            backend: Backend::Classical,
+            model: "denoiser.onnx".into(),
+            transition_frames: 30,
+            hold_frames: 10,
+            steps: d.steps,
+            train_steps: d.train_steps,
+            eta: d.eta,
+            model_file: "SMPLX_NEUTRAL.npz".into(),
+            foot_lock: c.foot_lock,
+            contact_height_m: c.contact_height_m,
+            contact_speed_mps: c.contact_speed_mps,
+            release_distance_m: c.release_distance_m,
+            max_leg_extension: c.max_leg_extension,
+            step_frames: c.step_frames,
+            step_height_m: c.step_height_m,
+            min_root_share: c.min_root_share,
+        }
+    }
+}
+
+impl InfillParams {
+    pub fn classical(&self) -> ClassicalSettings {
+        ClassicalSettings {
+            min_root_share: self.min_root_share,
+            foot_lock: self.foot_lock,
+            contact_height_m: self.contact_height_m,
+            contact_speed_mps: self.contact_speed_mps,
+            release_distance_m: self.release_distance_m,
+            max_leg_extension: self.max_leg_extension,
+            step_frames: self.step_frames,
+            step_height_m: self.step_height_m,
+        }
+    }
+    pub fn sampler(&self) -> SamplerSettings {
+        SamplerSettings { train_steps: self.train_steps, steps: self.steps, eta: self.eta }
+    }
+    fn check(&self) -> anyhow::Result<()> {
+        ensure!(self.transition_frames >= 1, "transition_frames must be at least 1");
+        ensure!(self.hold_frames >= 1, "hold_frames must be at least 1 (the sequence ends holding the grasp)");
+        ensure!(self.contact_height_m > 0.0 && self.contact_speed_mps > 0.0, "contact_height_m and contact_speed_mps must be positive");
+        ensure!(self.release_distance_m > 0.0 && self.max_leg_extension > 0.0 && self.step_height_m >= 0.0, "release_distance_m and max_leg_extension must be positive, step_height_m not negative");
+        ensure!((0.0..=1.0).contains(&self.min_root_share) && self.min_root_share > 0.0, "min_root_share must be in (0, 1]");
+        if self.backend == Backend::Onnx {
+            ensure!(self.train_steps >= 1 && (1..=self.train_steps).contains(&self.steps), "steps = {} must be between 1 and train_steps = {}", self.steps, self.train_steps);
+            ensure!((0.0..=1.0).contains(&self.eta), "eta = {} must be in [0, 1]", self.eta);
+            ensure!(!self.model.is_empty(), "backend = \"onnx\" needs `model`, the denoiser's path inside the `{MODEL_INPUT}` input");
+        }
+        Ok(())
+    }
+}
+
+/// The stage kind. Upstream metrics named in `passed` (and not the infill's own) are copied
+/// into each outcome; the engine refuses undeclared metrics, so any other is not copied.
+pub struct Infill {
+    passed: Vec<Metric>,
+}
+
+fn m(name: &'static str, ty: MetricType, unit: &'static str, description: &'static str) -> Metric {
+    Metric { name, ty, unit, description }
+}
+
+/// The infill's own metrics.
+fn own_metrics() -> Vec<Metric> {
+    vec![
+        m("walk_frames", MetricType::I64, "", "frames of the aligned walk"),
+        m("transition_frames", MetricType::I64, "", "infilled frames"),
+        m("hold_frames", MetricType::I64, "", "frames holding the grasp pose"),
+        m("foot_skate_cm", MetricType::F64, "cm", "horizontal foot travel per frame while in contact, over the transition"),
+        m("jerk", MetricType::F64, "m/s^3", "mean norm of the third difference of the body joints, over the transition"),
+        m("max_root_speed_mps", MetricType::F64, "m/s", "largest root speed between frames, over the transition"),
+        m("scene_penetration_pct", MetricType::F64, "%", "body vertices in occupied voxels, mean over the transition frames"),
+    ]
+}
+
+impl Default for Infill {
+    /// Passes through what `walk_align` measured (and `grasp` passes on).
+    fn default() -> Self {
+        Infill::passing(vec![
+            m("end_distance_m", MetricType::F64, "m", "from walk_align: last-frame pelvis to object, xy"),
+            m("facing_deg", MetricType::F64, "deg", "from walk_align: last-frame heading to object angle"),
+        ])
+    }
+}
+
+impl Infill {
+    /// The stage passing through `metrics` (e.g. the grasp stage's `info().metrics`); those
+    /// named like one of the infill's own are left out.
+    pub fn passing(metrics: Vec<Metric>) -> Infill {
+        let own = own_metrics();
+        let mut passed: Vec<Metric> = Vec::new();
+        for x in metrics {
+            if !own.iter().any(|o| o.name == x.name) && !passed.iter().any(|p| p.name == x.name) {
+                passed.push(x);
+            }
+        }
+        Infill { passed }
+    }
+}
+
+static SCENES: DigestCache<PreparedScene> = DigestCache::new(4);
+static PARTS: DigestCache<body::PartSets> = DigestCache::new(2);
+static DENOISERS: DigestCache<Mutex<OnnxDenoiser>> = DigestCache::new(2);
+
+/// The walk, the transition (unknown) and the held grasp as one motion with its mask.
+pub fn assemble(walk: &Motion, grasp: &Motion, transition: usize, hold: usize) -> anyhow::Result<(Motion, Vec<bool>)> {
+    ensure!(walk.frames() >= 1, "the walk has no frames");
+    ensure!(grasp.frames() == 1, "grasp.parquet holds {} rows, expected exactly 1 (the grasp pose)", grasp.frames());
+    ensure!(
+        grasp.betas.iter().zip(&walk.betas).all(|(a, b)| a.to_bits() == b.to_bits()),
+        "the grasp pose's betas differ from the walk's (the grasp must keep the walk's body shape)"
+    );
+    let mut seq = walk.clone();
+    seq.poses.extend(std::iter::repeat_n([0f32; 165], transition));
+    seq.transl.extend(std::iter::repeat_n([0f32; 3], transition));
+    seq.poses.extend(std::iter::repeat_n(grasp.poses[0], hold));
+    seq.transl.extend(std::iter::repeat_n(grasp.transl[0], hold));
+    let n = walk.frames();
+    let known = (0..n + transition + hold).map(|i| i < n || i >= n + transition).collect();
+    Ok((seq, known))
+}
+
+impl Stage for Infill {
+    type Params = InfillParams;
+    fn info(&self) -> StageInfo {
+        let mut metrics = own_metrics();
+        metrics.extend(self.passed.iter().cloned());
+        StageInfo {
+            kind: "infill",
+            code_version: "1",
+            shape: Shape::Map,
+            description: "walk, infilled transition to the grasp pose (classical: Hermite root, eased slerps, foot locking; or diffusion inpainting with an ONNX denoiser), grasp held",
+            inputs: vec![
+                Slot { name: "sequences", accepts: "grasp", description: "aligned walks with their grasp poses" },
+                Slot { name: "scenes", accepts: "scene", description: "their scenes (floor, occupancy)" },
+            ],
+            output: "sequence",
+            metrics,
+            datasets: vec!["body"],
+        }
+    }
+    fn plan(&self, p: &InfillParams, view: &dyn PlanView) -> anyhow::Result<Vec<TaskSpec>> {
+        p.check()?;
+        if p.backend == Backend::Onnx {
+            // Both problems are reported before anything runs.
+            crate::onnx::runtime()?;
+            if !view.file_exists(MODEL_INPUT, &p.model) {
+                bail!("backend = \"onnx\": the denoiser `{}` is not in the dataset input `{MODEL_INPUT}` (declare `{MODEL_INPUT} = \"FOLDER\"` under [inputs] and set `model` to the file's path inside it)", p.model);
+            }
+        }
+        let mut tasks = Vec::new();
+        for s in view.upstream("sequences")? {
+            let parts: Vec<&str> = s.key.split('/').collect();
+            ensure!(parts.len() >= 4, "sequence key `{}` is not scene/object/placement/clip", s.key);
+            let mut t = TaskSpec::new(s.key.clone()).item("sequences", &s.key).item("scenes", parts[0]).file("body", &p.model_file);
+            if p.backend == Backend::Onnx {
+                t = t.file(MODEL_INPUT, &p.model);
+            }
+            tasks.push(t);
+        }
+        Ok(tasks)
+    }
+    fn run(&self, p: &InfillParams, task: &mut TaskCtx<'_>) -> anyhow::Result<Outcome> {
+        p.check()?;
+        let item = task.one("sequences")?;
+        let walk = Motion::from_parquet(item.part("motion.parquet")?).context("motion.parquet")?;
+        let grasp = Motion::from_parquet(item.part("grasp.parquet")?).context("grasp.parquet")?;
+        let contacts = item.part("contacts.parquet")?.to_vec();
+        let upstream = item.metrics.clone();
+        let (seq, known) = assemble(&walk, &grasp, p.transition_frames, p.hold_frames)?;
+        let scene_item = task.one("scenes")?;
+        let scene = SCENES.get_or_try(&scene_item.digest, || PreparedScene::decode(scene_item))?;
+        let model = scene::stages::body_model(task, &p.model_file)?;
+        let parts = PARTS.get_or_try(task.file_digest("body", &p.model_file)?, || model.part_sets(&body::PartOptions::default()))?;
+        let betas: Vec<f64> = walk.betas.iter().map(|&b| b as f64).collect();
+        let shaped = model.shape(&betas, &[])?;
+        let floor = |x: f64, y: f64| scene.floor.at(x as f32, y as f32).unwrap_or(0.0) as f64;
+        let out = match p.backend {
+            Backend::Classical => {
+                let soles = [sole_or_foot(&parts.left_sole, &parts.left_foot), sole_or_foot(&parts.right_sole, &parts.right_foot)];
+                let ctx = BodyContext { model: &model, shaped: &shaped, soles, floor: &floor };
+                infill_classical(&seq, &known, Some(&ctx), &p.classical())?.0
+            }
+            Backend::Onnx => {
+                let digest = task.file_digest(MODEL_INPUT, &p.model)?.to_string();
+                let bytes = task.file(MODEL_INPUT, &p.model)?;
+                let den = DENOISERS.get_or_try(&digest, || OnnxDenoiser::from_bytes(bytes, &format!("{MODEL_INPUT}:{}", p.model)).map(Mutex::new))?;
+                let mut den = den.lock().map_err(|_| anyhow::anyhow!("the denoiser of `{}` is unusable after a failed run", p.model))?;
+                infill_diffusion(&seq, &known, &mut *den, &p.sampler(), &mut task.rng)?
+            }
+        };
+        let n = walk.frames();
+        let spans = Spans::transition(n - 1, n + p.transition_frames, out.frames());
+        let occupied = |q: [f32; 3]| scene.occupied(q);
+        let rule = ContactRule { height_m: p.contact_height_m, speed_mps: p.contact_speed_mps };
+        let q = quality(&out, &spans, &model, &shaped, [&parts.left_foot, &parts.right_foot], &floor, Some(&occupied), rule)?;
+        let mut outcome = Outcome::ok()
+            .metric("walk_frames", n)
+            .metric("transition_frames", p.transition_frames)
+            .metric("hold_frames", p.hold_frames)
+            .metric("foot_skate_cm", q.foot_skate_cm)
+            .metric("jerk", q.jerk)
+            .metric("max_root_speed_mps", q.max_root_speed_mps)
+            .metric("scene_penetration_pct", q.scene_penetration_pct);
+        for metric in &self.passed {
+            if let Some(v) = upstream.get(metric.name) {
+                outcome.metrics.insert(metric.name.to_string(), v.clone());
+            }
+        }
+        Ok(outcome.part("motion.parquet", out.to_parquet()?).part("contacts.parquet", contacts))
+    }
+}
+
+/// The sole vertices, or the whole foot for a model whose soles came out empty.
+fn sole_or_foot<'a>(sole: &'a [u32], foot: &'a [u32]) -> &'a [u32] {
+    if sole.is_empty() {
+        foot
+    } else {
+        sole
+    }
+}

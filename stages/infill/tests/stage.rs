@@ -1,0 +1,146 @@
+//! The `infill` stage kind on a synthetic walk and grasp (detached task contexts).
+
+mod fixture;
+
+use fixture::{grasp, model, run, scene_item, sequence_item, walk, KEY};
+use infill::{Backend, Infill, InfillParams};
+use pipeline::stage::UpstreamItem;
+use pipeline::{Metric, MetricType, MetricValue, PlanView, Stage};
+use scene::motion::Motion;
+
+fn f64_metric(o: &pipeline::Outcome, name: &str) -> f64 {
+    match o.metrics.get(name) {
+        Some(MetricValue::F64(x)) => *x,
+        other => panic!("metric {name}: {other:?}"),
+    }
+}
+
+#[test]
+fn the_sequence_is_walk_transition_held_grasp_with_known_frames_bit_exact() {
+    let model = model();
+    let (w, g) = (walk(&model), grasp(&model, &walk(&model)));
+    let p = InfillParams::default();
+    let out = run(&Infill::default(), &p, sequence_item(&w, &g, "a"), vec![]).unwrap();
+    assert!(out.rejected.is_none());
+    let m = Motion::from_parquet(&out.parts["motion.parquet"]).unwrap();
+    let (n, t, h) = (w.frames(), p.transition_frames, p.hold_frames);
+    assert_eq!(m.frames(), n + t + h);
+    assert_eq!(m.fps, w.fps);
+    for i in 0..n {
+        assert_eq!(m.poses[i].map(f32::to_bits), w.poses[i].map(f32::to_bits), "walk frame {i}");
+        assert_eq!(m.transl[i].map(f32::to_bits), w.transl[i].map(f32::to_bits), "walk frame {i}");
+    }
+    for i in n + t..n + t + h {
+        assert_eq!(m.poses[i].map(f32::to_bits), g.poses[0].map(f32::to_bits), "held frame {i}");
+        assert_eq!(m.transl[i].map(f32::to_bits), g.transl[0].map(f32::to_bits), "held frame {i}");
+    }
+    assert!(m.poses[n..n + t].iter().flatten().all(|x| x.is_finite()));
+    assert_eq!(out.parts["contacts.parquet"], b"contacts, passed through unread".to_vec());
+    assert_eq!(out.metrics["walk_frames"], MetricValue::I64(n as i64));
+    assert_eq!(out.metrics["transition_frames"], MetricValue::I64(30));
+    assert_eq!(out.metrics["hold_frames"], MetricValue::I64(10));
+    for k in ["foot_skate_cm", "jerk", "max_root_speed_mps", "scene_penetration_pct"] {
+        let v = f64_metric(&out, k);
+        assert!(v.is_finite() && v >= 0.0, "{k} = {v}");
+    }
+    // The walk arrives at 1.2 m/s; nothing in the transition is faster than a brisk walk.
+    let speed = f64_metric(&out, "max_root_speed_mps");
+    assert!(speed > 1.0 && speed < 2.0, "{speed}");
+    assert_eq!(f64_metric(&out, "scene_penetration_pct"), 0.0, "the table is out of reach of the transition");
+    // walk_align's metric comes through; an undeclared upstream metric does not.
+    assert_eq!(out.metrics["end_distance_m"], MetricValue::F64(0.42));
+    assert!(!out.metrics.contains_key("grasp_loss"));
+    let declared: Vec<&str> = Infill::default().info().metrics.iter().map(|m| m.name).collect();
+    assert!(out.metrics.keys().all(|k| declared.contains(&k.as_str())), "{:?}", out.metrics.keys());
+    // Declared at registration, it is passed.
+    let passing = Infill::passing(vec![Metric { name: "grasp_loss", ty: MetricType::F64, unit: "", description: "from grasp" }, Metric { name: "jerk", ty: MetricType::F64, unit: "", description: "grasp's own jerk, shadowed" }]);
+    assert_eq!(passing.info().metrics.iter().filter(|m| m.name == "jerk").count(), 1);
+    let out2 = run(&passing, &p, sequence_item(&w, &g, "a"), vec![]).unwrap();
+    assert_eq!(out2.metrics["grasp_loss"], MetricValue::F64(1.5));
+    assert_eq!(out2.parts["motion.parquet"], out.parts["motion.parquet"], "deterministic");
+}
+
+#[test]
+fn locking_the_feet_reduces_skating_and_keeps_them_above_the_floor() {
+    let model = model();
+    let (w, g) = (walk(&model), grasp(&model, &walk(&model)));
+    let locked = run(&Infill::default(), &InfillParams::default(), sequence_item(&w, &g, "a"), vec![]).unwrap();
+    let free = run(&Infill::default(), &InfillParams { foot_lock: false, ..Default::default() }, sequence_item(&w, &g, "a"), vec![]).unwrap();
+    let (a, b) = (f64_metric(&locked, "foot_skate_cm"), f64_metric(&free, "foot_skate_cm"));
+    eprintln!("foot skate over the transition: {a:.3} cm locked, {b:.3} cm free; jerk {:.1} / {:.1}", f64_metric(&locked, "jerk"), f64_metric(&free, "jerk"));
+    assert!(a < b, "locking did not reduce skating: {a} vs {b}");
+    assert!(a < 1.0, "{a} cm per frame");
+    // The floor guard: no sole vertex of a transition frame below the floor (z = 0).
+    let m = Motion::from_parquet(&locked.parts["motion.parquet"]).unwrap();
+    let (_, posed) = m.pose(&model).unwrap();
+    let parts = model.part_sets(&body::PartOptions::default()).unwrap();
+    let n = w.frames();
+    for f in n..n + 30 {
+        for &v in parts.left_sole.iter().chain(&parts.right_sole) {
+            assert!(posed.vertices[[f, v as usize, 2]] > -1e-3, "frame {f}: sole vertex {v} at {}", posed.vertices[[f, v as usize, 2]]);
+        }
+    }
+}
+
+#[test]
+fn bad_input_and_params_are_errors() {
+    let model = model();
+    let w = walk(&model);
+    let mut g = grasp(&model, &w);
+    let p = InfillParams::default();
+    let mut two = g.clone();
+    two.poses.push(g.poses[0]);
+    two.transl.push(g.transl[0]);
+    let e = run(&Infill::default(), &p, sequence_item(&w, &two, "b"), vec![]).unwrap_err();
+    assert!(e.to_string().contains("exactly 1"), "{e}");
+    g.betas[0] = 0.5;
+    let e = run(&Infill::default(), &p, sequence_item(&w, &g, "c"), vec![]).unwrap_err();
+    assert!(e.to_string().contains("betas"), "{e}");
+    let e = run(&Infill::default(), &InfillParams { hold_frames: 0, ..Default::default() }, sequence_item(&w, &grasp(&model, &w), "d"), vec![]).unwrap_err();
+    assert!(e.to_string().contains("hold_frames"), "{e}");
+    let e = run(&Infill::default(), &InfillParams { backend: Backend::Onnx, steps: 2000, ..Default::default() }, sequence_item(&w, &grasp(&model, &w), "d"), vec![]).unwrap_err();
+    assert!(e.to_string().contains("steps"), "{e}");
+}
+
+/// The planning view of one upstream sequence, no dataset files.
+struct View(Vec<UpstreamItem>);
+
+impl PlanView for View {
+    fn upstream(&self, _slot: &str) -> anyhow::Result<&[UpstreamItem]> {
+        Ok(&self.0)
+    }
+    fn load(&self, _slot: &str, key: &str) -> anyhow::Result<pipeline::ItemData> {
+        anyhow::bail!("no item {key}")
+    }
+    fn list_files(&self, _input: &str, _dir: &str) -> anyhow::Result<Vec<String>> {
+        Ok(vec![])
+    }
+    fn read_file(&self, input: &str, path: &str) -> anyhow::Result<std::sync::Arc<Vec<u8>>> {
+        anyhow::bail!("no file {input}:{path}")
+    }
+    fn file_exists(&self, _input: &str, _path: &str) -> bool {
+        false
+    }
+    fn rng(&self, _salt: &str) -> rand_chacha::ChaCha8Rng {
+        rand::SeedableRng::seed_from_u64(0)
+    }
+    fn run_info(&self) -> serde_json::Value {
+        serde_json::Value::Null
+    }
+}
+
+#[test]
+fn planning_one_task_per_sequence_and_refusing_an_onnx_backend_it_cannot_run() {
+    let view = View(vec![UpstreamItem { key: KEY.into(), metrics: Default::default() }]);
+    let tasks = Infill::default().plan(&InfillParams::default(), &view).unwrap();
+    assert_eq!(tasks.len(), 1);
+    assert_eq!(tasks[0].key, KEY);
+    assert_eq!(tasks[0].deps.len(), 3, "sequence, scene, body model");
+    // Without the runtime the message says how to install it; with it, that the model is
+    // missing from the `infill_model` input (the view has no files).
+    let e = Infill::default().plan(&InfillParams { backend: Backend::Onnx, ..Default::default() }, &view).unwrap_err().to_string();
+    assert!(e.contains("pip install onnxruntime") || e.contains("infill_model"), "{e}");
+    let bad = View(vec![UpstreamItem { key: "scene/object".into(), metrics: Default::default() }]);
+    assert!(Infill::default().plan(&InfillParams::default(), &bad).is_err());
+    let _ = scene_item();
+}
