@@ -1,81 +1,136 @@
-//! Parallel FA-QEM: spatial blocks with locked borders. The faces are split into slabs of equal
-//! face count along the longest axis; every vertex used by two slabs is locked, so the blocks
-//! can be decimated independently (rayon) with the same terms and constraints; the stitched
-//! result then goes through one serial pass that reaches the exact target and removes the
-//! full-resolution strips the locks left along the block borders.
+//! Tiled FA-QEM: spatial tiles with locked borders, then one finishing pass.
+//!
+//! The greedy loop of [`decimate_greedy`] visits collapses in cost order, which jumps across
+//! the mesh: once the working state (about 170 bytes per face) outgrows the L2 cache, nearly
+//! every vertex and face it touches is a cache miss, and a 600k-triangle scene runs at a third
+//! of the speed per collapse of a 6k-triangle model. Large meshes are therefore cut into tiles
+//! of [`TILE_FACES`] faces, consecutive along a Morton curve over the face centroids (so each
+//! tile is a compact region); every vertex used by two tiles is locked, so the tiles can be
+//! decimated independently (one after the other in [`crate::decimate`], on rayon's pool in
+//! [`decimate_parallel`]) with the same terms and constraints, each to its share of the target
+//! plus the faces along its locked border (so it does not decimate its interior harder to make
+//! up for them). The stitched result then goes through one greedy pass over the whole mesh to
+//! the exact target, which removes the full-resolution strips the locks left along the tile
+//! borders where they are cheapest.
 
 use rayon::prelude::*;
 
-use crate::simplify::{validate, weld_ids};
-use crate::{decimate, DecimateError, Decimated, MeshView, Report, Settings, Stop, Target};
+use crate::simplify::{decimate_greedy, decimate_greedy_in, radix_order, validate, weld_ids, MortonGrid};
+use crate::{DecimateError, Decimated, MeshView, Report, Settings, Stop, Target};
 
-/// Below this many faces a block split costs more than it saves.
+/// Faces per tile: a tile's working state then stays within a few MB (the L2 cache of the
+/// machines this runs on), while the locked border strips stay a small share of its faces.
+const TILE_FACES: usize = 16_384;
+
+/// Below this many faces the whole mesh fits the cache well enough that tiling saves less than
+/// the finishing pass costs; [`crate::decimate`] then runs the greedy loop alone.
+const MIN_TILED_FACES: usize = 8 * TILE_FACES;
+
+/// Below this many faces per block a split across threads costs more than it saves.
 const MIN_FACES_PER_BLOCK: usize = 20_000;
 
-/// Decimates `mesh` in `blocks` spatial blocks on rayon's pool, then finishes serially.
-/// Falls back to [`decimate`] when the mesh is too small to split.
+const NONE: u32 = u32::MAX;
+
+/// Decimates `mesh` in at least `blocks` spatial tiles on rayon's pool (more on meshes far
+/// larger than the cache), then finishes serially. Falls back to one greedy pass when the
+/// mesh is too small to split.
 pub fn decimate_parallel(mesh: &MeshView, settings: &Settings, blocks: usize) -> Result<Decimated, DecimateError> {
+    decimate_tiled(mesh, settings, blocks.max(1), true)
+}
+
+/// The tile count for `nf` faces: cache-sized tiles on large meshes when the target is well
+/// below the input (else the finishing pass would do most of the work again), and at least
+/// `min_tiles` blocks of [`MIN_FACES_PER_BLOCK`] when running in parallel.
+fn tile_count(nf: usize, target_faces: usize, target: Target, min_tiles: usize, parallel: bool) -> usize {
+    let reduces = matches!(target, Target::MaxError(_)) || target_faces * 2 <= nf;
+    let by_cache = if nf >= MIN_TILED_FACES && reduces { nf.div_ceil(TILE_FACES) } else { 1 };
+    let by_threads = if parallel { min_tiles.min(nf / MIN_FACES_PER_BLOCK) } else { 1 };
+    by_cache.max(by_threads)
+}
+
+/// Tiled decimation; `parallel` runs the tiles on rayon's pool, else one after the other on
+/// the calling thread.
+pub(crate) fn decimate_tiled(mesh: &MeshView, settings: &Settings, min_tiles: usize, parallel: bool) -> Result<Decimated, DecimateError> {
     validate(mesh, settings)?;
     let nf = mesh.triangles.len();
-    let blocks = blocks.min(nf / MIN_FACES_PER_BLOCK);
-    if blocks <= 1 {
-        return decimate(mesh, settings);
-    }
     let target_faces = match settings.target {
         Target::Ratio(r) => (r * nf as f64).round() as usize,
         Target::Faces(n) => n,
         Target::MaxError(_) => 0,
     };
-    let block_of_face = split_slabs(mesh, blocks);
+    let tiles = tile_count(nf, target_faces, settings.target, min_tiles, parallel);
+    if tiles <= 1 {
+        return decimate_greedy(mesh, settings);
+    }
+    // Faces along a Morton curve over their centroids, cut into `tiles` runs of equal length.
+    let grid = MortonGrid::new(mesh.positions.iter().copied());
+    let codes: Vec<u32> = mesh
+        .triangles
+        .iter()
+        .map(|t| {
+            let [a, b, c] = t.map(|i| mesh.positions[i as usize]);
+            grid.code(std::array::from_fn(|k| (a[k] + b[k] + c[k]) * (1.0 / 3.0)))
+        })
+        .collect();
+    let order = radix_order(&codes);
+    drop(codes);
+    let bounds = |t: usize| (t * nf / tiles, (t + 1) * nf / tiles);
     let (geo, _) = weld_ids(mesh);
     let ng = geo.iter().map(|&g| g as usize + 1).max().unwrap_or(0);
-    // The block of each geometric vertex, or `SHARED` when two blocks use it.
-    const UNSEEN: u32 = u32::MAX;
+    // The tile of each geometric vertex, or `SHARED` when two tiles use it.
     const SHARED: u32 = u32::MAX - 1;
-    let mut owner = vec![UNSEEN; ng];
-    for (f, t) in mesh.triangles.iter().enumerate() {
-        let b = block_of_face[f];
-        for &i in t {
-            let o = &mut owner[geo[i as usize] as usize];
-            if *o == UNSEEN {
-                *o = b;
-            } else if *o != b {
-                *o = SHARED;
+    let mut owner = vec![NONE; ng];
+    for t in 0..tiles {
+        let (s, e) = bounds(t);
+        for &f in &order[s..e] {
+            for &i in &mesh.triangles[f as usize] {
+                let o = &mut owner[geo[i as usize] as usize];
+                if *o == NONE {
+                    *o = t as u32;
+                } else if *o != t as u32 {
+                    *o = SHARED;
+                }
             }
         }
     }
-    let block_results: Vec<Result<(Decimated, Vec<u32>), DecimateError>> = (0..blocks as u32)
-        .into_par_iter()
-        .map(|b| {
-            let sub = extract_block(mesh, &block_of_face, b, |i| owner[geo[i] as usize] == SHARED);
-            let view = sub.view();
-            // The faces touching the locked border cannot be decimated here; they are added
-            // to the block's share so that the block does not make up for them by decimating
-            // its interior harder, and the finishing pass removes them where they are cheapest.
-            let strip = sub.triangles.iter().filter(|t| t.iter().any(|&i| sub.locked[i as usize])).count();
-            let block_target = match settings.target {
-                Target::MaxError(e) => Target::MaxError(e),
-                _ => Target::Faces(((sub.triangles.len() as f64) * target_faces as f64 / nf as f64).round() as usize + strip),
-            };
-            let out = decimate(&view, &Settings { target: block_target, ..*settings })?;
-            Ok((out, sub.source))
-        })
-        .collect();
-    let mut parts = Vec::with_capacity(blocks);
-    for r in block_results {
+    let nv = mesh.positions.len();
+    let run = |local: &mut Vec<u32>, t: usize| -> Result<(Decimated, Vec<u32>), DecimateError> {
+        let (s, e) = bounds(t);
+        let sub = extract_block(mesh, &order[s..e], |i| owner[geo[i] as usize] == SHARED, local);
+        let view = sub.view();
+        // The faces touching the locked border cannot be decimated here; they are added
+        // to the tile's share so that the tile does not make up for them by decimating
+        // its interior harder, and the finishing pass removes them where they are cheapest.
+        let strip = sub.triangles.iter().filter(|t| t.iter().any(|&i| sub.locked[i as usize])).count();
+        let tile_target = match settings.target {
+            Target::MaxError(e) => Target::MaxError(e),
+            _ => Target::Faces(((sub.triangles.len() as f64) * target_faces as f64 / nf as f64).round() as usize + strip),
+        };
+        let out = decimate_greedy_in(&view, &Settings { target: tile_target, ..*settings }, true)?;
+        Ok((out, sub.source))
+    };
+    let tile_results: Vec<Result<(Decimated, Vec<u32>), DecimateError>> = if parallel {
+        (0..tiles).into_par_iter().map_init(|| vec![NONE; nv], run).collect()
+    } else {
+        let mut local = vec![NONE; nv];
+        (0..tiles).map(|t| run(&mut local, t)).collect()
+    };
+    drop((order, owner, geo));
+    let mut parts = Vec::with_capacity(tiles);
+    for r in tile_results {
         parts.push(r?);
     }
     let stitched = Stitched::from_parts(mesh, &parts);
     let collapses: usize = parts.iter().map(|(d, _)| d.report.collapses).sum();
     let dropped: usize = parts.iter().map(|(d, _)| d.report.degenerate_faces_dropped).sum();
-    let block_error = parts.iter().map(|(d, _)| d.report.max_error).fold(0.0, f64::max);
+    let tile_error = parts.iter().map(|(d, _)| d.report.max_error).fold(0.0, f64::max);
     drop(parts);
     let view = stitched.view();
     let final_target = match settings.target {
         Target::MaxError(e) => Target::MaxError(e),
         _ => Target::Faces(target_faces),
     };
-    let mut out = decimate(&view, &Settings { target: final_target, ..*settings })?;
+    let mut out = decimate_greedy(&view, &Settings { target: final_target, ..*settings })?;
     out.source_vertex = out.source_vertex.iter().map(|&s| stitched.source[s as usize]).collect();
     out.report = Report {
         input_faces: nf,
@@ -83,43 +138,10 @@ pub fn decimate_parallel(mesh: &MeshView, settings: &Settings, blocks: usize) ->
         output_faces: out.report.output_faces,
         collapses: collapses + out.report.collapses,
         degenerate_faces_dropped: dropped + out.report.degenerate_faces_dropped,
-        max_error: block_error.max(out.report.max_error),
+        max_error: tile_error.max(out.report.max_error),
         stop: if out.report.output_faces <= target_faces { Stop::Target } else { out.report.stop },
     };
     Ok(out)
-}
-
-/// Slabs of (nearly) equal face count along the longest axis of the face centroids, found from
-/// a histogram rather than a sort so that the split stays a small serial part.
-fn split_slabs(mesh: &MeshView, blocks: usize) -> Vec<u32> {
-    let centroid = |t: &[u32; 3], k: usize| {
-        (mesh.positions[t[0] as usize][k] + mesh.positions[t[1] as usize][k] + mesh.positions[t[2] as usize][k]) / 3.0
-    };
-    let mut lo = [f32::INFINITY; 3];
-    let mut hi = [f32::NEG_INFINITY; 3];
-    for p in mesh.positions {
-        for k in 0..3 {
-            lo[k] = lo[k].min(p[k]);
-            hi[k] = hi[k].max(p[k]);
-        }
-    }
-    let ext = [hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]];
-    let axis = if ext[0] >= ext[1] && ext[0] >= ext[2] { 0 } else if ext[1] >= ext[2] { 1 } else { 2 };
-    const BINS: usize = 4096;
-    let scale = if ext[axis] > 0.0 { BINS as f32 / ext[axis] } else { 0.0 };
-    let bin_of = |t: &[u32; 3]| (((centroid(t, axis) - lo[axis]) * scale) as usize).min(BINS - 1);
-    let mut hist = vec![0usize; BINS];
-    for t in mesh.triangles {
-        hist[bin_of(t)] += 1;
-    }
-    let mut block_of_bin = vec![0u32; BINS];
-    let per_block = mesh.triangles.len().div_ceil(blocks);
-    let mut acc = 0usize;
-    for (i, h) in hist.iter().enumerate() {
-        block_of_bin[i] = ((acc / per_block.max(1)) as u32).min(blocks as u32 - 1);
-        acc += h;
-    }
-    mesh.triangles.iter().map(|t| block_of_bin[bin_of(t)]).collect()
 }
 
 /// One block as its own mesh, with the vertices it shares with other blocks locked.
@@ -149,22 +171,24 @@ impl Block {
     }
 }
 
-fn extract_block(mesh: &MeshView, block_of_face: &[u32], b: u32, shared: impl Fn(usize) -> bool) -> Block {
-    let mut local = vec![u32::MAX; mesh.positions.len()];
+/// The tile made of `faces` as its own mesh, with the vertices it shares with other tiles
+/// locked. `local` maps input vertices to tile vertices; it is all `NONE` on entry and is left
+/// so again (only this tile's entries are touched, so its reset costs the tile, not the mesh).
+fn extract_block(mesh: &MeshView, faces: &[u32], shared: impl Fn(usize) -> bool, local: &mut [u32]) -> Block {
     let mut source = Vec::new();
-    let mut triangles = Vec::new();
-    for (f, t) in mesh.triangles.iter().enumerate() {
-        if block_of_face[f] != b {
-            continue;
-        }
-        triangles.push(t.map(|i| {
+    let mut triangles = Vec::with_capacity(faces.len());
+    for &f in faces {
+        triangles.push(mesh.triangles[f as usize].map(|i| {
             let l = &mut local[i as usize];
-            if *l == u32::MAX {
+            if *l == NONE {
                 *l = source.len() as u32;
                 source.push(i);
             }
             *l
         }));
+    }
+    for &i in &source {
+        local[i as usize] = NONE;
     }
     Block {
         positions: source.iter().map(|&i| mesh.positions[i as usize]).collect(),
@@ -254,16 +278,17 @@ impl Stitched {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::simplify::tests::{check_manifold, noisy_sphere};
+    use crate::simplify::tests::{border_loops, check_manifold, grid, noisy_sphere};
 
     #[test]
     fn blocks_reach_the_target_and_stay_manifold() {
         let (p, t) = noisy_sphere(7, 0.02, 3);
         let labels: Vec<u32> = p.iter().map(|q| (q[2] > 0.5) as u32).collect();
         let mesh = MeshView { labels: Some(&labels), ..MeshView::new(&p, &t) };
-        for ratio in [0.1, 0.01] {
+        assert!(tile_count(t.len(), t.len() / 10, Target::Ratio(0.1), 1, false) > 1, "the serial call is tiled too");
+        for (ratio, parallel) in [(0.1, true), (0.01, true), (0.1, false), (0.01, false)] {
             let settings = Settings::new(Target::Ratio(ratio));
-            let par = decimate_parallel(&mesh, &settings, 2).expect("parallel");
+            let par = if parallel { decimate_parallel(&mesh, &settings, 2) } else { crate::decimate(&mesh, &settings) }.expect("tiled");
             let target = (ratio * t.len() as f64).round() as usize;
             assert_eq!(par.report.stop, Stop::Target, "{:?}", par.report);
             assert!(par.triangles.len() <= target && par.triangles.len() + target / 100 + 2 >= target);
@@ -273,6 +298,28 @@ mod tests {
             set.dedup();
             assert_eq!(set, vec![0, 1]);
             assert!(par.source_vertex.iter().all(|&s| (s as usize) < p.len()));
+        }
+    }
+
+    #[test]
+    fn tiles_keep_open_borders_and_holes() {
+        // A wavy 300×300 sheet (180k faces, so it is tiled) with three square holes.
+        let (p, t) = grid(300, |x, y| 0.05 * (9.0 * x).sin() * (7.0 * y).cos());
+        let holes = [(0.2, 0.3), (0.5, 0.5), (0.75, 0.2)];
+        let t: Vec<[u32; 3]> = t
+            .into_iter()
+            .filter(|tri| {
+                let c = tri.iter().fold([0.0f32; 2], |acc, &i| [acc[0] + p[i as usize][0] / 3.0, acc[1] + p[i as usize][1] / 3.0]);
+                !holes.iter().any(|&(x, y)| (c[0] - x).abs() < 0.05 && (c[1] - y).abs() < 0.05)
+            })
+            .collect();
+        assert_eq!(border_loops(&p, &t), 4);
+        assert!(tile_count(t.len(), t.len() / 100, Target::Ratio(0.01), 1, false) > 1);
+        for ratio in [0.1, 0.01] {
+            let out = crate::decimate(&MeshView::new(&p, &t), &Settings::new(Target::Ratio(ratio))).expect("decimate");
+            check_manifold(&out.positions, &out.triangles).expect("manifold");
+            assert_eq!(border_loops(&out.positions, &out.triangles), 4, "{:?}", out.report);
+            assert_eq!(out.report.stop, Stop::Target);
         }
     }
 }

@@ -29,10 +29,23 @@ const DEAD: u8 = 128;
 
 const NONE: u32 = u32::MAX;
 
-/// Decimates `mesh` on the calling thread.
+/// Decimates `mesh` on the calling thread: meshes far larger than the cache go through
+/// cache-sized tiles first ([`crate::parallel`]), the rest straight through [`decimate_greedy`].
 pub fn decimate(mesh: &MeshView, settings: &Settings) -> Result<Decimated, DecimateError> {
+    crate::parallel::decimate_tiled(mesh, settings, 1, false)
+}
+
+/// Algorithm 2 over the whole mesh at once: one queue, strictly cheapest collapse first.
+pub fn decimate_greedy(mesh: &MeshView, settings: &Settings) -> Result<Decimated, DecimateError> {
+    decimate_greedy_in(mesh, settings, false)
+}
+
+/// [`decimate_greedy`] of a whole mesh (`tile == false`) or of one tile of a larger mesh
+/// whose locked vertices are the tile borders.
+pub(crate) fn decimate_greedy_in(mesh: &MeshView, settings: &Settings, tile: bool) -> Result<Decimated, DecimateError> {
     validate(mesh, settings)?;
     let mut work = Work::new(mesh, settings);
+    work.tile = tile;
     let target_faces = work.target_faces(settings.target, mesh.triangles.len());
     let max_error = match settings.target {
         Target::MaxError(e) => Some(e),
@@ -118,6 +131,39 @@ pub fn validate(mesh: &MeshView, settings: &Settings) -> Result<(), DecimateErro
     Ok(())
 }
 
+/// One geometric vertex: everything a collapse reads about a vertex in one 128-byte record
+/// (two cache lines), because the collapse order follows the costs and so jumps across the
+/// mesh: with one array per field, each neighbour visited cost one cache miss per field.
+#[repr(C, align(64))]
+#[derive(Clone, Copy, Default)]
+pub(crate) struct Vert {
+    pos: [f64; 3],
+    /// This vertex's face list: `refs[first..first + count]`.
+    first: u32,
+    count: u32,
+    label: u32,
+    flags: u8,
+    q: Quadric,
+}
+
+/// One face: its geometric vertices (`NONE` marks a collapsed face), its wedges, and its unit
+/// normal at input (zero for slivers; quantised to 1/32767, ample for the rotation limit) in
+/// one aligned 32-byte record, read in one access per visit.
+#[repr(C, align(32))]
+#[derive(Clone, Copy)]
+pub(crate) struct Face {
+    geo: [u32; 3],
+    wedge: [u32; 3],
+    n0: [i16; 3],
+}
+
+impl Face {
+    #[inline]
+    fn normal0(&self) -> [f64; 3] {
+        self.n0.map(|x| x as f64 * (1.0 / 32767.0))
+    }
+}
+
 /// The working state: wedges (input vertices) and geometric vertices, faces over wedges.
 pub(crate) struct Work {
     // Per wedge.
@@ -127,26 +173,21 @@ pub(crate) struct Work {
     /// Whether attribute wedges are tracked; without attributes every geometric vertex has a
     /// single wedge and the wedge mapping check is skipped.
     wedged: bool,
+    has_labels: bool,
+    /// This mesh is one tile of a larger one ([`crate::parallel`]): its locked vertices may
+    /// have faces in the neighbouring tiles, which the link condition must allow for.
+    tile: bool,
     // Per geometric vertex.
     rep: Vec<u32>,
-    pos: Vec<[f64; 3]>,
-    quadric: Vec<Quadric>,
-    flags: Vec<u8>,
-    label: Vec<u32>,
-    stamp: Vec<u32>,
+    v: Vec<Vert>,
+    /// Version stamps (16 bits, as in the queue entries): a small array of its own so that the
+    /// staleness test of every popped entry stays in cache.
+    stamp: Vec<u16>,
     mark: Vec<u32>,
     mark_counter: u32,
-    first: Vec<u32>,
-    count: Vec<u32>,
     refs: Vec<u32>,
     // Per face.
-    tri: Vec<[u32; 3]>,
-    /// The geometric vertices of each face (a copy of `geo` through `tri`, kept so that the
-    /// loop reads a face's vertices in one access instead of three dependent ones); `NONE`
-    /// marks a collapsed face.
-    face_vertices: Vec<[u32; 3]>,
-    /// Unit normal of each face at input (zero for slivers), for the normal-rotation limit.
-    normal0: Vec<[f32; 3]>,
+    faces: Vec<Face>,
     /// Scratch buffers for the stars of a collapse's two ends.
     star_remove: Vec<StarFace>,
     star_keep: Vec<StarFace>,
@@ -186,14 +227,14 @@ impl Work {
 
     #[inline]
     fn faces_of(&self, v: u32) -> std::ops::Range<usize> {
-        let s = self.first[v as usize] as usize;
-        s..s + self.count[v as usize] as usize
+        let s = self.v[v as usize].first as usize;
+        s..s + self.v[v as usize].count as usize
     }
 
     /// The corner of face `f` at geometric vertex `v`.
     #[inline]
     fn corner(&self, f: usize, v: u32) -> usize {
-        let t = self.face_vertices[f];
+        let t = self.faces[f].geo;
         if t[0] == v {
             0
         } else if t[1] == v {
@@ -205,12 +246,12 @@ impl Work {
 
     #[inline]
     fn face_geo(&self, f: usize) -> [u32; 3] {
-        self.face_vertices[f]
+        self.faces[f].geo
     }
 
     #[inline]
     fn face_alive(&self, f: usize) -> bool {
-        self.face_vertices[f][0] != NONE
+        self.faces[f].geo[0] != NONE
     }
 }
 
@@ -222,34 +263,29 @@ fn weld_wedges(mesh: &MeshView, settings: &Settings) -> Work {
     let labels = mesh.labels;
     let g = rep.len();
     let wedged = settings.attributes && (mesh.colors.is_some() || mesh.uvs.is_some());
-    let pos: Vec<[f64; 3]> = rep
+    let mut v: Vec<Vert> = rep
         .iter()
         .map(|&w| {
             let p = mesh.positions[w as usize];
-            [p[0] as f64, p[1] as f64, p[2] as f64]
+            Vert { pos: [p[0] as f64, p[1] as f64, p[2] as f64], label: labels.map_or(0, |l| l[w as usize]), ..Vert::default() }
         })
         .collect();
     let mut lo = [f64::INFINITY; 3];
     let mut hi = [f64::NEG_INFINITY; 3];
-    for p in &pos {
+    for x in &v {
         for k in 0..3 {
-            lo[k] = lo[k].min(p[k]);
-            hi[k] = hi[k].max(p[k]);
+            lo[k] = lo[k].min(x.pos[k]);
+            hi[k] = hi[k].max(x.pos[k]);
         }
     }
-    let diagonal = if pos.is_empty() { 1.0 } else { norm(sub(hi, lo)).max(f64::MIN_POSITIVE) };
-    let mut flags = vec![0u8; g];
+    let diagonal = if v.is_empty() { 1.0 } else { norm(sub(hi, lo)).max(f64::MIN_POSITIVE) };
     if let Some(locked) = mesh.locked {
         for (i, &l) in locked.iter().enumerate() {
             if l {
-                flags[geo[i] as usize] |= LOCKED;
+                v[geo[i] as usize].flags |= LOCKED;
             }
         }
     }
-    let label = match labels {
-        Some(l) => rep.iter().map(|&w| l[w as usize]).collect(),
-        None => Vec::new(),
-    };
     let (colors, uvs) = if wedged {
         (mesh.colors.map(|c| c.to_vec()).unwrap_or_default(), mesh.uvs.map(|c| c.to_vec()).unwrap_or_default())
     } else {
@@ -260,20 +296,15 @@ fn weld_wedges(mesh: &MeshView, settings: &Settings) -> Work {
         colors,
         uvs,
         wedged,
+        has_labels: labels.is_some(),
+        tile: false,
         rep,
-        pos,
-        quadric: vec![Quadric::default(); g],
-        flags,
-        label,
+        v,
         stamp: vec![0; g],
         mark: vec![0; g],
         mark_counter: 0,
-        first: vec![0; g],
-        count: vec![0; g],
         refs: Vec::new(),
-        tri: Vec::new(),
-        face_vertices: Vec::new(),
-        normal0: Vec::new(),
+        faces: Vec::new(),
         star_remove: Vec::with_capacity(64),
         star_keep: Vec::with_capacity(64),
         alive_faces: 0,
@@ -307,28 +338,28 @@ fn build_adjacency(work: &mut Work, mesh: &MeshView) {
     let nf = tri.len();
     for t in &tri {
         for &w in t {
-            work.count[work.geo[w as usize] as usize] += 1;
+            work.v[work.geo[w as usize] as usize].count += 1;
         }
     }
     let mut acc = 0u32;
-    for v in 0..work.first.len() {
-        work.first[v] = acc;
-        acc += work.count[v];
-        work.count[v] = 0;
+    for v in 0..work.v.len() {
+        work.v[v].first = acc;
+        acc += work.v[v].count;
+        work.v[v].count = 0;
     }
     let mut refs = Vec::with_capacity(3 * nf + 3 * nf / 2 + 16);
     refs.resize(3 * nf, 0u32);
     for (f, t) in tri.iter().enumerate() {
         for &w in t {
             let v = work.geo[w as usize] as usize;
-            refs[(work.first[v] + work.count[v]) as usize] = f as u32;
-            work.count[v] += 1;
+            refs[(work.v[v].first + work.v[v].count) as usize] = f as u32;
+            work.v[v].count += 1;
         }
     }
     work.refs = refs;
-    work.face_vertices = tri.iter().map(|t| t.map(|w| work.geo[w as usize])).collect();
+    // Normals are filled in by `classify_vertices`.
+    work.faces = tri.iter().map(|t| Face { geo: t.map(|w| work.geo[w as usize]), wedge: *t, n0: [0; 3] }).collect();
     work.alive_faces = nf;
-    work.tri = tri;
 }
 
 /// What [`classify_vertices`] finds for [`fill_quadrics`].
@@ -355,24 +386,26 @@ struct EdgeScan {
 /// = non-manifold (locked), 2 faces with different wedges = seam, an edge between same-label
 /// vertices facing a differently labelled vertex = label boundary.
 fn classify_vertices(work: &mut Work) -> Features {
-    let nf = work.tri.len();
-    let g = work.pos.len();
+    let nf = work.faces.len();
+    let g = work.v.len();
     let mut face_normal = Vec::with_capacity(nf);
     let mut face_area = Vec::with_capacity(nf);
     for f in 0..nf {
         let [a, b, c] = work.face_geo(f);
-        let (n, area) = terms::face_normal_area(work.pos[a as usize], work.pos[b as usize], work.pos[c as usize]);
+        let (n, area) = terms::face_normal_area(work.v[a as usize].pos, work.v[b as usize].pos, work.v[c as usize].pos);
         face_normal.push(n);
         face_area.push(area);
     }
-    work.normal0 = face_normal.iter().map(|n: &[f64; 3]| n.map(|x| x as f32)).collect();
+    for (face, n) in work.faces.iter_mut().zip(&face_normal) {
+        face.n0 = n.map(|x| (x * 32767.0).round() as i16);
+    }
     let mut max_dihedral = vec![0.0f64; g];
     let mut feature_nb = vec![[NONE; 2]; g];
     let mut feature_nb_count = vec![0u8; g];
     let mut feature_edges = Vec::new();
     let mut scan: Vec<EdgeScan> = Vec::with_capacity(64);
     let mut slot = vec![0u32; g];
-    let has_labels = !work.label.is_empty();
+    let has_labels = work.has_labels;
     for v in 0..g as u32 {
         let m = work.next_mark();
         scan.clear();
@@ -397,7 +430,7 @@ fn classify_vertices(work: &mut Work) -> Features {
                 e.out += out;
             }
         }
-        let mut fl = work.flags[v as usize];
+        let mut fl = work.v[v as usize].flags;
         for e in &scan {
             let mut edge_feature = false;
             if e.faces == 1 {
@@ -409,8 +442,8 @@ fn classify_vertices(work: &mut Work) -> Features {
                 let (f0, f1) = (e.f[0] as usize, e.f[1] as usize);
                 max_dihedral[v as usize] = max_dihedral[v as usize].max(terms::dihedral(face_normal[f0], face_normal[f1]));
                 if work.wedged {
-                    let t0 = work.tri[f0];
-                    let t1 = work.tri[f1];
+                    let t0 = work.faces[f0].wedge;
+                    let t1 = work.faces[f1].wedge;
                     let (kv0, kv1) = (work.corner(f0, v), work.corner(f1, v));
                     let (kw0, kw1) = (work.corner(f0, e.w), work.corner(f1, e.w));
                     // A seam gets no quadric of its own: the wedge mapping and the feature
@@ -421,11 +454,11 @@ fn classify_vertices(work: &mut Work) -> Features {
                     }
                 }
             }
-            if has_labels && e.faces <= 2 && work.label[v as usize] == work.label[e.w as usize] {
+            if has_labels && e.faces <= 2 && work.v[v as usize].label == work.v[e.w as usize].label {
                 for &f in &e.f[..e.faces.min(2) as usize] {
                     let fg = work.face_geo(f as usize);
                     let third = fg.iter().copied().find(|&x| x != v && x != e.w).unwrap_or(v);
-                    if work.label[third as usize] != work.label[v as usize] {
+                    if work.v[third as usize].label != work.v[v as usize].label {
                         fl |= LABEL;
                         edge_feature = true;
                     }
@@ -444,13 +477,13 @@ fn classify_vertices(work: &mut Work) -> Features {
                 }
             }
         }
-        work.flags[v as usize] = fl;
+        work.v[v as usize].flags = fl;
     }
     let turning = (0..g)
         .map(|v| {
             if feature_nb_count[v] == 2 {
                 let [a, b] = feature_nb[v];
-                terms::feature_line_turning(work.pos[a as usize], work.pos[v], work.pos[b as usize])
+                terms::feature_line_turning(work.v[a as usize].pos, work.v[v].pos, work.v[b as usize].pos)
             } else {
                 1.0
             }
@@ -461,19 +494,19 @@ fn classify_vertices(work: &mut Work) -> Features {
 
 /// Phase 5: the composite quadric of every vertex, term by term (eqs. 5.5–5.6).
 fn fill_quadrics(work: &mut Work, mesh: &MeshView, w: &Weights, features: &Features) {
-    let g = work.pos.len();
+    let g = work.v.len();
     let mut area_gradient = vec![[0.0f64; 3]; g];
     let mut normal_sum = vec![[0.0f64; 3]; g];
     let mut vertex_area = vec![0.0f64; g];
-    for f in 0..work.tri.len() {
+    for f in 0..work.faces.len() {
         let vs = work.face_geo(f);
         let n = features.face_normal[f];
         let area = features.face_area[f];
-        let p = [work.pos[vs[0] as usize], work.pos[vs[1] as usize], work.pos[vs[2] as usize]];
+        let p = [work.v[vs[0] as usize].pos, work.v[vs[1] as usize].pos, work.v[vs[2] as usize].pos];
         let q = terms::base_quadric(p[0], n, area);
         for k in 0..3 {
             let v = vs[k] as usize;
-            work.quadric[v].add(&q);
+            work.v[v].q.add(&q);
             let ga = terms::corner_area_gradient(n, p[(k + 1) % 3], p[(k + 2) % 3]);
             for d in 0..3 {
                 area_gradient[v][d] += ga[d];
@@ -483,13 +516,13 @@ fn fill_quadrics(work: &mut Work, mesh: &MeshView, w: &Weights, features: &Featu
         }
     }
     for v in 0..g {
-        let x = work.pos[v];
+        let x = work.v[v].pos;
         if w.area > 0.0 {
-            work.quadric[v].add(&terms::area_preservation_quadric(x, area_gradient[v], w.area));
+            work.v[v].q.add(&terms::area_preservation_quadric(x, area_gradient[v], w.area));
         }
         if w.normal > 0.0 {
             if let Some(n) = normalize(normal_sum[v]) {
-                work.quadric[v].add(&terms::normal_alignment_quadric(x, n, vertex_area[v], w.normal));
+                work.v[v].q.add(&terms::normal_alignment_quadric(x, n, vertex_area[v], w.normal));
             }
         }
     }
@@ -499,15 +532,15 @@ fn fill_quadrics(work: &mut Work, mesh: &MeshView, w: &Weights, features: &Featu
             // stiffening is for open borders, whose shape is the geometry (a label line
             // zigzags along mesh edges, so its "turning" is tessellation, not shape).
             let q = terms::boundary_curvature_quadric(
-                work.pos[a as usize],
-                work.pos[b as usize],
+                work.v[a as usize].pos,
+                work.v[b as usize].pos,
                 features.face_normal[f as usize],
                 [features.turning[a as usize], features.turning[b as usize]],
                 w.plane_area,
                 if open { w.boundary } else { 0.0 },
             );
-            work.quadric[a as usize].add(&q);
-            work.quadric[b as usize].add(&q);
+            work.v[a as usize].q.add(&q);
+            work.v[b as usize].q.add(&q);
         }
     }
     let mut importance = vec![0.0f64; if mesh.importance.is_some() { g } else { 0 }];
@@ -524,10 +557,10 @@ fn fill_quadrics(work: &mut Work, mesh: &MeshView, w: &Weights, features: &Featu
             s *= terms::interaction_importance(importance[v]);
         }
         if s != 1.0 {
-            let wsum = work.quadric[v].w;
-            work.quadric[v].scale(s);
+            let wsum = work.v[v].q.w;
+            work.v[v].q.scale(s);
             // The weight sum stays the area so that errors remain distances.
-            work.quadric[v].w = wsum;
+            work.v[v].q.w = wsum;
         }
     }
 }
@@ -575,31 +608,8 @@ pub(crate) fn weld_ids(mesh: &MeshView) -> (Vec<u32>, Vec<u32>) {
 /// touches a few cache lines instead of one per neighbour, which on scene-sized meshes (far
 /// beyond the L2 cache) roughly halves the run time.
 fn spatial_order(mesh: &MeshView, geo: &mut [u32], rep: Vec<u32>) -> Vec<u32> {
-    let mut lo = [f32::INFINITY; 3];
-    let mut hi = [f32::NEG_INFINITY; 3];
-    for &w in &rep {
-        let p = mesh.positions[w as usize];
-        for k in 0..3 {
-            lo[k] = lo[k].min(p[k]);
-            hi[k] = hi[k].max(p[k]);
-        }
-    }
-    let scale: [f32; 3] = std::array::from_fn(|k| if hi[k] > lo[k] { 1023.0 / (hi[k] - lo[k]) } else { 0.0 });
-    let spread = |x: u32| {
-        let mut x = x & 0x3ff;
-        x = (x | (x << 16)) & 0x030000ff;
-        x = (x | (x << 8)) & 0x0300f00f;
-        x = (x | (x << 4)) & 0x030c30c3;
-        (x | (x << 2)) & 0x09249249
-    };
-    let codes: Vec<u32> = rep
-        .iter()
-        .map(|&w| {
-            let p = mesh.positions[w as usize];
-            let q: [u32; 3] = std::array::from_fn(|k| ((p[k] - lo[k]) * scale[k]) as u32);
-            spread(q[0]) | spread(q[1]) << 1 | spread(q[2]) << 2
-        })
-        .collect();
+    let grid = MortonGrid::new(rep.iter().map(|&w| mesh.positions[w as usize]));
+    let codes: Vec<u32> = rep.iter().map(|&w| grid.code(mesh.positions[w as usize])).collect();
     let order = radix_order(&codes);
     let mut new_id = vec![0u32; rep.len()];
     for (new, &old) in order.iter().enumerate() {
@@ -611,9 +621,43 @@ fn spatial_order(mesh: &MeshView, geo: &mut [u32], rep: Vec<u32>) -> Vec<u32> {
     order.iter().map(|&old| rep[old as usize]).collect()
 }
 
+/// A 1024³ grid over a bounding box, numbering its cells along a Morton (Z-order) curve.
+pub(crate) struct MortonGrid {
+    lo: [f32; 3],
+    scale: [f32; 3],
+}
+
+impl MortonGrid {
+    pub(crate) fn new(points: impl Iterator<Item = [f32; 3]>) -> MortonGrid {
+        let mut lo = [f32::INFINITY; 3];
+        let mut hi = [f32::NEG_INFINITY; 3];
+        for p in points {
+            for k in 0..3 {
+                lo[k] = lo[k].min(p[k]);
+                hi[k] = hi[k].max(p[k]);
+            }
+        }
+        let scale = std::array::from_fn(|k| if hi[k] > lo[k] { 1023.0 / (hi[k] - lo[k]) } else { 0.0 });
+        MortonGrid { lo, scale }
+    }
+
+    #[inline]
+    pub(crate) fn code(&self, p: [f32; 3]) -> u32 {
+        let spread = |x: u32| {
+            let mut x = x & 0x3ff;
+            x = (x | (x << 16)) & 0x030000ff;
+            x = (x | (x << 8)) & 0x0300f00f;
+            x = (x | (x << 4)) & 0x030c30c3;
+            (x | (x << 2)) & 0x09249249
+        };
+        let q: [u32; 3] = std::array::from_fn(|k| ((p[k] - self.lo[k]) * self.scale[k]).clamp(0.0, 1023.0) as u32);
+        spread(q[0]) | spread(q[1]) << 1 | spread(q[2]) << 2
+    }
+}
+
 /// The indices that sort `keys`, stably: an LSD radix sort in three 11-bit passes, because a
 /// comparison sort of 10⁶ keys would cost more than the rest of the set-up together.
-fn radix_order(keys: &[u32]) -> Vec<u32> {
+pub(crate) fn radix_order(keys: &[u32]) -> Vec<u32> {
     let mut order: Vec<u32> = (0..keys.len() as u32).collect();
     let mut tmp = vec![0u32; keys.len()];
     for shift in [0u32, 11, 22] {
@@ -668,17 +712,17 @@ const TIE_BREAK: f64 = 1e-6;
 /// optimal (the quadric's minimiser, else the best of the ends and the midpoint).
 #[inline]
 fn plan_collapse(work: &Work, u: u32, v: u32) -> Option<Plan> {
-    let (fu, fv) = (work.flags[u as usize], work.flags[v as usize]);
+    let (fu, fv) = (work.v[u as usize].flags, work.v[v as usize].flags);
     if (fu | fv) & DEAD != 0 {
         return None;
     }
-    if !work.label.is_empty() && work.label[u as usize] != work.label[v as usize] {
+    if work.has_labels && work.v[u as usize].label != work.v[v as usize].label {
         return None;
     }
     let u_into_v = fu & LOCKED == 0 && (fu & FEATURE) & !fv == 0;
     let v_into_u = fv & LOCKED == 0 && (fv & FEATURE) & !fu == 0;
-    let q = work.quadric[u as usize].sum(&work.quadric[v as usize]);
-    let (pu, pv) = (work.pos[u as usize], work.pos[v as usize]);
+    let q = work.v[u as usize].q.sum(&work.v[v as usize].q);
+    let (pu, pv) = (work.v[u as usize].pos, work.v[v as usize].pos);
     let e = sub(pv, pu);
     let len2 = dot(e, e);
     let plan = match (u_into_v, v_into_u) {
@@ -778,10 +822,10 @@ impl CollapseQueue {
 
     /// Drops the entries that stale stamps have invalidated, so that the queue shrinks with
     /// the mesh instead of keeping every superseded cost.
-    fn compact(&mut self, stamp: &[u32]) {
+    fn compact(&mut self, stamp: &[u16]) {
         let mut len = 0;
         for b in &mut self.buckets {
-            b.retain(|e| stamp[e[1] as usize] & 0xffff == e[3] >> 16 && stamp[e[2] as usize] & 0xffff == e[3] & 0xffff);
+            b.retain(|e| stamp[e[1] as usize] as u32 == e[3] >> 16 && stamp[e[2] as usize] as u32 == e[3] & 0xffff);
             len += b.len();
         }
         self.len = len;
@@ -790,13 +834,13 @@ impl CollapseQueue {
 
 #[inline]
 fn entry(work: &Work, u: u32, v: u32) -> [u32; 4] {
-    [u, v, work.stamp[u as usize], work.stamp[v as usize]]
+    [u, v, work.stamp[u as usize] as u32, work.stamp[v as usize] as u32]
 }
 
 /// Phase 6: every edge once, with its cost.
 fn rank_edges(work: &mut Work) -> CollapseQueue {
-    let g = work.pos.len();
-    let mut queue = CollapseQueue::with_capacity(work.tri.len() * 2 + 16);
+    let g = work.v.len();
+    let mut queue = CollapseQueue::with_capacity(work.faces.len() * 2 + 16);
     for v in 0..g as u32 {
         let m = work.next_mark();
         for r in work.faces_of(v) {
@@ -827,11 +871,11 @@ fn collapse_edges(work: &mut Work, mut heap: CollapseQueue, target_faces: usize,
         let round_start = collapses;
         while work.alive_faces > target_faces {
             let Some([u, v, su, sv]) = heap.pop() else { break };
-            if work.stamp[u as usize] & 0xffff != su || work.stamp[v as usize] & 0xffff != sv {
+            if work.stamp[u as usize] as u32 != su || work.stamp[v as usize] as u32 != sv {
                 continue;
             }
             let Some(plan) = plan_collapse(work, u, v) else { continue };
-            let qw = work.quadric[plan.keep as usize].w + work.quadric[plan.remove as usize].w;
+            let qw = work.v[plan.keep as usize].q.w + work.v[plan.remove as usize].q.w;
             let error = if qw > 0.0 { (plan.cost / qw).sqrt() / work.diagonal } else { 0.0 };
             if let Some(limit) = max_error {
                 if error > limit {
@@ -927,21 +971,21 @@ fn check_stars(
     let others = star_r.len() - nshared;
     // Feature edges: two border vertices may only merge along a border edge (else the mesh
     // pinches), two seam vertices along a seam, two label-boundary vertices along their line.
-    let required = work.flags[keep as usize] & work.flags[remove as usize] & FEATURE;
+    let required = work.v[keep as usize].flags & work.v[remove as usize].flags & FEATURE;
     if required != 0 {
         let mut edge_bits = 0u8;
         if nshared == 1 {
             edge_bits |= BORDER;
         } else {
             let (f0, f1) = (shared[0] as usize, shared[1] as usize);
-            let (t0, t1) = (work.tri[f0], work.tri[f1]);
+            let (t0, t1) = (work.faces[f0].wedge, work.faces[f1].wedge);
             if t0[work.corner(f0, keep)] != t1[work.corner(f1, keep)] || t0[work.corner(f0, remove)] != t1[work.corner(f1, remove)] {
                 edge_bits |= SEAM;
             }
         }
-        if !work.label.is_empty() {
-            let l = work.label[keep as usize];
-            if opp[..nshared].iter().any(|&o| work.label[o as usize] != l) {
+        if work.has_labels {
+            let l = work.v[keep as usize].label;
+            if opp[..nshared].iter().any(|&o| work.v[o as usize].label != l) {
                 edge_bits |= LABEL;
             }
         }
@@ -955,7 +999,7 @@ fn check_stars(
     if work.wedged {
         for &f in &shared[..nshared] {
             let f = f as usize;
-            let t = work.tri[f];
+            let t = work.faces[f].wedge;
             let (wr, wk) = (t[work.corner(f, remove)], t[work.corner(f, keep)]);
             match maps[..nmaps].iter().find(|m| m.0 == wr) {
                 Some(m) if m.1 != wk => return None,
@@ -967,7 +1011,7 @@ fn check_stars(
             }
         }
         for s in star_r {
-            let wr = work.tri[s.face as usize][s.corner as usize];
+            let wr = work.faces[s.face as usize].wedge[s.corner as usize];
             if !maps[..nmaps].iter().any(|m| m.0 == wr) {
                 return None;
             }
@@ -1000,6 +1044,34 @@ fn check_stars(
     if others == 0 && keep_others == 0 {
         return None; // the collapse would delete a whole component
     }
+    if work.tile && work.v[keep as usize].flags & LOCKED != 0 {
+        // In a tile, a locked vertex may be a tile-border vertex whose other faces lie in a
+        // neighbouring tile, invisible here. The removed vertex never is (it is not locked), so
+        // all of its neighbours are visible: the collapse is valid for the whole mesh unless it
+        // gives `keep` a new edge to another locked vertex (that edge may exist next door, and
+        // would then have four faces), or turns a face (remove, a, b) of locked a, b into
+        // (keep, a, b), which may already exist next door (the tetrahedron case across tiles).
+        let mk = work.next_mark();
+        for s in star_k {
+            for x in s.geo {
+                work.mark[x as usize] = mk;
+            }
+        }
+        for s in star_r {
+            if s.geo.contains(&keep) {
+                continue;
+            }
+            let locked = |x: u32| work.v[x as usize].flags & LOCKED != 0;
+            let k = s.corner as usize;
+            let (a, b) = (s.geo[(k + 1) % 3], s.geo[(k + 2) % 3]);
+            if (locked(a) && work.mark[a as usize] != mk) || (locked(b) && work.mark[b as usize] != mk) {
+                return None;
+            }
+            if nshared == 2 && locked(a) && locked(b) && opp[..2].contains(&a) && opp[..2].contains(&b) {
+                return None;
+            }
+        }
+    }
     if duplicate_risk {
         // The keep side already has the face (keep, a, b); a remove-side face (remove, a, b)
         // would become its twin (the tetrahedron case).
@@ -1012,19 +1084,19 @@ fn check_stars(
     // Normal rotation: no remaining face may flip, nor turn by more than the limit from its
     // input normal (so that rotations cannot add up over successive collapses).
     let cos2 = work.cos_max_rotation * work.cos_max_rotation;
-    let keep_moves = work.pos[keep as usize] != plan.pos;
+    let keep_moves = work.v[keep as usize].pos != plan.pos;
     for (star, vertex, other) in [(star_r, remove, keep), (star_k, keep, remove)] {
         if vertex == keep && !keep_moves {
             continue;
         }
-        let pv = work.pos[vertex as usize];
+        let pv = work.v[vertex as usize].pos;
         for s in star {
             if s.geo.contains(&other) {
                 continue;
             }
             let k = s.corner as usize;
-            let p1 = work.pos[s.geo[(k + 1) % 3] as usize];
-            let p2 = work.pos[s.geo[(k + 2) % 3] as usize];
+            let p1 = work.v[s.geo[(k + 1) % 3] as usize].pos;
+            let p2 = work.v[s.geo[(k + 2) % 3] as usize].pos;
             let old = cross(sub(p1, pv), sub(p2, pv));
             let new = cross(sub(p1, plan.pos), sub(p2, plan.pos));
             let (lo, ln) = (dot(old, old), dot(new, new));
@@ -1035,9 +1107,9 @@ fn check_stars(
             if d <= 0.0 || ln <= 1e-16 * lo {
                 return None;
             }
-            let n0 = work.normal0[s.face as usize];
-            if n0 != [0.0; 3] {
-                let d0 = dot([n0[0] as f64, n0[1] as f64, n0[2] as f64], new);
+            let face = &work.faces[s.face as usize];
+            if face.n0 != [0; 3] {
+                let d0 = dot(face.normal0(), new);
                 if d0 <= 0.0 || d0 * d0 < cos2 * ln {
                     return None;
                 }
@@ -1053,16 +1125,16 @@ fn perform_collapse(work: &mut Work, plan: &Plan, shared: [u32; 2], maps: &[(u32
     let (keep, remove) = (plan.keep as usize, plan.remove as usize);
     for &f in &shared {
         if f != NONE {
-            work.face_vertices[f as usize] = [NONE; 3];
+            work.faces[f as usize].geo = [NONE; 3];
             work.alive_faces -= 1;
         }
     }
     if work.wedged {
         // Attribute at the new position: linear along the edge, by the projection of the new
         // position onto it (0 at the kept vertex), so values stay within the input range.
-        let e = sub(work.pos[remove], work.pos[keep]);
+        let e = sub(work.v[remove].pos, work.v[keep].pos);
         let len2 = dot(e, e);
-        let t = if len2 > 0.0 { (dot(sub(plan.pos, work.pos[keep]), e) / len2).clamp(0.0, 1.0) as f32 } else { 0.0 };
+        let t = if len2 > 0.0 { (dot(sub(plan.pos, work.v[keep].pos), e) / len2).clamp(0.0, 1.0) as f32 } else { 0.0 };
         if t > 0.0 {
             for &(wr, wk) in maps {
                 if !work.colors.is_empty() {
@@ -1089,9 +1161,9 @@ fn perform_collapse(work: &mut Work, plan: &Plan, shared: [u32; 2], maps: &[(u32
             continue;
         }
         let k = s.corner as usize;
-        let wr = work.tri[f][k];
-        work.tri[f][k] = if work.wedged { maps.iter().find(|m| m.0 == wr).map_or(wr, |m| m.1) } else { keep_wedge };
-        work.face_vertices[f][k] = plan.keep;
+        let wr = work.faces[f].wedge[k];
+        work.faces[f].wedge[k] = if work.wedged { maps.iter().find(|m| m.0 == wr).map_or(wr, |m| m.1) } else { keep_wedge };
+        work.faces[f].geo[k] = plan.keep;
         work.refs.push(f as u32);
     }
     work.star_remove = star_r;
@@ -1108,14 +1180,14 @@ fn perform_collapse(work: &mut Work, plan: &Plan, shared: [u32; 2], maps: &[(u32
             work.geo[wr as usize] = work.geo[wk as usize];
         }
     }
-    work.first[keep] = start;
-    work.count[keep] = work.refs.len() as u32 - start;
-    work.count[remove] = 0;
-    work.pos[keep] = plan.pos;
-    let q = work.quadric[remove];
-    work.quadric[keep].add(&q);
-    work.flags[keep] |= work.flags[remove] & FEATURE;
-    work.flags[remove] |= DEAD;
+    work.v[keep].first = start;
+    work.v[keep].count = work.refs.len() as u32 - start;
+    work.v[remove].count = 0;
+    work.v[keep].pos = plan.pos;
+    let q = work.v[remove].q;
+    work.v[keep].q.add(&q);
+    work.v[keep].flags |= work.v[remove].flags & FEATURE;
+    work.v[remove].flags |= DEAD;
     work.stamp[keep] = work.stamp[keep].wrapping_add(1);
     work.stamp[remove] = work.stamp[remove].wrapping_add(1);
 }
@@ -1124,19 +1196,19 @@ fn perform_collapse(work: &mut Work, plan: &Plan, shared: [u32; 2], maps: &[(u32
 /// grow it: the lists only shrink as the mesh does, so the store never needs more than its
 /// initial capacity, and doubling it would cost ~20 bytes per input triangle at the peak.
 fn compact_refs(work: &mut Work) {
-    let keys: Vec<u32> = work.first.clone();
+    let keys: Vec<u32> = work.v.iter().map(|x| x.first).collect();
     let order = radix_order(&keys);
     let mut at = 0usize;
     for v in order {
         let v = v as usize;
-        let (s, n) = (work.first[v] as usize, work.count[v] as usize);
+        let (s, n) = (work.v[v].first as usize, work.v[v].count as usize);
         if n == 0 {
-            work.first[v] = 0;
+            work.v[v].first = 0;
             continue;
         }
         // Lists are visited by ascending start, so the destination never passes the source.
         work.refs.copy_within(s..s + n, at);
-        work.first[v] = at as u32;
+        work.v[v].first = at as u32;
         at += n;
     }
     work.refs.truncate(at);
@@ -1173,7 +1245,7 @@ fn compact(work: &Work, mesh: &MeshView, settings: &Settings, target_faces: usiz
     let mut remap = vec![NONE; n];
     let mut source_vertex = Vec::new();
     let mut triangles = Vec::with_capacity(work.alive_faces);
-    for (f, t) in work.tri.iter().enumerate() {
+    for (f, t) in work.faces.iter().map(|x| &x.wedge).enumerate() {
         if !work.face_alive(f) {
             continue;
         }
@@ -1191,7 +1263,7 @@ fn compact(work: &Work, mesh: &MeshView, settings: &Settings, target_faces: usiz
     let positions = source_vertex
         .iter()
         .map(|&w| {
-            let p = work.pos[work.geo[w as usize] as usize];
+            let p = work.v[work.geo[w as usize] as usize].pos;
             [p[0] as f32, p[1] as f32, p[2] as f32]
         })
         .collect();
