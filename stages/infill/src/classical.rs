@@ -28,7 +28,7 @@ use crate::rot::{exp, log, quat_from_aa, slerp, smoothstep};
 
 /// Settings of the classical infill.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(default)]
 pub struct ClassicalSettings {
     /// The root may come to rest before the gap ends: when the walk arrives faster than a cubic
     /// can stop without reversing (|v| > 3 |distance| over the gap), the root curve runs over
@@ -111,6 +111,8 @@ pub struct ClassicalReport {
     pub steps: usize,
     /// Frames in which the floor guard lifted a foot.
     pub floor_lifts: usize,
+    /// The deepest sole vertex the floor guard lifted, m below the floor.
+    pub max_floor_depth_m: f64,
     /// Largest distance by which a leg could not reach its foot target.
     pub max_reach_deficit_m: f64,
     /// The share of each gap over which the root moved (the smallest).
@@ -372,6 +374,7 @@ fn floor_guard(body: &BodyContext, poses: &mut [[f64; 165]], transl: &[DVec3], r
         for side in 0..2 {
             let (low, _) = foot_state(&verts, body.soles[side], body.floor);
             if low < 0.0 {
+                report.max_floor_depth_m = report.max_floor_depth_m.max(-low);
                 let leg = LEGS[side];
                 let target = joint_world(&kin, transl[k], leg.ankle) + DVec3::Z * (-low);
                 solve_leg(body.model, &kin, transl[k], leg, target, kin.world_rot[leg.ankle], pose);

@@ -43,6 +43,7 @@ pub trait Denoiser {
 
 /// The sampler's settings.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
 pub struct SamplerSettings {
     /// Length of the model's training schedule.
     pub train_steps: usize,
@@ -156,9 +157,7 @@ pub fn decode_frame(f: &[f32], anchor: [f32; 2], motion: &mut Motion, i: usize) 
         let d: [f64; 6] = std::array::from_fn(|k| f[3 + 6 * j + k] as f64);
         let Some(r) = from_6d(d) else { bail!("frame {i}, joint {j}: the predicted 6D rotation is degenerate") };
         let aa = aa_from_quat(DQuat::from_mat3(&r).normalize());
-        for k in 0..3 {
-            motion.poses[i][3 * j + k] = aa[k] as f32;
-        }
+        motion.poses[i][3 * j..3 * j + 3].copy_from_slice(&aa.map(|x| x as f32));
     }
     Ok(())
 }

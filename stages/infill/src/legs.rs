@@ -106,8 +106,8 @@ mod tests {
         // A straight rest leg (no bend plane) and a bent, rotated one.
         let mut bent = vec![0.0; 165];
         bent[0..3].copy_from_slice(&[1.2, 0.3, -0.4]);
-        bent[3 * 4..3 * 4 + 3].copy_from_slice(&[0.6, 0.0, 0.0]);
-        bent[3 * 1..3 * 1 + 3].copy_from_slice(&[-0.4, 0.1, 0.2]);
+        bent[12..15].copy_from_slice(&[0.6, 0.0, 0.0]); // left knee
+        bent[3..6].copy_from_slice(&[-0.4, 0.1, 0.2]); // left hip
         for start in [vec![0.0; 165], bent] {
             for leg in LEGS {
                 let kin = model.kinematics(&shaped, &start);

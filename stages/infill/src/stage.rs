@@ -52,82 +52,42 @@ pub struct InfillParams {
     pub transition_frames: usize,
     /// Frames the grasp pose is held at the end.
     pub hold_frames: usize,
-    /// Diffusion sampling steps (onnx backend).
-    pub steps: usize,
-    /// Length of the denoiser's training schedule (onnx backend).
-    pub train_steps: usize,
-    /// DDIM eta (onnx backend): 1 = ancestral sampling, 0 = deterministic.
-    pub eta: f64,
     /// The SMPL-X model file inside the `body` input.
     pub model_file: String,
-    /// Classical backend: lock feet in contact at the transition start.
-    pub foot_lock: bool,
-    /// Foot contact: lowest sole (metrics: foot) vertex within this height of the floor...
-    pub contact_height_m: f64,
-    /// ...moving slower than this.
-    pub contact_speed_mps: f64,
-    /// A locked foot is released once the interpolated ankle is this far from it (xy).
-    pub release_distance_m: f64,
-    /// ...or once the leg would be stretched past this share of its length.
-    pub max_leg_extension: f64,
-    /// Frames of a released foot's step.
-    pub step_frames: usize,
-    /// Peak lift of that step.
-    pub step_height_m: f64,
-    /// Smallest share of the transition over which the root may come to rest.
-    pub min_root_share: f64,
+    /// Classical backend: foot locking, contacts, steps, root share (flat keys).
+    #[serde(flatten)]
+    pub classical: ClassicalSettings,
+    /// Onnx backend: `steps`, `train_steps`, `eta` (flat keys).
+    #[serde(flatten)]
+    pub sampler: SamplerSettings,
 }
 
 impl Default for InfillParams {
     fn default() -> Self {
-        let c = ClassicalSettings::default();
-        let d = SamplerSettings::default();
         InfillParams {
             backend: Backend::Classical,
             model: "denoiser.onnx".into(),
             transition_frames: 30,
             hold_frames: 10,
-            steps: d.steps,
-            train_steps: d.train_steps,
-            eta: d.eta,
             model_file: "SMPLX_NEUTRAL.npz".into(),
-            foot_lock: c.foot_lock,
-            contact_height_m: c.contact_height_m,
-            contact_speed_mps: c.contact_speed_mps,
-            release_distance_m: c.release_distance_m,
-            max_leg_extension: c.max_leg_extension,
-            step_frames: c.step_frames,
-            step_height_m: c.step_height_m,
-            min_root_share: c.min_root_share,
+            classical: ClassicalSettings::default(),
+            sampler: SamplerSettings::default(),
         }
     }
 }
 
 impl InfillParams {
-    pub fn classical(&self) -> ClassicalSettings {
-        ClassicalSettings {
-            min_root_share: self.min_root_share,
-            foot_lock: self.foot_lock,
-            contact_height_m: self.contact_height_m,
-            contact_speed_mps: self.contact_speed_mps,
-            release_distance_m: self.release_distance_m,
-            max_leg_extension: self.max_leg_extension,
-            step_frames: self.step_frames,
-            step_height_m: self.step_height_m,
-        }
-    }
-    pub fn sampler(&self) -> SamplerSettings {
-        SamplerSettings { train_steps: self.train_steps, steps: self.steps, eta: self.eta }
-    }
     fn check(&self) -> anyhow::Result<()> {
+        let c = &self.classical;
         ensure!(self.transition_frames >= 1, "transition_frames must be at least 1");
         ensure!(self.hold_frames >= 1, "hold_frames must be at least 1 (the sequence ends holding the grasp)");
-        ensure!(self.contact_height_m > 0.0 && self.contact_speed_mps > 0.0, "contact_height_m and contact_speed_mps must be positive");
-        ensure!(self.release_distance_m > 0.0 && self.max_leg_extension > 0.0 && self.step_height_m >= 0.0, "release_distance_m and max_leg_extension must be positive, step_height_m not negative");
-        ensure!((0.0..=1.0).contains(&self.min_root_share) && self.min_root_share > 0.0, "min_root_share must be in (0, 1]");
+        ensure!(c.contact_height_m > 0.0 && c.contact_speed_mps > 0.0, "contact_height_m and contact_speed_mps must be positive");
+        ensure!(c.release_distance_m > 0.0 && c.max_leg_extension > 0.0 && c.step_height_m >= 0.0, "release_distance_m and max_leg_extension must be positive, step_height_m not negative");
+        ensure!(c.min_root_share > 0.0 && c.min_root_share <= 1.0, "min_root_share must be in (0, 1]");
         if self.backend == Backend::Onnx {
-            ensure!(self.train_steps >= 1 && (1..=self.train_steps).contains(&self.steps), "steps = {} must be between 1 and train_steps = {}", self.steps, self.train_steps);
-            ensure!((0.0..=1.0).contains(&self.eta), "eta = {} must be in [0, 1]", self.eta);
+            let s = &self.sampler;
+            ensure!(s.train_steps >= 1 && (1..=s.train_steps).contains(&s.steps), "steps = {} must be between 1 and train_steps = {}", s.steps, s.train_steps);
+            ensure!((0.0..=1.0).contains(&s.eta), "eta = {} must be in [0, 1]", s.eta);
             ensure!(!self.model.is_empty(), "backend = \"onnx\" needs `model`, the denoiser's path inside the `{MODEL_INPUT}` input");
         }
         Ok(())
@@ -263,20 +223,20 @@ impl Stage for Infill {
             Backend::Classical => {
                 let soles = [sole_or_foot(&parts.left_sole, &parts.left_foot), sole_or_foot(&parts.right_sole, &parts.right_foot)];
                 let ctx = BodyContext { model: &model, shaped: &shaped, soles, floor: &floor };
-                infill_classical(&seq, &known, Some(&ctx), &p.classical())?.0
+                infill_classical(&seq, &known, Some(&ctx), &p.classical)?.0
             }
             Backend::Onnx => {
                 let digest = task.file_digest(MODEL_INPUT, &p.model)?.to_string();
                 let bytes = task.file(MODEL_INPUT, &p.model)?;
                 let den = DENOISERS.get_or_try(&digest, || OnnxDenoiser::from_bytes(bytes, &format!("{MODEL_INPUT}:{}", p.model)).map(Mutex::new))?;
                 let mut den = den.lock().map_err(|_| anyhow::anyhow!("the denoiser of `{}` is unusable after a failed run", p.model))?;
-                infill_diffusion(&seq, &known, &mut *den, &p.sampler(), &mut task.rng)?
+                infill_diffusion(&seq, &known, &mut *den, &p.sampler, &mut task.rng)?
             }
         };
         let n = walk.frames();
         let spans = Spans::transition(n - 1, n + p.transition_frames, out.frames());
         let occupied = |q: [f32; 3]| scene.occupied(q);
-        let rule = ContactRule { height_m: p.contact_height_m, speed_mps: p.contact_speed_mps };
+        let rule = ContactRule { height_m: p.classical.contact_height_m, speed_mps: p.classical.contact_speed_mps };
         let q = quality(&out, &spans, &model, &shaped, [&parts.left_foot, &parts.right_foot], &floor, Some(&occupied), rule)?;
         let mut outcome = Outcome::ok()
             .metric("walk_frames", n)

@@ -5,7 +5,7 @@
 
 mod fixture;
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use infill::diffusion::{infill_diffusion, SamplerSettings};
@@ -26,7 +26,7 @@ fn tool(var: &str, skipped: &str) -> Option<String> {
     }
 }
 
-fn build_model(python: &str, dir: &PathBuf, name: &str, args: &[&str]) -> Vec<u8> {
+fn build_model(python: &str, dir: &Path, name: &str, args: &[&str]) -> Vec<u8> {
     let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../tools/onnx/tiny_denoiser.py");
     let out = dir.join(name);
     let status = Command::new(python).arg(&script).arg(&out).args(args).status().expect("python runs");
@@ -54,9 +54,7 @@ fn sequence() -> (Motion, Vec<bool>) {
         poses[i][0..3].copy_from_slice(&[1.2, 1.2, 1.2]);
         poses[i][3 * 17 + 1] = -1.3; // right shoulder raised: reaching
         poses[i][3 * 19 + 1] = -0.5; // right elbow
-        for k in 120..165 {
-            poses[i][k] = 0.3; // right hand closed
-        }
+        poses[i][120..165].fill(0.3); // right hand closed
         transl[i] = [0.04 * walk as f32 + 0.7, 2.1, 0.88];
     }
     let known = (0..n).map(|i| i < walk || i >= walk + gap).collect();

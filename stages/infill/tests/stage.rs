@@ -65,7 +65,7 @@ fn locking_the_feet_reduces_skating_and_keeps_them_above_the_floor() {
     let model = model();
     let (w, g) = (walk(&model), grasp(&model, &walk(&model)));
     let locked = run(&Infill::default(), &InfillParams::default(), sequence_item(&w, &g, "a"), vec![]).unwrap();
-    let free = run(&Infill::default(), &InfillParams { foot_lock: false, ..Default::default() }, sequence_item(&w, &g, "a"), vec![]).unwrap();
+    let free = run(&Infill::default(), &InfillParams { classical: infill::classical::ClassicalSettings { foot_lock: false, ..Default::default() }, ..Default::default() }, sequence_item(&w, &g, "a"), vec![]).unwrap();
     let (a, b) = (f64_metric(&locked, "foot_skate_cm"), f64_metric(&free, "foot_skate_cm"));
     eprintln!("foot skate over the transition: {a:.3} cm locked, {b:.3} cm free; jerk {:.1} / {:.1}", f64_metric(&locked, "jerk"), f64_metric(&free, "jerk"));
     assert!(a < b, "locking did not reduce skating: {a} vs {b}");
@@ -98,7 +98,7 @@ fn bad_input_and_params_are_errors() {
     assert!(e.to_string().contains("betas"), "{e}");
     let e = run(&Infill::default(), &InfillParams { hold_frames: 0, ..Default::default() }, sequence_item(&w, &grasp(&model, &w), "d"), vec![]).unwrap_err();
     assert!(e.to_string().contains("hold_frames"), "{e}");
-    let e = run(&Infill::default(), &InfillParams { backend: Backend::Onnx, steps: 2000, ..Default::default() }, sequence_item(&w, &grasp(&model, &w), "d"), vec![]).unwrap_err();
+    let e = run(&Infill::default(), &InfillParams { backend: Backend::Onnx, sampler: infill::diffusion::SamplerSettings { steps: 2000, ..Default::default() }, ..Default::default() }, sequence_item(&w, &grasp(&model, &w), "d"), vec![]).unwrap_err();
     assert!(e.to_string().contains("steps"), "{e}");
 }
 
@@ -143,4 +143,39 @@ fn planning_one_task_per_sequence_and_refusing_an_onnx_backend_it_cannot_run() {
     let bad = View(vec![UpstreamItem { key: "scene/object".into(), metrics: Default::default() }]);
     assert!(Infill::default().plan(&InfillParams::default(), &bad).is_err());
     let _ = scene_item();
+}
+
+#[test]
+fn params_are_flat_keys_with_defaults_and_unknown_keys_are_refused() {
+    use pipeline::stage::DynStage;
+    let stage = Infill::default();
+    let parse = |text: &str| DynStage::parse_params(&stage, toml::from_str::<toml::Value>(text).unwrap());
+    let (_, json) = parse("backend = \"onnx\"\nmodel = \"m.onnx\"\nsteps = 20\nfoot_lock = false\nrelease_distance_m = 0.2\ntransition_frames = 45").map_err(|e| e.message).unwrap();
+    assert_eq!(json["steps"], 20);
+    assert_eq!(json["train_steps"], 1000);
+    assert_eq!(json["foot_lock"], false);
+    assert_eq!(json["release_distance_m"], 0.2);
+    assert_eq!(json["transition_frames"], 45);
+    assert_eq!(json["hold_frames"], 10);
+    assert_eq!(json["backend"], "onnx");
+    let e = parse("stepz = 20").err().expect("an unknown key is refused");
+    assert!(e.message.contains("stepz"), "{}", e.message);
+    assert!(parse("backend = \"gan\"").is_err());
+}
+
+#[test]
+fn short_transitions_and_one_frame_walks_run() {
+    let model = model();
+    let w = walk(&model);
+    let g = grasp(&model, &w);
+    for t in [1, 2, 5] {
+        let p = InfillParams { transition_frames: t, hold_frames: 1, ..Default::default() };
+        let out = run(&Infill::default(), &p, sequence_item(&w, &g, "s"), vec![]).unwrap();
+        let m = Motion::from_parquet(&out.parts["motion.parquet"]).unwrap();
+        assert_eq!(m.frames(), w.frames() + t + 1);
+        assert!(m.poses.iter().flatten().all(|x| x.is_finite()), "transition of {t}");
+    }
+    let one = Motion { fps: 30.0, poses: vec![w.poses[0]], transl: vec![w.transl[0]], betas: w.betas };
+    let out = run(&Infill::default(), &InfillParams::default(), sequence_item(&one, &g, "o"), vec![]).unwrap();
+    assert_eq!(Motion::from_parquet(&out.parts["motion.parquet"]).unwrap().frames(), 41);
 }
