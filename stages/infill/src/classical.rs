@@ -12,8 +12,11 @@
 //!   past `max_leg_extension` of its length) it is released and takes one eased, lifted step
 //!   to where the end pose has it (planted there if the end pose has it in contact), so the
 //!   transition ends exactly on the known frame;
-//! - last, any sole vertex below the floor is lifted back onto it by IK (no floor penetration
-//!   is introduced).
+//! - a foot in the air at the gap start that the end pose has planted finishes its swing: it
+//!   lands on the end pose's spot within `step_frames` (Hermite from its position and speed,
+//!   kept above an arc over the spot), before any locked foot steps;
+//! - last, any sole vertex more than 1 mm below the floor is lifted back onto it by IK (no
+//!   floor penetration is introduced).
 //!
 //! Known frames are copied bit-exactly: their f32 values are never converted.
 
@@ -211,6 +214,8 @@ type FootPlan = Vec<Option<(DVec3, DMat3)>>;
 struct Ends {
     contact: [bool; 2],
     ankle: [(DVec3, DMat3); 2],
+    /// Ankle position of the neighbour frame minus this frame's (zero without a neighbour).
+    ankle_step: [DVec3; 2],
 }
 
 /// Contacts and ankle transforms at known frame `k`, speed from the neighbour `other`.
@@ -223,9 +228,11 @@ fn ends(body: &BodyContext, motion: &Motion, known: &[bool], k: usize, other: Op
         None => None,
     };
     let kin = body.model.kinematics(body.shaped, &pose(k));
+    let other_kin = other.map(|o| (body.model.kinematics(body.shaped, &pose(o)), v3(motion.transl[o])));
     let fps = motion.fps.max(1e-6);
     let mut contact = [false; 2];
     let mut ankle = [(DVec3::ZERO, DMat3::IDENTITY); 2];
+    let mut ankle_step = [DVec3::ZERO; 2];
     for side in 0..2 {
         let (low, centre) = foot_state(&verts, body.soles[side], body.floor);
         let speed = match &other_verts {
@@ -235,8 +242,11 @@ fn ends(body: &BodyContext, motion: &Motion, known: &[bool], k: usize, other: Op
         contact[side] = low < s.contact_height_m && speed < s.contact_speed_mps;
         let leg = LEGS[side];
         ankle[side] = (joint_world(&kin, v3(motion.transl[k]), leg.ankle), kin.world_rot[leg.ankle]);
+        if let Some((ok, ot)) = &other_kin {
+            ankle_step[side] = joint_world(ok, *ot, leg.ankle) - ankle[side].0;
+        }
     }
-    Ok(Ends { contact, ankle })
+    Ok(Ends { contact, ankle, ankle_step })
 }
 
 /// Fills every gap of `motion` (frames where `known` is false). With `body`, feet are locked
@@ -316,12 +326,15 @@ fn plan_feet(body: &BodyContext, poses: &[[f64; 165]], transl: &[DVec3], start: 
         });
         release[side] = Some(strained.unwrap_or(len));
     }
-    // Step length, and the two feet stepping one after the other, each landing by the gap's end.
-    let n_steps = stepping.iter().filter(|&&x| x).count();
+    // A foot in the air at the gap start that the end pose has planted lands first (it
+    // finishes its swing into the end pose's spot); then the locked feet step, one after the
+    // other, each landing by the gap's end.
+    let landing: [bool; 2] = std::array::from_fn(|f| !start.contact[f] && end.contact[f]);
+    let n_steps = stepping.iter().chain(&landing).filter(|&&x| x).count();
     let step = s.step_frames.max(1).min((len / n_steps.max(1)).max(1));
     let mut order: Vec<usize> = (0..2).filter(|&f| stepping[f]).collect();
     order.sort_by_key(|&f| release[f]);
-    let mut next_free = 0usize;
+    let mut next_free = if landing.iter().any(|&x| x) { step } else { 0 };
     for (rank, &f) in order.iter().enumerate() {
         let latest = len.saturating_sub(step * (order.len() - rank));
         let r = release[f].unwrap_or(len).max(next_free).min(latest);
@@ -330,6 +343,11 @@ fn plan_feet(body: &BodyContext, poses: &[[f64; 165]], transl: &[DVec3], start: 
     }
     let mut plans: [FootPlan; 2] = [vec![None; len], vec![None; len]];
     for side in 0..2 {
+        if landing[side] {
+            plans[side] = land(start, end, side, len, step, s);
+            report.steps += 1;
+            continue;
+        }
         if !start.contact[side] {
             continue;
         }
@@ -365,6 +383,34 @@ fn plan_feet(body: &BodyContext, poses: &[[f64; 165]], transl: &[DVec3], start: 
     plans
 }
 
+/// The plan of a foot that swings at the gap start and is planted at the end: its ankle
+/// follows a cubic Hermite from where it is, at the speed it has, to the end spot at rest over
+/// `step` frames, never lower than an arc of `step_height_m` over the end spot (so a foot on
+/// its way down does not go through the floor), its rotation eased from start to end; then it
+/// stays at the end spot.
+fn land(start: &Ends, end: &Ends, side: usize, len: usize, step: usize, s: &ClassicalSettings) -> FootPlan {
+    let ((p0, r0), (p1, r1)) = (start.ankle[side], end.ankle[side]);
+    // The step from the previous frame to the start frame, per frame, scaled to the landing.
+    let m0 = -start.ankle_step[side] * step as f64;
+    let (q0, q1) = (DQuat::from_mat3(&r0), DQuat::from_mat3(&r1));
+    (0..len)
+        .map(|k| {
+            if k + 1 >= step {
+                return Some((p1, r1));
+            }
+            let sp = (k + 1) as f64 / step as f64;
+            let (h00, h10, h01, _) = hermite(sp);
+            let mut p = p0 * h00 + m0 * h10 + p1 * h01;
+            p.z = p.z.max(p1.z + s.step_height_m * (std::f64::consts::PI * sp).sin());
+            Some((p, DMat3::from_quat(slerp(q0, q1, smoothstep(sp)))))
+        })
+        .collect()
+}
+
+/// Below this depth a sole vertex counts as on the floor: the known poses themselves rest within
+/// about a tenth of a millimetre of it, and lifting those would only add jitter.
+const FLOOR_TOLERANCE_M: f64 = 1e-3;
+
 /// Lifts any foot whose lowest sole vertex is below the floor back onto it (IK, rotation kept).
 fn floor_guard(body: &BodyContext, poses: &mut [[f64; 165]], transl: &[DVec3], report: &mut ClassicalReport) -> anyhow::Result<()> {
     for (k, pose) in poses.iter_mut().enumerate() {
@@ -373,7 +419,7 @@ fn floor_guard(body: &BodyContext, poses: &mut [[f64; 165]], transl: &[DVec3], r
         let mut lifted = false;
         for side in 0..2 {
             let (low, _) = foot_state(&verts, body.soles[side], body.floor);
-            if low < 0.0 {
+            if low < -FLOOR_TOLERANCE_M {
                 report.max_floor_depth_m = report.max_floor_depth_m.max(-low);
                 let leg = LEGS[side];
                 let target = joint_world(&kin, transl[k], leg.ankle) + DVec3::Z * (-low);
