@@ -1,8 +1,10 @@
 //! Classical infill on the synthetic world's walking clips: time per sequence and the
 //! transition's foot skating and jerk against the walk's own.
 //!
-//! `cargo run --profile fast -p mogras-infill --example bench_infill [WORLD] [CLIPS]`
-//! (WORLD: a `mogras synth` folder, default data/synth; run with RAYON_NUM_THREADS=1 for one core).
+//! `cargo run --profile fast -p mogras-infill --example bench_infill [WORLD] [CLIPS] [MODEL.onnx]`
+//! (WORLD: a `mogras synth` folder, default data/synth; run with RAYON_NUM_THREADS=1 for one core;
+//! with MODEL.onnx, e.g. from tools/onnx/tiny_denoiser.py, and ORT_DYLIB_PATH set, the onnx
+//! backend is timed too, 50 steps).
 //! Each BABEL walking segment is resampled to 30 fps as `walk_clips` does; its grasp pose is the
 //! synthetic reaching pose standing 15 cm ahead of the walk's last pelvis position, facing the
 //! walk's last heading, with the walk's betas. The floor is z = 0 (the clips' own frame).
@@ -56,7 +58,12 @@ fn main() -> anyhow::Result<()> {
     }
     let floor = |_: f64, _: f64| 0.0;
     let rule = ContactRule { height_m: 0.03, speed_mps: 0.25 };
-    let (mut t_infill, mut t_metrics) = (Vec::new(), Vec::new());
+    let (mut t_infill, mut t_metrics, mut t_onnx) = (Vec::new(), Vec::new(), Vec::new());
+    let mut denoiser = match args.get(3) {
+        Some(path) => Some(infill::onnx::OnnxDenoiser::from_bytes(&std::fs::read(path)?, path)?),
+        None => None,
+    };
+    let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(0);
     let mut rows = Vec::new();
     for seg in segments.iter().take(max_clips) {
         let amass = geom::npz::read_amass(&world.join("amass").join(&seg.smplx_path))?;
@@ -77,6 +84,11 @@ fn main() -> anyhow::Result<()> {
         let t1 = Instant::now();
         let tr = quality(&out, &Spans::transition(n - 1, n + 30, out.frames()), &model, &shaped, feet, &floor, None, rule)?;
         t_metrics.push(t1.elapsed().as_secs_f64() * 1e3);
+        if let Some(den) = denoiser.as_mut() {
+            let t2 = Instant::now();
+            infill::diffusion::infill_diffusion(&seq, &known, den, &infill::diffusion::SamplerSettings::default(), &mut rng)?;
+            t_onnx.push(t2.elapsed().as_secs_f64() * 1e3);
+        }
         let (free, _) = infill_classical(&seq, &known, Some(&ctx), &ClassicalSettings { foot_lock: false, ..Default::default() })?;
         let fr = quality(&free, &Spans::transition(n - 1, n + 30, out.frames()), &model, &shaped, feet, &floor, None, rule)?;
         let wq = quality(&walk, &Spans::whole(n), &model, &shaped, feet, &floor, None, rule)?;
@@ -85,6 +97,9 @@ fn main() -> anyhow::Result<()> {
     let k = rows.len();
     println!("{k} walking segments of {}, transition 30 frames, hold 10, 30 fps", world.display());
     println!("classical infill per sequence: median {:.1} ms (metrics {:.1} ms), RAYON_NUM_THREADS={}", median(t_infill), median(t_metrics), std::env::var("RAYON_NUM_THREADS").unwrap_or_else(|_| "unset".into()));
+    if !t_onnx.is_empty() {
+        println!("onnx backend per sequence (50 steps): median {:.1} ms", median(t_onnx));
+    }
     let col = |f: &dyn Fn(&(infill::metrics::Quality, infill::metrics::Quality, infill::metrics::Quality, infill::classical::ClassicalReport)) -> f64| median(rows.iter().map(f).collect());
     println!("| measure (median over segments) | transition, feet locked | transition, no locking | the walk itself |");
     println!("|---|---|---|---|");
