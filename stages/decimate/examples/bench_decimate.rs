@@ -382,26 +382,42 @@ fn main() {
         for &ratio in &ratios {
             let target = (ratio * nf as f64).round() as usize;
             let mut peak_fa = None;
-            let (t_fa, fa) = serial.install(|| {
-                time_median(runs, || {
-                    PEAK.store(LIVE.load(Ordering::Relaxed), Ordering::Relaxed);
-                    LIVE.load(Ordering::Relaxed)
-                }, |base| {
-                    let o = run_fa(mesh, ratio, fa_weights());
-                    peak_fa = Some((PEAK.load(Ordering::Relaxed) - base) as f64 / nf as f64);
-                    o
-                })
-            });
-            let (t_qem, qem) = serial.install(|| time_median(runs, || (), |_| run_fa(mesh, ratio, Weights::PLAIN_QEM)));
             let adapter = meshopt::VertexDataAdapter::new(meshopt::typed_to_bytes(&mesh.positions), 12, 0).expect("adapter");
-            let (t_mo, mo) = time_median(runs, || (), |_| {
-                meshopt::simplify(&indices, &adapter, target * 3, 1.0, meshopt::SimplifyOptions::None, None)
-            });
-            let (t_mu, (mu_idx, mu_pos)) = time_median(runs, || (indices.clone(), mesh.positions.clone()), |(mut idx, mut pos)| {
-                let n = meshopt::simplify_with_update(&mut idx, &mut pos, &mut [], &[], 0, None, target * 3, 1.0, meshopt::SimplifyOptions::None, None);
-                idx.truncate(n);
-                (idx, pos)
-            });
+            // The methods take turns within each round, so that a change in the machine's load
+            // (it is shared) hits all of them alike and their ratios stay comparable.
+            let mut times: [Vec<f64>; 5] = Default::default();
+            let (mut fa, mut qem, mut mo, mut mu, mut par) = (None, None, None, None, None);
+            let timed = |times: &mut Vec<f64>, f: &mut dyn FnMut()| {
+                let t0 = Instant::now();
+                f();
+                times.push(t0.elapsed().as_secs_f64() * 1e3);
+            };
+            for _ in 0..runs {
+                serial.install(|| {
+                    PEAK.store(LIVE.load(Ordering::Relaxed), Ordering::Relaxed);
+                    let base = LIVE.load(Ordering::Relaxed);
+                    timed(&mut times[0], &mut || fa = Some(run_fa(mesh, ratio, fa_weights())));
+                    peak_fa = Some((PEAK.load(Ordering::Relaxed) - base) as f64 / nf as f64);
+                    timed(&mut times[1], &mut || qem = Some(run_fa(mesh, ratio, Weights::PLAIN_QEM)));
+                });
+                timed(&mut times[2], &mut || mo = Some(meshopt::simplify(&indices, &adapter, target * 3, 1.0, meshopt::SimplifyOptions::None, None)));
+                let (mut idx, mut pos) = (indices.clone(), mesh.positions.clone());
+                timed(&mut times[3], &mut || {
+                    let n = meshopt::simplify_with_update(&mut idx, &mut pos, &mut [], &[], 0, None, target * 3, 1.0, meshopt::SimplifyOptions::None, None);
+                    idx.truncate(n);
+                });
+                mu = Some((std::mem::take(&mut idx), std::mem::take(&mut pos)));
+                if nf >= 300_000 {
+                    both.install(|| {
+                        timed(&mut times[4], &mut || {
+                            let d = decimate_parallel(&mesh.view(), &fa_settings(ratio, fa_weights()), cores.max(2)).expect("parallel");
+                            par = Some(Output { positions: d.positions, triangles: d.triangles, colors: d.colors, uvs: d.uvs, note: String::new() });
+                        })
+                    });
+                }
+            }
+            let [t_fa, t_qem, t_mo, t_mu, t_par] = times.map(|t| if t.is_empty() { f64::NAN } else { median(t) });
+            let (fa, qem, mo, (mu_idx, mu_pos)) = (fa.expect("runs >= 1"), qem.expect("runs >= 1"), mo.expect("runs >= 1"), mu.expect("runs >= 1"));
             let outs = [
                 ("FA-QEM", t_fa, 1usize, fa, peak_fa),
                 ("plain QEM", t_qem, 1, qem, None),
@@ -424,13 +440,9 @@ fn main() {
                     Err(e) => println!("  MeshLab output {}: {e}", path.display()),
                 }
             }
-            if nf >= 300_000 {
-                let (t_par, par) = both.install(|| time_median(runs, || (), |_| {
-                    let d = decimate_parallel(&mesh.view(), &fa_settings(ratio, fa_weights()), cores.max(2)).expect("parallel");
-                    Output { positions: d.positions, triangles: d.triangles, colors: d.colors, uvs: d.uvs, note: String::new() }
-                }));
+            if let Some(par) = par {
                 let row = measure(mesh, &inf, "FA-QEM parallel", ratio, t_par, cores.max(2), &par, samples, None);
-                let line = format!("{} at {:.0} %: serial {:.1} ms, parallel ({} threads, {} blocks) {:.1} ms, speed-up {:.2}x; Chamfer {:.6} vs {:.6} serial", mesh.name, ratio * 100.0, t_fa, cores.max(2), cores.max(2), t_par, t_fa / t_par, row.chamfer, rows.iter().find(|r| r.mesh == mesh.name && r.ratio == ratio && r.method == "FA-QEM").map_or(f64::NAN, |r| r.chamfer));
+                let line = format!("{} at {:.0} %: serial {:.1} ms, parallel ({} threads) {:.1} ms, speed-up {:.2}x (medians of {runs} alternated runs); Chamfer {:.6} vs {:.6} serial, Hausdorff {:.5} vs {:.5}", mesh.name, ratio * 100.0, t_fa, cores.max(2), t_par, t_fa / t_par, row.chamfer, rows.iter().find(|r| r.mesh == mesh.name && r.ratio == ratio && r.method == "FA-QEM").map_or(f64::NAN, |r| r.chamfer), row.hausdorff, rows.iter().find(|r| r.mesh == mesh.name && r.ratio == ratio && r.method == "FA-QEM").map_or(f64::NAN, |r| r.hausdorff));
                 println!("  {line}");
                 parallel_lines.push(line);
                 rows.push(row);

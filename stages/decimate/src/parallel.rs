@@ -4,8 +4,8 @@
 //! the mesh: once the working state (about 170 bytes per face) outgrows the L2 cache, nearly
 //! every vertex and face it touches is a cache miss, and a 600k-triangle scene runs at a third
 //! of the speed per collapse of a 6k-triangle model. Large meshes are therefore cut into tiles
-//! of [`TILE_FACES`] faces, consecutive along a Morton curve over the face centroids (so each
-//! tile is a compact region); every vertex used by two tiles is locked, so the tiles can be
+//! of about [`TILE_FACES`] faces, compact boxes from a k-d split of the face centroids; every
+//! vertex used by two tiles is locked, so the tiles can be
 //! decimated independently (one after the other in [`crate::decimate`], on rayon's pool in
 //! [`decimate_parallel`]) with the same terms and constraints, each to its share of the target
 //! plus the faces along its locked border (so it does not decimate its interior harder to make
@@ -15,7 +15,7 @@
 
 use rayon::prelude::*;
 
-use crate::simplify::{decimate_greedy, decimate_greedy_in, radix_order, validate, weld_ids, MortonGrid};
+use crate::simplify::{decimate_greedy, decimate_greedy_in, validate, weld_ids};
 use crate::{DecimateError, Decimated, MeshView, Report, Settings, Stop, Target};
 
 /// Faces per tile: a tile's working state then stays within a few MB (the L2 cache of the
@@ -62,19 +62,8 @@ pub(crate) fn decimate_tiled(mesh: &MeshView, settings: &Settings, min_tiles: us
     if tiles <= 1 {
         return decimate_greedy(mesh, settings);
     }
-    // Faces along a Morton curve over their centroids, cut into `tiles` runs of equal length.
-    let grid = MortonGrid::new(mesh.positions.iter().copied());
-    let codes: Vec<u32> = mesh
-        .triangles
-        .iter()
-        .map(|t| {
-            let [a, b, c] = t.map(|i| mesh.positions[i as usize]);
-            grid.code(std::array::from_fn(|k| (a[k] + b[k] + c[k]) * (1.0 / 3.0)))
-        })
-        .collect();
-    let order = radix_order(&codes);
-    drop(codes);
-    let bounds = |t: usize| (t * nf / tiles, (t + 1) * nf / tiles);
+    let (order, starts) = kd_tiles(mesh, tiles);
+    let bounds = |t: usize| (starts[t], starts[t + 1]);
     let (geo, _) = weld_ids(mesh);
     let ng = geo.iter().map(|&g| g as usize + 1).max().unwrap_or(0);
     // The tile of each geometric vertex, or `SHARED` when two tiles use it.
@@ -142,6 +131,74 @@ pub(crate) fn decimate_tiled(mesh: &MeshView, settings: &Settings, min_tiles: us
         stop: if out.report.output_faces <= target_faces { Stop::Target } else { out.report.stop },
     };
     Ok(out)
+}
+
+/// The faces in `tiles` compact groups of (nearly) equal count: the face order, and where each
+/// group starts in it (plus the end). A k-d split of the face centroids: each node is cut across
+/// the longest side of its centroids' box at the count that gives each side its share of the
+/// tiles, found from a histogram so that a level costs a few linear passes. Boxes keep the tile
+/// borders short, and every face along a border is a face the tile pass cannot remove.
+fn kd_tiles(mesh: &MeshView, tiles: usize) -> (Vec<u32>, Vec<usize>) {
+    let mut items: Vec<([f32; 3], u32)> = mesh
+        .triangles
+        .iter()
+        .enumerate()
+        .map(|(f, t)| {
+            let [a, b, c] = t.map(|i| mesh.positions[i as usize]);
+            (std::array::from_fn(|k| (a[k] + b[k] + c[k]) * (1.0 / 3.0)), f as u32)
+        })
+        .collect();
+    let mut starts = vec![0];
+    split_node(&mut items, tiles, 0, &mut starts);
+    (items.into_iter().map(|(_, f)| f).collect(), starts)
+}
+
+fn split_node(items: &mut [([f32; 3], u32)], tiles: usize, offset: usize, starts: &mut Vec<usize>) {
+    let n = items.len();
+    if tiles <= 1 || n < 2 {
+        starts.push(offset + n);
+        return;
+    }
+    let mut lo = [f32::INFINITY; 3];
+    let mut hi = [f32::NEG_INFINITY; 3];
+    for (c, _) in items.iter() {
+        for k in 0..3 {
+            lo[k] = lo[k].min(c[k]);
+            hi[k] = hi[k].max(c[k]);
+        }
+    }
+    let ext = [hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]];
+    let axis = if ext[0] >= ext[1] && ext[0] >= ext[2] { 0 } else if ext[1] >= ext[2] { 1 } else { 2 };
+    const BINS: usize = 1024;
+    let scale = if ext[axis] > 0.0 { BINS as f32 / ext[axis] } else { 0.0 };
+    let bin_of = |c: &[f32; 3]| (((c[axis] - lo[axis]) * scale) as usize).min(BINS - 1);
+    let mut hist = vec![0usize; BINS];
+    for (c, _) in items.iter() {
+        hist[bin_of(c)] += 1;
+    }
+    let left_tiles = tiles / 2;
+    let n_left = n * left_tiles / tiles;
+    // The bin holding the split: everything below it goes left, then enough of its own faces.
+    let (mut split_bin, mut below) = (0, 0);
+    while split_bin < BINS && below + hist[split_bin] <= n_left {
+        below += hist[split_bin];
+        split_bin += 1;
+    }
+    let partition = |items: &mut [([f32; 3], u32)], goes_left: &dyn Fn(&[f32; 3]) -> bool| -> usize {
+        let mut i = 0;
+        for j in 0..items.len() {
+            if goes_left(&items[j].0) {
+                items.swap(i, j);
+                i += 1;
+            }
+        }
+        i
+    };
+    let l = partition(items, &|c| bin_of(c) < split_bin);
+    partition(&mut items[l..], &|c| bin_of(c) == split_bin);
+    let (left, right) = items.split_at_mut(n_left);
+    split_node(left, left_tiles, offset, starts);
+    split_node(right, tiles - left_tiles, offset + n_left, starts);
 }
 
 /// One block as its own mesh, with the vertices it shares with other blocks locked.
