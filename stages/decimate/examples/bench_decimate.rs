@@ -564,11 +564,23 @@ Queue: a radix heap (monotone min-heap over the costs' f32 bits) with lazy inval
 16-bit version stamps; entries whose endpoints changed are skipped and periodically compacted.
 A short-edge tie-break (10⁻⁶ · |e|² · area) spreads collapses over exactly flat regions.
 
-Parallel mode (`decimate_parallel`): slabs of equal face count along the longest axis, every
-vertex used by two slabs locked, each slab decimated with rayon to its share of the target plus
-the faces touching its locked border (so it does not decimate its interior harder to make up
-for them), then one serial pass over the stitched mesh to the exact target (its quadrics are
-rebuilt from the stitched mesh).
+Records: one 128-byte record per vertex (position, face-list range, label, flags, quadric: two
+cache lines) and one 32-byte record per face (vertices, wedges, input normal quantised to
+1/32767), so that a collapse reads each neighbour in one or two accesses.
+
+Tiles (meshes of 131 072 faces or more, when the target is at most half of the input): the
+greedy loop visits collapses in cost order, which jumps across the mesh, so once its working
+state outgrows the L2 cache nearly every access misses. Such meshes are cut into tiles of about
+16 384 faces by a k-d split of the face centroids (each cut across the longest side of the
+node's box, at the count that gives each side its share of tiles); vertices used by two tiles
+are locked; each tile is decimated to 1.5 × its proportional share of the target plus its faces
+along the locked border (the slack lets the finishing pass move budget between tiles); inside a
+tile the link condition allows for the faces next door that it cannot see (a collapse may not
+give a locked vertex a new edge to another locked vertex, nor make a face of three locked
+vertices). One greedy pass over the stitched mesh (quadrics rebuilt from it) then reaches the
+exact target. `decimate` runs the tiles one after the other on the calling thread;
+`decimate_parallel` (parallel mode) runs them on rayon's pool, at least one per thread (meshes
+of 40k–131k faces get one block per thread), with the finishing pass serial.
 
 Memory: peak heap bytes allocated during one `decimate` call (a counting global allocator in
 the benchmark), divided by the input triangles; the input arrays themselves are not counted.
@@ -589,7 +601,7 @@ fn write_outputs(dir: &Path, cpu: &str, cores: usize, runs: usize, samples: usiz
     md.push_str(DOC_HEAD);
     let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
     let load = load.split_whitespace().take(3).collect::<Vec<_>>().join(" ");
-    let _ = writeln!(md, "## Measurements\n\nMachine: {cpu}, {cores} cores, shared with other work (load average at the end of the run: {load}; wall times include waiting for a core). Times: the decimation call alone, median of {runs} runs, one thread (rayon pool of 1) unless stated; meshoptimizer through the `meshopt` crate in the same process on the same loaded arrays (target_error 1.0, so only the face count stops it; `simplify_with_update` on positions only). Metrics: symmetric Hausdorff and Chamfer (mean of the two one-sided mean distances, not squared), normalised by the input's bounding-box diagonal, from {samples} area-uniform samples per direction plus the vertices, exact point–triangle distances (geom's BVH), sampling seed 7; NC = mean |cos| normal consistency. Boundary / sharp kept = total length of open-border edges / of edges with dihedral > 30° in the output over the input's.\n");
+    let _ = writeln!(md, "## Measurements\n\nMachine: {cpu}, {cores} cores, shared with other work (load average at the end of the run: {load}; wall times include waiting for a core). Times: the decimation call alone, median of {runs} runs, the methods taking turns within each round, one thread (rayon pool of 1) unless stated; meshoptimizer through the `meshopt` crate in the same process on the same loaded arrays (target_error 1.0, so only the face count stops it; `simplify_with_update` on positions only). Metrics: symmetric Hausdorff and Chamfer (mean of the two one-sided mean distances, not squared), normalised by the input's bounding-box diagonal, from {samples} area-uniform samples per direction plus the vertices, exact point–triangle distances (geom's BVH), sampling seed 7; NC = mean |cos| normal consistency. Boundary / sharp kept = total length of open-border edges / of edges with dihedral > 30° in the output over the input's.\n");
     for ratio in [0.1, 0.01] {
         let _ = writeln!(md, "## {:.0} % of the input faces\n", ratio * 100.0);
         let _ = writeln!(md, "| mesh | input tris | method | output faces | time ms | Mtri/s | Hausdorff | Chamfer | NC | boundary kept | sharp kept | UV err | colour err |");
@@ -648,7 +660,7 @@ fn write_outputs(dir: &Path, cpu: &str, cores: usize, runs: usize, samples: usiz
             }
         }
     }
-    let _ = writeln!(md, "\n## Parallel mode (spatial blocks with locked borders, then a serial finishing pass)\n");
+    let _ = writeln!(md, "\n## Parallel mode (the tiles on rayon's pool, then the serial finishing pass)\n");
     if parallel.is_empty() {
         let _ = writeln!(md, "No mesh of 300k triangles or more was measured.");
     }

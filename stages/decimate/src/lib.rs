@@ -8,9 +8,12 @@
 //! along a seam. Labels are never blended: vertices with different labels never merge, and the
 //! lines between label regions are feature edges.
 //!
-//! - [`decimate`]: Algorithm 2 on one thread ([`simplify`] reads as its phases).
-//! - [`decimate_parallel`]: spatial blocks with locked borders decimated in parallel, then one
-//!   serial pass over the stitched mesh that removes the block borders' excess.
+//! - [`decimate`]: Algorithm 2 on one thread ([`simplify`] reads as its phases); meshes far
+//!   larger than the cache first go through cache-sized tiles with locked borders, one after
+//!   the other, then one greedy pass over the stitched mesh ([`simplify::decimate_greedy`] is
+//!   the untiled pass alone).
+//! - [`decimate_parallel`]: the same tiles on rayon's pool (at least one per thread), then the
+//!   serial finishing pass.
 //! - [`metrics`]: Hausdorff, Chamfer, normal consistency and attribute error between meshes.
 
 pub mod metrics;

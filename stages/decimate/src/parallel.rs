@@ -7,9 +7,9 @@
 //! of about [`TILE_FACES`] faces, compact boxes from a k-d split of the face centroids; every
 //! vertex used by two tiles is locked, so the tiles can be
 //! decimated independently (one after the other in [`crate::decimate`], on rayon's pool in
-//! [`decimate_parallel`]) with the same terms and constraints, each to its share of the target
-//! plus the faces along its locked border (so it does not decimate its interior harder to make
-//! up for them). The stitched result then goes through one greedy pass over the whole mesh to
+//! [`decimate_parallel`]) with the same terms and constraints, each to 1.5 times its share of
+//! the target plus the faces along its locked border (so it does not decimate its interior
+//! harder to make up for them). The stitched result then goes through one greedy pass over the whole mesh to
 //! the exact target, which removes the full-resolution strips the locks left along the tile
 //! borders where they are cheapest.
 
@@ -25,6 +25,13 @@ const TILE_FACES: usize = 16_384;
 /// Below this many faces the whole mesh fits the cache well enough that tiling saves less than
 /// the finishing pass costs; [`crate::decimate`] then runs the greedy loop alone.
 const MIN_TILED_FACES: usize = 8 * TILE_FACES;
+
+/// Each tile stops at this multiple of its proportional share of the target (plus its border
+/// faces). A tile cannot know that its neighbour is flatter or more detailed than itself; the
+/// slack leaves the finishing pass, which sees the whole mesh, free to spend the budget where
+/// the error is, instead of inheriting an even split. At 1.5 the rooms' Hausdorff distance at
+/// 1 % matches the greedy pass's best, at the price of a larger (serial) finishing pass.
+const TILE_SHARE: f64 = 1.5;
 
 /// Below this many faces per block a split across threads costs more than it saves.
 const MIN_FACES_PER_BLOCK: usize = 20_000;
@@ -89,11 +96,12 @@ pub(crate) fn decimate_tiled(mesh: &MeshView, settings: &Settings, min_tiles: us
         let view = sub.view();
         // The faces touching the locked border cannot be decimated here; they are added
         // to the tile's share so that the tile does not make up for them by decimating
-        // its interior harder, and the finishing pass removes them where they are cheapest.
+        // its interior harder, and the finishing pass removes them where they are cheapest
+        // (with the share's slack, see `TILE_SHARE`).
         let strip = sub.triangles.iter().filter(|t| t.iter().any(|&i| sub.locked[i as usize])).count();
         let tile_target = match settings.target {
             Target::MaxError(e) => Target::MaxError(e),
-            _ => Target::Faces(((sub.triangles.len() as f64) * target_faces as f64 / nf as f64).round() as usize + strip),
+            _ => Target::Faces(((sub.triangles.len() as f64) * TILE_SHARE * target_faces as f64 / nf as f64).round() as usize + strip),
         };
         let out = decimate_greedy_in(&view, &Settings { target: tile_target, ..*settings }, true)?;
         Ok((out, sub.source))
@@ -201,7 +209,7 @@ fn split_node(items: &mut [([f32; 3], u32)], tiles: usize, offset: usize, starts
     split_node(right, tiles - left_tiles, offset + n_left, starts);
 }
 
-/// One block as its own mesh, with the vertices it shares with other blocks locked.
+/// One tile as its own mesh, with the vertices it shares with other tiles locked.
 struct Block {
     positions: Vec<[f32; 3]>,
     triangles: Vec<[u32; 3]>,
@@ -259,7 +267,7 @@ fn extract_block(mesh: &MeshView, faces: &[u32], shared: impl Fn(usize) -> bool,
     }
 }
 
-/// The blocks' outputs as one mesh; vertices that came from the same input vertex (the locked
+/// The tiles' outputs as one mesh; vertices that came from the same input vertex (the locked
 /// borders) are merged, the rest are concatenated.
 struct Stitched {
     positions: Vec<[f32; 3]>,
