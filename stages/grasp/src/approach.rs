@@ -1,0 +1,277 @@
+//! Analytic hand-grasp candidates: approach directions around the object, the palm placed on
+//! the surface along its normal, the fingers closed on the object, and the checks that make a
+//! candidate usable from where the walk ended (reach, a clear hand, a clear approach path).
+
+use geom::spatial::SignedDistance;
+use glam::{DMat3, DVec3};
+use serde::{Deserialize, Serialize};
+
+use crate::hand::{CloseSettings, HandModel, HandPose};
+
+/// The object in the scene frame (z up).
+pub struct ObjectGeom {
+    pub sdf: SignedDistance,
+    pub center: DVec3,
+    /// Bounding-sphere radius about `center`.
+    pub radius: f64,
+    pub min: DVec3,
+    pub max: DVec3,
+}
+
+impl ObjectGeom {
+    /// From object-frame vertices and triangles and the placement (translation, yaw about z).
+    pub fn placed(positions: &[[f32; 3]], triangles: &[[u32; 3]], translation: [f32; 3], yaw: f32) -> anyhow::Result<ObjectGeom> {
+        anyhow::ensure!(!triangles.is_empty(), "the object mesh has no triangles");
+        let r = DMat3::from_rotation_z(yaw as f64);
+        let t = DVec3::new(translation[0] as f64, translation[1] as f64, translation[2] as f64);
+        let world: Vec<DVec3> = positions.iter().map(|p| r * DVec3::new(p[0] as f64, p[1] as f64, p[2] as f64) + t).collect();
+        let (mut min, mut max) = (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY));
+        for p in &world {
+            min = min.min(*p);
+            max = max.max(*p);
+        }
+        anyhow::ensure!(min.is_finite() && max.is_finite(), "the object mesh has non-finite vertices");
+        let center = 0.5 * (min + max);
+        let radius = world.iter().map(|p| p.distance(center)).fold(0.0, f64::max);
+        let pos32: Vec<[f32; 3]> = world.iter().map(|p| p.as_vec3().to_array()).collect();
+        Ok(ObjectGeom { sdf: SignedDistance::new(&pos32, triangles), center, radius, min, max })
+    }
+
+    /// Signed distance (negative inside); points outside the box grown by `bound` report
+    /// `bound` without a query.
+    pub fn distance(&self, p: DVec3, bound: f64) -> f64 {
+        if (p - self.max).max_element() > bound || (self.min - p).max_element() > bound {
+            return bound;
+        }
+        self.sdf.query_within(p.as_vec3().to_array(), (bound * bound) as f32).map_or(bound, |q| q.distance as f64)
+    }
+
+    /// Outward normal by central differences of the signed distance.
+    pub fn normal(&self, p: DVec3) -> DVec3 {
+        let h = 1e-3;
+        let d = |q: DVec3| self.sdf.distance(q.as_vec3().to_array()) as f64;
+        DVec3::new(d(p + DVec3::X * h) - d(p - DVec3::X * h), d(p + DVec3::Y * h) - d(p - DVec3::Y * h), d(p + DVec3::Z * h) - d(p - DVec3::Z * h)).normalize_or_zero()
+    }
+}
+
+/// The scene as the grasp sees it (z up, floor at its height field).
+pub struct SceneGeom<'a> {
+    /// Voxel occupancy (the filter's definition of scene penetration).
+    pub occupied: &'a (dyn Fn([f32; 3]) -> bool + Sync),
+    /// Floor height under (x, y).
+    pub floor: &'a (dyn Fn(f32, f32) -> Option<f32> + Sync),
+    /// Exact signed distance of the occupying geometry near the object (no floor), for the
+    /// solver's smooth penetration term.
+    pub sdf: Option<&'a SignedDistance>,
+}
+
+impl SceneGeom<'_> {
+    pub fn distance(&self, p: DVec3, bound: f64) -> f64 {
+        match self.sdf {
+            Some(s) => s.query_within(p.as_vec3().to_array(), (bound * bound) as f32).map_or(bound, |q| q.distance as f64),
+            None => bound,
+        }
+    }
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct ApproachSettings {
+    /// Directions sampled around the object (azimuth steps).
+    pub azimuths: usize,
+    /// Elevations of the approach direction, degrees above horizontal (90 = from above).
+    pub elevations_deg: Vec<f64>,
+    /// Side approaches aim at these heights above the object's centre, as fractions of its
+    /// half-height (a higher grasp keeps the hand off the surface the object stands on).
+    pub side_heights: Vec<f64>,
+    /// Palm-to-surface gap at placement, m.
+    pub palm_gap_m: f64,
+    /// Largest distance from the shoulder (final walking pose) to the wrist, m.
+    pub max_reach_m: f64,
+    /// Approach path checked this far back along the surface normal, m.
+    pub approach_m: f64,
+    /// Largest hand penetration of the object allowed for a candidate, m.
+    pub max_hand_penetration_m: f64,
+    /// Candidates kept for the whole-body solve, best first.
+    pub keep: usize,
+    #[serde(flatten)]
+    pub close: CloseSettings,
+}
+
+impl Default for ApproachSettings {
+    fn default() -> Self {
+        ApproachSettings {
+            azimuths: 12,
+            elevations_deg: vec![0.0, 30.0, 60.0, 90.0],
+            side_heights: vec![0.0, 0.4],
+            palm_gap_m: 0.003,
+            max_reach_m: 0.8,
+            approach_m: 0.15,
+            max_hand_penetration_m: 0.004,
+            keep: 3,
+            close: CloseSettings::default(),
+        }
+    }
+}
+
+/// A hand placement on the object.
+#[derive(Clone, Debug)]
+pub struct Candidate {
+    pub hand: HandPose,
+    /// Surface point under the palm and the outward normal there.
+    pub surface: DVec3,
+    pub normal: DVec3,
+    /// Hand vertices (indices into the hand) within the contact threshold of the object.
+    pub contacts: Vec<usize>,
+    /// Fingers (of 5) with a tip in contact, and whether the palm touches.
+    pub fingertips: usize,
+    pub palm: bool,
+    pub score: f64,
+}
+
+/// Why directions were discarded.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct Discarded {
+    pub directions: usize,
+    pub no_surface: usize,
+    pub out_of_reach: usize,
+    pub hand_in_object: usize,
+    pub blocked: usize,
+}
+
+impl Discarded {
+    pub fn reason(&self) -> String {
+        format!(
+            "no usable grasp approach: of {} directions, {} blocked by the scene (hand or approach path in occupied space), {} out of reach, {} with the hand in the object, {} without a surface hit",
+            self.directions, self.blocked, self.out_of_reach, self.hand_in_object, self.no_surface
+        )
+    }
+}
+
+/// Sphere-traces from `from` toward `to` on the object's distance; the first surface point.
+fn trace(object: &ObjectGeom, from: DVec3, to: DVec3) -> Option<DVec3> {
+    let dir = (to - from).normalize();
+    let len = from.distance(to);
+    let mut t = 0.0;
+    for _ in 0..128 {
+        let p = from + dir * t;
+        let d = object.sdf.distance(p.as_vec3().to_array()) as f64;
+        if d < 5e-4 {
+            return Some(p);
+        }
+        t += d.max(2e-4);
+        if t > len {
+            return None;
+        }
+    }
+    None
+}
+
+/// Contact threshold for candidate contacts, m (the hand is closed to 1 mm).
+pub const CANDIDATE_CONTACT_M: f64 = 0.005;
+
+/// Candidates for grasping `object` with `hand` from a body whose grasping shoulder is at
+/// `shoulder` and whose pelvis is at `pelvis` (final walking pose), best first.
+pub fn candidates(hand: &HandModel, object: &ObjectGeom, scene: &SceneGeom<'_>, shoulder: DVec3, pelvis: DVec3, s: &ApproachSettings) -> (Vec<Candidate>, Discarded) {
+    let mut out = Vec::new();
+    let mut why = Discarded::default();
+    let to_body = {
+        let h = DVec3::new(pelvis.x - object.center.x, pelvis.y - object.center.y, 0.0);
+        h.normalize_or(DVec3::X)
+    };
+    let all: Vec<usize> = (0..hand.len()).collect();
+    // A subsample of the hand for the approach-path check.
+    let sparse: Vec<usize> = (0..hand.len()).step_by(4).collect();
+    // Cheap checks first (a surface, reach), then the placements in order of a pre-score
+    // (short reach, facing the body) get their fingers closed and the expensive checks,
+    // until `keep` candidates are found.
+    let mut placed = Vec::new();
+    let half_height = 0.5 * (object.max.z - object.min.z);
+    let mut rays = Vec::new();
+    for &elev in &s.elevations_deg {
+        let steps = if elev >= 89.9 { 1 } else { s.azimuths.max(1) };
+        let heights: &[f64] = if elev.abs() < 1e-6 { &s.side_heights } else { &[0.0] };
+        for a in 0..steps {
+            for &h in heights {
+                rays.push((elev, a, steps, h));
+            }
+        }
+    }
+    for (elev, a, steps, height) in rays {
+        {
+            why.directions += 1;
+            let az = std::f64::consts::TAU * a as f64 / steps as f64;
+            let (se, ce) = elev.to_radians().sin_cos();
+            // Azimuth 0 faces the body, so that the first directions tried are the natural ones.
+            let side = DVec3::Z.cross(to_body);
+            let horizontal = to_body * az.cos() + side * az.sin();
+            let dir = (horizontal * ce + DVec3::Z * se).normalize();
+            let aim = object.center + DVec3::Z * (height * half_height);
+            let start = aim + dir * (object.radius + 0.05);
+            let Some(surface) = trace(object, start, aim) else {
+                why.no_surface += 1;
+                continue;
+            };
+            let normal = object.normal(surface + dir * 0.003);
+            if normal == DVec3::ZERO || normal.dot(dir) < 0.3 {
+                why.no_surface += 1;
+                continue;
+            }
+            // Thumb side up on side approaches; on top approaches, toward the body.
+            let up_t = DVec3::Z - normal * normal.z;
+            let lateral = if up_t.length() > 0.5 { up_t } else { to_body - normal * normal.dot(to_body) };
+            let (wrist_rot, wrist_pos) = hand.place(surface + normal * s.palm_gap_m, normal, lateral);
+            if wrist_pos.distance(shoulder) > s.max_reach_m {
+                why.out_of_reach += 1;
+                continue;
+            }
+            let pre = wrist_pos.distance(shoulder) + 0.25 * (1.0 - normal.dot(to_body));
+            placed.push((pre, surface, normal, wrist_rot, wrist_pos));
+        }
+    }
+    placed.sort_by(|a, b| a.0.total_cmp(&b.0));
+    for (pre, surface, normal, wrist_rot, wrist_pos) in placed {
+        if out.len() >= s.keep.max(1) {
+            break;
+        }
+        {
+            let open = HandPose { wrist_rot, wrist_pos, fingers: [0.0; 45] };
+            // Fingers stop at the object or at the scene, whichever comes first.
+            let stop = |p: DVec3| object.distance(p, 0.03).min(scene.distance(p, 0.03));
+            let closed = hand.close(&open, &stop, &s.close);
+            let pts = hand.positions(&closed, all.iter().copied());
+            let dist: Vec<f64> = pts.iter().map(|p| object.distance(*p, 0.05)).collect();
+            if dist.iter().any(|d| *d < -s.max_hand_penetration_m) {
+                why.hand_in_object += 1;
+                continue;
+            }
+            let clear = |p: DVec3| !(scene.occupied)(p.as_vec3().to_array()) && scene.distance(p, 0.02) > -1e-3;
+            let mut blocked = !pts.iter().all(|p| clear(*p));
+            let steps_back = (s.approach_m / 0.025).ceil() as usize;
+            for k in 1..=steps_back {
+                if blocked {
+                    break;
+                }
+                let back = normal * (s.approach_m * k as f64 / steps_back as f64);
+                blocked = !sparse.iter().all(|&i| clear(pts[i] + back));
+            }
+            // The forearm's way in: wrist back toward the shoulder.
+            if !blocked {
+                blocked = !(1..=6).all(|k| clear(wrist_pos + (shoulder - wrist_pos) * (k as f64 / 8.0)));
+            }
+            if blocked {
+                why.blocked += 1;
+                continue;
+            }
+            let contacts: Vec<usize> = (0..hand.len()).filter(|&i| dist[i].abs() <= CANDIDATE_CONTACT_M).collect();
+            let fingertips = (0..5).filter(|&f| hand.tips(f).iter().any(|&i| dist[i].abs() <= CANDIDATE_CONTACT_M)).count();
+            let palm = hand.palm().iter().any(|&i| dist[i].abs() <= CANDIDATE_CONTACT_M);
+            // Prefer many fingertips and the palm in contact, a short reach, and facing the body.
+            let score = pre - 0.1 * fingertips as f64 - if palm { 0.1 } else { 0.0 };
+            out.push(Candidate { hand: closed, surface, normal, contacts, fingertips, palm, score });
+        }
+    }
+    out.sort_by(|a, b| a.score.total_cmp(&b.score));
+    out.truncate(s.keep.max(1));
+    (out, why)
+}

@@ -1,0 +1,632 @@
+//! The whole-body solve: Levenberg–Marquardt over the root translation and orientation, the 21
+//! body joints and the grasping hand's 15 joints, on the body model's analytic Jacobians.
+//!
+//! Residual terms (each a weighted residual whose Jacobian rows come from
+//! `BodyModel::vertex_jacobian` / `joint_jacobian`):
+//! - hand target: a sample of hand vertices to the candidate's hand placement (the wrist
+//!   transform and the closed fingers at once, as FLEX matches a target hand grasp);
+//! - contact: the candidate's contact vertices pulled to the object's surface when they drift
+//!   out of the band [0, `contact_band_m`];
+//! - object penetration: body and hand vertices with a negative object signed distance;
+//! - scene penetration: a body subsample (FLEX: ~625 vertices) and the hand within
+//!   `scene_margin_m` of the occupying scene geometry (exact signed distance);
+//! - floor support: sole vertices that were on the floor at the end of the walk stay on it (no
+//!   sinking, no floating) and near where they were; others only may not go below it;
+//! - gaze: the head's forward axis toward the object;
+//! - pose prior: each body joint near the final walking pose (stiff legs, soft reaching arm),
+//!   joint-angle limits, the hand near the candidate's finger pose, the root near the walk's.
+//!
+//! Active sets (which vertices penetrate, which contacts are off) are chosen at each accepted
+//! step and held fixed while the step is computed, so every Jacobian is exact for the residual
+//! it belongs to (checked against finite differences in the tests).
+
+use body::{joint_index, BodyModel, PartSets, ShapedBody};
+use glam::{DMat3, DQuat, DVec3};
+use serde::{Deserialize, Serialize};
+
+use crate::approach::{ObjectGeom, SceneGeom};
+use crate::hand::HandModel;
+
+pub const NVAR: usize = 3 + 3 + 63 + 45;
+
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct SolveWeights {
+    pub hand: f64,
+    pub contact: f64,
+    pub object_penetration: f64,
+    pub scene_penetration: f64,
+    pub floor: f64,
+    pub feet: f64,
+    pub gaze: f64,
+    pub prior: f64,
+    pub limits: f64,
+    pub hand_prior: f64,
+    pub root: f64,
+}
+
+impl Default for SolveWeights {
+    fn default() -> Self {
+        SolveWeights {
+            hand: 1.0,
+            contact: 1.0,
+            object_penetration: 30.0,
+            scene_penetration: 10.0,
+            floor: 10.0,
+            feet: 3.0,
+            gaze: 0.1,
+            prior: 0.05,
+            limits: 1.0,
+            hand_prior: 0.01,
+            root: 0.05,
+        }
+    }
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct SolveSettings {
+    pub iterations: usize,
+    /// Body vertices in the scene-penetration term (a regular subsample).
+    pub body_samples: usize,
+    pub scene_margin_m: f64,
+    /// Body vertices are pushed to at least this distance outside the object, m.
+    pub object_margin_m: f64,
+    pub contact_band_m: f64,
+    #[serde(flatten)]
+    pub weights: SolveWeights,
+}
+
+impl Default for SolveSettings {
+    fn default() -> Self {
+        SolveSettings { iterations: 25, body_samples: 625, scene_margin_m: 0.005, object_margin_m: 0.001, contact_band_m: 0.004, weights: SolveWeights::default() }
+    }
+}
+
+/// Per body joint (1..=21): prior stiffness (relative) and angle limit (rad), by name. The
+/// grasping side's shoulder, elbow and wrist are soft; legs are stiff so the feet stay.
+fn joint_prior(name: &str, grasp_side: &str) -> (f64, f64) {
+    fn side_of(n: &str) -> &str {
+        n.split('_').next().unwrap_or("")
+    }
+    let part = name.split_once('_').map_or(name, |(_, p)| p);
+    let reaching = side_of(name) == grasp_side;
+    match part {
+        "hip" => (4.0, 1.4),
+        "knee" => (3.0, 2.2),
+        "ankle" => (4.0, 0.7),
+        "foot" => (6.0, 0.5),
+        "collar" => (if reaching { 1.0 } else { 3.0 }, 0.5),
+        "shoulder" => (if reaching { 0.1 } else { 2.0 }, 2.4),
+        "elbow" => (if reaching { 0.1 } else { 2.0 }, 2.5),
+        "wrist" => (if reaching { 0.2 } else { 2.0 }, 1.3),
+        _ => match name {
+            "spine1" | "spine2" | "spine3" => (1.0, 0.6),
+            "neck" => (1.0, 0.7),
+            "head" => (1.0, 0.7),
+            _ => (1.0, 1.0),
+        },
+    }
+}
+
+/// The problem: everything fixed during one solve.
+pub struct Problem<'a> {
+    pub model: &'a BodyModel,
+    pub shaped: &'a ShapedBody,
+    pub hand: &'a HandModel,
+    pub object: &'a ObjectGeom,
+    pub scene: &'a SceneGeom<'a>,
+    pub settings: &'a SolveSettings,
+    /// The final walking pose (full pose and translation): the prior's centre; also supplies
+    /// the values the solve does not change (jaw, eyes, the other hand).
+    pub walk_pose: [f64; 165],
+    pub walk_transl: [f64; 3],
+    /// Hand-target vertices (model indices) and their targets.
+    pub hand_targets: Vec<(u32, DVec3)>,
+    /// Intended contact vertices (model indices).
+    pub contacts: Vec<u32>,
+    /// The candidate's finger pose (45).
+    pub fingers: [f64; 45],
+    /// Vertices checked for penetration (body subsample and the whole hand).
+    pub checked: Vec<u32>,
+    /// Sole vertices, their position at the end of the walk and whether they were on the floor.
+    pub soles: Vec<(u32, DVec3, bool)>,
+    prior: Vec<(f64, f64)>,
+    head: usize,
+    eyes: [usize; 2],
+}
+
+/// Which residuals are active at the current linearisation point.
+#[derive(Clone, Debug, Default)]
+pub struct Active {
+    pub object: Vec<u32>,
+    pub scene: Vec<u32>,
+    pub contact: Vec<u32>,
+    pub floor_below: Vec<u32>,
+    pub limits: Vec<usize>,
+    /// The gaze target direction for the head's forward axis (world).
+    pub gaze_dir: DVec3,
+}
+
+/// Result of one solve.
+#[derive(Clone, Debug)]
+pub struct Solution {
+    pub x: Vec<f64>,
+    pub cost: f64,
+    pub iterations: usize,
+}
+
+fn v3(s: &[f64]) -> DVec3 {
+    DVec3::new(s[0], s[1], s[2])
+}
+
+impl<'a> Problem<'a> {
+    #[allow(clippy::too_many_arguments)]
+    pub fn new(
+        model: &'a BodyModel,
+        shaped: &'a ShapedBody,
+        parts: &PartSets,
+        hand: &'a HandModel,
+        object: &'a ObjectGeom,
+        scene: &'a SceneGeom<'a>,
+        settings: &'a SolveSettings,
+        walk_pose: [f64; 165],
+        walk_transl: [f64; 3],
+        hand_targets: Vec<(u32, DVec3)>,
+        contacts: Vec<u32>,
+        fingers: [f64; 45],
+    ) -> anyhow::Result<Problem<'a>> {
+        let nv = model.num_vertices();
+        let step = (nv / settings.body_samples.max(1)).max(1);
+        let mut checked: Vec<u32> = (0..nv as u32).step_by(step).collect();
+        checked.extend((0..hand.len()).map(|i| hand.vertex(i)));
+        checked.sort_unstable();
+        checked.dedup();
+        let (verts, _) = model.forward(shaped, &walk_pose, walk_transl)?;
+        let mut soles = Vec::new();
+        for sole in [&parts.left_sole, &parts.right_sole] {
+            let stride = (sole.len() / 12).max(1);
+            for &v in sole.iter().step_by(stride) {
+                let p = v3(&verts[3 * v as usize..]);
+                let floor = (scene.floor)(p.x as f32, p.y as f32).unwrap_or(0.0) as f64;
+                soles.push((v, p, p.z - floor < 0.03));
+            }
+        }
+        let grasp_side = hand.side.name();
+        let prior = (1..22).map(|j| joint_prior(body::SMPLX_JOINT_NAMES[j], grasp_side)).collect();
+        let j = |n: &str| joint_index(n).ok_or_else(|| anyhow::anyhow!("no joint {n}"));
+        Ok(Problem {
+            model,
+            shaped,
+            hand,
+            object,
+            scene,
+            settings,
+            walk_pose,
+            walk_transl,
+            hand_targets,
+            contacts,
+            fingers,
+            checked,
+            soles,
+            prior,
+            head: j("head")?,
+            eyes: [j("left_eye_smplhf")?, j("right_eye_smplhf")?],
+        })
+    }
+
+    /// Full-pose column of variable `k`.
+    fn column(&self, k: usize) -> usize {
+        match k {
+            0..3 => 165 + k,
+            3..69 => k - 3,
+            _ => self.hand.side.pose_offset() + (k - 69),
+        }
+    }
+
+    pub fn initial(&self) -> Vec<f64> {
+        let mut x = vec![0.0; NVAR];
+        x[0..3].copy_from_slice(&self.walk_transl);
+        x[3..69].copy_from_slice(&self.walk_pose[0..66]);
+        x[69..].copy_from_slice(&self.fingers);
+        x
+    }
+
+    pub fn full_pose(&self, x: &[f64]) -> ([f64; 165], [f64; 3]) {
+        let mut p = self.walk_pose;
+        p[0..66].copy_from_slice(&x[3..69]);
+        let o = self.hand.side.pose_offset();
+        p[o..o + 45].copy_from_slice(&x[69..114]);
+        (p, [x[0], x[1], x[2]])
+    }
+
+    fn object_distance(&self, p: DVec3) -> f64 {
+        self.object.distance(p, 0.05)
+    }
+
+    /// Signed distance and its gradient from a closest-point query (exact where the closest
+    /// point is not the query point itself; central differences otherwise).
+    fn sdf_grad(sdf: &geom::spatial::SignedDistance, p: DVec3) -> (f64, DVec3) {
+        match sdf.query(p.as_vec3().to_array()) {
+            Some(q) => {
+                let c = DVec3::new(q.closest.point[0] as f64, q.closest.point[1] as f64, q.closest.point[2] as f64);
+                let d = q.distance as f64;
+                let g = (p - c) * d.signum();
+                if g.length() > 1e-6 {
+                    (d, g.normalize())
+                } else {
+                    let h = 1e-4;
+                    let f = |o: DVec3| sdf.distance((p + o).as_vec3().to_array()) as f64;
+                    (d, DVec3::new(f(DVec3::X * h) - f(-DVec3::X * h), f(DVec3::Y * h) - f(-DVec3::Y * h), f(DVec3::Z * h) - f(-DVec3::Z * h)).normalize_or_zero())
+                }
+            }
+            None => (f64::INFINITY, DVec3::ZERO),
+        }
+    }
+
+    fn head_forward(&self, world_rot: &[DMat3]) -> DVec3 {
+        // The model faces +z in its rest frame (SMPL-X convention).
+        world_rot[self.head] * DVec3::Z
+    }
+
+    /// Chooses the active sets at `x`.
+    pub fn select(&self, x: &[f64]) -> anyhow::Result<Active> {
+        self.select_phase(x, true)
+    }
+
+    /// [`Problem::select`]; without `object_terms` the object's contact and penetration
+    /// terms stay inactive (the first phase of [`Problem::solve`]).
+    pub fn select_phase(&self, x: &[f64], object_terms: bool) -> anyhow::Result<Active> {
+        let (pose, transl) = self.full_pose(x);
+        let (verts, joints) = self.model.forward(self.shaped, &pose, transl)?;
+        let p = |v: u32| v3(&verts[3 * v as usize..]);
+        let s = self.settings;
+        let mut a = Active::default();
+        for &v in &self.checked {
+            let q = p(v);
+            if object_terms && self.object_distance(q) < s.object_margin_m {
+                a.object.push(v);
+            }
+            if self.scene.distance(q, s.scene_margin_m + 0.01) < s.scene_margin_m {
+                a.scene.push(v);
+            }
+        }
+        for &v in self.contacts.iter().filter(|_| object_terms) {
+            if self.object_distance(p(v)) > s.contact_band_m {
+                a.contact.push(v);
+            }
+        }
+        for (v, _, planted) in &self.soles {
+            let q = p(*v);
+            let floor = (self.scene.floor)(q.x as f32, q.y as f32).unwrap_or(0.0) as f64;
+            if !planted && q.z < floor {
+                a.floor_below.push(*v);
+            }
+        }
+        for j in 1..22 {
+            if v3(&pose[3 * j..]).length() > self.prior[j - 1].1 {
+                a.limits.push(j);
+            }
+        }
+        let eye = 0.5 * (joints[self.eyes[0]] + joints[self.eyes[1]]);
+        a.gaze_dir = (self.object.center - eye).normalize_or(DVec3::Z);
+        Ok(a)
+    }
+
+    /// Residuals and (when `jac`) their Jacobian rows over the NVAR variables, for the
+    /// active sets `a`. Returns (r, J row-major with NVAR columns).
+    pub fn residuals(&self, x: &[f64], a: &Active, jac: bool) -> anyhow::Result<Residuals> {
+        let (pose, transl) = self.full_pose(x);
+        let s = self.settings;
+        let w = &s.weights;
+        let mut rows = Rows { r: Vec::new(), j: Vec::new(), kinds: Vec::new(), kind: "", jac, cols: (0..NVAR).map(|k| self.column(k)).collect() };
+        // Every vertex used, once, in one Jacobian call.
+        let mut used: Vec<u32> = self.hand_targets.iter().map(|t| t.0).collect();
+        used.extend(&a.object);
+        used.extend(&a.scene);
+        used.extend(&a.contact);
+        used.extend(self.soles.iter().map(|s| s.0));
+        used.sort_unstable();
+        used.dedup();
+        let used_usize: Vec<usize> = used.iter().map(|&v| v as usize).collect();
+        let vj = self.model.vertex_jacobian(self.shaped, &pose, transl, &used_usize)?;
+        let row_of = |v: u32| used.binary_search(&v).expect("vertex listed above");
+        let vjm = &vj.jacobian;
+        let pt = |v: u32| vj.points[row_of(v)];
+        let axes = [DVec3::X, DVec3::Y, DVec3::Z];
+        // Hand target.
+        rows.kind = "hand";
+        for (v, target) in &self.hand_targets {
+            let d = pt(*v) - *target;
+            for (c, ax) in axes.iter().enumerate() {
+                rows.push(w.hand * d[c], &[(row_of(*v), *ax * w.hand)], Some(vjm), &[]);
+            }
+        }
+        // Contact (pull in) and object penetration (push out), along the distance gradient.
+        for (list, weight, target, kind) in [(&a.contact, w.contact, s.contact_band_m, "contact"), (&a.object, w.object_penetration, s.object_margin_m, "object")] {
+            rows.kind = kind;
+            for &v in list.iter() {
+                let (d, g) = Self::sdf_grad(&self.object.sdf, pt(v));
+                if d.is_finite() {
+                    rows.push(weight * (d - target), &[(row_of(v), g * weight)], Some(vjm), &[]);
+                }
+            }
+        }
+        // Scene penetration.
+        rows.kind = "scene";
+        if let Some(sdf) = self.scene.sdf {
+            for &v in &a.scene {
+                let (d, g) = Self::sdf_grad(sdf, pt(v));
+                if d.is_finite() {
+                    rows.push(w.scene_penetration * (d - s.scene_margin_m), &[(row_of(v), g * w.scene_penetration)], Some(vjm), &[]);
+                }
+            }
+        }
+        // Floor support and feet staying where the walk put them.
+        rows.kind = "feet";
+        for (v, start, planted) in &self.soles {
+            let q = pt(*v);
+            let floor = (self.scene.floor)(q.x as f32, q.y as f32).unwrap_or(0.0) as f64;
+            if *planted || a.floor_below.contains(v) {
+                rows.push(w.floor * (q.z - floor), &[(row_of(*v), DVec3::Z * w.floor)], Some(vjm), &[]);
+            }
+            for (c, ax) in axes.iter().take(2).enumerate() {
+                rows.push(w.feet * (q[c] - start[c]), &[(row_of(*v), *ax * w.feet)], Some(vjm), &[]);
+            }
+        }
+        rows.kind = "gaze";
+        // Gaze: the head's forward axis f toward the object. Joint j of the head's chain
+        // turns f at the angular rate omega_j = W_j J_r(theta_j) e_c per unit of its
+        // component c (as in body::jacobian), so df = omega x f.
+        {
+            let kin = self.model.kinematics(self.shaped, &pose);
+            let f = self.head_forward(&kin.world_rot);
+            let self_cols: Vec<usize> = (0..NVAR).map(|k| self.column(k)).collect();
+            for (c, ax) in axes.iter().enumerate() {
+                let row = rows.raw(w.gaze * (f[c] - a.gaze_dir[c]));
+                if let Some(row) = row {
+                    for k in 0..NVAR {
+                        let col = self_cols[k];
+                        let joint = col / 3;
+                        if col >= 165 || !self.model.is_ancestor_or_self(joint, self.head) {
+                            continue;
+                        }
+                        let rate = kin.world_rot[joint] * body::rotation::right_jacobian(v3(&pose[3 * joint..]));
+                        row[k] += w.gaze * rate.col(col % 3).cross(f).dot(*ax);
+                    }
+                }
+            }
+        }
+        // Pose prior and limits.
+        rows.kind = "prior";
+        for j in 1..22 {
+            let (stiff, _) = self.prior[j - 1];
+            let k0 = 3 + 3 * j;
+            for c in 0..3 {
+                let wt = w.prior * stiff;
+                rows.push(wt * (x[k0 + c] - self.walk_pose[3 * j + c]), &[], None, &[(k0 + c, wt)]);
+            }
+        }
+        for &j in &a.limits {
+            let th = v3(&x[3 + 3 * j..]);
+            let n = th.length();
+            let lim = self.prior[j - 1].1;
+            let u = th / n.max(1e-12);
+            let k0 = 3 + 3 * j;
+            rows.push(w.limits * (n - lim), &[], None, &[(k0, w.limits * u.x), (k0 + 1, w.limits * u.y), (k0 + 2, w.limits * u.z)]);
+        }
+        for k in 0..45 {
+            rows.push(w.hand_prior * (x[69 + k] - self.fingers[k]), &[], None, &[(69 + k, w.hand_prior)]);
+        }
+        for k in 0..3 {
+            rows.push(w.root * (x[3 + k] - self.walk_pose[k]), &[], None, &[(3 + k, w.root)]);
+            rows.push(w.root * (x[k] - self.walk_transl[k]), &[], None, &[(k, w.root)]);
+        }
+        Ok(Residuals { r: rows.r, j: rows.j, kinds: rows.kinds })
+    }
+
+    fn cost(r: &[f64]) -> f64 {
+        r.iter().map(|v| v * v).sum()
+    }
+
+    /// Levenberg–Marquardt from `x0`, in two phases: first the hand is brought to its
+    /// target without the object's terms (an arm starting on the wrong side of the object
+    /// would otherwise be trapped by its penetration residuals), then everything.
+    pub fn solve(&self, x0: Vec<f64>) -> anyhow::Result<Solution> {
+        let first = self.settings.iterations / 2;
+        let a = self.lm(x0, false, first)?;
+        let b = self.lm(a.x, true, self.settings.iterations - first)?;
+        Ok(Solution { x: b.x, cost: b.cost, iterations: a.iterations + b.iterations })
+    }
+
+    fn lm(&self, x0: Vec<f64>, object_terms: bool, max_iterations: usize) -> anyhow::Result<Solution> {
+        let mut x = x0;
+        let mut active = self.select_phase(&x, object_terms)?;
+        let Residuals { mut r, j: mut jm, .. } = self.residuals(&x, &active, true)?;
+        let mut cost = Self::cost(&r);
+        let mut lambda = 1e-3;
+        let mut iterations = 0;
+        for _ in 0..max_iterations {
+            iterations += 1;
+            let (h, g) = normal_equations(&r, &jm);
+            let diag: Vec<f64> = (0..NVAR).map(|k| h[k * NVAR + k].max(1e-9)).collect();
+            let mut improved = false;
+            for _ in 0..10 {
+                let mut hh = h.clone();
+                for k in 0..NVAR {
+                    hh[k * NVAR + k] += lambda * diag[k];
+                }
+                let Some(step) = cholesky_solve(&mut hh, &g) else {
+                    lambda *= 10.0;
+                    continue;
+                };
+                let trial: Vec<f64> = x.iter().zip(&step).map(|(a, d)| a - d).collect();
+                let ta = self.select_phase(&trial, object_terms)?;
+                let tr = self.residuals(&trial, &ta, false)?.r;
+                let tc = Self::cost(&tr);
+                if tc < cost {
+                    let rel = (cost - tc) / cost.max(1e-30);
+                    x = trial;
+                    active = ta;
+                    cost = tc;
+                    lambda = (lambda / 3.0).max(1e-9);
+                    improved = rel > 1e-6;
+                    break;
+                }
+                lambda *= 4.0;
+            }
+            if !improved {
+                break;
+            }
+            let next = self.residuals(&x, &active, true)?;
+            r = next.r;
+            jm = next.j;
+        }
+        Ok(Solution { x, cost, iterations })
+    }
+
+    /// An initial guess with the grasping arm pointed at the target wrist and the wrist
+    /// turned to the target's rotation (the FLEX-style restarts start from several guesses).
+    pub fn reaching_guess(&self, wrist_target: DVec3, wrist_rot: DMat3) -> Vec<f64> {
+        let mut x = self.initial();
+        let s = self.hand.side.name();
+        let (Some(sh), Some(el), Some(wr)) = (joint_index(&format!("{s}_shoulder")), joint_index(&format!("{s}_elbow")), joint_index(&format!("{s}_wrist"))) else {
+            return x;
+        };
+        let (pose, transl) = self.full_pose(&x);
+        let kin = self.model.kinematics(self.shaped, &pose);
+        let t = DVec3::from(transl);
+        let parent = self.model.parents()[sh].unwrap_or(0);
+        let rest_dir = (self.shaped.joints_rest[wr] - self.shaped.joints_rest[sh]).normalize();
+        let want = (wrist_target - (kin.world_pos[sh] + t)).normalize_or_zero();
+        if want == DVec3::ZERO {
+            return x;
+        }
+        let local_want = kin.world_rot[parent].transpose() * want;
+        let q = DQuat::from_rotation_arc(rest_dir, local_want);
+        let shoulder = body::rotation::matrix_to_axis_angle(DMat3::from_quat(q));
+        x[3 + 3 * sh..6 + 3 * sh].copy_from_slice(&shoulder.to_array());
+        x[3 + 3 * el..6 + 3 * el].copy_from_slice(&[0.0; 3]);
+        let (pose, _) = self.full_pose(&x);
+        let kin = self.model.kinematics(self.shaped, &pose);
+        let local = kin.world_rot[el].transpose() * wrist_rot;
+        x[3 + 3 * wr..6 + 3 * wr].copy_from_slice(&body::rotation::matrix_to_axis_angle(local).to_array());
+        x
+    }
+}
+
+/// Residuals, their Jacobian (row-major, NVAR columns) and each row's term.
+pub struct Residuals {
+    pub r: Vec<f64>,
+    pub j: Vec<f64>,
+    pub kinds: Vec<&'static str>,
+}
+
+/// Residual rows under construction.
+struct Rows {
+    r: Vec<f64>,
+    j: Vec<f64>,
+    kinds: Vec<&'static str>,
+    kind: &'static str,
+    jac: bool,
+    /// Full-pose Jacobian column of each variable.
+    cols: Vec<usize>,
+}
+
+impl Rows {
+    /// A row whose Jacobian is a combination of point rows of `jm` (point index, coefficients
+    /// of its x, y, z rows) plus direct entries (variable, value).
+    fn push(&mut self, value: f64, combo: &[(usize, DVec3)], jm: Option<&ndarray::Array2<f64>>, extra: &[(usize, f64)]) {
+        let cols = std::mem::take(&mut self.cols);
+        if let Some(row) = self.raw(value) {
+            if let Some(jm) = jm {
+                for (point, c) in combo {
+                    for (k, &col) in cols.iter().enumerate() {
+                        row[k] += c.x * jm[[3 * point, col]] + c.y * jm[[3 * point + 1, col]] + c.z * jm[[3 * point + 2, col]];
+                    }
+                }
+            }
+            for &(k, v) in extra {
+                row[k] += v;
+            }
+        }
+        self.cols = cols;
+    }
+    /// A row with a zero Jacobian for the caller to fill (`None` without Jacobians).
+    fn raw(&mut self, value: f64) -> Option<&mut [f64]> {
+        self.r.push(value);
+        self.kinds.push(self.kind);
+        if !self.jac {
+            return None;
+        }
+        let base = self.j.len();
+        self.j.resize(base + NVAR, 0.0);
+        Some(&mut self.j[base..])
+    }
+}
+
+/// J^T J (row-major NVAR x NVAR) and J^T r.
+fn normal_equations(r: &[f64], j: &[f64]) -> (Vec<f64>, Vec<f64>) {
+    let mut h = vec![0.0; NVAR * NVAR];
+    let mut g = vec![0.0; NVAR];
+    for (i, ri) in r.iter().enumerate() {
+        let row = &j[i * NVAR..(i + 1) * NVAR];
+        for (a, &ja) in row.iter().enumerate() {
+            if ja == 0.0 {
+                continue;
+            }
+            g[a] += ja * ri;
+            let ha = &mut h[a * NVAR..a * NVAR + NVAR];
+            for (b, &jb) in row.iter().enumerate().skip(a) {
+                ha[b] += ja * jb;
+            }
+        }
+    }
+    for a in 0..NVAR {
+        for b in 0..a {
+            h[a * NVAR + b] = h[b * NVAR + a];
+        }
+    }
+    (h, g)
+}
+
+/// Solves H x = g for a symmetric positive definite H (overwritten by its Cholesky factor);
+/// `None` when H is not positive definite. The damped normal equations are SPD by
+/// construction, and at this size (114) a direct factorisation is microseconds, so this small
+/// routine is used instead of adding a linear-algebra crate to the build.
+fn cholesky_solve(h: &mut [f64], g: &[f64]) -> Option<Vec<f64>> {
+    let n = g.len();
+    for j in 0..n {
+        let mut d = h[j * n + j];
+        for k in 0..j {
+            d -= h[j * n + k] * h[j * n + k];
+        }
+        // Also refuses NaN.
+        if d.is_nan() || d <= 0.0 {
+            return None;
+        }
+        let d = d.sqrt();
+        h[j * n + j] = d;
+        for i in j + 1..n {
+            let mut s = h[i * n + j];
+            for k in 0..j {
+                s -= h[i * n + k] * h[j * n + k];
+            }
+            h[i * n + j] = s / d;
+        }
+    }
+    let mut y = g.to_vec();
+    for i in 0..n {
+        for k in 0..i {
+            y[i] -= h[i * n + k] * y[k];
+        }
+        y[i] /= h[i * n + i];
+    }
+    for i in (0..n).rev() {
+        for k in i + 1..n {
+            y[i] -= h[k * n + i] * y[k];
+        }
+        y[i] /= h[i * n + i];
+    }
+    Some(y)
+}

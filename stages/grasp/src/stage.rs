@@ -1,0 +1,213 @@
+//! The `grasp` stage kind (map over aligned walks).
+//!
+//! Reads the walk's last frame, the placed object and the scene; writes
+//! - `motion.parquet`: the aligned walk, unchanged (smplx_motion);
+//! - `grasp.parquet`: the whole-body grasp pose, one smplx_motion row (same betas);
+//! - `contacts.parquet`: the candidate's intended hand contacts (`grasp_contacts`), the
+//!   reference of the object-contact metrics downstream.
+
+use std::collections::BTreeMap;
+
+use geom::spatial::SignedDistance;
+use pipeline::table::{Cell, ColumnType, Field, Table, TableBuilder, TableSchema};
+use pipeline::{Metric, MetricType, Outcome, PlanView, Registry, Shape, Slot, Stage, StageInfo, TaskCtx, TaskSpec};
+use scene::cache::DigestCache;
+use scene::motion::Motion;
+use scene::scene_io::PreparedScene;
+use scene::stages::{body_model, read_placement};
+use serde::{Deserialize, Serialize};
+
+use crate::approach::{ObjectGeom, SceneGeom};
+use crate::synth::{synthesize, GraspSettings};
+
+pub fn register(r: &mut Registry) {
+    r.register(GraspStage);
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct GraspParams {
+    pub model_file: String,
+    /// Scene geometry within this distance (xy) of the object enters the solver's signed
+    /// distance, m.
+    pub scene_crop_m: f32,
+    #[serde(flatten)]
+    pub settings: GraspSettings,
+}
+
+impl Default for GraspParams {
+    fn default() -> Self {
+        GraspParams { model_file: "SMPLX_NEUTRAL.npz".into(), scene_crop_m: 1.2, settings: GraspSettings::default() }
+    }
+}
+
+pub struct GraspStage;
+
+fn m(name: &'static str, ty: MetricType, unit: &'static str, description: &'static str) -> Metric {
+    Metric { name, ty, unit, description }
+}
+
+/// The `grasp_contacts` table: the hand vertices a grasp intends to touch the object with.
+pub fn contacts_schema() -> TableSchema {
+    TableSchema::new(
+        "grasp_contacts",
+        "the grasp candidate's intended hand-object contacts: body-model vertex indices within 5 mm of the object's surface at the candidate",
+        vec![
+            Field::new("vertex", ColumnType::Int64, "SMPL-X vertex index"),
+            Field::new("hand", ColumnType::Utf8, "left or right"),
+        ],
+    )
+}
+
+pub fn write_contacts(hand: &str, vertices: &[u32]) -> anyhow::Result<Vec<u8>> {
+    let schema = contacts_schema();
+    let mut b = TableBuilder::new(&schema);
+    for &v in vertices {
+        b.push(vec![Cell::I64(v as i64), Cell::Str(hand.to_string())])?;
+    }
+    Ok(b.to_parquet()?)
+}
+
+/// Intended contact vertices from a `contacts.parquet`.
+pub fn read_contacts(bytes: &[u8]) -> anyhow::Result<Vec<u32>> {
+    let t = Table::from_parquet(bytes, &contacts_schema())?;
+    t.i64s("vertex")?.into_iter().map(|v| u32::try_from(v).map_err(|_| anyhow::anyhow!("contact vertex {v} out of range"))).collect()
+}
+
+type SceneEntry = (PreparedScene,);
+static SCENES: DigestCache<SceneEntry> = DigestCache::new(4);
+static OBJECTS: DigestCache<geom::Mesh> = DigestCache::new(16);
+static PARTS: DigestCache<body::PartSets> = DigestCache::new(2);
+
+/// The occupying scene triangles (no floor, no ceiling) within `crop` (xy) of `centre`.
+fn local_scene(ps: &PreparedScene, centre: glam::DVec3, crop: f32) -> Option<SignedDistance> {
+    let free = scene::prep::GridSettings::default().free_labels;
+    let tris = scene::prep::occupying_triangles(&ps.mesh, &free);
+    let p = &ps.mesh.positions;
+    let (cx, cy) = (centre.x as f32, centre.y as f32);
+    let near: Vec<[u32; 3]> = tris
+        .into_iter()
+        .filter(|t| t.iter().any(|&i| (p[i as usize][0] - cx).abs() < crop && (p[i as usize][1] - cy).abs() < crop))
+        .collect();
+    (!near.is_empty()).then(|| SignedDistance::new(p, &near))
+}
+
+impl Stage for GraspStage {
+    type Params = GraspParams;
+    fn info(&self) -> StageInfo {
+        StageInfo {
+            kind: "grasp",
+            code_version: "1",
+            shape: Shape::Map,
+            description: "scene-aware whole-body grasp at the end of each walk (analytic hand candidates, Levenberg-Marquardt body solve)",
+            inputs: vec![
+                Slot { name: "sequences", accepts: "aligned_walk", description: "aligned walks ending near their object" },
+                Slot { name: "placements", accepts: "placement", description: "object poses" },
+                Slot { name: "scenes", accepts: "scene", description: "scenes" },
+                Slot { name: "objects", accepts: "object", description: "objects" },
+            ],
+            output: "grasp",
+            metrics: vec![
+                m("scene_penetration_pct", MetricType::F64, "%", "body vertices in occupied voxels at the grasp frame"),
+                m("object_penetration_pct", MetricType::F64, "%", "body vertices inside the object at the grasp frame"),
+                m("floor_penetration_pct", MetricType::F64, "%", "foot vertices more than 1 cm below the floor at the grasp frame"),
+                m("fingertip_contacts", MetricType::I64, "", "fingers with a tip vertex within 5 mm of the object"),
+                m("palm_contact", MetricType::Bool, "", "a palm vertex within 5 mm of the object"),
+                m("iterations", MetricType::I64, "", "Levenberg-Marquardt iterations of the kept solution"),
+                m("restarts", MetricType::I64, "", "starting guesses solved for the kept candidate"),
+                m("candidates", MetricType::I64, "", "hand candidates that passed the approach checks (kept for solving)"),
+                m("candidates_solved", MetricType::I64, "", "candidates solved before one passed"),
+                m("hand_target_rms_m", MetricType::F64, "m", "RMS distance of the hand-target vertices to the candidate's"),
+                m("hand", MetricType::Str, "", "the grasping hand"),
+                m("wall_ms", MetricType::F64, "ms", "time of the grasp synthesis (candidates, solves, post-processing)"),
+                m("end_distance_m", MetricType::F64, "m", "from walk_align: last-frame pelvis to object, xy"),
+                m("facing_deg", MetricType::F64, "deg", "from walk_align: last-frame heading to object angle"),
+            ],
+            datasets: vec!["body"],
+        }
+    }
+    fn plan(&self, p: &GraspParams, view: &dyn PlanView) -> anyhow::Result<Vec<TaskSpec>> {
+        let mut tasks = Vec::new();
+        for s in view.upstream("sequences")? {
+            let parts: Vec<&str> = s.key.split('/').collect();
+            anyhow::ensure!(parts.len() >= 4, "sequence key `{}` is not scene/object/placement/clip", s.key);
+            tasks.push(
+                TaskSpec::new(s.key.clone())
+                    .item("sequences", &s.key)
+                    .item("placements", &parts[..3].join("/"))
+                    .item("scenes", parts[0])
+                    .item("objects", parts[1])
+                    .file("body", &p.model_file),
+            );
+        }
+        Ok(tasks)
+    }
+    fn run(&self, p: &GraspParams, task: &mut TaskCtx<'_>) -> anyhow::Result<Outcome> {
+        let seq = task.one("sequences")?;
+        let walk = Motion::from_parquet(seq.part("motion.parquet")?)?;
+        anyhow::ensure!(walk.frames() > 0, "walk `{}` has no frames", seq.key);
+        let pl = read_placement(task.one("placements")?.part("placement.parquet")?)?;
+        let scene_item = task.one("scenes")?;
+        let ps = SCENES.get_or_try(&scene_item.digest, || Ok::<_, anyhow::Error>((PreparedScene::decode(scene_item)?,)))?;
+        let ps = &ps.0;
+        let obj_item = task.one("objects")?;
+        let mesh = OBJECTS.get_or_try(&obj_item.digest, || geom::gltf_io::read_gltf_bytes(obj_item.part("object.glb")?, &obj_item.key).map_err(anyhow::Error::from))?;
+        let object = ObjectGeom::placed(&mesh.positions, &mesh.triangles, pl.translation, pl.yaw).map_err(|e| anyhow::anyhow!("object `{}`: {e}", obj_item.key))?;
+        let model = body_model(task, &p.model_file)?;
+        let parts = PARTS.get_or_try(task.file_digest("body", &p.model_file)?, || model.part_sets(&body::PartOptions::default()))?;
+        let betas: Vec<f64> = walk.betas.iter().map(|&b| b as f64).collect();
+        let shaped = model.shape(&betas, &[])?;
+        let last = walk.frames() - 1;
+        let mut pose = [0f64; 165];
+        for (k, v) in walk.poses[last].iter().enumerate() {
+            pose[k] = *v as f64;
+        }
+        let transl = walk.transl[last].map(|v| v as f64);
+        let local = local_scene(ps, object.center, p.scene_crop_m);
+        let occupied = |q: [f32; 3]| ps.occupied(q);
+        let floor = |x: f32, y: f32| ps.floor.at(x, y);
+        let scene = SceneGeom { occupied: &occupied, floor: &floor, sdf: local.as_ref() };
+        let result = synthesize(&model, &shaped, &parts, &object, &scene, pose, transl, &p.settings)?;
+        let gm = match &result {
+            crate::synth::Outcome::Accepted(g) => g.metrics.clone(),
+            crate::synth::Outcome::Rejected { metrics, .. } => metrics.clone(),
+        };
+        let mut out = Outcome::ok()
+            .metric("candidates", gm.candidates)
+            .metric("candidates_solved", gm.candidates_solved)
+            .metric("wall_ms", gm.wall_ms);
+        if gm.candidates_solved > 0 {
+            out = out
+                .metric("scene_penetration_pct", gm.scene_penetration_pct)
+                .metric("object_penetration_pct", gm.object_penetration_pct)
+                .metric("floor_penetration_pct", gm.floor_penetration_pct)
+                .metric("fingertip_contacts", gm.fingertip_contacts)
+                .metric("palm_contact", gm.palm_contact)
+                .metric("iterations", gm.iterations)
+                .metric("restarts", gm.restarts)
+                .metric("hand_target_rms_m", gm.hand_target_rms_m);
+        }
+        let passthrough: BTreeMap<String, pipeline::MetricValue> =
+            seq.metrics.iter().filter(|(k, _)| *k == "end_distance_m" || *k == "facing_deg").map(|(k, v)| (k.clone(), v.clone())).collect();
+        out.metrics.extend(passthrough);
+        match result {
+            crate::synth::Outcome::Accepted(g) => {
+                let grasp = Motion {
+                    fps: walk.fps,
+                    poses: vec![g.full_pose.map(|v| v as f32)],
+                    transl: vec![g.transl.map(|v| v as f32)],
+                    betas: walk.betas,
+                };
+                Ok(out
+                    .metric("hand", g.side.name())
+                    .part("motion.parquet", seq.part("motion.parquet")?.to_vec())
+                    .part("grasp.parquet", grasp.to_parquet()?)
+                    .part("contacts.parquet", write_contacts(g.side.name(), &g.intended_contacts)?))
+            }
+            crate::synth::Outcome::Rejected { reason, .. } => {
+                out.rejected = Some(reason);
+                Ok(out)
+            }
+        }
+    }
+}

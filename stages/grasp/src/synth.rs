@@ -1,0 +1,331 @@
+//! One grasp, end to end: candidates, the whole-body solve with restarts per candidate, the
+//! post-processing of MOGRAS (wrist aligned toward the object, contacts made consistent), the
+//! metrics at the grasp frame, and the rejections.
+//!
+//! Metrics at the grasp frame (the definitions of `pen_filter`, METHOD.md 7):
+//! - `scene_penetration_pct`: body vertices in occupied voxels, % of all vertices;
+//! - `object_penetration_pct`: body vertices with a negative object signed distance, %;
+//! - `floor_penetration_pct`: foot vertices more than `floor_tolerance_m` below the floor, %;
+//! - `fingertip_contacts`: fingers (of 5) with a tip vertex within `contact_threshold_m` of
+//!   the object's surface; `palm_contact`: a palm vertex within it.
+
+use std::time::Instant;
+
+use body::{BodyModel, PartSets, ShapedBody};
+use glam::{DMat3, DQuat, DVec3};
+use serde::{Deserialize, Serialize};
+
+use crate::approach::{candidates, ApproachSettings, Candidate, ObjectGeom, SceneGeom};
+use crate::hand::{HandModel, HandPose, Side};
+use crate::solve::{Problem, SolveSettings};
+
+/// Which hand may grasp.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum HandChoice {
+    Left,
+    Right,
+    Either,
+}
+
+#[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
+#[serde(deny_unknown_fields, default)]
+pub struct GraspSettings {
+    pub hand: HandChoice,
+    /// Starting guesses per candidate (the arm pointed at the target; the walking pose).
+    pub restarts: usize,
+    pub max_scene_penetration_pct: f64,
+    pub max_object_penetration_pct: f64,
+    pub max_floor_penetration_pct: f64,
+    pub min_fingertip_contacts: usize,
+    pub contact_threshold_m: f64,
+    pub floor_tolerance_m: f64,
+    /// Largest wrist turn of the post-processing alignment, degrees.
+    pub wrist_align_max_deg: f64,
+    pub approach: ApproachSettings,
+    pub solve: SolveSettings,
+}
+
+impl Default for GraspSettings {
+    fn default() -> Self {
+        GraspSettings {
+            hand: HandChoice::Right,
+            restarts: 2,
+            max_scene_penetration_pct: 3.0,
+            max_object_penetration_pct: 1.5,
+            max_floor_penetration_pct: 1.0,
+            min_fingertip_contacts: 3,
+            contact_threshold_m: 0.005,
+            floor_tolerance_m: 0.01,
+            wrist_align_max_deg: 10.0,
+            approach: ApproachSettings::default(),
+            solve: SolveSettings::default(),
+        }
+    }
+}
+
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct GraspMetrics {
+    pub scene_penetration_pct: f64,
+    pub object_penetration_pct: f64,
+    pub floor_penetration_pct: f64,
+    pub fingertip_contacts: usize,
+    pub palm_contact: bool,
+    /// Levenberg–Marquardt iterations of the kept solution, and restarts run for it.
+    pub iterations: usize,
+    pub restarts: usize,
+    /// Candidates that passed the approach checks, and candidates solved.
+    pub candidates: usize,
+    pub candidates_solved: usize,
+    /// Hand-target residual of the kept solution: RMS distance of the target vertices, m.
+    pub hand_target_rms_m: f64,
+    pub wall_ms: f64,
+}
+
+/// A grasp: the whole-body pose and the contacts the candidate intended.
+#[derive(Clone, Debug)]
+pub struct Grasp {
+    pub side: Side,
+    pub full_pose: [f64; 165],
+    pub transl: [f64; 3],
+    /// Model vertex indices of the candidate's contacts (the reference for contact metrics).
+    pub intended_contacts: Vec<u32>,
+    pub metrics: GraspMetrics,
+}
+
+#[derive(Clone, Debug)]
+pub enum Outcome {
+    Accepted(Box<Grasp>),
+    Rejected { reason: String, metrics: GraspMetrics },
+}
+
+struct Posed {
+    verts: Vec<f64>,
+}
+
+impl Posed {
+    fn p(&self, v: u32) -> DVec3 {
+        DVec3::new(self.verts[3 * v as usize], self.verts[3 * v as usize + 1], self.verts[3 * v as usize + 2])
+    }
+}
+
+/// The grasp-frame metrics of a pose (module docs).
+#[allow(clippy::too_many_arguments)]
+pub fn evaluate(
+    model: &BodyModel,
+    shaped: &ShapedBody,
+    parts: &PartSets,
+    hand: &HandModel,
+    object: &ObjectGeom,
+    scene: &SceneGeom<'_>,
+    full_pose: &[f64; 165],
+    transl: [f64; 3],
+    s: &GraspSettings,
+) -> anyhow::Result<GraspMetrics> {
+    let (verts, _) = model.forward(shaped, full_pose, transl)?;
+    let posed = Posed { verts };
+    let nv = model.num_vertices();
+    let (mut in_scene, mut in_object) = (0usize, 0usize);
+    for v in 0..nv as u32 {
+        let q = posed.p(v);
+        if (scene.occupied)(q.as_vec3().to_array()) {
+            in_scene += 1;
+        }
+        if object.distance(q, 0.01) < 0.0 {
+            in_object += 1;
+        }
+    }
+    let (mut below, mut feet) = (0usize, 0usize);
+    for &v in parts.left_foot.iter().chain(&parts.right_foot) {
+        let q = posed.p(v);
+        let floor = (scene.floor)(q.x as f32, q.y as f32).unwrap_or(0.0) as f64;
+        feet += 1;
+        if q.z < floor - s.floor_tolerance_m {
+            below += 1;
+        }
+    }
+    let touching = |i: usize| object.distance(posed.p(hand.vertex(i)), 0.05).abs() <= s.contact_threshold_m;
+    Ok(GraspMetrics {
+        scene_penetration_pct: 100.0 * in_scene as f64 / nv as f64,
+        object_penetration_pct: 100.0 * in_object as f64 / nv as f64,
+        floor_penetration_pct: 100.0 * below as f64 / feet.max(1) as f64,
+        fingertip_contacts: (0..5).filter(|&f| hand.tips(f).iter().any(|&i| touching(i))).count(),
+        palm_contact: hand.palm().iter().any(|&i| touching(i)),
+        ..Default::default()
+    })
+}
+
+/// The failing checks of `m`, empty when it passes.
+fn failures(m: &GraspMetrics, s: &GraspSettings) -> Vec<String> {
+    let mut f = Vec::new();
+    for (name, v, max) in [
+        ("scene_penetration_pct", m.scene_penetration_pct, s.max_scene_penetration_pct),
+        ("object_penetration_pct", m.object_penetration_pct, s.max_object_penetration_pct),
+        ("floor_penetration_pct", m.floor_penetration_pct, s.max_floor_penetration_pct),
+    ] {
+        if v > max {
+            f.push(format!("{name} = {v:.3} > {max}"));
+        }
+    }
+    if m.fingertip_contacts < s.min_fingertip_contacts {
+        f.push(format!("fingertip_contacts = {} < {}", m.fingertip_contacts, s.min_fingertip_contacts));
+    }
+    f
+}
+
+/// The hand's world placement in a body pose (wrist frame from the kinematics).
+fn hand_pose_of(model: &BodyModel, shaped: &ShapedBody, hand: &HandModel, full_pose: &[f64; 165], transl: [f64; 3]) -> HandPose {
+    let kin = model.kinematics(shaped, full_pose);
+    let w = hand.joints[0];
+    let o = hand.side.pose_offset();
+    let mut fingers = [0.0; 45];
+    fingers.copy_from_slice(&full_pose[o..o + 45]);
+    HandPose { wrist_rot: kin.world_rot[w], wrist_pos: kin.world_pos[w] + DVec3::from(transl), fingers }
+}
+
+/// MOGRAS post-processing: turn the wrist (at most `wrist_align_max_deg`) so the palm faces
+/// the nearest object point, then re-close the fingers from the solved pose (penetrating
+/// segments open, segments short of the surface close).
+#[allow(clippy::too_many_arguments)]
+fn post_process(model: &BodyModel, shaped: &ShapedBody, hand: &HandModel, object: &ObjectGeom, scene: &SceneGeom<'_>, pose: &mut [f64; 165], transl: [f64; 3], s: &GraspSettings) {
+    let stop = |p: DVec3| object.distance(p, 0.05).min(scene.distance(p, 0.05));
+    let hp = hand_pose_of(model, shaped, hand, pose, transl);
+    let palm: Vec<DVec3> = hand.positions(&hp, hand.palm().iter().copied());
+    let centre = palm.iter().copied().sum::<DVec3>() / palm.len().max(1) as f64;
+    let normal = hp.wrist_rot * hand.palm_normal;
+    if let Some(q) = object.sdf.query(centre.as_vec3().to_array()) {
+        let c = DVec3::new(q.closest.point[0] as f64, q.closest.point[1] as f64, q.closest.point[2] as f64);
+        let want = (c - centre).normalize_or_zero();
+        if want != DVec3::ZERO && q.distance > 0.0 {
+            let full = DQuat::from_rotation_arc(normal, want);
+            let (axis, angle) = full.to_axis_angle();
+            let turn = DMat3::from_axis_angle(axis, angle.min(s.wrist_align_max_deg.to_radians()));
+            let kin = model.kinematics(shaped, pose);
+            let w = hand.joints[0];
+            let parent = model.parents()[w].unwrap_or(0);
+            let local = kin.world_rot[parent].transpose() * turn * kin.world_rot[w];
+            pose[3 * w..3 * w + 3].copy_from_slice(&body::rotation::matrix_to_axis_angle(local).to_array());
+        }
+    }
+    let hp = hand_pose_of(model, shaped, hand, pose, transl);
+    let closed = hand.close(&hp, &stop, &s.approach.close);
+    let o = hand.side.pose_offset();
+    pose[o..o + 45].copy_from_slice(&closed.fingers);
+    settle_fingers(model, shaped, hand, object, pose, transl);
+}
+
+/// The closing above skins the hand without pose correctives; with them a finger can end a
+/// fraction of a millimetre inside the object. Opens the joint of every finger segment that
+/// penetrates in the full forward pass, in small steps, until none does.
+fn settle_fingers(model: &BodyModel, shaped: &ShapedBody, hand: &HandModel, object: &ObjectGeom, pose: &mut [f64; 165], transl: [f64; 3]) {
+    let o = hand.side.pose_offset();
+    for _ in 0..15 {
+        let Ok((verts, _)) = model.forward(shaped, pose, transl) else { return };
+        let mut slots: Vec<usize> = (0..hand.len())
+            .filter(|&i| {
+                let v = hand.vertex(i) as usize;
+                object.distance(DVec3::new(verts[3 * v], verts[3 * v + 1], verts[3 * v + 2]), 0.01) < 0.0
+            })
+            .filter_map(|i| hand.segment(i))
+            .collect();
+        slots.sort_unstable();
+        slots.dedup();
+        if slots.is_empty() {
+            return;
+        }
+        // A segment's vertices near its joint hardly move with that joint: open the finger's
+        // joints up to the segment.
+        let mut open: Vec<usize> = slots.iter().flat_map(|&s| (s - s % 3)..=s).collect();
+        open.sort_unstable();
+        open.dedup();
+        for slot in open {
+            let axis = hand.flex_axis[slot];
+            for c in 0..3 {
+                pose[o + 3 * slot + c] -= 0.02 * axis[c];
+            }
+        }
+    }
+}
+
+/// Synthesises a grasp of `object` from the final walking pose.
+#[allow(clippy::too_many_arguments)]
+pub fn synthesize(
+    model: &BodyModel,
+    shaped: &ShapedBody,
+    parts: &PartSets,
+    object: &ObjectGeom,
+    scene: &SceneGeom<'_>,
+    walk_pose: [f64; 165],
+    walk_transl: [f64; 3],
+    s: &GraspSettings,
+) -> anyhow::Result<Outcome> {
+    let t0 = Instant::now();
+    let sides: &[Side] = match s.hand {
+        HandChoice::Right => &[Side::Right],
+        HandChoice::Left => &[Side::Left],
+        HandChoice::Either => &[Side::Right, Side::Left],
+    };
+    let kin = model.kinematics(shaped, &walk_pose);
+    let t = DVec3::from(walk_transl);
+    let pelvis = kin.world_pos[0] + t;
+    // Candidates of every allowed hand, best first.
+    let mut all: Vec<(HandModel, Candidate)> = Vec::new();
+    let mut discarded = Vec::new();
+    for &side in sides {
+        let hand = HandModel::new(model, shaped, parts, side)?;
+        let shoulder_j = body::joint_index(&format!("{}_shoulder", side.name())).expect("SMPL-X joint");
+        let (c, why) = candidates(&hand, object, scene, kin.world_pos[shoulder_j] + t, pelvis, &s.approach);
+        discarded.push(why);
+        all.extend(c.into_iter().map(|c| (hand.clone(), c)));
+    }
+    all.sort_by(|a, b| a.1.score.total_cmp(&b.1.score));
+    all.truncate(s.approach.keep.max(1));
+    let mut metrics = GraspMetrics { candidates: all.len(), ..Default::default() };
+    if all.is_empty() {
+        metrics.wall_ms = t0.elapsed().as_secs_f64() * 1e3;
+        let reason = discarded.iter().map(|d| d.reason()).collect::<Vec<_>>().join("; ");
+        return Ok(Outcome::Rejected { reason, metrics });
+    }
+    let mut best_rejected: Option<(Vec<String>, GraspMetrics)> = None;
+    for (solved, (hand, cand)) in all.iter().enumerate() {
+        let stride = (hand.len() / 48).max(1);
+        let sample: Vec<usize> = (0..hand.len()).step_by(stride).collect();
+        let targets: Vec<(u32, DVec3)> = sample.iter().copied().zip(hand.positions(&cand.hand, sample.iter().copied())).map(|(i, p)| (hand.vertex(i), p)).collect();
+        let cstride = (cand.contacts.len() / 32).max(1);
+        let contacts: Vec<u32> = cand.contacts.iter().step_by(cstride).map(|&i| hand.vertex(i)).collect();
+        let problem = Problem::new(model, shaped, parts, hand, object, scene, &s.solve, walk_pose, walk_transl, targets.clone(), contacts, cand.hand.fingers)?;
+        let guesses = [problem.reaching_guess(cand.hand.wrist_pos, cand.hand.wrist_rot), problem.initial()];
+        let mut best: Option<crate::solve::Solution> = None;
+        let mut restarts = 0;
+        for g in guesses.into_iter().take(s.restarts.max(1)) {
+            restarts += 1;
+            let sol = problem.solve(g)?;
+            if best.as_ref().is_none_or(|b| sol.cost < b.cost) {
+                best = Some(sol);
+            }
+        }
+        let sol = best.expect("at least one restart");
+        let (mut pose, transl) = problem.full_pose(&sol.x);
+        post_process(model, shaped, hand, object, scene, &mut pose, transl, s);
+        let mut m = evaluate(model, shaped, parts, hand, object, scene, &pose, transl, s)?;
+        let (verts, _) = model.forward(shaped, &pose, transl)?;
+        let rms = (targets.iter().map(|(v, p)| DVec3::new(verts[3 * *v as usize], verts[3 * *v as usize + 1], verts[3 * *v as usize + 2]).distance_squared(*p)).sum::<f64>() / targets.len().max(1) as f64).sqrt();
+        m.iterations = sol.iterations;
+        m.restarts = restarts;
+        m.candidates = all.len();
+        m.candidates_solved = solved + 1;
+        m.hand_target_rms_m = rms;
+        let fail = failures(&m, s);
+        if fail.is_empty() {
+            m.wall_ms = t0.elapsed().as_secs_f64() * 1e3;
+            let intended = cand.contacts.iter().map(|&i| hand.vertex(i)).collect();
+            return Ok(Outcome::Accepted(Box::new(Grasp { side: hand.side, full_pose: pose, transl, intended_contacts: intended, metrics: m })));
+        }
+        if best_rejected.as_ref().is_none_or(|b| fail.len() < b.0.len()) {
+            best_rejected = Some((fail, m));
+        }
+    }
+    let (fail, mut m) = best_rejected.expect("a candidate was solved");
+    m.wall_ms = t0.elapsed().as_secs_f64() * 1e3;
+    Ok(Outcome::Rejected { reason: format!("every grasp candidate failed its checks; the best: {}", fail.join(", ")), metrics: m })
+}
