@@ -5,5 +5,6 @@ pub fn registry() -> Registry {
     let mut r = Registry::new();
     toy::register(&mut r);
     scene::register(&mut r);
+    grasp::register(&mut r);
     r
 }

@@ -400,6 +400,9 @@ impl<S: Stage> DynStage for S {
 }
 
 /// The set of stage kinds a binary knows.
+/// The columns every audit table has before the stage's metrics.
+pub const AUDIT_COLUMNS: [&str; 5] = ["item", "outcome", "reason", "wall_ms", "executed"];
+
 #[derive(Default)]
 pub struct Registry {
     kinds: BTreeMap<&'static str, Arc<dyn DynStage>>,
@@ -409,8 +412,16 @@ impl Registry {
     pub fn new() -> Self {
         Self::default()
     }
+    /// Registers a stage kind. Its metric names must not repeat and must not be one of the
+    /// audit table's own columns (a programming error, so it panics at start-up).
     pub fn register<S: Stage>(&mut self, stage: S) -> &mut Self {
-        let kind = Stage::info(&stage).kind;
+        let info = Stage::info(&stage);
+        let kind = info.kind;
+        let mut seen = std::collections::BTreeSet::new();
+        for m in &info.metrics {
+            assert!(!AUDIT_COLUMNS.contains(&m.name), "stage kind `{kind}`: metric `{}` is an audit column", m.name);
+            assert!(seen.insert(m.name), "stage kind `{kind}`: metric `{}` listed twice", m.name);
+        }
         self.kinds.insert(kind, Arc::new(stage));
         self
     }

@@ -94,6 +94,9 @@ pub struct ApproachSettings {
     pub max_hand_penetration_m: f64,
     /// Candidates kept for the whole-body solve, best first.
     pub keep: usize,
+    /// Placements (in pre-score order: short reach, facing the body) whose fingers are
+    /// closed and checked before giving up.
+    pub max_examined: usize,
     #[serde(flatten)]
     pub close: CloseSettings,
 }
@@ -109,6 +112,7 @@ impl Default for ApproachSettings {
             approach_m: 0.15,
             max_hand_penetration_m: 0.004,
             keep: 3,
+            max_examined: 16,
             close: CloseSettings::default(),
         }
     }
@@ -137,13 +141,15 @@ pub struct Discarded {
     pub out_of_reach: usize,
     pub hand_in_object: usize,
     pub blocked: usize,
+    /// Reachable placements left unexamined (beyond `max_examined`).
+    pub not_examined: usize,
 }
 
 impl Discarded {
     pub fn reason(&self) -> String {
         format!(
-            "no usable grasp approach: of {} directions, {} blocked by the scene (hand or approach path in occupied space), {} out of reach, {} with the hand in the object, {} without a surface hit",
-            self.directions, self.blocked, self.out_of_reach, self.hand_in_object, self.no_surface
+            "no usable grasp approach: of {} directions, {} blocked by the scene (hand or approach path in occupied space), {} out of reach, {} with the hand in the object, {} without a surface hit, {} not examined",
+            self.directions, self.blocked, self.out_of_reach, self.hand_in_object, self.no_surface, self.not_examined
         )
     }
 }
@@ -230,17 +236,36 @@ pub fn candidates(hand: &HandModel, object: &ObjectGeom, scene: &SceneGeom<'_>, 
         }
     }
     placed.sort_by(|a, b| a.0.total_cmp(&b.0));
+    why.not_examined = placed.len().saturating_sub(s.max_examined);
+    placed.truncate(s.max_examined);
     for (pre, surface, normal, wrist_rot, wrist_pos) in placed {
         if out.len() >= s.keep.max(1) {
             break;
         }
         {
-            let open = HandPose { wrist_rot, wrist_pos, fingers: [0.0; 45] };
-            // Fingers stop at the object or at the scene, whichever comes first.
+            // Fingers stop at the object or at the scene, whichever comes first. A hand that
+            // still penetrates (a thumb or palm edge on a flat face) backs off along the
+            // normal by its depth and closes again, twice at most.
             let stop = |p: DVec3| object.distance(p, 0.03).min(scene.distance(p, 0.03));
-            let closed = hand.close(&open, &stop, &s.close);
-            let pts = hand.positions(&closed, all.iter().copied());
-            let dist: Vec<f64> = pts.iter().map(|p| object.distance(*p, 0.05)).collect();
+            let mut wrist_pos = wrist_pos;
+            let (mut closed, mut pts, mut dist);
+            let mut tries = 0;
+            loop {
+                let open = HandPose { wrist_rot, wrist_pos, fingers: [0.0; 45] };
+                closed = hand.close(&open, &stop, &s.close);
+                pts = hand.positions(&closed, all.iter().copied());
+                dist = pts.iter().map(|p| object.distance(*p, 0.05)).collect::<Vec<f64>>();
+                let deepest = dist.iter().copied().fold(f64::INFINITY, f64::min);
+                if deepest >= -s.max_hand_penetration_m || tries == 2 {
+                    break;
+                }
+                tries += 1;
+                wrist_pos += normal * (s.palm_gap_m - deepest);
+            }
+            if wrist_pos.distance(shoulder) > s.max_reach_m {
+                why.out_of_reach += 1;
+                continue;
+            }
             if dist.iter().any(|d| *d < -s.max_hand_penetration_m) {
                 why.hand_in_object += 1;
                 continue;

@@ -257,7 +257,9 @@ impl HandModel {
                 let slot = 3 * f + k;
                 let axis = self.flex_axis[slot];
                 let start = DVec3::from_slice(&out.fingers[3 * slot..3 * slot + 3]).dot(axis);
-                let moving: Vec<usize> = (0..self.verts.len()).filter(|&i| self.verts[i].segment.is_some_and(|g| g / 3 == f && g >= slot)).collect();
+                // Every other vertex of the moving segments: the surface is sampled at about
+                // 3 mm, finer than the contact gap tolerance of the later checks.
+                let moving: Vec<usize> = (0..self.verts.len()).filter(|&i| self.verts[i].segment.is_some_and(|g| g / 3 == f && g >= slot)).step_by(2).collect();
                 if moving.is_empty() {
                     continue;
                 }

@@ -240,10 +240,6 @@ impl<'a> Problem<'a> {
         (p, [x[0], x[1], x[2]])
     }
 
-    fn object_distance(&self, p: DVec3) -> f64 {
-        self.object.distance(p, 0.05)
-    }
-
     /// Signed distance and its gradient from a closest-point query (exact where the closest
     /// point is not the query point itself; central differences otherwise).
     fn sdf_grad(sdf: &geom::spatial::SignedDistance, p: DVec3) -> (f64, DVec3) {
@@ -284,7 +280,8 @@ impl<'a> Problem<'a> {
         let mut a = Active::default();
         for &v in &self.checked {
             let q = p(v);
-            if object_terms && self.object_distance(q) < s.object_margin_m {
+            // Bounded queries: only whether a vertex is within the margin matters here.
+            if object_terms && self.object.distance(q, s.object_margin_m + 0.005) < s.object_margin_m {
                 a.object.push(v);
             }
             if self.scene.distance(q, s.scene_margin_m + 0.01) < s.scene_margin_m {
@@ -292,7 +289,7 @@ impl<'a> Problem<'a> {
             }
         }
         for &v in self.contacts.iter().filter(|_| object_terms) {
-            if self.object_distance(p(v)) > s.contact_band_m {
+            if self.object.distance(p(v), s.contact_band_m + 0.005) > s.contact_band_m {
                 a.contact.push(v);
             }
         }

@@ -119,7 +119,7 @@ impl Stage for GraspStage {
                 m("candidates_solved", MetricType::I64, "", "candidates solved before one passed"),
                 m("hand_target_rms_m", MetricType::F64, "m", "RMS distance of the hand-target vertices to the candidate's"),
                 m("hand", MetricType::Str, "", "the grasping hand"),
-                m("wall_ms", MetricType::F64, "ms", "time of the grasp synthesis (candidates, solves, post-processing)"),
+                m("synthesis_ms", MetricType::F64, "ms", "time of the grasp synthesis alone (candidates, solves, post-processing); the audit's wall_ms is the whole task"),
                 m("end_distance_m", MetricType::F64, "m", "from walk_align: last-frame pelvis to object, xy"),
                 m("facing_deg", MetricType::F64, "deg", "from walk_align: last-frame heading to object angle"),
             ],
@@ -175,7 +175,7 @@ impl Stage for GraspStage {
         let mut out = Outcome::ok()
             .metric("candidates", gm.candidates)
             .metric("candidates_solved", gm.candidates_solved)
-            .metric("wall_ms", gm.wall_ms);
+            .metric("synthesis_ms", gm.wall_ms);
         if gm.candidates_solved > 0 {
             out = out
                 .metric("scene_penetration_pct", gm.scene_penetration_pct)

@@ -190,4 +190,3 @@ fn solver_jacobian_matches_finite_differences() {
         assert!(worst.contains_key(kind), "term {kind} not exercised");
     }
 }
-
