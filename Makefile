@@ -82,7 +82,8 @@ bench-scene: build $(VENV)/.installed
 	@test -f data/synth/manifest.json || $(BIN) synth --out data/synth
 	rm -rf out/bench-scene
 	$(BIN) run configs/demo.toml --out out/bench-scene --jobs 1 -q
-	$(PY) tools/stage_times.py out/bench-scene scenes floors placements walks
+	$(PY) tools/stage_times.py out/bench-scene scenes floors placements walks grasps infill filter
+	$(PY) tools/grasp_stats.py out/bench-scene
 
 # Throughput of the whole pipeline on the `mogras` preset of the synthetic world, both cores.
 bench-pipeline: build $(VENV)/.installed

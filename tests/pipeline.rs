@@ -24,7 +24,7 @@ fn ok(o: std::process::Output) -> std::process::Output {
     o
 }
 
-const STAGES: &[&str] = &["clips", "scenes", "floors", "objects", "split", "placements", "walks", "filter", "export"];
+const STAGES: &[&str] = &["clips", "scenes", "floors", "objects", "split", "placements", "walks", "grasps", "infill", "filter", "export"];
 
 /// A small world and a config pointing at it, made once per test binary.
 fn world() -> (PathBuf, PathBuf) {
@@ -34,7 +34,7 @@ fn world() -> (PathBuf, PathBuf) {
             let d = std::env::temp_dir().join(format!("mogras-pipeline-{}", std::process::id()));
             let _ = std::fs::remove_dir_all(&d);
             let w = d.join("world");
-            ok(mogras(&["synth", "--out", w.to_str().unwrap(), "--scenes", "2", "--clips", "24", "--objects", "3", "--seed", "3"]));
+            ok(mogras(&["synth", "--out", w.to_str().unwrap(), "--scenes", "2", "--clips", "24", "--objects", "4", "--seed", "3"]));
             let demo = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/demo.toml")).unwrap();
             let cfg = demo.replace("../data/synth", w.to_str().unwrap());
             let cfg_path = d.join("pipeline.toml");
@@ -71,6 +71,8 @@ fn audit(out: &Path, stage: &str, info: pipeline::StageInfo) -> Table {
 fn info_of(kind: &str) -> pipeline::StageInfo {
     let mut r = Registry::new();
     scene::register(&mut r);
+    grasp::register(&mut r);
+    infill::register(&mut r);
     r.get(kind).unwrap().info()
 }
 
@@ -129,13 +131,38 @@ fn synthetic_world_runs_end_to_end_within_targets() {
         }
     }
 
-    // The penetration filter measured every kept sequence within its thresholds.
+    // Accepted grasps pass their checks at the grasp frame.
+    let grasps = audit(&out, "grasps", info_of("grasp"));
+    let go = grasps.strings("outcome").unwrap();
+    assert!(go.iter().any(|o| o == "ok"), "some grasps succeed");
+    let (gs, gob, gfl, gtips) = (grasps.f64s("scene_penetration_pct").unwrap(), grasps.f64s("object_penetration_pct").unwrap(), grasps.f64s("floor_penetration_pct").unwrap(), grasps.i64s("fingertip_contacts").unwrap());
+    for i in 0..grasps.rows() {
+        if go[i] == "ok" {
+            assert!(gs[i] <= 3.0 && gob[i] <= 1.5 && gfl[i] <= 1.0 && gtips[i] >= 3, "grasp {i}: scene {} %, object {} %, floor {} %, {} fingertips", gs[i], gob[i], gfl[i], gtips[i]);
+        }
+    }
+
+    // Infilled sequences: the walk, the transition and the held grasp; known frames exact.
+    let infill_idx = index(&out, "infill");
+    let seq_key = infill_idx["items"].as_array().unwrap().iter().find(|i| i["outcome"] == "ok").expect("an infilled sequence")["item"].as_str().unwrap().to_string();
+    let walk = scene::motion::Motion::from_parquet(item_data(&out, "walks", &seq_key).part("motion.parquet").unwrap()).unwrap();
+    let grasp_pose = scene::motion::Motion::from_parquet(item_data(&out, "grasps", &seq_key).part("grasp.parquet").unwrap()).unwrap();
+    let full = scene::motion::Motion::from_parquet(item_data(&out, "infill", &seq_key).part("motion.parquet").unwrap()).unwrap();
+    assert!(full.frames() > walk.frames() + 1);
+    assert_eq!(full.poses[..walk.frames()], walk.poses[..], "the walk's frames are kept exactly");
+    assert_eq!(full.poses[full.frames() - 1], grasp_pose.poses[0], "the sequence ends holding the grasp exactly");
+    assert_eq!(full.transl[full.frames() - 1], grasp_pose.transl[0]);
+
+    // The penetration filter measured every kept sequence within its thresholds, with the
+    // object contacts against the grasp's intended ones.
     let filter = audit(&out, "filter", info_of("pen_filter"));
     let (fo, fpen, ffloor) = (filter.strings("outcome").unwrap(), filter.f64s("scene_penetration_pct").unwrap(), filter.f64s("floor_penetration_pct").unwrap());
     assert!(fo.iter().any(|o| o == "ok"));
+    let of1 = filter.f64s("object_contact_f1").unwrap();
     for i in 0..filter.rows() {
         if fo[i] == "ok" {
             assert!(fpen[i] <= 3.0 && ffloor[i] <= 1.0, "sequence {i}: scene {} %, floor {} %", fpen[i], ffloor[i]);
+            assert!(of1[i] > 0.0 && of1[i] <= 1.0, "sequence {i}: object-contact F1 {}", of1[i]);
         }
     }
 
@@ -195,7 +222,7 @@ fn synthetic_world_runs_end_to_end_within_targets() {
     if let Some(py) = support::tool("MOGRAS_PYTHON", "the pyarrow/DuckDB table check and the example reader") {
         let schemas = Path::new(env!("CARGO_MANIFEST_DIR")).join("schemas");
         let mut args = Vec::new();
-        let kinds = [("clips", "walk_clips"), ("scenes", "scene_prep"), ("floors", "floor_refine"), ("objects", "object_prep"), ("split", "split"), ("placements", "placement"), ("walks", "walk_align"), ("filter", "pen_filter"), ("export", "export")];
+        let kinds = [("clips", "walk_clips"), ("scenes", "scene_prep"), ("floors", "floor_refine"), ("objects", "object_prep"), ("split", "split"), ("placements", "placement"), ("walks", "walk_align"), ("grasps", "grasp"), ("infill", "infill"), ("filter", "pen_filter"), ("export", "export")];
         for split in ["train", "val", "test"] {
             args.push(format!("{}={}", ds.join(split).join("sequences.parquet").display(), schemas.join("sequences.json").display()));
             args.push(format!("{}={}", ds.join(split).join("frames.parquet").display(), schemas.join("frames.json").display()));
@@ -203,7 +230,15 @@ fn synthetic_world_runs_end_to_end_within_targets() {
         for (stage, kind) in kinds {
             args.push(format!("{}={}", out.join("audit").join(format!("{stage}.parquet")).display(), schemas.join(format!("audit_{kind}.json")).display()));
         }
-        for (stage, part, schema) in [("walks", "motion.parquet", "smplx_motion"), ("clips", "motion.parquet", "smplx_motion"), ("placements", "placement.parquet", "placement"), ("split", "split.parquet", "split")] {
+        for (stage, part, schema) in [
+            ("walks", "motion.parquet", "smplx_motion"),
+            ("clips", "motion.parquet", "smplx_motion"),
+            ("grasps", "grasp.parquet", "smplx_motion"),
+            ("grasps", "contacts.parquet", "grasp_contacts"),
+            ("infill", "motion.parquet", "smplx_motion"),
+            ("placements", "placement.parquet", "placement"),
+            ("split", "split.parquet", "split"),
+        ] {
             let idx = index(&out, stage);
             if let Some(it) = idx["items"].as_array().unwrap().iter().find(|i| i["parts"].get(part).is_some()) {
                 let digest = it["parts"][part].as_str().unwrap();

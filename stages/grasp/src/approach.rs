@@ -106,7 +106,7 @@ impl Default for ApproachSettings {
         ApproachSettings {
             azimuths: 12,
             elevations_deg: vec![0.0, 30.0, 60.0, 90.0],
-            side_heights: vec![0.0, 0.4],
+            side_heights: vec![0.0, 0.4, 0.75],
             palm_gap_m: 0.003,
             max_reach_m: 0.8,
             approach_m: 0.15,
@@ -270,7 +270,12 @@ pub fn candidates(hand: &HandModel, object: &ObjectGeom, scene: &SceneGeom<'_>, 
                 why.hand_in_object += 1;
                 continue;
             }
-            let clear = |p: DVec3| !(scene.occupied)(p.as_vec3().to_array()) && scene.distance(p, 0.02) > -1e-3;
+            // With the exact signed distance, only it decides: voxels a few centimetres wide
+            // would block every hand resting near the support surface.
+            let clear = |p: DVec3| match scene.sdf {
+                Some(_) => scene.distance(p, 0.02) > -1e-3,
+                None => !(scene.occupied)(p.as_vec3().to_array()),
+            };
             let mut blocked = !pts.iter().all(|p| clear(*p));
             let steps_back = (s.approach_m / 0.025).ceil() as usize;
             for k in 1..=steps_back {
@@ -291,8 +296,11 @@ pub fn candidates(hand: &HandModel, object: &ObjectGeom, scene: &SceneGeom<'_>, 
             let contacts: Vec<usize> = (0..hand.len()).filter(|&i| dist[i].abs() <= CANDIDATE_CONTACT_M).collect();
             let fingertips = (0..5).filter(|&f| hand.tips(f).iter().any(|&i| dist[i].abs() <= CANDIDATE_CONTACT_M)).count();
             let palm = hand.palm().iter().any(|&i| dist[i].abs() <= CANDIDATE_CONTACT_M);
-            // Prefer many fingertips and the palm in contact, a short reach, and facing the body.
-            let score = pre - 0.1 * fingertips as f64 - if palm { 0.1 } else { 0.0 };
+            // Prefer many fingertips and the palm in contact, a short reach, facing the body,
+            // and a hand clear of the occupied voxels (the filter's scene-penetration measure
+            // counts vertices in voxels, which reach up to a voxel above a support surface).
+            let in_voxels = pts.iter().filter(|p| (scene.occupied)(p.as_vec3().to_array())).count() as f64 / pts.len().max(1) as f64;
+            let score = pre - 0.1 * fingertips as f64 - if palm { 0.1 } else { 0.0 } + 2.0 * in_voxels;
             out.push(Candidate { hand: closed, surface, normal, contacts, fingertips, palm, score });
         }
     }

@@ -5,11 +5,14 @@
 //! - `grasp.parquet`: the whole-body grasp pose, one smplx_motion row (same betas);
 //! - `contacts.parquet`: the candidate's intended hand contacts (`grasp_contacts`), the
 //!   reference of the object-contact metrics downstream.
+//!
+//! Metrics are part of an item's result, so none of them is a time: the audit's `wall_ms`
+//! (the engine's) is the task's time.
 
 use std::collections::BTreeMap;
 
 use geom::spatial::SignedDistance;
-use pipeline::table::{Cell, ColumnType, Field, Table, TableBuilder, TableSchema};
+use pipeline::table::{Cell, TableBuilder};
 use pipeline::{Metric, MetricType, Outcome, PlanView, Registry, Shape, Slot, Stage, StageInfo, TaskCtx, TaskSpec};
 use scene::cache::DigestCache;
 use scene::motion::Motion;
@@ -47,31 +50,14 @@ fn m(name: &'static str, ty: MetricType, unit: &'static str, description: &'stat
     Metric { name, ty, unit, description }
 }
 
-/// The `grasp_contacts` table: the hand vertices a grasp intends to touch the object with.
-pub fn contacts_schema() -> TableSchema {
-    TableSchema::new(
-        "grasp_contacts",
-        "the grasp candidate's intended hand-object contacts: body-model vertex indices within 5 mm of the object's surface at the candidate",
-        vec![
-            Field::new("vertex", ColumnType::Int64, "SMPL-X vertex index"),
-            Field::new("hand", ColumnType::Utf8, "left or right"),
-        ],
-    )
-}
-
+/// A `contacts.parquet` (`scene::filter::contacts_schema`).
 pub fn write_contacts(hand: &str, vertices: &[u32]) -> anyhow::Result<Vec<u8>> {
-    let schema = contacts_schema();
+    let schema = scene::filter::contacts_schema();
     let mut b = TableBuilder::new(&schema);
     for &v in vertices {
         b.push(vec![Cell::I64(v as i64), Cell::Str(hand.to_string())])?;
     }
     Ok(b.to_parquet()?)
-}
-
-/// Intended contact vertices from a `contacts.parquet`.
-pub fn read_contacts(bytes: &[u8]) -> anyhow::Result<Vec<u32>> {
-    let t = Table::from_parquet(bytes, &contacts_schema())?;
-    t.i64s("vertex")?.into_iter().map(|v| u32::try_from(v).map_err(|_| anyhow::anyhow!("contact vertex {v} out of range"))).collect()
 }
 
 type SceneEntry = (PreparedScene,);
@@ -119,7 +105,6 @@ impl Stage for GraspStage {
                 m("candidates_solved", MetricType::I64, "", "candidates solved before one passed"),
                 m("hand_target_rms_m", MetricType::F64, "m", "RMS distance of the hand-target vertices to the candidate's"),
                 m("hand", MetricType::Str, "", "the grasping hand"),
-                m("synthesis_ms", MetricType::F64, "ms", "time of the grasp synthesis alone (candidates, solves, post-processing); the audit's wall_ms is the whole task"),
                 m("end_distance_m", MetricType::F64, "m", "from walk_align: last-frame pelvis to object, xy"),
                 m("facing_deg", MetricType::F64, "deg", "from walk_align: last-frame heading to object angle"),
             ],
@@ -174,8 +159,7 @@ impl Stage for GraspStage {
         };
         let mut out = Outcome::ok()
             .metric("candidates", gm.candidates)
-            .metric("candidates_solved", gm.candidates_solved)
-            .metric("synthesis_ms", gm.wall_ms);
+            .metric("candidates_solved", gm.candidates_solved);
         if gm.candidates_solved > 0 {
             out = out
                 .metric("scene_penetration_pct", gm.scene_penetration_pct)

@@ -183,35 +183,62 @@ fn hand_pose_of(model: &BodyModel, shaped: &ShapedBody, hand: &HandModel, full_p
     HandPose { wrist_rot: kin.world_rot[w], wrist_pos: kin.world_pos[w] + DVec3::from(transl), fingers }
 }
 
-/// MOGRAS post-processing: turn the wrist (at most `wrist_align_max_deg`) so the palm faces
-/// the nearest object point, then re-close the fingers from the solved pose (penetrating
-/// segments open, segments short of the surface close).
+/// Hand vertices within `threshold` of the object (full forward pass).
+fn touching(model: &BodyModel, shaped: &ShapedBody, hand: &HandModel, object: &ObjectGeom, pose: &[f64; 165], transl: [f64; 3], threshold: f64) -> usize {
+    let Ok((verts, _)) = model.forward(shaped, pose, transl) else { return 0 };
+    (0..hand.len())
+        .filter(|&i| {
+            let v = hand.vertex(i) as usize;
+            object.distance(DVec3::new(verts[3 * v], verts[3 * v + 1], verts[3 * v + 2]), 0.05).abs() <= threshold
+        })
+        .count()
+}
+
+/// MOGRAS post-processing. When the palm does not touch the object, the wrist turns (at most
+/// `wrist_align_max_deg`) so that the palm faces the nearest object point, and the turn is
+/// kept only if the fingers, re-closed, then touch the object with more hand vertices than
+/// without it. Then contact consistency: the fingers re-close from the solved pose
+/// (penetrating segments open, segments short of the surface close), and any finger segment
+/// still inside the object in the full forward pass opens in small steps.
 #[allow(clippy::too_many_arguments)]
 fn post_process(model: &BodyModel, shaped: &ShapedBody, hand: &HandModel, object: &ObjectGeom, scene: &SceneGeom<'_>, pose: &mut [f64; 165], transl: [f64; 3], s: &GraspSettings) {
     let stop = |p: DVec3| object.distance(p, 0.05).min(scene.distance(p, 0.05));
+    let o = hand.side.pose_offset();
+    let reclose = |pose: &mut [f64; 165]| {
+        let hp = hand_pose_of(model, shaped, hand, pose, transl);
+        let closed = hand.close(&hp, &stop, &s.approach.close);
+        pose[o..o + 45].copy_from_slice(&closed.fingers);
+        settle_fingers(model, shaped, hand, object, pose, transl);
+    };
     let hp = hand_pose_of(model, shaped, hand, pose, transl);
     let palm: Vec<DVec3> = hand.positions(&hp, hand.palm().iter().copied());
+    let palm_touches = palm.iter().any(|p| object.distance(*p, 0.05).abs() <= s.contact_threshold_m);
     let centre = palm.iter().copied().sum::<DVec3>() / palm.len().max(1) as f64;
     let normal = hp.wrist_rot * hand.palm_normal;
-    if let Some(q) = object.sdf.query(centre.as_vec3().to_array()) {
+    let mut aligned = None;
+    if let (false, true, Some(q)) = (palm_touches, s.wrist_align_max_deg > 0.0, object.sdf.query(centre.as_vec3().to_array())) {
         let c = DVec3::new(q.closest.point[0] as f64, q.closest.point[1] as f64, q.closest.point[2] as f64);
         let want = (c - centre).normalize_or_zero();
         if want != DVec3::ZERO && q.distance > 0.0 {
-            let full = DQuat::from_rotation_arc(normal, want);
-            let (axis, angle) = full.to_axis_angle();
+            let (axis, angle) = DQuat::from_rotation_arc(normal, want).to_axis_angle();
             let turn = DMat3::from_axis_angle(axis, angle.min(s.wrist_align_max_deg.to_radians()));
             let kin = model.kinematics(shaped, pose);
             let w = hand.joints[0];
             let parent = model.parents()[w].unwrap_or(0);
             let local = kin.world_rot[parent].transpose() * turn * kin.world_rot[w];
-            pose[3 * w..3 * w + 3].copy_from_slice(&body::rotation::matrix_to_axis_angle(local).to_array());
+            let mut turned = *pose;
+            turned[3 * w..3 * w + 3].copy_from_slice(&body::rotation::matrix_to_axis_angle(local).to_array());
+            reclose(&mut turned);
+            aligned = Some(turned);
         }
     }
-    let hp = hand_pose_of(model, shaped, hand, pose, transl);
-    let closed = hand.close(&hp, &stop, &s.approach.close);
-    let o = hand.side.pose_offset();
-    pose[o..o + 45].copy_from_slice(&closed.fingers);
-    settle_fingers(model, shaped, hand, object, pose, transl);
+    reclose(pose);
+    if let Some(turned) = aligned {
+        let t = s.contact_threshold_m;
+        if touching(model, shaped, hand, object, &turned, transl, t) > touching(model, shaped, hand, object, pose, transl, t) {
+            *pose = turned;
+        }
+    }
 }
 
 /// The closing above skins the hand without pose correctives; with them a finger can end a

@@ -131,11 +131,11 @@ impl Stage for Export {
     fn info(&self) -> StageInfo {
         StageInfo {
             kind: "export",
-            code_version: "4",
+            code_version: "5",
             shape: Shape::Global,
             description: "the dataset folder: per split sequences, frames, scenes and objects, and the dataset card",
             inputs: vec![
-                Slot { name: "sequences", accepts: "aligned_walk", description: "accepted sequences" },
+                Slot { name: "sequences", accepts: "sequence", description: "accepted sequences" },
                 Slot { name: "placements", accepts: "placement", description: "their placements" },
                 Slot { name: "scenes", accepts: "scene", description: "their scenes" },
                 Slot { name: "objects", accepts: "object", description: "their objects" },

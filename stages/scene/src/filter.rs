@@ -16,8 +16,11 @@
 //! - foot skating: mean horizontal travel per frame of a foot in contact, cm;
 //! - jerk: mean norm of the third finite difference of the 22 body joints, m/s³;
 //! - root teleport: largest root step between frames, m.
-//! Object-contact precision/recall/F1 need the grasp stage's intended contacts; without them
-//! the columns are null.
+//! - object contact: over the frames that hold the grasp (the last `hold_frames` of the
+//!   sequence, as `infill` reports them), a body vertex is in contact when its distance to the
+//!   object's surface is at most `object_contact_m`; precision / recall / F1 of those vertices
+//!   against the grasp candidate's intended contacts (`contacts.parquet`), summed over the
+//!   held frames. Without intended contacts the columns are null.
 
 use pipeline::{Metric, MetricType, Outcome, PlanView, Shape, Slot, Stage, StageInfo, TaskCtx, TaskSpec};
 use serde::{Deserialize, Serialize};
@@ -25,6 +28,23 @@ use serde::{Deserialize, Serialize};
 use crate::motion::Motion;
 use crate::scene_io::PreparedScene;
 use crate::stages::{body_model, read_placement};
+
+/// The `grasp_contacts` table (written by the grasp stage): the hand vertices a grasp
+/// intends to touch the object with.
+pub fn contacts_schema() -> pipeline::table::TableSchema {
+    use pipeline::table::{ColumnType, Field, TableSchema};
+    TableSchema::new(
+        "grasp_contacts",
+        "the grasp candidate's intended hand-object contacts: body-model vertex indices within 5 mm of the object's surface at the candidate",
+        vec![Field::new("vertex", ColumnType::Int64, "SMPL-X vertex index"), Field::new("hand", ColumnType::Utf8, "left or right")],
+    )
+}
+
+/// Intended contact vertices from a `contacts.parquet`.
+pub fn read_contacts(bytes: &[u8]) -> anyhow::Result<Vec<u32>> {
+    let t = pipeline::table::Table::from_parquet(bytes, &contacts_schema())?;
+    t.i64s("vertex")?.into_iter().map(|v| u32::try_from(v).map_err(|_| anyhow::anyhow!("contact vertex {v} out of range"))).collect()
+}
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -39,6 +59,7 @@ pub struct PenFilterParams {
     pub floor_tolerance_m: f64,
     pub contact_height_m: f64,
     pub contact_speed_mps: f64,
+    pub object_contact_m: f64,
 }
 
 impl Default for PenFilterParams {
@@ -54,6 +75,7 @@ impl Default for PenFilterParams {
             floor_tolerance_m: 0.01,
             contact_height_m: 0.03,
             contact_speed_mps: 0.25,
+            object_contact_m: 0.005,
         }
     }
 }
@@ -104,17 +126,17 @@ impl Stage for PenFilter {
     fn info(&self) -> StageInfo {
         StageInfo {
             kind: "pen_filter",
-            code_version: "1",
+            code_version: "2",
             shape: Shape::Map,
             description: "penetration, contact and motion-quality metrics over every frame; rejects sequences over the thresholds",
             inputs: vec![
-                Slot { name: "sequences", accepts: "aligned_walk", description: "sequences to filter" },
+                Slot { name: "sequences", accepts: "sequence", description: "sequences to filter (walk, transition, held grasp)" },
                 Slot { name: "clips", accepts: "walk_clip", description: "their source clips (reference floor contacts)" },
                 Slot { name: "placements", accepts: "placement", description: "object poses" },
                 Slot { name: "scenes", accepts: "scene", description: "scenes" },
                 Slot { name: "objects", accepts: "object", description: "objects" },
             ],
-            output: "aligned_walk",
+            output: "sequence",
             metrics: vec![
                 m("scene_penetration_pct", MetricType::F64, "%", "body vertices in occupied voxels, mean over frames"),
                 m("scene_penetration_max_pct", MetricType::F64, "%", "the same, worst frame"),
@@ -123,15 +145,17 @@ impl Stage for PenFilter {
                 m("floor_contact_precision", MetricType::F64, "", "foot contacts against the source clip's"),
                 m("floor_contact_recall", MetricType::F64, "", "foot contacts against the source clip's"),
                 m("floor_contact_f1", MetricType::F64, "", "foot contacts against the source clip's"),
-                m("object_contact_precision", MetricType::F64, "", "hand contacts against the grasp's intended contacts (needs the grasp stage)"),
-                m("object_contact_recall", MetricType::F64, "", "hand contacts against the grasp's intended contacts (needs the grasp stage)"),
-                m("object_contact_f1", MetricType::F64, "", "hand contacts against the grasp's intended contacts (needs the grasp stage)"),
+                m("object_contact_precision", MetricType::F64, "", "body-object contacts over the held grasp frames against the grasp's intended contacts"),
+                m("object_contact_recall", MetricType::F64, "", "body-object contacts over the held grasp frames against the grasp's intended contacts"),
+                m("object_contact_f1", MetricType::F64, "", "body-object contacts over the held grasp frames against the grasp's intended contacts"),
                 m("foot_skate_cm", MetricType::F64, "cm", "horizontal foot travel per frame while in contact"),
                 m("jerk", MetricType::F64, "m/s^3", "mean norm of the third difference of the body joints"),
                 m("max_root_step_m", MetricType::F64, "m", "largest root step between frames"),
                 m("frames", MetricType::I64, "", "frames"),
                 m("end_distance_m", MetricType::F64, "m", "from walk_align: last-frame pelvis to object, xy"),
                 m("facing_deg", MetricType::F64, "deg", "from walk_align: last-frame heading to object angle"),
+                m("fingertip_contacts", MetricType::I64, "", "from grasp: fingers with a tip within 5 mm of the object at the grasp frame"),
+                m("palm_contact", MetricType::Bool, "", "from grasp: a palm vertex within 5 mm of the object at the grasp frame"),
             ],
             datasets: vec!["body"],
         }
@@ -222,12 +246,15 @@ impl Stage for PenFilter {
         // The reference: the source clip's own contacts (floor at z = 0 of its frame).
         let mut src_lowest = vec![[0f64; 2]; n];
         let mut src_centre = vec![[[0f64; 3]; 2]; n];
-        for f in 0..n.min(source.frames()) {
+        // Past the end of the source clip (transition, held grasp) the reference keeps the
+        // clip's last frame.
+        for f in 0..n {
+            let f_src = f.min(source.frames().saturating_sub(1));
             for (k, foot) in feet.iter().enumerate() {
                 let mut low = f64::INFINITY;
                 let mut c = [0f64; 3];
                 for &v in foot.iter() {
-                    let q = [0, 1, 2].map(|cc| src.vertices[[f, v as usize, cc]]);
+                    let q = [0, 1, 2].map(|cc| src.vertices[[f_src, v as usize, cc]]);
                     low = low.min(q[2]);
                     for cc in 0..3 {
                         c[cc] += q[cc] / foot.len().max(1) as f64;
@@ -268,6 +295,40 @@ impl Stage for PenFilter {
             .windows(2)
             .map(|w| (0..3).map(|c| ((w[1][c] - w[0][c]) as f64).powi(2)).sum::<f64>().sqrt())
             .fold(0.0, f64::max);
+        // Object contacts over the held grasp frames against the intended ones.
+        let intended: Option<std::collections::BTreeSet<u32>> = match seq_item.parts.get("contacts.parquet") {
+            Some(bytes) => Some(read_contacts(bytes)?.into_iter().collect()),
+            None => None,
+        };
+        let held = match seq_item.metrics.get("hold_frames") {
+            Some(pipeline::MetricValue::I64(h)) => (*h).max(0) as usize,
+            _ => 0,
+        };
+        let object_prf = match &intended {
+            Some(reference) if held > 0 && !reference.is_empty() => {
+                let (mut tp, mut fp, mut fneg) = (0usize, 0usize, 0usize);
+                for f in n.saturating_sub(held)..n {
+                    let mut touching = std::collections::BTreeSet::new();
+                    for v in 0..nv {
+                        let q = [0, 1, 2].map(|c| posed.vertices[[f, v, c]] as f32);
+                        let o = to_object(q);
+                        let (lo, hi) = (object.1, object.2);
+                        let t = p.object_contact_m as f32;
+                        if (0..3).all(|k| o[k] >= lo[k] - t && o[k] <= hi[k] + t) && object.0.distance(o).abs() <= t {
+                            touching.insert(v as u32);
+                        }
+                    }
+                    tp += touching.intersection(reference).count();
+                    fp += touching.difference(reference).count();
+                    fneg += reference.difference(&touching).count();
+                }
+                let precision = if tp + fp > 0 { tp as f64 / (tp + fp) as f64 } else { 0.0 };
+                let recall = tp as f64 / (tp + fneg).max(1) as f64;
+                let f1 = if precision + recall > 0.0 { 2.0 * precision * recall / (precision + recall) } else { 0.0 };
+                Some((precision, recall, f1))
+            }
+            _ => None,
+        };
         let scene_pen = scene_sum / n.max(1) as f64;
         let obj_pen = obj_sum / n.max(1) as f64;
         let floor_pen = 100.0 * foot_below as f64 / foot_total.max(1) as f64;
@@ -283,7 +344,10 @@ impl Stage for PenFilter {
             .metric("jerk", jerk)
             .metric("max_root_step_m", max_step)
             .metric("frames", n);
-        for k in ["end_distance_m", "facing_deg"] {
+        if let Some((op, or, of1)) = object_prf {
+            out = out.metric("object_contact_precision", op).metric("object_contact_recall", or).metric("object_contact_f1", of1);
+        }
+        for k in ["end_distance_m", "facing_deg", "fingertip_contacts", "palm_contact"] {
             if let Some(v) = seq_item.metrics.get(k) {
                 out.metrics.insert(k.to_string(), v.clone());
             }

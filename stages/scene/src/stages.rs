@@ -846,7 +846,7 @@ impl Stage for PlacementStage {
 
 /// Every table schema of these stages.
 pub fn schemas() -> Vec<TableSchema> {
-    vec![crate::motion::motion_schema(), split_schema(), placement_schema(), crate::export::sequences_schema(), crate::export::frames_schema()]
+    vec![crate::motion::motion_schema(), split_schema(), placement_schema(), crate::filter::contacts_schema(), crate::export::sequences_schema(), crate::export::frames_schema()]
 }
 
 #[cfg(test)]

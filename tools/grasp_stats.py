@@ -1,0 +1,43 @@
+"""Summarises the grasp stage's audit table of a run directory: acceptance, the grasp-frame
+quality of accepted grasps against the thesis's best row of table 4.3, and the synthesis time.
+
+usage: grasp_stats.py RUN_DIR [STAGE]   (STAGE defaults to `grasps`)
+Definitions are the grasp stage's (stages/grasp/src/synth.rs): penetration as % of body
+vertices (scene: in occupied voxels; object: negative signed distance) or of foot vertices
+(floor: more than 1 cm below the floor); fingertip contacts within 5 mm of the object.
+"""
+import collections
+import statistics
+import sys
+
+import pyarrow.parquet as pq
+
+
+def main(run, stage="grasps"):
+    t = pq.read_table(f"{run}/audit/{stage}.parquet").to_pylist()
+    ok = [r for r in t if r["outcome"] == "ok"]
+    print(f"grasp stage `{stage}` in {run}: {len(ok)} of {len(t)} accepted")
+    per_object = collections.defaultdict(collections.Counter)
+    for r in t:
+        per_object[r["item"].split("/")[1]][r["outcome"]] += 1
+    print("per object (ok/rejected): " + ", ".join(f"{o} {c['ok']}/{c['rejected']}" for o, c in sorted(per_object.items())))
+    if ok:
+        print(f"{'metric (accepted grasps)':<28} {'median':>8} {'mean':>8} {'max':>8}  target (thesis best row)")
+        for k, target in [("scene_penetration_pct", "<= 3 %"), ("object_penetration_pct", "<= 1.5 %"), ("floor_penetration_pct", "<= 0.03 %"), ("fingertip_contacts", ">= 3 (and palm)")]:
+            v = [float(r[k]) for r in ok]
+            print(f"{k:<28} {statistics.median(v):>8.3f} {statistics.mean(v):>8.3f} {max(v):>8.3f}  {target}")
+        palm = sum(1 for r in ok if r["palm_contact"])
+        tips = sum(1 for r in ok if r["fingertip_contacts"] >= 3)
+        print(f"palm in contact: {palm} of {len(ok)}; >= 3 fingertips: {tips} of {len(ok)}; both: {sum(1 for r in ok if r['palm_contact'] and r['fingertip_contacts'] >= 3)}")
+    ms = sorted(r["wall_ms"] for r in t if r["wall_ms"] is not None)
+    if ms:
+        acc = sorted(r["wall_ms"] for r in ok)
+        print(f"task wall time per grasp (ms): median {statistics.median(ms):.0f} over all {len(ms)}, "
+              f"median {statistics.median(acc) if acc else float('nan'):.0f} over accepted, max {ms[-1]:.0f} (target: median <= 500 ms, one core)")
+    reasons = collections.Counter((r["reason"] or "").split(":")[0] for r in t if r["outcome"] == "rejected")
+    for reason, n in reasons.most_common():
+        print(f"rejected {n}: {reason}")
+
+
+if __name__ == "__main__":
+    main(*sys.argv[1:])
