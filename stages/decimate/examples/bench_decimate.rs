@@ -560,8 +560,9 @@ no face flips or turns more than 75° from its input normal. Attributes: the kep
 and UV are interpolated along the edge at the projection of the new position (so they stay in
 the input range); labels are never interpolated.
 
-Queue: a radix heap (monotone min-heap over the costs' f32 bits) with lazy invalidation by
-16-bit version stamps; entries whose endpoints changed are skipped and periodically compacted.
+Queue: a monotone min-queue over the costs' f32 bits with lazy invalidation by 16-bit version
+stamps: 4096 buckets by the keys' top 12 bits (1/16 octave of cost each), of which only the
+lowest is a binary heap; entries whose endpoints changed are skipped and periodically compacted.
 A short-edge tie-break (10⁻⁶ · |e|² · area) spreads collapses over exactly flat regions.
 
 Records: one 128-byte record per vertex (position, face-list range, label, flags, quadric: two

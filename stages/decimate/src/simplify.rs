@@ -14,7 +14,7 @@
 //! 8. [`compact`]: the surviving faces and wedges as output arrays.
 //!
 //! Everything is allocated up front; the collapse loop only appends to the face-list store and
-//! the heap.
+//! the queue.
 
 use crate::quadric::{cross, dot, norm, normalize, sub, Quadric};
 use crate::terms;
@@ -753,82 +753,79 @@ fn plan_collapse(work: &Work, u: u32, v: u32) -> Option<Plan> {
     })
 }
 
-/// The collapse queue: a min-heap with lazy invalidation, as a radix heap (Ahuja et al. 1990)
-/// over the f32 bit patterns of the costs (non-negative finite floats order like their bits).
-/// Entries live in 33 buckets by the highest bit in which their key differs from the last
-/// popped key; a pop refills bucket 0 from the lowest non-empty bucket. Every access is an
-/// append or a scan of one bucket, so on scene-sized queues (10⁶ entries, far beyond the L2
-/// cache) it avoids the cache miss per level that a binary heap pays on every pop. A radix
-/// heap needs keys that never go below the last popped one: a collapse can produce a cheaper
-/// edge than itself, which is clamped to the current key and so is simply popped next, as a
-/// binary heap would also do.
+/// The collapse queue: a min-queue with lazy invalidation over the f32 bit patterns of the
+/// costs (non-negative finite floats order like their bits). Entries wait in 4096 buckets by
+/// the top 12 bits of their key (a sixteenth of an octave of cost each), an append; only the
+/// lowest non-empty bucket is a binary heap over the full keys, built when it becomes the
+/// lowest. Each entry so moves once, where a radix heap moved it once per bit level it went
+/// down (about six times, a fifth of the loop's time), and pops sift through a heap of only
+/// the entries within a sixteenth of an octave of the minimum, which stays in cache. Keys never
+/// go below the last popped one: a collapse can produce a cheaper edge than itself, which is
+/// clamped to the current key and so is popped next, as an exact heap would also do.
 ///
 /// An entry is the key, the endpoints and their version stamps at push time (low 16 bits: a
 /// wrapped stamp only lets a stale entry through, which is harmless since every popped
-/// collapse is re-planned and re-checked).
+/// collapse is re-planned and re-checked), packed into a u128 that orders by key first.
 struct CollapseQueue {
-    buckets: Vec<Vec<[u32; 4]>>,
+    buckets: Vec<Vec<u128>>,
+    /// The entries of bucket `current`.
+    front: std::collections::BinaryHeap<std::cmp::Reverse<u128>>,
+    current: usize,
     last: u32,
     len: usize,
 }
 
+const QUEUE_BUCKETS: usize = 4096;
+/// Non-negative f32 bit patterns are below 2³¹; their top 12 bits pick the bucket.
+const BUCKET_SHIFT: u32 = 19;
+
 impl CollapseQueue {
-    fn with_capacity(n: usize) -> Self {
-        let mut buckets: Vec<Vec<[u32; 4]>> = (0..33).map(|_| Vec::new()).collect();
-        buckets[32].reserve(n);
-        CollapseQueue { buckets, last: 0, len: 0 }
-    }
-
-    #[inline]
-    fn bucket(&self, key: u32) -> usize {
-        (32 - (key ^ self.last).leading_zeros()) as usize
-    }
-
-    #[inline]
-    fn entry(&self, cost: f64, e: [u32; 4]) -> [u32; 4] {
-        let key = ((cost as f32).min(f32::MAX).to_bits()).max(self.last);
-        [key, e[0], e[1], (e[2] & 0xffff) << 16 | (e[3] & 0xffff)]
+    fn new() -> Self {
+        CollapseQueue { buckets: vec![Vec::new(); QUEUE_BUCKETS], front: Default::default(), current: 0, last: 0, len: 0 }
     }
 
     #[inline]
     fn push(&mut self, cost: f64, e: [u32; 4]) {
-        let item = self.entry(cost, e);
-        let b = self.bucket(item[0]);
-        self.buckets[b].push(item);
+        let key = ((cost as f32).min(f32::MAX).to_bits()).max(self.last);
+        let item = (key as u128) << 96 | (e[0] as u128) << 64 | (e[1] as u128) << 32 | ((e[2] & 0xffff) << 16 | (e[3] & 0xffff)) as u128;
+        let b = (key >> BUCKET_SHIFT) as usize;
+        // `key >= last`, whose bucket is `current`, so `b >= current`.
+        if b == self.current {
+            self.front.push(std::cmp::Reverse(item));
+        } else {
+            self.buckets[b].push(item);
+        }
         self.len += 1;
     }
 
     /// The cheapest entry as (u, v, stamp_u mod 2¹⁶, stamp_v mod 2¹⁶).
     #[inline]
     fn pop(&mut self) -> Option<[u32; 4]> {
-        if self.buckets[0].is_empty() {
-            let i = (1..33).find(|&i| !self.buckets[i].is_empty())?;
-            let mut moved = std::mem::take(&mut self.buckets[i]);
-            self.last = moved.iter().map(|e| e[0]).min().unwrap_or(self.last);
-            for item in moved.drain(..) {
-                let b = self.bucket(item[0]);
-                self.buckets[b].push(item);
-            }
-            // A large emptied bucket is released rather than kept: it would hold a second copy
-            // of the queue's peak size.
-            if moved.capacity() <= 1024 {
-                self.buckets[i] = moved;
-            }
+        while self.front.is_empty() {
+            let next = (self.current + 1..QUEUE_BUCKETS).find(|&b| !self.buckets[b].is_empty())?;
+            self.current = next;
+            self.front = std::mem::take(&mut self.buckets[next]).into_iter().map(std::cmp::Reverse).collect();
         }
-        let item = self.buckets[0].pop()?;
+        let std::cmp::Reverse(item) = self.front.pop()?;
         self.len -= 1;
-        Some([item[1], item[2], item[3] >> 16, item[3] & 0xffff])
+        self.last = (item >> 96) as u32;
+        Some([(item >> 64) as u32, (item >> 32) as u32, (item as u32) >> 16, item as u32 & 0xffff])
     }
 
     /// Drops the entries that stale stamps have invalidated, so that the queue shrinks with
     /// the mesh instead of keeping every superseded cost.
     fn compact(&mut self, stamp: &[u16]) {
+        let fresh = |e: &u128| stamp[(*e >> 64) as u32 as usize] as u32 == (*e as u32) >> 16 && stamp[(*e >> 32) as u32 as usize] as u32 == *e as u32 & 0xffff;
         let mut len = 0;
         for b in &mut self.buckets {
-            b.retain(|e| stamp[e[1] as usize] as u32 == e[3] >> 16 && stamp[e[2] as usize] as u32 == e[3] & 0xffff);
+            b.retain(fresh);
+            if b.capacity() > 2 * b.len() + 16 {
+                b.shrink_to_fit();
+            }
             len += b.len();
         }
-        self.len = len;
+        self.front.retain(|e| fresh(&e.0));
+        self.len = len + self.front.len();
     }
 }
 
@@ -840,7 +837,7 @@ fn entry(work: &Work, u: u32, v: u32) -> [u32; 4] {
 /// Phase 6: every edge once, with its cost.
 fn rank_edges(work: &mut Work) -> CollapseQueue {
     let g = work.v.len();
-    let mut queue = CollapseQueue::with_capacity(work.faces.len() * 2 + 16);
+    let mut queue = CollapseQueue::new();
     for v in 0..g as u32 {
         let m = work.next_mark();
         for r in work.faces_of(v) {
