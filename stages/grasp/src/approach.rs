@@ -141,6 +141,10 @@ pub struct Discarded {
     pub out_of_reach: usize,
     pub hand_in_object: usize,
     pub blocked: usize,
+    /// Of `blocked`: by the hand itself, by its approach path, by the forearm's way in.
+    pub blocked_hand: usize,
+    pub blocked_path: usize,
+    pub blocked_forearm: usize,
     /// Reachable placements left unexamined (beyond `max_examined`).
     pub not_examined: usize,
 }
@@ -148,8 +152,8 @@ pub struct Discarded {
 impl Discarded {
     pub fn reason(&self) -> String {
         format!(
-            "no usable grasp approach: of {} directions, {} blocked by the scene (hand or approach path in occupied space), {} out of reach, {} with the hand in the object, {} without a surface hit, {} not examined",
-            self.directions, self.blocked, self.out_of_reach, self.hand_in_object, self.no_surface, self.not_examined
+            "no usable grasp approach: of {} directions, {} blocked by the scene ({} at the hand, {} on the approach path, {} on the forearm's way in), {} out of reach, {} with the hand in the object, {} without a surface hit, {} not examined",
+            self.directions, self.blocked, self.blocked_hand, self.blocked_path, self.blocked_forearm, self.out_of_reach, self.hand_in_object, self.no_surface, self.not_examined
         )
     }
 }
@@ -276,20 +280,22 @@ pub fn candidates(hand: &HandModel, object: &ObjectGeom, scene: &SceneGeom<'_>, 
                 Some(_) => scene.distance(p, 0.02) > -1e-3,
                 None => !(scene.occupied)(p.as_vec3().to_array()),
             };
-            let mut blocked = !pts.iter().all(|p| clear(*p));
             let steps_back = (s.approach_m / 0.025).ceil() as usize;
-            for k in 1..=steps_back {
-                if blocked {
-                    break;
-                }
+            let blocked = if !pts.iter().all(|p| clear(*p)) {
+                Some(&mut why.blocked_hand)
+            } else if !(1..=steps_back).all(|k| {
                 let back = normal * (s.approach_m * k as f64 / steps_back as f64);
-                blocked = !sparse.iter().all(|&i| clear(pts[i] + back));
-            }
-            // The forearm's way in: wrist back toward the shoulder.
-            if !blocked {
-                blocked = !(1..=6).all(|k| clear(wrist_pos + (shoulder - wrist_pos) * (k as f64 / 8.0)));
-            }
-            if blocked {
+                sparse.iter().all(|&i| clear(pts[i] + back))
+            }) {
+                Some(&mut why.blocked_path)
+            } else if !(1..=6).all(|k| clear(wrist_pos + (shoulder - wrist_pos) * (k as f64 / 8.0))) {
+                // The forearm's way in: the wrist back toward the shoulder.
+                Some(&mut why.blocked_forearm)
+            } else {
+                None
+            };
+            if let Some(count) = blocked {
+                *count += 1;
                 why.blocked += 1;
                 continue;
             }

@@ -436,6 +436,12 @@ impl<'a> Problem<'a> {
         Ok(Solution { x: b.x, cost: b.cost, iterations: a.iterations + b.iterations })
     }
 
+    /// Levenberg–Marquardt without the object's terms (the hand only has to reach its
+    /// targets clear of the scene), e.g. for a pre-grasp pose.
+    pub fn solve_free(&self, x0: Vec<f64>, iterations: usize) -> anyhow::Result<Solution> {
+        self.lm(x0, false, iterations)
+    }
+
     fn lm(&self, x0: Vec<f64>, object_terms: bool, max_iterations: usize) -> anyhow::Result<Solution> {
         let mut x = x0;
         let mut active = self.select_phase(&x, object_terms)?;

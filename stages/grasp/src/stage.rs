@@ -3,6 +3,8 @@
 //! Reads the walk's last frame, the placed object and the scene; writes
 //! - `motion.parquet`: the aligned walk, unchanged (smplx_motion);
 //! - `grasp.parquet`: the whole-body grasp pose, one smplx_motion row (same betas);
+//! - `pregrasp.parquet` (unless `pregrasp_m = 0`): the pre-grasp pose, one smplx_motion row,
+//!   the hand retracted along the approach, a waypoint for the transition;
 //! - `contacts.parquet`: the candidate's intended hand contacts (`grasp_contacts`), the
 //!   reference of the object-contact metrics downstream.
 //!
@@ -65,15 +67,25 @@ static SCENES: DigestCache<SceneEntry> = DigestCache::new(4);
 static OBJECTS: DigestCache<geom::Mesh> = DigestCache::new(16);
 static PARTS: DigestCache<body::PartSets> = DigestCache::new(2);
 
-/// The occupying scene triangles (no floor, no ceiling) within `crop` (xy) of `centre`.
-fn local_scene(ps: &PreparedScene, centre: glam::DVec3, crop: f32) -> Option<SignedDistance> {
+/// The occupying scene triangles (no floor, no ceiling) within `crop` (xy) of `centre`, as
+/// an exact signed distance (`None` when there are none).
+pub fn local_scene(ps: &PreparedScene, centre: glam::DVec3, crop: f32) -> Option<SignedDistance> {
     let free = scene::prep::GridSettings::default().free_labels;
     let tris = scene::prep::occupying_triangles(&ps.mesh, &free);
     let p = &ps.mesh.positions;
     let (cx, cy) = (centre.x as f32, centre.y as f32);
+    // A triangle is near when its xy bounding box overlaps the crop square (large triangles,
+    // a table top of two, have no vertex near the object).
     let near: Vec<[u32; 3]> = tris
         .into_iter()
-        .filter(|t| t.iter().any(|&i| (p[i as usize][0] - cx).abs() < crop && (p[i as usize][1] - cy).abs() < crop))
+        .filter(|t| {
+            (0..2).all(|k| {
+                let c = [cx, cy][k];
+                let lo = t.iter().map(|&i| p[i as usize][k]).fold(f32::INFINITY, f32::min);
+                let hi = t.iter().map(|&i| p[i as usize][k]).fold(f32::NEG_INFINITY, f32::max);
+                lo < c + crop && hi > c - crop
+            })
+        })
         .collect();
     (!near.is_empty()).then(|| SignedDistance::new(p, &near))
 }
@@ -83,7 +95,7 @@ impl Stage for GraspStage {
     fn info(&self) -> StageInfo {
         StageInfo {
             kind: "grasp",
-            code_version: "1",
+            code_version: "3",
             shape: Shape::Map,
             description: "scene-aware whole-body grasp at the end of each walk (analytic hand candidates, Levenberg-Marquardt body solve)",
             inputs: vec![
@@ -182,6 +194,10 @@ impl Stage for GraspStage {
                     transl: vec![g.transl.map(|v| v as f32)],
                     betas: walk.betas,
                 };
+                if let Some((pp, pt)) = &g.pregrasp {
+                    let pre = Motion { fps: walk.fps, poses: vec![pp.map(|v| v as f32)], transl: vec![pt.map(|v| v as f32)], betas: walk.betas };
+                    out = out.part("pregrasp.parquet", pre.to_parquet()?);
+                }
                 Ok(out
                     .metric("hand", g.side.name())
                     .part("motion.parquet", seq.part("motion.parquet")?.to_vec())

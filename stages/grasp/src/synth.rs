@@ -42,6 +42,9 @@ pub struct GraspSettings {
     pub floor_tolerance_m: f64,
     /// Largest wrist turn of the post-processing alignment, degrees.
     pub wrist_align_max_deg: f64,
+    /// The pre-grasp pose has the hand this far back along the approach normal, fingers
+    /// half open (0: no pre-grasp pose), m.
+    pub pregrasp_m: f64,
     pub approach: ApproachSettings,
     pub solve: SolveSettings,
 }
@@ -58,6 +61,7 @@ impl Default for GraspSettings {
             contact_threshold_m: 0.005,
             floor_tolerance_m: 0.01,
             wrist_align_max_deg: 10.0,
+            pregrasp_m: 0.12,
             approach: ApproachSettings::default(),
             solve: SolveSettings::default(),
         }
@@ -90,6 +94,9 @@ pub struct Grasp {
     pub transl: [f64; 3],
     /// Model vertex indices of the candidate's contacts (the reference for contact metrics).
     pub intended_contacts: Vec<u32>,
+    /// The pre-grasp pose (full pose, translation): the same body with the hand retracted
+    /// along the approach path the candidate checks, a waypoint for the transition.
+    pub pregrasp: Option<([f64; 165], [f64; 3])>,
     pub metrics: GraspMetrics,
 }
 
@@ -274,6 +281,35 @@ fn settle_fingers(model: &BodyModel, shaped: &ShapedBody, hand: &HandModel, obje
     }
 }
 
+/// The pre-grasp pose: from the grasp solution, the hand brought to the candidate's placement
+/// moved back by `pregrasp_m` along the surface normal with the fingers half open, clear of
+/// the scene (the approach path of an accepted candidate is clear by construction).
+#[allow(clippy::too_many_arguments)]
+fn pregrasp_pose(
+    model: &BodyModel,
+    shaped: &ShapedBody,
+    parts: &PartSets,
+    hand: &HandModel,
+    object: &ObjectGeom,
+    scene: &SceneGeom<'_>,
+    s: &GraspSettings,
+    walk_pose: [f64; 165],
+    walk_transl: [f64; 3],
+    cand: &Candidate,
+    sample: &[usize],
+    grasp_x: &[f64],
+) -> anyhow::Result<([f64; 165], [f64; 3])> {
+    let mut open = cand.hand.clone();
+    open.wrist_pos += cand.normal * s.pregrasp_m;
+    open.fingers.iter_mut().for_each(|f| *f *= 0.5);
+    let targets: Vec<(u32, DVec3)> = sample.iter().copied().zip(hand.positions(&open, sample.iter().copied())).map(|(i, p)| (hand.vertex(i), p)).collect();
+    let problem = Problem::new(model, shaped, parts, hand, object, scene, &s.solve, walk_pose, walk_transl, targets, Vec::new(), open.fingers)?;
+    let mut x0 = grasp_x.to_vec();
+    x0[69..].copy_from_slice(&open.fingers);
+    let sol = problem.solve_free(x0, s.solve.iterations / 2)?;
+    Ok(problem.full_pose(&sol.x))
+}
+
 /// Synthesises a grasp of `object` from the final walking pose.
 #[allow(clippy::too_many_arguments)]
 pub fn synthesize(
@@ -344,9 +380,10 @@ pub fn synthesize(
         m.hand_target_rms_m = rms;
         let fail = failures(&m, s);
         if fail.is_empty() {
+            let pregrasp = if s.pregrasp_m > 0.0 { Some(pregrasp_pose(model, shaped, parts, hand, object, scene, s, walk_pose, walk_transl, cand, &sample, &sol.x)?) } else { None };
             m.wall_ms = t0.elapsed().as_secs_f64() * 1e3;
             let intended = cand.contacts.iter().map(|&i| hand.vertex(i)).collect();
-            return Ok(Outcome::Accepted(Box::new(Grasp { side: hand.side, full_pose: pose, transl, intended_contacts: intended, metrics: m })));
+            return Ok(Outcome::Accepted(Box::new(Grasp { side: hand.side, full_pose: pose, transl, intended_contacts: intended, pregrasp, metrics: m })));
         }
         if best_rejected.as_ref().is_none_or(|b| fail.len() < b.0.len()) {
             best_rejected = Some((fail, m));

@@ -117,7 +117,7 @@ fn a_grasp_whose_only_approach_is_blocked_by_a_shelf_is_rejected() {
     match out {
         Outcome::Rejected { reason, .. } => {
             assert!(reason.contains("blocked by the scene"), "{reason}");
-            let blocked: usize = reason.split(", ").find_map(|p| p.strip_suffix(" blocked by the scene (hand or approach path in occupied space)")?.rsplit(' ').next()?.parse().ok()).unwrap();
+            let blocked: usize = reason.split(" blocked by the scene").next().and_then(|p| p.rsplit(' ').next()?.parse().ok()).unwrap();
             assert!(blocked > 0, "{reason}");
         }
         Outcome::Accepted(g) => panic!("a grasp through the shelf was accepted: {:?}", g.metrics),

@@ -2,7 +2,9 @@
 //! `transition_frames` infilled frames, then the grasp pose held for `hold_frames` frames.
 //!
 //! Inputs: slot `sequences` (type `grasp`: parts `motion.parquet`, the aligned walk;
-//! `grasp.parquet`, one row, the whole-body grasp pose with the walk's betas;
+//! `grasp.parquet`, one row, the whole-body grasp pose with the walk's betas; optionally
+//! `pregrasp.parquet`, one row, a waypoint two thirds into the transition (the grasp with the
+//! hand retracted along its approach, so the reach comes in along a path checked clear);
 //! `contacts.parquet`, passed through), slot `scenes` (the item of the key's first segment:
 //! floor height for foot contacts, occupancy for the penetration metric), the dataset input
 //! `body` (`model_file`) and, for `backend = "onnx"`, the dataset input `infill_model` with
@@ -147,21 +149,34 @@ static PARTS: DigestCache<body::PartSets> = DigestCache::new(2);
 static DENOISERS: DigestCache<Mutex<OnnxDenoiser>> = DigestCache::new(2);
 
 /// The walk, the transition (unknown) and the held grasp as one motion with its mask.
-pub fn assemble(walk: &Motion, grasp: &Motion, transition: usize, hold: usize) -> anyhow::Result<(Motion, Vec<bool>)> {
+pub fn assemble(walk: &Motion, grasp: &Motion, pregrasp: Option<&Motion>, transition: usize, hold: usize) -> anyhow::Result<(Motion, Vec<bool>)> {
     ensure!(walk.frames() >= 1, "the walk has no frames");
     ensure!(grasp.frames() == 1, "grasp.parquet holds {} rows, expected exactly 1 (the grasp pose)", grasp.frames());
-    ensure!(
-        grasp.betas.iter().zip(&walk.betas).all(|(a, b)| a.to_bits() == b.to_bits()),
-        "the grasp pose's betas differ from the walk's (the grasp must keep the walk's body shape)"
-    );
+    let same_shape = |m: &Motion| m.betas.iter().zip(&walk.betas).all(|(a, b)| a.to_bits() == b.to_bits());
+    ensure!(same_shape(grasp), "the grasp pose's betas differ from the walk's (the grasp must keep the walk's body shape)");
     let mut seq = walk.clone();
     seq.poses.extend(std::iter::repeat_n([0f32; 165], transition));
     seq.transl.extend(std::iter::repeat_n([0f32; 3], transition));
     seq.poses.extend(std::iter::repeat_n(grasp.poses[0], hold));
     seq.transl.extend(std::iter::repeat_n(grasp.transl[0], hold));
     let n = walk.frames();
-    let known = (0..n + transition + hold).map(|i| i < n || i >= n + transition).collect();
+    let mut known: Vec<bool> = (0..n + transition + hold).map(|i| i < n || i >= n + transition).collect();
+    // The pre-grasp waypoint, when there is room for a gap on both sides of it.
+    if let (Some(pre), Some(at)) = (pregrasp, pregrasp_frame(transition)) {
+        ensure!(pre.frames() == 1, "pregrasp.parquet holds {} rows, expected exactly 1", pre.frames());
+        ensure!(same_shape(pre), "the pre-grasp pose's betas differ from the walk's");
+        seq.poses[n + at] = pre.poses[0];
+        seq.transl[n + at] = pre.transl[0];
+        known[n + at] = true;
+    }
     Ok((seq, known))
+}
+
+/// Where in a transition of `transition` frames the pre-grasp waypoint goes (two thirds of
+/// the way: the reach is slower at its end), `None` when the transition is too short for a
+/// gap on both sides.
+pub fn pregrasp_frame(transition: usize) -> Option<usize> {
+    (transition >= 5).then(|| (2 * transition) / 3)
 }
 
 impl Stage for Infill {
@@ -171,7 +186,7 @@ impl Stage for Infill {
         metrics.extend(self.passed.iter().cloned());
         StageInfo {
             kind: "infill",
-            code_version: "1",
+            code_version: "2",
             shape: Shape::Map,
             description: "walk, infilled transition to the grasp pose (classical: Hermite root, eased slerps, foot locking; or diffusion inpainting with an ONNX denoiser), grasp held",
             inputs: vec![
@@ -209,9 +224,13 @@ impl Stage for Infill {
         let item = task.one("sequences")?;
         let walk = Motion::from_parquet(item.part("motion.parquet")?).context("motion.parquet")?;
         let grasp = Motion::from_parquet(item.part("grasp.parquet")?).context("grasp.parquet")?;
+        let pregrasp = match item.parts.get("pregrasp.parquet") {
+            Some(bytes) => Some(Motion::from_parquet(bytes).context("pregrasp.parquet")?),
+            None => None,
+        };
         let contacts = item.part("contacts.parquet")?.to_vec();
         let upstream = item.metrics.clone();
-        let (seq, known) = assemble(&walk, &grasp, p.transition_frames, p.hold_frames)?;
+        let (seq, known) = assemble(&walk, &grasp, pregrasp.as_ref(), p.transition_frames, p.hold_frames)?;
         let scene_item = task.one("scenes")?;
         let scene = SCENES.get_or_try(&scene_item.digest, || PreparedScene::decode(scene_item))?;
         let model = scene::stages::body_model(task, &p.model_file)?;
@@ -261,5 +280,41 @@ fn sole_or_foot<'a>(sole: &'a [u32], foot: &'a [u32]) -> &'a [u32] {
         foot
     } else {
         sole
+    }
+}
+
+#[cfg(test)]
+mod waypoint_tests {
+    use super::*;
+
+    fn motion(frames: usize, x0: f32) -> Motion {
+        let poses = (0..frames).map(|i| std::array::from_fn(|k| 0.01 * ((i * 7 + k) % 11) as f32)).collect();
+        let transl = (0..frames).map(|i| [x0 + 0.03 * i as f32, 0.1, 0.9]).collect();
+        Motion { fps: 30.0, poses, transl, betas: [0.0; scene::motion::BETAS] }
+    }
+
+    #[test]
+    fn the_pregrasp_waypoint_is_a_known_frame_kept_exactly() {
+        let walk = motion(12, 0.0);
+        let grasp = motion(1, 1.0);
+        let mut pre = motion(1, 0.8);
+        pre.poses[0][5] = 0.321;
+        let (seq, known) = assemble(&walk, &grasp, Some(&pre), 30, 10).unwrap();
+        let at = 12 + pregrasp_frame(30).unwrap();
+        assert_eq!(at, 32);
+        assert!(known[at] && !known[at - 1] && !known[at + 1]);
+        assert_eq!(known.iter().filter(|k| **k).count(), 12 + 1 + 10);
+        let (out, _) = infill_classical(&seq, &known, None, &ClassicalSettings::default()).unwrap();
+        assert_eq!(out.poses[at], pre.poses[0]);
+        assert_eq!(out.transl[at], pre.transl[0]);
+        assert_eq!(out.poses[..12], walk.poses[..]);
+        assert_eq!(out.poses[out.frames() - 1], grasp.poses[0]);
+        // Without room for two gaps the waypoint is left out.
+        let (_, short) = assemble(&walk, &grasp, Some(&pre), 3, 2).unwrap();
+        assert_eq!(short.iter().filter(|k| **k).count(), 12 + 2);
+        // A waypoint of another body shape is refused.
+        let mut other = pre.clone();
+        other.betas[0] = 1.0;
+        assert!(assemble(&walk, &grasp, Some(&other), 30, 10).is_err());
     }
 }

@@ -131,7 +131,7 @@ impl Stage for Export {
     fn info(&self) -> StageInfo {
         StageInfo {
             kind: "export",
-            code_version: "5",
+            code_version: "6",
             shape: Shape::Global,
             description: "the dataset folder: per split sequences, frames, scenes and objects, and the dataset card",
             inputs: vec![
@@ -357,7 +357,7 @@ fn card(p: &ExportParams, task: &TaskCtx<'_>, rows: &[(&str, usize, usize, usize
     for (split, n, _, sc, o, _) in rows {
         let _ = writeln!(s, "| {split} | {:.1} | {:.1} | {:.1} |", pct(*n, ts), pct(*sc, tsc), pct(*o, to));
     }
-    let _ = writeln!(s, "\n## Table 4.3: metric means over sequences\n\nDefinitions (the `pen_filter` stage, over every frame): scene penetration = share of body vertices inside occupied voxels of the prepared scene (every voxel under an occupied one occupied), mean over frames; object penetration = share of body vertices with a negative signed distance to the object; floor penetration = share of foot vertices more than 1 cm below the floor; floor-contact F1 against the source clip's contacts (lowest foot vertex within 3 cm of the floor and foot speed below 0.25 m/s); foot skate = horizontal foot travel per frame while in contact. `-`: not measured (object contact needs the grasp stage).\n\n| split | scene pen. % | object pen. % | floor pen. % | object-contact F1 | floor-contact F1 | foot skate cm |\n|---|---:|---:|---:|---:|---:|---:|");
+    let _ = writeln!(s, "\n## Table 4.3: metric means over sequences\n\nDefinitions (the `pen_filter` stage, over every frame): scene penetration = share of body vertices inside occupied voxels of the prepared scene (every voxel under an occupied one occupied), mean over frames; object penetration = share of body vertices with a negative signed distance to the object; floor penetration = share of foot vertices more than 1 cm below the floor; floor-contact F1 against the source clip's contacts (lowest foot vertex within 3 cm of the floor and foot speed below 0.25 m/s); object-contact F1 over the frames holding the grasp, body vertices within 5 mm of the object against the grasp candidate's intended contacts; foot skate = horizontal foot travel per frame while in contact. `-`: no sequence in the split.\n\n| split | scene pen. % | object pen. % | floor pen. % | object-contact F1 | floor-contact F1 | foot skate cm |\n|---|---:|---:|---:|---:|---:|---:|");
     for (split, _, _, _, _, means) in rows {
         let cells: Vec<String> = means.iter().map(|x| if x.is_finite() { format!("{x:.3}") } else { "-".into() }).collect();
         let _ = writeln!(s, "| {split} | {} |", cells.join(" | "));
