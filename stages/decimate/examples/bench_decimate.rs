@@ -200,6 +200,21 @@ fn thread_cpu_ms() -> f64 {
         .map_or(f64::NAN, |ns| ns / 1e6)
 }
 
+/// CPU time of all of this process's threads in ms (Linux schedstat), so that the parallel
+/// mode's use of the cores shows apart from its wall time on a shared machine; NaN where
+/// unavailable.
+fn process_cpu_ms() -> f64 {
+    let Ok(tasks) = std::fs::read_dir("/proc/self/task") else { return f64::NAN };
+    let mut ns = 0.0;
+    for t in tasks.flatten() {
+        let Some(x) = std::fs::read_to_string(t.path().join("schedstat")).ok().and_then(|s| s.split_whitespace().next().and_then(|x| x.parse::<f64>().ok())) else {
+            return f64::NAN;
+        };
+        ns += x;
+    }
+    ns / 1e6
+}
+
 fn median(mut v: Vec<f64>) -> f64 {
     v.sort_by(f64::total_cmp);
     v[v.len() / 2]
@@ -387,6 +402,7 @@ fn main() {
             // (it is shared) hits all of them alike and their ratios stay comparable.
             let mut times: [Vec<f64>; 5] = Default::default();
             let (mut fa, mut qem, mut mo, mut mu, mut par) = (None, None, None, None, None);
+            let mut par_busy = Vec::new();
             let timed = |times: &mut Vec<f64>, f: &mut dyn FnMut()| {
                 let t0 = Instant::now();
                 f();
@@ -409,10 +425,12 @@ fn main() {
                 mu = Some((std::mem::take(&mut idx), std::mem::take(&mut pos)));
                 if nf >= 300_000 {
                     both.install(|| {
+                        let c0 = process_cpu_ms();
                         timed(&mut times[4], &mut || {
                             let d = decimate_parallel(&mesh.view(), &fa_settings(ratio, fa_weights()), cores.max(2)).expect("parallel");
                             par = Some(Output { positions: d.positions, triangles: d.triangles, colors: d.colors, uvs: d.uvs, note: String::new() });
-                        })
+                        });
+                        par_busy.push((process_cpu_ms() - c0) / times[4].last().copied().unwrap_or(f64::NAN));
                     });
                 }
             }
@@ -442,7 +460,7 @@ fn main() {
             }
             if let Some(par) = par {
                 let row = measure(mesh, &inf, "FA-QEM parallel", ratio, t_par, cores.max(2), &par, samples, None);
-                let line = format!("{} at {:.0} %: serial {:.1} ms, parallel ({} threads) {:.1} ms, speed-up {:.2}x (medians of {runs} alternated runs); Chamfer {:.6} vs {:.6} serial, Hausdorff {:.5} vs {:.5}", mesh.name, ratio * 100.0, t_fa, cores.max(2), t_par, t_fa / t_par, row.chamfer, rows.iter().find(|r| r.mesh == mesh.name && r.ratio == ratio && r.method == "FA-QEM").map_or(f64::NAN, |r| r.chamfer), row.hausdorff, rows.iter().find(|r| r.mesh == mesh.name && r.ratio == ratio && r.method == "FA-QEM").map_or(f64::NAN, |r| r.hausdorff));
+                let line = format!("{} at {:.0} %: serial {:.1} ms, parallel ({} threads) {:.1} ms, speed-up {:.2}x (medians of {runs} alternated runs), cores busy during the parallel call {:.2} (process CPU time / wall); Chamfer {:.6} vs {:.6} serial, Hausdorff {:.5} vs {:.5}", mesh.name, ratio * 100.0, t_fa, cores.max(2), t_par, t_fa / t_par, median(par_busy.clone()), row.chamfer, rows.iter().find(|r| r.mesh == mesh.name && r.ratio == ratio && r.method == "FA-QEM").map_or(f64::NAN, |r| r.chamfer), row.hausdorff, rows.iter().find(|r| r.mesh == mesh.name && r.ratio == ratio && r.method == "FA-QEM").map_or(f64::NAN, |r| r.hausdorff));
                 println!("  {line}");
                 parallel_lines.push(line);
                 rows.push(row);
@@ -574,8 +592,9 @@ greedy loop visits collapses in cost order, which jumps across the mesh, so once
 state outgrows the L2 cache nearly every access misses. Such meshes are cut into tiles of about
 16 384 faces by a k-d split of the face centroids (each cut across the longest side of the
 node's box, at the count that gives each side its share of tiles); vertices used by two tiles
-are locked; each tile is decimated to 1.5 × its proportional share of the target plus its faces
-along the locked border (the slack lets the finishing pass move budget between tiles); inside a
+are locked; each tile is decimated to 1.25 × its proportional share of the target plus its faces
+along the locked border (the finishing pass can only remove faces, so the slack leaves it the
+choice of where the last collapses go); inside a
 tile the link condition allows for the faces next door that it cannot see (a collapse may not
 give a locked vertex a new edge to another locked vertex, nor make a face of three locked
 vertices). One greedy pass over the stitched mesh (quadrics rebuilt from it) then reaches the

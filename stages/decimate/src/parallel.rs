@@ -7,7 +7,7 @@
 //! of about [`TILE_FACES`] faces, compact boxes from a k-d split of the face centroids; every
 //! vertex used by two tiles is locked, so the tiles can be
 //! decimated independently (one after the other in [`crate::decimate`], on rayon's pool in
-//! [`decimate_parallel`]) with the same terms and constraints, each to 1.5 times its share of
+//! [`decimate_parallel`]) with the same terms and constraints, each to 1.25 times its share of
 //! the target plus the faces along its locked border (so it does not decimate its interior
 //! harder to make up for them). The stitched result then goes through one greedy pass over the whole mesh to
 //! the exact target, which removes the full-resolution strips the locks left along the tile
@@ -27,11 +27,12 @@ const TILE_FACES: usize = 16_384;
 const MIN_TILED_FACES: usize = 8 * TILE_FACES;
 
 /// Each tile stops at this multiple of its proportional share of the target (plus its border
-/// faces). A tile cannot know that its neighbour is flatter or more detailed than itself; the
-/// slack leaves the finishing pass, which sees the whole mesh, free to spend the budget where
-/// the error is, instead of inheriting an even split. At 1.5 the rooms' Hausdorff distance at
-/// 1 % matches the greedy pass's best, at the price of a larger (serial) finishing pass.
-const TILE_SHARE: f64 = 1.5;
+/// faces). A tile cannot know that its neighbour is flatter or more detailed than itself, and
+/// the finishing pass, which sees the whole mesh, can only remove faces, never give back detail
+/// a tile already spent: the slack leaves it the choice of where the last collapses go. Without
+/// it the rooms' Hausdorff distance at 1 % came out 0.0008 to 0.0014 of the diagonal depending on
+/// the tile size (12k–20k faces); with 1.25 or 1.5 it stayed at 0.0007–0.0008.
+const TILE_SHARE: f64 = 1.25;
 
 /// Below this many faces per block a split across threads costs more than it saves.
 const MIN_FACES_PER_BLOCK: usize = 20_000;
