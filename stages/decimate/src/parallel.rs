@@ -158,11 +158,12 @@ fn kd_tiles(mesh: &MeshView, tiles: usize) -> (Vec<u32>, Vec<usize>) {
         })
         .collect();
     let mut starts = vec![0];
-    split_node(&mut items, tiles, 0, &mut starts);
+    let mut scratch = items.clone();
+    split_node(&mut items, &mut scratch, tiles, 0, &mut starts);
     (items.into_iter().map(|(_, f)| f).collect(), starts)
 }
 
-fn split_node(items: &mut [([f32; 3], u32)], tiles: usize, offset: usize, starts: &mut Vec<usize>) {
+fn split_node(items: &mut [([f32; 3], u32)], scratch: &mut [([f32; 3], u32)], tiles: usize, offset: usize, starts: &mut Vec<usize>) {
     let n = items.len();
     if tiles <= 1 || n < 2 {
         starts.push(offset + n);
@@ -180,8 +181,9 @@ fn split_node(items: &mut [([f32; 3], u32)], tiles: usize, offset: usize, starts
     let axis = if ext[0] >= ext[1] && ext[0] >= ext[2] { 0 } else if ext[1] >= ext[2] { 1 } else { 2 };
     const BINS: usize = 1024;
     let scale = if ext[axis] > 0.0 { BINS as f32 / ext[axis] } else { 0.0 };
-    let bin_of = |c: &[f32; 3]| (((c[axis] - lo[axis]) * scale) as usize).min(BINS - 1);
-    let mut hist = vec![0usize; BINS];
+    let (lo_axis, last_bin) = (lo[axis], BINS - 1);
+    let bin_of = move |c: &[f32; 3]| (((c[axis] - lo_axis) * scale) as usize).min(last_bin);
+    let mut hist = [0usize; BINS];
     for (c, _) in items.iter() {
         hist[bin_of(c)] += 1;
     }
@@ -193,21 +195,29 @@ fn split_node(items: &mut [([f32; 3], u32)], tiles: usize, offset: usize, starts
         below += hist[split_bin];
         split_bin += 1;
     }
-    let partition = |items: &mut [([f32; 3], u32)], goes_left: &dyn Fn(&[f32; 3]) -> bool| -> usize {
-        let mut i = 0;
-        for j in 0..items.len() {
-            if goes_left(&items[j].0) {
-                items.swap(i, j);
-                i += 1;
+    // One pass into the scratch buffer: left items from the front, right items from the back.
+    let (mut l, mut r, mut from_split) = (0, n, n_left - below);
+    let scratch = &mut scratch[..n];
+    for item in items.iter() {
+        let b = bin_of(&item.0);
+        let left = b < split_bin || (b == split_bin && from_split > 0);
+        if left {
+            if b == split_bin {
+                from_split -= 1;
             }
+            scratch[l] = *item;
+            l += 1;
+        } else {
+            r -= 1;
+            scratch[r] = *item;
         }
-        i
-    };
-    let l = partition(items, &|c| bin_of(c) < split_bin);
-    partition(&mut items[l..], &|c| bin_of(c) == split_bin);
+    }
+    debug_assert_eq!(l, n_left);
+    items.copy_from_slice(scratch);
     let (left, right) = items.split_at_mut(n_left);
-    split_node(left, left_tiles, offset, starts);
-    split_node(right, tiles - left_tiles, offset + n_left, starts);
+    let (scratch_left, scratch_right) = scratch.split_at_mut(n_left);
+    split_node(left, scratch_left, left_tiles, offset, starts);
+    split_node(right, scratch_right, tiles - left_tiles, offset + n_left, starts);
 }
 
 /// One tile as its own mesh, with the vertices it shares with other tiles locked.
