@@ -373,7 +373,11 @@ mod tests {
             set.sort();
             set.dedup();
             assert_eq!(set, vec![0, 1]);
-            assert!(par.source_vertex.iter().all(|&s| (s as usize) < p.len()));
+            // Each output vertex continues an input vertex of its own label.
+            let out_labels = par.labels.as_ref().expect("labels");
+            for (i, &s) in par.source_vertex.iter().enumerate() {
+                assert_eq!(out_labels[i], labels[s as usize], "vertex {i} from input {s}");
+            }
         }
     }
 
