@@ -346,11 +346,15 @@ fn main() {
             Err(e) => println!("skipping {e}"),
         }
     }
-    meshes.push(synthetic_room("synthetic-room-a", 1, 0.022));
-    meshes.push(synthetic_room("synthetic-room-b", 2, 0.02));
-    if let Ok(only) = std::env::var("BENCH_ONLY") {
-        meshes.retain(|m| only.split(',').any(|o| m.name.contains(o)));
+    let only = std::env::var("BENCH_ONLY").ok();
+    let wanted = |name: &str| only.as_ref().is_none_or(|o| o.split(',').any(|x| name.contains(x)));
+    for (name, seed, spacing) in [("synthetic-room-a", 1, 0.022), ("synthetic-room-b", 2, 0.02)] {
+        // Generated only when measured (each is a 0.6M-triangle scene).
+        if wanted(name) {
+            meshes.push(synthetic_room(name, seed, spacing));
+        }
     }
+    meshes.retain(|m| wanted(&m.name));
 
     if let Ok(n) = std::env::var("BENCH_PROFILE") {
         // Decimation only, repeated, for profilers: no baselines, no metrics.
