@@ -52,7 +52,8 @@ fn main() -> anyhow::Result<()> {
     let dom = model.dominant_joints();
     let report = |label: &str, full: &[f64; 165], tr: [f64; 3]| -> anyhow::Result<()> {
         let hand = grasp::hand::HandModel::new(&model, &shaped, &parts, grasp::hand::Side::Right)?;
-        let m = evaluate(&model, &shaped, &parts, &hand, &object, &scene, full, tr, &s)?;
+        let world = grasp::synth::World { model: &model, shaped: &shaped, parts: &parts, object: &object, scene: &scene };
+        let m = evaluate(&world, &hand, full, tr, &s)?;
         let (v, _) = model.forward(&shaped, full, tr)?;
         let mut by_joint: BTreeMap<&str, usize> = BTreeMap::new();
         for i in 0..model.num_vertices() {

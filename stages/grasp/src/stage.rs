@@ -126,14 +126,13 @@ impl Stage for GraspStage {
     fn plan(&self, p: &GraspParams, view: &dyn PlanView) -> anyhow::Result<Vec<TaskSpec>> {
         let mut tasks = Vec::new();
         for s in view.upstream("sequences")? {
-            let parts: Vec<&str> = s.key.split('/').collect();
-            anyhow::ensure!(parts.len() >= 4, "sequence key `{}` is not scene/object/placement/clip", s.key);
+            let k = scene::stages::SequenceKey::parse(&s.key)?;
             tasks.push(
                 TaskSpec::new(s.key.clone())
                     .item("sequences", &s.key)
-                    .item("placements", &parts[..3].join("/"))
-                    .item("scenes", parts[0])
-                    .item("objects", parts[1])
+                    .item("placements", &k.placement)
+                    .item("scenes", &k.scene)
+                    .item("objects", &k.object)
                     .file("body", &p.model_file),
             );
         }

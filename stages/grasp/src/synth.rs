@@ -106,6 +106,16 @@ pub enum Outcome {
     Rejected { reason: String, metrics: GraspMetrics },
 }
 
+/// What every step of one grasp reads: the body, its part sets, the object and the scene.
+#[derive(Clone, Copy)]
+pub struct World<'a> {
+    pub model: &'a BodyModel,
+    pub shaped: &'a ShapedBody,
+    pub parts: &'a PartSets,
+    pub object: &'a ObjectGeom,
+    pub scene: &'a SceneGeom<'a>,
+}
+
 struct Posed {
     verts: Vec<f64>,
 }
@@ -117,18 +127,8 @@ impl Posed {
 }
 
 /// The grasp-frame metrics of a pose (module docs).
-#[allow(clippy::too_many_arguments)]
-pub fn evaluate(
-    model: &BodyModel,
-    shaped: &ShapedBody,
-    parts: &PartSets,
-    hand: &HandModel,
-    object: &ObjectGeom,
-    scene: &SceneGeom<'_>,
-    full_pose: &[f64; 165],
-    transl: [f64; 3],
-    s: &GraspSettings,
-) -> anyhow::Result<GraspMetrics> {
+pub fn evaluate(w: &World<'_>, hand: &HandModel, full_pose: &[f64; 165], transl: [f64; 3], s: &GraspSettings) -> anyhow::Result<GraspMetrics> {
+    let World { model, shaped, parts, object, scene } = *w;
     let (verts, _) = model.forward(shaped, full_pose, transl)?;
     let posed = Posed { verts };
     let nv = model.num_vertices();
@@ -191,7 +191,8 @@ fn hand_pose_of(model: &BodyModel, shaped: &ShapedBody, hand: &HandModel, full_p
 }
 
 /// Hand vertices within `threshold` of the object (full forward pass).
-fn touching(model: &BodyModel, shaped: &ShapedBody, hand: &HandModel, object: &ObjectGeom, pose: &[f64; 165], transl: [f64; 3], threshold: f64) -> usize {
+fn touching(w: &World<'_>, hand: &HandModel, pose: &[f64; 165], transl: [f64; 3], threshold: f64) -> usize {
+    let World { model, shaped, object, .. } = *w;
     let Ok((verts, _)) = model.forward(shaped, pose, transl) else { return 0 };
     (0..hand.len())
         .filter(|&i| {
@@ -207,8 +208,8 @@ fn touching(model: &BodyModel, shaped: &ShapedBody, hand: &HandModel, object: &O
 /// without it. Then contact consistency: the fingers re-close from the solved pose
 /// (penetrating segments open, segments short of the surface close), and any finger segment
 /// still inside the object in the full forward pass opens in small steps.
-#[allow(clippy::too_many_arguments)]
-fn post_process(model: &BodyModel, shaped: &ShapedBody, hand: &HandModel, object: &ObjectGeom, scene: &SceneGeom<'_>, pose: &mut [f64; 165], transl: [f64; 3], s: &GraspSettings) {
+fn post_process(w: &World<'_>, hand: &HandModel, pose: &mut [f64; 165], transl: [f64; 3], s: &GraspSettings) {
+    let World { model, shaped, object, scene, .. } = *w;
     let stop = |p: DVec3| object.distance(p, 0.05).min(scene.distance(p, 0.05));
     let o = hand.side.pose_offset();
     let reclose = |pose: &mut [f64; 165]| {
@@ -242,7 +243,7 @@ fn post_process(model: &BodyModel, shaped: &ShapedBody, hand: &HandModel, object
     reclose(pose);
     if let Some(turned) = aligned {
         let t = s.contact_threshold_m;
-        if touching(model, shaped, hand, object, &turned, transl, t) > touching(model, shaped, hand, object, pose, transl, t) {
+        if touching(w, hand, &turned, transl, t) > touching(w, hand, pose, transl, t) {
             *pose = turned;
         }
     }
@@ -284,26 +285,13 @@ fn settle_fingers(model: &BodyModel, shaped: &ShapedBody, hand: &HandModel, obje
 /// The pre-grasp pose: from the grasp solution, the hand brought to the candidate's placement
 /// moved back by `pregrasp_m` along the surface normal with the fingers half open, clear of
 /// the scene (the approach path of an accepted candidate is clear by construction).
-#[allow(clippy::too_many_arguments)]
-fn pregrasp_pose(
-    model: &BodyModel,
-    shaped: &ShapedBody,
-    parts: &PartSets,
-    hand: &HandModel,
-    object: &ObjectGeom,
-    scene: &SceneGeom<'_>,
-    s: &GraspSettings,
-    walk_pose: [f64; 165],
-    walk_transl: [f64; 3],
-    cand: &Candidate,
-    sample: &[usize],
-    grasp_x: &[f64],
-) -> anyhow::Result<([f64; 165], [f64; 3])> {
+fn pregrasp_pose(w: &World<'_>, hand: &HandModel, s: &GraspSettings, walk: ([f64; 165], [f64; 3]), cand: &Candidate, sample: &[usize], grasp_x: &[f64]) -> anyhow::Result<([f64; 165], [f64; 3])> {
+    let World { model, shaped, parts, object, scene } = *w;
     let mut open = cand.hand.clone();
     open.wrist_pos += cand.normal * s.pregrasp_m;
     open.fingers.iter_mut().for_each(|f| *f *= 0.5);
     let targets: Vec<(u32, DVec3)> = sample.iter().copied().zip(hand.positions(&open, sample.iter().copied())).map(|(i, p)| (hand.vertex(i), p)).collect();
-    let problem = Problem::new(model, shaped, parts, hand, object, scene, &s.solve, walk_pose, walk_transl, targets, Vec::new(), open.fingers)?;
+    let problem = Problem::new(model, shaped, parts, hand, object, scene, &s.solve, walk.0, walk.1, targets, Vec::new(), open.fingers)?;
     let mut x0 = grasp_x.to_vec();
     x0[69..].copy_from_slice(&open.fingers);
     let sol = problem.solve_free(x0, s.solve.iterations / 2)?;
@@ -369,8 +357,9 @@ pub fn synthesize(
         }
         let sol = best.expect("at least one restart");
         let (mut pose, transl) = problem.full_pose(&sol.x);
-        post_process(model, shaped, hand, object, scene, &mut pose, transl, s);
-        let mut m = evaluate(model, shaped, parts, hand, object, scene, &pose, transl, s)?;
+        let world = World { model, shaped, parts, object, scene };
+        post_process(&world, hand, &mut pose, transl, s);
+        let mut m = evaluate(&world, hand, &pose, transl, s)?;
         let (verts, _) = model.forward(shaped, &pose, transl)?;
         let rms = (targets.iter().map(|(v, p)| DVec3::new(verts[3 * *v as usize], verts[3 * *v as usize + 1], verts[3 * *v as usize + 2]).distance_squared(*p)).sum::<f64>() / targets.len().max(1) as f64).sqrt();
         m.iterations = sol.iterations;
@@ -380,7 +369,7 @@ pub fn synthesize(
         m.hand_target_rms_m = rms;
         let fail = failures(&m, s);
         if fail.is_empty() {
-            let pregrasp = if s.pregrasp_m > 0.0 { Some(pregrasp_pose(model, shaped, parts, hand, object, scene, s, walk_pose, walk_transl, cand, &sample, &sol.x)?) } else { None };
+            let pregrasp = if s.pregrasp_m > 0.0 { Some(pregrasp_pose(&world, hand, s, (walk_pose, walk_transl), cand, &sample, &sol.x)?) } else { None };
             m.wall_ms = t0.elapsed().as_secs_f64() * 1e3;
             let intended = cand.contacts.iter().map(|&i| hand.vertex(i)).collect();
             return Ok(Outcome::Accepted(Box::new(Grasp { side: hand.side, full_pose: pose, transl, intended_contacts: intended, pregrasp, metrics: m })));

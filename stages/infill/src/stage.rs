@@ -209,9 +209,8 @@ impl Stage for Infill {
         }
         let mut tasks = Vec::new();
         for s in view.upstream("sequences")? {
-            let parts: Vec<&str> = s.key.split('/').collect();
-            ensure!(parts.len() >= 4, "sequence key `{}` is not scene/object/placement/clip", s.key);
-            let mut t = TaskSpec::new(s.key.clone()).item("sequences", &s.key).item("scenes", parts[0]).file("body", &p.model_file);
+            let k = scene::stages::SequenceKey::parse(&s.key)?;
+            let mut t = TaskSpec::new(s.key.clone()).item("sequences", &s.key).item("scenes", &k.scene).file("body", &p.model_file);
             if p.backend == Backend::Onnx {
                 t = t.file(MODEL_INPUT, &p.model);
             }

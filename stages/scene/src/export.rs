@@ -157,12 +157,11 @@ impl Stage for Export {
         let mut objects = BTreeSet::new();
         let mut placements = BTreeSet::new();
         for s in view.upstream("sequences")? {
-            let parts: Vec<&str> = s.key.split('/').collect();
-            anyhow::ensure!(parts.len() >= 4, "sequence key `{}` is not scene/object/placement/clip", s.key);
+            let k = crate::stages::SequenceKey::parse(&s.key)?;
             t = t.item("sequences", &s.key);
-            placements.insert(parts[..3].join("/"));
-            scenes.insert(parts[0].to_string());
-            objects.insert(parts[1].to_string());
+            placements.insert(k.placement);
+            scenes.insert(k.scene);
+            objects.insert(k.object);
         }
         for p in &placements {
             t = t.item("placements", p);

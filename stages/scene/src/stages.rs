@@ -962,6 +962,24 @@ pub fn body_model(task: &TaskCtx<'_>, file: &str) -> anyhow::Result<std::sync::A
     MODELS.get_or_try(&digest, || body::BodyModel::load_bytes(task.file("body", file)?, &format!("body/{file}")).map_err(anyhow::Error::from))
 }
 
+/// The parts of a sequence key `scene/object/placement/clip` (the clip key may hold `/`).
+#[derive(Clone, Debug, PartialEq, Eq)]
+pub struct SequenceKey {
+    pub scene: String,
+    pub object: String,
+    /// The placement item's key, `scene/object/placement`.
+    pub placement: String,
+    pub clip: String,
+}
+
+impl SequenceKey {
+    pub fn parse(key: &str) -> anyhow::Result<SequenceKey> {
+        let parts: Vec<&str> = key.split('/').collect();
+        anyhow::ensure!(parts.len() >= 4, "sequence key `{key}` is not scene/object/placement/clip");
+        Ok(SequenceKey { scene: parts[0].into(), object: parts[1].into(), placement: parts[..3].join("/"), clip: parts[3..].join("/") })
+    }
+}
+
 /// One placement row.
 pub struct PlacementRow {
     pub scene: String,
