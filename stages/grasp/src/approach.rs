@@ -180,6 +180,119 @@ fn trace(object: &ObjectGeom, from: DVec3, to: DVec3) -> Option<DVec3> {
 /// Contact threshold for candidate contacts, m (the hand is closed to 1 mm).
 pub const CANDIDATE_CONTACT_M: f64 = 0.005;
 
+/// The checks every hand placement goes through, analytic or proposed.
+struct Examine<'a> {
+    hand: &'a HandModel,
+    object: &'a ObjectGeom,
+    scene: &'a SceneGeom<'a>,
+    shoulder: DVec3,
+    s: &'a ApproachSettings,
+}
+
+impl Examine<'_> {
+    /// Closes the fingers from `start` (fingers stop at the object or at the scene, whichever
+    /// comes first; a hand that still penetrates, a thumb or palm edge on a flat face, backs
+    /// off along the normal by its depth and closes again, twice at most), then checks reach,
+    /// penetration and blocking, counting failures in `why`.
+    fn examine(&self, start: HandPose, surface: DVec3, normal: DVec3, pre: f64, close: bool, why: &mut Discarded) -> Option<Candidate> {
+        let Examine { hand, object, scene, shoulder, s, .. } = *self;
+        let all = 0..hand.len();
+        let stop = |p: DVec3| object.distance(p, 0.03).min(scene.distance(p, 0.03));
+        let mut pose = start;
+        let (mut closed, mut pts, mut dist);
+        let mut tries = 0;
+        loop {
+            closed = if close { hand.close(&pose, &stop, &s.close) } else { pose.clone() };
+            pts = hand.positions(&closed, all.clone());
+            dist = pts.iter().map(|p| object.distance(*p, 0.05)).collect::<Vec<f64>>();
+            let deepest = dist.iter().copied().fold(f64::INFINITY, f64::min);
+            if deepest >= -s.max_hand_penetration_m || tries == 2 {
+                break;
+            }
+            tries += 1;
+            pose.wrist_pos += normal * (s.palm_gap_m - deepest);
+        }
+        let wrist_pos = closed.wrist_pos;
+        if wrist_pos.distance(shoulder) > s.max_reach_m {
+            why.out_of_reach += 1;
+            return None;
+        }
+        if dist.iter().any(|d| *d < -s.max_hand_penetration_m) {
+            why.hand_in_object += 1;
+            return None;
+        }
+        // With the exact signed distance, only it decides: voxels a few centimetres wide
+        // would block every hand resting near the support surface.
+        let clear = |p: DVec3| match scene.sdf {
+            Some(_) => scene.distance(p, 0.02) > -1e-3,
+            None => !(scene.occupied)(p.as_vec3().to_array()),
+        };
+        let sparse = (0..hand.len()).step_by(4);
+        let steps_back = (s.approach_m / 0.025).ceil() as usize;
+        let blocked = if !pts.iter().all(|p| clear(*p)) {
+            Some(&mut why.blocked_hand)
+        } else if !(1..=steps_back).all(|k| {
+            let back = normal * (s.approach_m * k as f64 / steps_back as f64);
+            sparse.clone().all(|i| clear(pts[i] + back))
+        }) {
+            Some(&mut why.blocked_path)
+        } else if !(1..=6).all(|k| clear(wrist_pos + (shoulder - wrist_pos) * (k as f64 / 8.0))) {
+            // The forearm's way in: the wrist back toward the shoulder.
+            Some(&mut why.blocked_forearm)
+        } else {
+            None
+        };
+        if let Some(count) = blocked {
+            *count += 1;
+            why.blocked += 1;
+            return None;
+        }
+        let contacts: Vec<usize> = (0..hand.len()).filter(|&i| dist[i].abs() <= CANDIDATE_CONTACT_M).collect();
+        let fingertips = (0..5).filter(|&f| hand.tips(f).iter().any(|&i| dist[i].abs() <= CANDIDATE_CONTACT_M)).count();
+        let palm = hand.palm().iter().any(|&i| dist[i].abs() <= CANDIDATE_CONTACT_M);
+        // Prefer many fingertips and the palm in contact, a short reach, facing the body, and
+        // a hand clear of the occupied voxels (the filter's scene-penetration measure counts
+        // vertices in voxels, which reach up to a voxel above a support surface).
+        let in_voxels = pts.iter().filter(|p| (scene.occupied)(p.as_vec3().to_array())).count() as f64 / pts.len().max(1) as f64;
+        let score = pre - 0.1 * fingertips as f64 - if palm { 0.1 } else { 0.0 } + 2.0 * in_voxels;
+        Some(Candidate { hand: closed, surface, normal, contacts, fingertips, palm, score })
+    }
+}
+
+/// Candidates from proposed hand placements (an ONNX grasp model's, in the scene frame): each
+/// goes through the same checks as an analytic placement; with `refine`, the proposed fingers
+/// are closed further onto the object (they open where they penetrate).
+#[allow(clippy::too_many_arguments)]
+pub fn candidates_from(hand: &HandModel, object: &ObjectGeom, scene: &SceneGeom<'_>, shoulder: DVec3, pelvis: DVec3, proposals: &[HandPose], refine: bool, s: &ApproachSettings) -> (Vec<Candidate>, Discarded) {
+    let to_body = DVec3::new(pelvis.x - object.center.x, pelvis.y - object.center.y, 0.0).normalize_or(DVec3::X);
+    let ctx = Examine { hand, object, scene, shoulder, s };
+    let mut why = Discarded::default();
+    let mut out = Vec::new();
+    for p in proposals {
+        why.directions += 1;
+        // The surface under the palm and its normal, from the object's closest point.
+        let palm = hand.positions(p, hand.palm().iter().copied());
+        let centre = palm.iter().copied().sum::<DVec3>() / palm.len().max(1) as f64;
+        let Some(q) = object.sdf.query(centre.as_vec3().to_array()) else {
+            why.no_surface += 1;
+            continue;
+        };
+        let surface = DVec3::new(q.closest.point[0] as f64, q.closest.point[1] as f64, q.closest.point[2] as f64);
+        let normal = object.normal(surface + (centre - surface).normalize_or_zero() * 0.003);
+        if normal == DVec3::ZERO {
+            why.no_surface += 1;
+            continue;
+        }
+        let pre = p.wrist_pos.distance(shoulder) + 0.25 * (1.0 - normal.dot(to_body));
+        if let Some(c) = ctx.examine(p.clone(), surface, normal, pre, refine, &mut why) {
+            out.push(c);
+        }
+    }
+    out.sort_by(|a, b| a.score.total_cmp(&b.score));
+    out.truncate(s.keep.max(1));
+    (out, why)
+}
+
 /// Candidates for grasping `object` with `hand` from a body whose grasping shoulder is at
 /// `shoulder` and whose pelvis is at `pelvis` (final walking pose), best first.
 pub fn candidates(hand: &HandModel, object: &ObjectGeom, scene: &SceneGeom<'_>, shoulder: DVec3, pelvis: DVec3, s: &ApproachSettings) -> (Vec<Candidate>, Discarded) {
@@ -189,9 +302,6 @@ pub fn candidates(hand: &HandModel, object: &ObjectGeom, scene: &SceneGeom<'_>, 
         let h = DVec3::new(pelvis.x - object.center.x, pelvis.y - object.center.y, 0.0);
         h.normalize_or(DVec3::X)
     };
-    let all: Vec<usize> = (0..hand.len()).collect();
-    // A subsample of the hand for the approach-path check.
-    let sparse: Vec<usize> = (0..hand.len()).step_by(4).collect();
     // Cheap checks first (a surface, reach), then the placements in order of a pre-score
     // (short reach, facing the body) get their fingers closed and the expensive checks,
     // until `keep` candidates are found.
@@ -242,72 +352,14 @@ pub fn candidates(hand: &HandModel, object: &ObjectGeom, scene: &SceneGeom<'_>, 
     placed.sort_by(|a, b| a.0.total_cmp(&b.0));
     why.not_examined = placed.len().saturating_sub(s.max_examined);
     placed.truncate(s.max_examined);
+    let ctx = Examine { hand, object, scene, shoulder, s };
     for (pre, surface, normal, wrist_rot, wrist_pos) in placed {
         if out.len() >= s.keep.max(1) {
             break;
         }
-        {
-            // Fingers stop at the object or at the scene, whichever comes first. A hand that
-            // still penetrates (a thumb or palm edge on a flat face) backs off along the
-            // normal by its depth and closes again, twice at most.
-            let stop = |p: DVec3| object.distance(p, 0.03).min(scene.distance(p, 0.03));
-            let mut wrist_pos = wrist_pos;
-            let (mut closed, mut pts, mut dist);
-            let mut tries = 0;
-            loop {
-                let open = HandPose { wrist_rot, wrist_pos, fingers: [0.0; 45] };
-                closed = hand.close(&open, &stop, &s.close);
-                pts = hand.positions(&closed, all.iter().copied());
-                dist = pts.iter().map(|p| object.distance(*p, 0.05)).collect::<Vec<f64>>();
-                let deepest = dist.iter().copied().fold(f64::INFINITY, f64::min);
-                if deepest >= -s.max_hand_penetration_m || tries == 2 {
-                    break;
-                }
-                tries += 1;
-                wrist_pos += normal * (s.palm_gap_m - deepest);
-            }
-            if wrist_pos.distance(shoulder) > s.max_reach_m {
-                why.out_of_reach += 1;
-                continue;
-            }
-            if dist.iter().any(|d| *d < -s.max_hand_penetration_m) {
-                why.hand_in_object += 1;
-                continue;
-            }
-            // With the exact signed distance, only it decides: voxels a few centimetres wide
-            // would block every hand resting near the support surface.
-            let clear = |p: DVec3| match scene.sdf {
-                Some(_) => scene.distance(p, 0.02) > -1e-3,
-                None => !(scene.occupied)(p.as_vec3().to_array()),
-            };
-            let steps_back = (s.approach_m / 0.025).ceil() as usize;
-            let blocked = if !pts.iter().all(|p| clear(*p)) {
-                Some(&mut why.blocked_hand)
-            } else if !(1..=steps_back).all(|k| {
-                let back = normal * (s.approach_m * k as f64 / steps_back as f64);
-                sparse.iter().all(|&i| clear(pts[i] + back))
-            }) {
-                Some(&mut why.blocked_path)
-            } else if !(1..=6).all(|k| clear(wrist_pos + (shoulder - wrist_pos) * (k as f64 / 8.0))) {
-                // The forearm's way in: the wrist back toward the shoulder.
-                Some(&mut why.blocked_forearm)
-            } else {
-                None
-            };
-            if let Some(count) = blocked {
-                *count += 1;
-                why.blocked += 1;
-                continue;
-            }
-            let contacts: Vec<usize> = (0..hand.len()).filter(|&i| dist[i].abs() <= CANDIDATE_CONTACT_M).collect();
-            let fingertips = (0..5).filter(|&f| hand.tips(f).iter().any(|&i| dist[i].abs() <= CANDIDATE_CONTACT_M)).count();
-            let palm = hand.palm().iter().any(|&i| dist[i].abs() <= CANDIDATE_CONTACT_M);
-            // Prefer many fingertips and the palm in contact, a short reach, facing the body,
-            // and a hand clear of the occupied voxels (the filter's scene-penetration measure
-            // counts vertices in voxels, which reach up to a voxel above a support surface).
-            let in_voxels = pts.iter().filter(|p| (scene.occupied)(p.as_vec3().to_array())).count() as f64 / pts.len().max(1) as f64;
-            let score = pre - 0.1 * fingertips as f64 - if palm { 0.1 } else { 0.0 } + 2.0 * in_voxels;
-            out.push(Candidate { hand: closed, surface, normal, contacts, fingertips, palm, score });
+        let open = HandPose { wrist_rot, wrist_pos, fingers: [0.0; 45] };
+        if let Some(c) = ctx.examine(open, surface, normal, pre, true, &mut why) {
+            out.push(c);
         }
     }
     out.sort_by(|a, b| a.score.total_cmp(&b.score));

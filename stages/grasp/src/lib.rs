@@ -6,6 +6,7 @@
 //! `grasp` stage kind ([`stage`]).
 pub mod approach;
 pub mod hand;
+pub mod onnx;
 pub mod solve;
 pub mod stage;
 pub mod synth;
@@ -13,4 +14,4 @@ pub mod synth;
 pub use approach::{ObjectGeom, SceneGeom};
 pub use hand::{HandModel, Side};
 pub use stage::register;
-pub use synth::{synthesize, Grasp, GraspMetrics, GraspSettings, HandChoice, Outcome};
+pub use synth::{synthesize, synthesize_with, Grasp, GraspMetrics, GraspSettings, HandChoice, Outcome, Proposals};

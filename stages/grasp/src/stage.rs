@@ -23,16 +23,34 @@ use scene::stages::{body_model, read_placement};
 use serde::{Deserialize, Serialize};
 
 use crate::approach::{ObjectGeom, SceneGeom};
-use crate::synth::{synthesize, GraspSettings};
+use crate::synth::GraspSettings;
 
 pub fn register(r: &mut Registry) {
     r.register(GraspStage);
 }
 
+/// Where hand candidates come from.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum CandidateBackend {
+    /// Approach directions around the object, fingers closed on its signed distance.
+    Analytic,
+    /// An ONNX grasp model (contract: `grasp::onnx`), its proposals checked like analytic ones.
+    Onnx,
+}
+
+/// The dataset input that holds ONNX grasp models.
+pub const MODEL_INPUT: &str = "grasp_model";
+
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct GraspParams {
     pub model_file: String,
+    pub backend: CandidateBackend,
+    /// The grasp model (onnx backend): a path inside the dataset input `grasp_model`.
+    pub model: String,
+    /// Onnx backend: close the proposed fingers further onto the object.
+    pub refine_fingers: bool,
     /// Scene geometry within this distance (xy) of the object enters the solver's signed
     /// distance, m.
     pub scene_crop_m: f32,
@@ -42,7 +60,14 @@ pub struct GraspParams {
 
 impl Default for GraspParams {
     fn default() -> Self {
-        GraspParams { model_file: "SMPLX_NEUTRAL.npz".into(), scene_crop_m: 1.2, settings: GraspSettings::default() }
+        GraspParams {
+            model_file: "SMPLX_NEUTRAL.npz".into(),
+            backend: CandidateBackend::Analytic,
+            model: "grasp.onnx".into(),
+            refine_fingers: true,
+            scene_crop_m: 1.2,
+            settings: GraspSettings::default(),
+        }
     }
 }
 
@@ -90,12 +115,37 @@ pub fn local_scene(ps: &PreparedScene, centre: glam::DVec3, crop: f32) -> Option
     (!near.is_empty()).then(|| SignedDistance::new(p, &near))
 }
 
+static GRASP_MODELS: DigestCache<std::sync::Mutex<crate::onnx::OnnxGraspModel>> = DigestCache::new(2);
+
+/// The ONNX model's proposals for the object, in the scene frame.
+fn proposals(task: &TaskCtx<'_>, seed: u64, p: &GraspParams, mesh: &geom::Mesh, translation: [f32; 3], yaw: f32) -> anyhow::Result<Vec<crate::hand::HandPose>> {
+    use glam::{DMat3, DVec3};
+    let digest = task.file_digest(MODEL_INPUT, &p.model)?.to_string();
+    let bytes = task.file(MODEL_INPUT, &p.model)?;
+    let name = format!("{MODEL_INPUT}:{}", p.model);
+    let model = GRASP_MODELS.get_or_try(&digest, || crate::onnx::OnnxGraspModel::from_bytes(bytes, &name).map(std::sync::Mutex::new))?;
+    let mut model = model.lock().map_err(|_| anyhow::anyhow!("{name} is unusable after a failed run"))?;
+    let (lo, hi) = mesh.bounds().ok_or_else(|| anyhow::anyhow!("the object mesh has no vertices"))?;
+    let centre = DVec3::new(((lo[0] + hi[0]) / 2.0) as f64, ((lo[1] + hi[1]) / 2.0) as f64, ((lo[2] + hi[2]) / 2.0) as f64);
+    let points: Vec<[f32; 3]> = crate::onnx::surface_samples(&mesh.positions, &mesh.triangles, model.points(), seed)?
+        .into_iter()
+        .map(|q| [q[0] - centre.x as f32, q[1] - centre.y as f32, q[2] - centre.z as f32])
+        .collect();
+    let r = DMat3::from_rotation_z(yaw as f64);
+    let t = DVec3::new(translation[0] as f64, translation[1] as f64, translation[2] as f64);
+    Ok(model
+        .propose(&points)?
+        .into_iter()
+        .map(|q| crate::hand::HandPose { wrist_rot: r * q.wrist_rot, wrist_pos: r * (q.wrist_pos + centre) + t, fingers: q.fingers })
+        .collect())
+}
+
 impl Stage for GraspStage {
     type Params = GraspParams;
     fn info(&self) -> StageInfo {
         StageInfo {
             kind: "grasp",
-            code_version: "3",
+            code_version: "4",
             shape: Shape::Map,
             description: "scene-aware whole-body grasp at the end of each walk (analytic hand candidates, Levenberg-Marquardt body solve)",
             inputs: vec![
@@ -124,21 +174,32 @@ impl Stage for GraspStage {
         }
     }
     fn plan(&self, p: &GraspParams, view: &dyn PlanView) -> anyhow::Result<Vec<TaskSpec>> {
+        if p.backend == CandidateBackend::Onnx {
+            // Reported before anything runs: no runtime, or no model file.
+            infill::onnx::runtime()?;
+            anyhow::ensure!(view.file_exists(MODEL_INPUT, &p.model), "backend = \"onnx\": no file `{}` in the dataset input `{MODEL_INPUT}` (add `{MODEL_INPUT} = \"FOLDER\"` under [inputs])", p.model);
+            anyhow::ensure!(p.settings.hand != crate::synth::HandChoice::Either, "backend = \"onnx\" proposes grasps for one hand: set `hand` to \"left\" or \"right\"");
+        }
         let mut tasks = Vec::new();
         for s in view.upstream("sequences")? {
             let k = scene::stages::SequenceKey::parse(&s.key)?;
-            tasks.push(
-                TaskSpec::new(s.key.clone())
-                    .item("sequences", &s.key)
-                    .item("placements", &k.placement)
-                    .item("scenes", &k.scene)
-                    .item("objects", &k.object)
-                    .file("body", &p.model_file),
-            );
+            let mut t = TaskSpec::new(s.key.clone())
+                .item("sequences", &s.key)
+                .item("placements", &k.placement)
+                .item("scenes", &k.scene)
+                .item("objects", &k.object)
+                .file("body", &p.model_file);
+            if p.backend == CandidateBackend::Onnx {
+                t = t.file(MODEL_INPUT, &p.model);
+            }
+            tasks.push(t);
         }
         Ok(tasks)
     }
     fn run(&self, p: &GraspParams, task: &mut TaskCtx<'_>) -> anyhow::Result<Outcome> {
+        // The object's surface samples for an ONNX model come from the task's generator: the
+        // same points for the same run seed and item.
+        let sample_seed: u64 = rand::Rng::random(&mut task.rng);
         let seq = task.one("sequences")?;
         let walk = Motion::from_parquet(seq.part("motion.parquet")?)?;
         anyhow::ensure!(walk.frames() > 0, "walk `{}` has no frames", seq.key);
@@ -163,7 +224,12 @@ impl Stage for GraspStage {
         let occupied = |q: [f32; 3]| ps.occupied(q);
         let floor = |x: f32, y: f32| ps.floor.at(x, y);
         let scene = SceneGeom { occupied: &occupied, floor: &floor, sdf: local.as_ref() };
-        let result = synthesize(&model, &shaped, &parts, &object, &scene, pose, transl, &p.settings)?;
+        let proposed = match p.backend {
+            CandidateBackend::Analytic => None,
+            CandidateBackend::Onnx => Some(proposals(task, sample_seed, p, &mesh, pl.translation, pl.yaw)?),
+        };
+        let props = proposed.as_ref().map(|poses| crate::synth::Proposals { poses, refine_fingers: p.refine_fingers });
+        let result = crate::synth::synthesize_with(&model, &shaped, &parts, &object, &scene, pose, transl, &p.settings, props)?;
         let gm = match &result {
             crate::synth::Outcome::Accepted(g) => g.metrics.clone(),
             crate::synth::Outcome::Rejected { metrics, .. } => metrics.clone(),

@@ -298,7 +298,7 @@ fn pregrasp_pose(w: &World<'_>, hand: &HandModel, s: &GraspSettings, walk: ([f64
     Ok(problem.full_pose(&sol.x))
 }
 
-/// Synthesises a grasp of `object` from the final walking pose.
+/// Synthesises a grasp of `object` from the final walking pose, with analytic candidates.
 #[allow(clippy::too_many_arguments)]
 pub fn synthesize(
     model: &BodyModel,
@@ -310,10 +310,35 @@ pub fn synthesize(
     walk_transl: [f64; 3],
     s: &GraspSettings,
 ) -> anyhow::Result<Outcome> {
+    synthesize_with(model, shaped, parts, object, scene, walk_pose, walk_transl, s, None)
+}
+
+/// Proposed hand placements (scene frame) for one hand, e.g. from an ONNX grasp model, and
+/// whether to close their fingers further onto the object.
+pub struct Proposals<'a> {
+    pub poses: &'a [HandPose],
+    pub refine_fingers: bool,
+}
+
+/// [`synthesize`] with the candidates taken from `proposals` when given (for the one hand
+/// `s.hand` names) instead of the analytic generator.
+#[allow(clippy::too_many_arguments)]
+pub fn synthesize_with(
+    model: &BodyModel,
+    shaped: &ShapedBody,
+    parts: &PartSets,
+    object: &ObjectGeom,
+    scene: &SceneGeom<'_>,
+    walk_pose: [f64; 165],
+    walk_transl: [f64; 3],
+    s: &GraspSettings,
+    proposals: Option<Proposals<'_>>,
+) -> anyhow::Result<Outcome> {
     let t0 = Instant::now();
     let sides: &[Side] = match s.hand {
         HandChoice::Right => &[Side::Right],
         HandChoice::Left => &[Side::Left],
+        HandChoice::Either if proposals.is_some() => anyhow::bail!("proposed grasps are for one hand: set `hand` to \"left\" or \"right\""),
         HandChoice::Either => &[Side::Right, Side::Left],
     };
     let kin = model.kinematics(shaped, &walk_pose);
@@ -325,7 +350,11 @@ pub fn synthesize(
     for &side in sides {
         let hand = HandModel::new(model, shaped, parts, side)?;
         let shoulder_j = body::joint_index(&format!("{}_shoulder", side.name())).expect("SMPL-X joint");
-        let (c, why) = candidates(&hand, object, scene, kin.world_pos[shoulder_j] + t, pelvis, &s.approach);
+        let shoulder = kin.world_pos[shoulder_j] + t;
+        let (c, why) = match &proposals {
+            Some(p) => crate::approach::candidates_from(&hand, object, scene, shoulder, pelvis, p.poses, p.refine_fingers, &s.approach),
+            None => candidates(&hand, object, scene, shoulder, pelvis, &s.approach),
+        };
         discarded.push(why);
         all.extend(c.into_iter().map(|c| (hand.clone(), c)));
     }

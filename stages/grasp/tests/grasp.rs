@@ -190,3 +190,88 @@ fn solver_jacobian_matches_finite_differences() {
         assert!(worst.contains_key(kind), "term {kind} not exercised");
     }
 }
+
+/// The tool's value, or `None` with a message; failing when `MOGRAS_REQUIRE_TOOLS=1` (as
+/// tests/support/mod.rs of the workspace).
+fn tool(var: &str, skipped: &str) -> Option<String> {
+    match std::env::var(var) {
+        Ok(v) if !v.is_empty() => Some(v),
+        _ => {
+            assert!(std::env::var("MOGRAS_REQUIRE_TOOLS").as_deref() != Ok("1"), "{var} is not set but MOGRAS_REQUIRE_TOOLS=1");
+            eprintln!("skipped {skipped}: {var} is not set (run through `make test`)");
+            None
+        }
+    }
+}
+
+#[test]
+fn onnx_grasp_proposals_follow_the_contract_and_reach_contact() {
+    let (Some(python), Some(_)) = (tool("MOGRAS_PYTHON", "the ONNX grasp-model test"), tool("ORT_DYLIB_PATH", "the ONNX grasp-model test")) else {
+        return;
+    };
+    let b = body();
+    let hand = HandModel::new(&b.model, &b.shaped, &b.parts, Side::Right).unwrap();
+    let mesh = synth::objects::object_mesh("can").unwrap();
+    let (lo, hi) = mesh.bounds().unwrap();
+    let c = DVec3::new(((lo[0] + hi[0]) / 2.0) as f64, ((lo[1] + hi[1]) / 2.0) as f64, ((lo[2] + hi[2]) / 2.0) as f64);
+    let centred: Vec<[f32; 3]> = mesh.positions.iter().map(|p| [p[0] - c.x as f32, p[1] - c.y as f32, p[2] - c.z as f32]).collect();
+    // Two proposals in the centred frame: palm on the side facing the person (+y), and on +x,
+    // placed as the analytic generator would place them on the can's extremes.
+    let ext = |v: &[[f32; 3]], k: usize, max: bool| v.iter().map(|p| p[k] as f64).fold(if max { f64::NEG_INFINITY } else { f64::INFINITY }, if max { f64::max } else { f64::min });
+    let mean = |v: &[[f32; 3]], k: usize| v.iter().map(|p| p[k] as f64).sum::<f64>() / v.len() as f64;
+    let mut spec = Vec::new();
+    let mut expected = Vec::new();
+    for (anchor, normal) in [(["mean", "max", "mean"], DVec3::Y), (["max", "mean", "mean"], DVec3::X)] {
+        let surface = DVec3::new(if normal == DVec3::X { ext(&centred, 0, true) } else { 0.0 }, if normal == DVec3::Y { ext(&centred, 1, true) } else { 0.0 }, 0.0);
+        let (rot, wrist) = hand.place(surface + normal * 0.003, normal, DVec3::Z);
+        let m = rot.transpose().to_cols_array(); // row-major
+        spec.push(serde_json::json!({"anchor": anchor, "offset": (wrist - surface).to_array(), "rotation": m, "hand_pose": vec![0.0; 45]}));
+        expected.push((anchor, wrist - surface, rot));
+    }
+    let dir = std::env::temp_dir().join(format!("mogras-grasp-onnx-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    std::fs::write(dir.join("spec.json"), serde_json::to_string(&spec).unwrap()).unwrap();
+    let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tools/onnx/tiny_grasp.py");
+    let out = dir.join("grasp.onnx");
+    let st = std::process::Command::new(&python).arg(&script).arg(&out).arg(dir.join("spec.json")).args(["--points", "300"]).status().unwrap();
+    assert!(st.success(), "{} failed", script.display());
+    let mut model = grasp::onnx::OnnxGraspModel::from_bytes(&std::fs::read(&out).unwrap(), "grasp.onnx").unwrap();
+    assert_eq!(model.points(), 300);
+    let samples = grasp::onnx::surface_samples(&centred, &mesh.triangles, 300, 7).unwrap();
+    assert_eq!(samples, grasp::onnx::surface_samples(&centred, &mesh.triangles, 300, 7).unwrap(), "seeded samples repeat");
+    let proposals = model.propose(&samples).unwrap();
+    assert_eq!(proposals.len(), 2);
+    for (p, (anchor, offset, rot)) in proposals.iter().zip(&expected) {
+        let pick = |k: usize| match anchor[k] {
+            "max" => ext(&samples, k, true),
+            "min" => ext(&samples, k, false),
+            _ => mean(&samples, k),
+        };
+        let want = DVec3::new(pick(0), pick(1), pick(2)) + *offset;
+        assert!(p.wrist_pos.distance(want) < 1e-5, "{:?} vs {want:?}", p.wrist_pos);
+        assert!((p.wrist_rot - *rot).to_cols_array().iter().all(|x| x.abs() < 1e-6));
+    }
+    // Into the scene frame (object at `at`, no yaw) and through the stage's checks and solve.
+    let at = DVec3::new(0.15, -0.42, 0.85);
+    let obj = ObjectGeom::placed(&mesh.positions, &mesh.triangles, at.as_vec3().to_array(), 0.0).unwrap();
+    let poses: Vec<grasp::hand::HandPose> = proposals.iter().map(|p| grasp::hand::HandPose { wrist_rot: p.wrist_rot, wrist_pos: p.wrist_pos + c + at, fingers: p.fingers }).collect();
+    let (pose, transl) = standing(b);
+    let free = |_: [f32; 3]| false;
+    let scene = SceneGeom { occupied: &free, floor: &no_floor_below, sdf: None };
+    let props = grasp::Proposals { poses: &poses, refine_fingers: true };
+    match grasp::synthesize_with(&b.model, &b.shaped, &b.parts, &obj, &scene, pose, transl, &GraspSettings::default(), Some(props)).unwrap() {
+        Outcome::Accepted(g) => {
+            assert!(g.metrics.fingertip_contacts >= 3 && g.metrics.object_penetration_pct == 0.0, "{:?}", g.metrics);
+            assert!(g.metrics.candidates >= 1, "{:?}", g.metrics);
+        }
+        Outcome::Rejected { reason, .. } => panic!("proposed grasps rejected: {reason}"),
+    }
+    // Not a model, and a model for both hands at once: clear errors.
+    let e = grasp::onnx::OnnxGraspModel::from_bytes(b"not a model", "junk.onnx").err().unwrap().to_string();
+    assert!(e.contains("junk.onnx") && e.contains("not a model"), "{e}");
+    let either = GraspSettings { hand: grasp::HandChoice::Either, ..Default::default() };
+    let props = grasp::Proposals { poses: &poses, refine_fingers: true };
+    let e = grasp::synthesize_with(&b.model, &b.shaped, &b.parts, &obj, &scene, pose, transl, &either, Some(props)).err().unwrap().to_string();
+    assert!(e.contains("one hand"), "{e}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
