@@ -72,7 +72,7 @@ fn main() -> anyhow::Result<()> {
             continue;
         }
         let grasp = grasp_for(&model, &walk)?;
-        let (seq, known) = assemble(&walk, &grasp, None, 30, 10)?;
+        let (seq, known) = assemble(&walk, &grasp, None, None, 30, 10)?;
         let betas: Vec<f64> = walk.betas.iter().map(|&b| b as f64).collect();
         let shaped = model.shape(&betas, &[])?;
         let ctx = BodyContext { model: &model, shaped: &shaped, soles: [&parts.left_sole, &parts.right_sole], floor: &floor };

@@ -116,6 +116,7 @@ fn own_metrics() -> Vec<Metric> {
         m("jerk", MetricType::F64, "m/s^3", "mean norm of the third difference of the body joints, over the transition"),
         m("max_root_speed_mps", MetricType::F64, "m/s", "largest root speed between frames, over the transition"),
         m("scene_penetration_pct", MetricType::F64, "%", "body vertices in occupied voxels, mean over the transition frames"),
+        m("waypoint_frame", MetricType::I64, "", "frame of the pre-grasp waypoint within the transition (null: none used)"),
     ]
 }
 
@@ -149,7 +150,10 @@ static PARTS: DigestCache<body::PartSets> = DigestCache::new(2);
 static DENOISERS: DigestCache<Mutex<OnnxDenoiser>> = DigestCache::new(2);
 
 /// The walk, the transition (unknown) and the held grasp as one motion with its mask.
-pub fn assemble(walk: &Motion, grasp: &Motion, pregrasp: Option<&Motion>, transition: usize, hold: usize) -> anyhow::Result<(Motion, Vec<bool>)> {
+/// With `pregrasp`, the waypoint goes `waypoint` frames into the transition
+/// ([`pregrasp_frame`] when `None`); it is left out when the transition has no room for a gap
+/// on both sides of it.
+pub fn assemble(walk: &Motion, grasp: &Motion, pregrasp: Option<&Motion>, waypoint: Option<usize>, transition: usize, hold: usize) -> anyhow::Result<(Motion, Vec<bool>)> {
     ensure!(walk.frames() >= 1, "the walk has no frames");
     ensure!(grasp.frames() == 1, "grasp.parquet holds {} rows, expected exactly 1 (the grasp pose)", grasp.frames());
     let same_shape = |m: &Motion| m.betas.iter().zip(&walk.betas).all(|(a, b)| a.to_bits() == b.to_bits());
@@ -162,7 +166,8 @@ pub fn assemble(walk: &Motion, grasp: &Motion, pregrasp: Option<&Motion>, transi
     let n = walk.frames();
     let mut known: Vec<bool> = (0..n + transition + hold).map(|i| i < n || i >= n + transition).collect();
     // The pre-grasp waypoint, when there is room for a gap on both sides of it.
-    if let (Some(pre), Some(at)) = (pregrasp, pregrasp_frame(transition)) {
+    let at = waypoint.or_else(|| pregrasp_frame(transition)).filter(|&a| a >= 1 && a + 1 < transition);
+    if let (Some(pre), Some(at)) = (pregrasp, at) {
         ensure!(pre.frames() == 1, "pregrasp.parquet holds {} rows, expected exactly 1", pre.frames());
         ensure!(same_shape(pre), "the pre-grasp pose's betas differ from the walk's");
         seq.poses[n + at] = pre.poses[0];
@@ -172,11 +177,26 @@ pub fn assemble(walk: &Motion, grasp: &Motion, pregrasp: Option<&Motion>, transi
     Ok((seq, known))
 }
 
-/// Where in a transition of `transition` frames the pre-grasp waypoint goes (two thirds of
-/// the way: the reach is slower at its end), `None` when the transition is too short for a
-/// gap on both sides.
+/// Where in a transition of `transition` frames the pre-grasp waypoint goes by default (two
+/// thirds of the way: the reach is slower at its end), `None` when the transition is too short
+/// for a gap on both sides.
 pub fn pregrasp_frame(transition: usize) -> Option<usize> {
     (transition >= 5).then(|| (2 * transition) / 3)
+}
+
+/// The waypoint placements the classical backend tries, in order of preference: two thirds,
+/// half, a third of the way, and no waypoint.
+pub fn waypoint_options(transition: usize) -> Vec<Option<usize>> {
+    let mut v: Vec<Option<usize>> = Vec::new();
+    if transition >= 5 {
+        for at in [(2 * transition) / 3, transition / 2, transition / 3] {
+            if !v.contains(&Some(at)) {
+                v.push(Some(at));
+            }
+        }
+    }
+    v.push(None);
+    v
 }
 
 impl Stage for Infill {
@@ -186,7 +206,7 @@ impl Stage for Infill {
         metrics.extend(self.passed.iter().cloned());
         StageInfo {
             kind: "infill",
-            code_version: "2",
+            code_version: "3",
             shape: Shape::Map,
             description: "walk, infilled transition to the grasp pose (classical: Hermite root, eased slerps, foot locking; or diffusion inpainting with an ONNX denoiser), grasp held",
             inputs: vec![
@@ -229,7 +249,6 @@ impl Stage for Infill {
         };
         let contacts = item.part("contacts.parquet")?.to_vec();
         let upstream = item.metrics.clone();
-        let (seq, known) = assemble(&walk, &grasp, pregrasp.as_ref(), p.transition_frames, p.hold_frames)?;
         let scene_item = task.one("scenes")?;
         let scene = SCENES.get_or_try(&scene_item.digest, || PreparedScene::decode(scene_item))?;
         let model = scene::stages::body_model(task, &p.model_file)?;
@@ -237,25 +256,42 @@ impl Stage for Infill {
         let betas: Vec<f64> = walk.betas.iter().map(|&b| b as f64).collect();
         let shaped = model.shape(&betas, &[])?;
         let floor = |x: f64, y: f64| scene.floor.at(x as f32, y as f32).unwrap_or(0.0) as f64;
-        let out = match p.backend {
-            Backend::Classical => {
-                let soles = [sole_or_foot(&parts.left_sole, &parts.left_foot), sole_or_foot(&parts.right_sole, &parts.right_foot)];
-                let ctx = BodyContext { model: &model, shaped: &shaped, soles, floor: &floor };
-                infill_classical(&seq, &known, Some(&ctx), &p.classical)?.0
-            }
-            Backend::Onnx => {
-                let digest = task.file_digest(MODEL_INPUT, &p.model)?.to_string();
-                let bytes = task.file(MODEL_INPUT, &p.model)?;
-                let den = DENOISERS.get_or_try(&digest, || OnnxDenoiser::from_bytes(bytes, &format!("{MODEL_INPUT}:{}", p.model)).map(Mutex::new))?;
-                let mut den = den.lock().map_err(|_| anyhow::anyhow!("the denoiser of `{}` is unusable after a failed run", p.model))?;
-                infill_diffusion(&seq, &known, &mut *den, &p.sampler, &mut task.rng)?
-            }
-        };
         let n = walk.frames();
-        let spans = Spans::transition(n - 1, n + p.transition_frames, out.frames());
+        let spans = Spans::transition(n - 1, n + p.transition_frames, n + p.transition_frames + p.hold_frames);
         let occupied = |q: [f32; 3]| scene.occupied(q);
         let rule = ContactRule { height_m: p.classical.contact_height_m, speed_mps: p.classical.contact_speed_mps };
-        let q = quality(&out, &spans, &model, &shaped, [&parts.left_foot, &parts.right_foot], &floor, Some(&occupied), rule)?;
+        // The classical backend tries the waypoint at a few places (and none) and keeps the
+        // transition that penetrates the scene least: interpolation in joint space knows
+        // nothing of furniture, the metric does. The onnx backend uses the default place.
+        let options = match (&pregrasp, p.backend) {
+            (Some(_), Backend::Classical) => waypoint_options(p.transition_frames),
+            (Some(_), Backend::Onnx) => vec![pregrasp_frame(p.transition_frames)],
+            (None, _) => vec![None],
+        };
+        let mut best: Option<(Motion, crate::metrics::Quality, Option<usize>)> = None;
+        for at in options {
+            let (seq, known) = assemble(&walk, &grasp, pregrasp.as_ref().filter(|_| at.is_some()), at, p.transition_frames, p.hold_frames)?;
+            let out = match p.backend {
+                Backend::Classical => {
+                    let soles = [sole_or_foot(&parts.left_sole, &parts.left_foot), sole_or_foot(&parts.right_sole, &parts.right_foot)];
+                    let ctx = BodyContext { model: &model, shaped: &shaped, soles, floor: &floor };
+                    infill_classical(&seq, &known, Some(&ctx), &p.classical)?.0
+                }
+                Backend::Onnx => {
+                    let digest = task.file_digest(MODEL_INPUT, &p.model)?.to_string();
+                    let bytes = task.file(MODEL_INPUT, &p.model)?;
+                    let den = DENOISERS.get_or_try(&digest, || OnnxDenoiser::from_bytes(bytes, &format!("{MODEL_INPUT}:{}", p.model)).map(Mutex::new))?;
+                    let mut den = den.lock().map_err(|_| anyhow::anyhow!("the denoiser of `{}` is unusable after a failed run", p.model))?;
+                    infill_diffusion(&seq, &known, &mut *den, &p.sampler, &mut task.rng)?
+                }
+            };
+            let q = quality(&out, &spans, &model, &shaped, [&parts.left_foot, &parts.right_foot], &floor, Some(&occupied), rule)?;
+            if best.as_ref().is_none_or(|b| q.scene_penetration_pct < b.1.scene_penetration_pct - 1e-9) {
+                let used = at.filter(|_| pregrasp.is_some() && known.iter().filter(|k| **k).count() > n + p.hold_frames);
+                best = Some((out, q, used));
+            }
+        }
+        let (out, q, waypoint) = best.expect("at least one option");
         let mut outcome = Outcome::ok()
             .metric("walk_frames", n)
             .metric("transition_frames", p.transition_frames)
@@ -264,6 +300,9 @@ impl Stage for Infill {
             .metric("jerk", q.jerk)
             .metric("max_root_speed_mps", q.max_root_speed_mps)
             .metric("scene_penetration_pct", q.scene_penetration_pct);
+        if let Some(at) = waypoint {
+            outcome = outcome.metric("waypoint_frame", at);
+        }
         for metric in &self.passed {
             if let Some(v) = upstream.get(metric.name) {
                 outcome.metrics.insert(metric.name.to_string(), v.clone());
@@ -298,7 +337,7 @@ mod waypoint_tests {
         let grasp = motion(1, 1.0);
         let mut pre = motion(1, 0.8);
         pre.poses[0][5] = 0.321;
-        let (seq, known) = assemble(&walk, &grasp, Some(&pre), 30, 10).unwrap();
+        let (seq, known) = assemble(&walk, &grasp, Some(&pre), None, 30, 10).unwrap();
         let at = 12 + pregrasp_frame(30).unwrap();
         assert_eq!(at, 32);
         assert!(known[at] && !known[at - 1] && !known[at + 1]);
@@ -309,11 +348,14 @@ mod waypoint_tests {
         assert_eq!(out.poses[..12], walk.poses[..]);
         assert_eq!(out.poses[out.frames() - 1], grasp.poses[0]);
         // Without room for two gaps the waypoint is left out.
-        let (_, short) = assemble(&walk, &grasp, Some(&pre), 3, 2).unwrap();
+        let (_, short) = assemble(&walk, &grasp, Some(&pre), None, 3, 2).unwrap();
+        let (_, moved) = assemble(&walk, &grasp, Some(&pre), Some(10), 30, 10).unwrap();
+        assert!(moved[12 + 10] && !moved[at]);
+        assert_eq!(waypoint_options(30), vec![Some(20), Some(15), Some(10), None]);
         assert_eq!(short.iter().filter(|k| **k).count(), 12 + 2);
         // A waypoint of another body shape is refused.
         let mut other = pre.clone();
         other.betas[0] = 1.0;
-        assert!(assemble(&walk, &grasp, Some(&other), 30, 10).is_err());
+        assert!(assemble(&walk, &grasp, Some(&other), None, 30, 10).is_err());
     }
 }
