@@ -224,6 +224,14 @@ impl<'a> Problem<'a> {
         }
     }
 
+    /// RMS distance of the hand-target vertices to their targets at `x`, m.
+    pub fn hand_target_rms(&self, x: &[f64]) -> anyhow::Result<f64> {
+        let (pose, transl) = self.full_pose(x);
+        let (verts, _) = self.model.forward(self.shaped, &pose, transl)?;
+        let sum: f64 = self.hand_targets.iter().map(|(v, t)| v3(&verts[3 * *v as usize..]).distance_squared(*t)).sum();
+        Ok((sum / self.hand_targets.len().max(1) as f64).sqrt())
+    }
+
     pub fn initial(&self) -> Vec<f64> {
         let mut x = vec![0.0; NVAR];
         x[0..3].copy_from_slice(&self.walk_transl);

@@ -34,6 +34,9 @@ pub struct GraspSettings {
     pub hand: HandChoice,
     /// Starting guesses per candidate (the arm pointed at the target; the walking pose).
     pub restarts: usize,
+    /// A start whose solution fits the hand targets within this RMS distance (m) ends the
+    /// restarts.
+    pub good_fit_m: f64,
     pub max_scene_penetration_pct: f64,
     pub max_object_penetration_pct: f64,
     pub max_floor_penetration_pct: f64,
@@ -54,6 +57,7 @@ impl Default for GraspSettings {
         GraspSettings {
             hand: HandChoice::Right,
             restarts: 2,
+            good_fit_m: 0.005,
             max_scene_penetration_pct: 3.0,
             max_object_penetration_pct: 1.5,
             max_floor_penetration_pct: 1.0,
@@ -380,8 +384,14 @@ pub fn synthesize_with(
         for g in guesses.into_iter().take(s.restarts.max(1)) {
             restarts += 1;
             let sol = problem.solve(g)?;
+            // A solution that already fits the hand targets is kept without trying the other
+            // starts (they only ever lower the cost of a fit that is already close).
+            let good = problem.hand_target_rms(&sol.x)? <= s.good_fit_m;
             if best.as_ref().is_none_or(|b| sol.cost < b.cost) {
                 best = Some(sol);
+            }
+            if good {
+                break;
             }
         }
         let sol = best.expect("at least one restart");
