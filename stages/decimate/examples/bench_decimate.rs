@@ -598,10 +598,9 @@ state outgrows the L2 cache nearly every access misses. Such meshes are cut into
 node's box, at the count that gives each side its share of tiles); vertices used by two tiles
 are locked; each tile is decimated to 1.25 × its proportional share of the target plus its faces
 along the locked border (the finishing pass can only remove faces, so the slack leaves it the
-choice of where the last collapses go); inside a
-tile the link condition allows for the faces next door that it cannot see (a collapse may not
-give a locked vertex a new edge to another locked vertex, nor make a face of three locked
-vertices). One greedy pass over the stitched mesh (quadrics rebuilt from it) then reaches the
+choice of where the last collapses go); inside a tile the link condition allows for the faces
+next door that it cannot see (a collapse may not give a locked vertex a new edge to another
+locked vertex, nor make a face of three locked vertices). One greedy pass over the stitched mesh (quadrics rebuilt from it) then reaches the
 exact target. `decimate` runs the tiles one after the other on the calling thread;
 `decimate_parallel` (parallel mode) runs them on rayon's pool, at least one per thread (meshes
 of 40k–131k faces get one block per thread), with the finishing pass serial.
