@@ -15,7 +15,7 @@
 
 use rayon::prelude::*;
 
-use crate::simplify::{decimate_greedy, decimate_greedy_in, validate, weld_ids};
+use crate::simplify::{decimate_greedy, decimate_greedy_in, decimate_validated, validate, weld_ids};
 use crate::{DecimateError, Decimated, MeshView, Report, Settings, Stop, Target};
 
 /// Faces per tile: a tile's working state then stays within a few MB (the L2 cache of the
@@ -68,7 +68,8 @@ pub(crate) fn decimate_tiled(mesh: &MeshView, settings: &Settings, min_tiles: us
     };
     let tiles = tile_count(nf, target_faces, settings.target, min_tiles, parallel);
     if tiles <= 1 {
-        return decimate_greedy(mesh, settings);
+        // Validated above.
+        return Ok(decimate_validated(mesh, settings, false));
     }
     let (order, starts) = kd_tiles(mesh, tiles);
     let bounds = |t: usize| (starts[t], starts[t + 1]);

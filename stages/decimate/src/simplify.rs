@@ -37,13 +37,19 @@ pub fn decimate(mesh: &MeshView, settings: &Settings) -> Result<Decimated, Decim
 
 /// Algorithm 2 over the whole mesh at once: one queue, strictly cheapest collapse first.
 pub fn decimate_greedy(mesh: &MeshView, settings: &Settings) -> Result<Decimated, DecimateError> {
-    decimate_greedy_in(mesh, settings, false)
+    validate(mesh, settings)?;
+    Ok(decimate_validated(mesh, settings, false))
 }
 
 /// [`decimate_greedy`] of a whole mesh (`tile == false`) or of one tile of a larger mesh
-/// whose locked vertices are the tile borders.
+/// whose locked vertices are the tile borders, checked by [`validate`].
 pub(crate) fn decimate_greedy_in(mesh: &MeshView, settings: &Settings, tile: bool) -> Result<Decimated, DecimateError> {
     validate(mesh, settings)?;
+    Ok(decimate_validated(mesh, settings, tile))
+}
+
+/// The greedy pass over a mesh that [`validate`] accepted.
+pub(crate) fn decimate_validated(mesh: &MeshView, settings: &Settings, tile: bool) -> Decimated {
     let mut work = Work::new(mesh, settings);
     work.tile = tile;
     let target_faces = work.target_faces(settings.target, mesh.triangles.len());
@@ -53,7 +59,7 @@ pub(crate) fn decimate_greedy_in(mesh: &MeshView, settings: &Settings, tile: boo
     };
     let heap = rank_edges(&mut work);
     let (stop, collapses) = collapse_edges(&mut work, heap, target_faces, max_error);
-    Ok(compact(&work, mesh, settings, target_faces, stop, collapses))
+    compact(&work, mesh, settings, target_faces, stop, collapses)
 }
 
 /// Phase 1: everything the loop relies on without checking again.
@@ -430,50 +436,59 @@ fn classify_vertices(work: &mut Work) -> Features {
                 e.out += out;
             }
         }
+        // Each edge is classified once, from its lower end, for both ends: every test below is
+        // symmetric in the two (orientation: each end counts the faces it leads into, and both
+        // counts are 1 exactly when the edge is consistently oriented).
         let mut fl = work.v[v as usize].flags;
-        for e in &scan {
+        for e in scan.iter().filter(|e| e.w > v) {
+            let (w, wi) = (e.w, e.w as usize);
+            let mut bits = 0u8;
             let mut edge_feature = false;
             if e.faces == 1 {
-                fl |= BORDER;
+                bits |= BORDER;
                 edge_feature = true;
             } else if e.faces > 2 || e.out != 1 {
-                fl |= LOCKED;
+                bits |= LOCKED;
             } else {
                 let (f0, f1) = (e.f[0] as usize, e.f[1] as usize);
-                max_dihedral[v as usize] = max_dihedral[v as usize].max(terms::dihedral(face_normal[f0], face_normal[f1]));
+                let d = terms::dihedral(face_normal[f0], face_normal[f1]);
+                max_dihedral[v as usize] = max_dihedral[v as usize].max(d);
+                max_dihedral[wi] = max_dihedral[wi].max(d);
                 if work.wedged {
                     let t0 = work.faces[f0].wedge;
                     let t1 = work.faces[f1].wedge;
                     let (kv0, kv1) = (work.corner(f0, v), work.corner(f1, v));
-                    let (kw0, kw1) = (work.corner(f0, e.w), work.corner(f1, e.w));
+                    let (kw0, kw1) = (work.corner(f0, w), work.corner(f1, w));
                     // A seam gets no quadric of its own: the wedge mapping and the feature
                     // rule already keep its vertices on it, and on the test meshes extra seam
                     // planes cost more geometric error than they saved UV error.
                     if t0[kv0] != t1[kv1] || t0[kw0] != t1[kw1] {
-                        fl |= SEAM;
+                        bits |= SEAM;
                     }
                 }
             }
-            if has_labels && e.faces <= 2 && work.v[v as usize].label == work.v[e.w as usize].label {
+            if has_labels && e.faces <= 2 && work.v[v as usize].label == work.v[wi].label {
                 for &f in &e.f[..e.faces.min(2) as usize] {
                     let fg = work.face_geo(f as usize);
-                    let third = fg.iter().copied().find(|&x| x != v && x != e.w).unwrap_or(v);
+                    let third = fg.iter().copied().find(|&x| x != v && x != w).unwrap_or(v);
                     if work.v[third as usize].label != work.v[v as usize].label {
-                        fl |= LABEL;
+                        bits |= LABEL;
                         edge_feature = true;
                     }
                 }
             }
+            fl |= bits;
+            work.v[wi].flags |= bits;
             if edge_feature {
-                let c = feature_nb_count[v as usize];
-                if c < 2 {
-                    feature_nb[v as usize][c as usize] = e.w;
-                }
-                feature_nb_count[v as usize] = c.saturating_add(1);
-                if v < e.w {
-                    for &f in &e.f[..e.faces.min(2) as usize] {
-                        feature_edges.push((v, e.w, f, e.faces == 1));
+                for (a, b) in [(v as usize, w), (wi, v)] {
+                    let c = feature_nb_count[a];
+                    if c < 2 {
+                        feature_nb[a][c as usize] = b;
                     }
+                    feature_nb_count[a] = c.saturating_add(1);
+                }
+                for &f in &e.f[..e.faces.min(2) as usize] {
+                    feature_edges.push((v, w, f, e.faces == 1));
                 }
             }
         }
@@ -773,6 +788,9 @@ struct CollapseQueue {
     current: usize,
     last: u32,
     len: usize,
+    /// Emptied allocations, handed to buckets that receive their first entry (growing each
+    /// new bucket from nothing cost a few percent of a small mesh's run).
+    spare: Vec<Vec<u128>>,
 }
 
 const QUEUE_BUCKETS: usize = 4096;
@@ -781,7 +799,7 @@ const BUCKET_SHIFT: u32 = 19;
 
 impl CollapseQueue {
     fn new() -> Self {
-        CollapseQueue { buckets: vec![Vec::new(); QUEUE_BUCKETS], front: Default::default(), current: 0, last: 0, len: 0 }
+        CollapseQueue { buckets: vec![Vec::new(); QUEUE_BUCKETS], front: Default::default(), current: 0, last: 0, len: 0, spare: Vec::new() }
     }
 
     #[inline]
@@ -793,7 +811,13 @@ impl CollapseQueue {
         if b == self.current {
             self.front.push(std::cmp::Reverse(item));
         } else {
-            self.buckets[b].push(item);
+            let bucket = &mut self.buckets[b];
+            if bucket.capacity() == 0 {
+                if let Some(spare) = self.spare.pop() {
+                    *bucket = spare;
+                }
+            }
+            bucket.push(item);
         }
         self.len += 1;
     }
@@ -804,6 +828,11 @@ impl CollapseQueue {
         while self.front.is_empty() {
             let next = (self.current + 1..QUEUE_BUCKETS).find(|&b| !self.buckets[b].is_empty())?;
             self.current = next;
+            let done = std::mem::take(&mut self.front).into_vec();
+            // A few small ones only, so that the pool never holds a second copy of the queue.
+            if done.capacity() > 0 && done.capacity() <= 4096 && self.spare.len() < 64 {
+                self.spare.push(done.into_iter().map(|r| r.0).collect());
+            }
             self.front = std::mem::take(&mut self.buckets[next]).into_iter().map(std::cmp::Reverse).collect();
         }
         let std::cmp::Reverse(item) = self.front.pop()?;
