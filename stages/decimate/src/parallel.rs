@@ -403,4 +403,15 @@ mod tests {
             assert_eq!(out.report.stop, Stop::Target);
         }
     }
+
+    #[test]
+    fn tiles_respect_the_error_bound() {
+        let (p, t) = noisy_sphere(7, 0.0, 5);
+        assert!(tile_count(t.len(), 0, Target::MaxError(1e-3), 1, false) > 1);
+        let out = crate::decimate(&MeshView::new(&p, &t), &Settings::new(Target::MaxError(1e-3))).expect("decimate");
+        assert_eq!(out.report.stop, Stop::MaxError, "{:?}", out.report);
+        assert!(out.report.max_error <= 1e-3, "{:?}", out.report);
+        assert!(out.triangles.len() < t.len() / 4, "{:?}", out.report);
+        check_manifold(&out.positions, &out.triangles).expect("manifold");
+    }
 }
