@@ -15,7 +15,7 @@
 
 use rayon::prelude::*;
 
-use crate::simplify::{decimate_greedy, decimate_greedy_in, decimate_validated, validate, weld_ids};
+use crate::simplify::{decimate_greedy, decimate_validated, validate, weld_ids};
 use crate::{DecimateError, Decimated, MeshView, Report, Settings, Stop, Target};
 
 /// Faces per tile: a tile's working state then stays within a few MB (the L2 cache of the
@@ -92,7 +92,7 @@ pub(crate) fn decimate_tiled(mesh: &MeshView, settings: &Settings, min_tiles: us
         }
     }
     let nv = mesh.positions.len();
-    let run = |local: &mut Vec<u32>, t: usize| -> Result<(Decimated, Vec<u32>), DecimateError> {
+    let run = |local: &mut Vec<u32>, t: usize| -> (Decimated, Vec<u32>) {
         let (s, e) = bounds(t);
         let sub = extract_block(mesh, &order[s..e], |i| owner[geo[i] as usize] == SHARED, local);
         let view = sub.view();
@@ -105,20 +105,17 @@ pub(crate) fn decimate_tiled(mesh: &MeshView, settings: &Settings, min_tiles: us
             Target::MaxError(e) => Target::MaxError(e),
             _ => Target::Faces(((sub.triangles.len() as f64) * TILE_SHARE * target_faces as f64 / nf as f64).round() as usize + strip),
         };
-        let out = decimate_greedy_in(&view, &Settings { target: tile_target, ..*settings }, true)?;
-        Ok((out, sub.source))
+        // A tile is part of the validated input (same values, indices remapped into it).
+        let out = decimate_validated(&view, &Settings { target: tile_target, ..*settings }, true);
+        (out, sub.source)
     };
-    let tile_results: Vec<Result<(Decimated, Vec<u32>), DecimateError>> = if parallel {
+    let parts: Vec<(Decimated, Vec<u32>)> = if parallel {
         (0..tiles).into_par_iter().map_init(|| vec![NONE; nv], run).collect()
     } else {
         let mut local = vec![NONE; nv];
         (0..tiles).map(|t| run(&mut local, t)).collect()
     };
     drop((order, owner, geo));
-    let mut parts = Vec::with_capacity(tiles);
-    for r in tile_results {
-        parts.push(r?);
-    }
     let stitched = Stitched::from_parts(mesh, &parts);
     let collapses: usize = parts.iter().map(|(d, _)| d.report.collapses).sum();
     let dropped: usize = parts.iter().map(|(d, _)| d.report.degenerate_faces_dropped).sum();

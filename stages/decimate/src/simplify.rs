@@ -41,14 +41,8 @@ pub fn decimate_greedy(mesh: &MeshView, settings: &Settings) -> Result<Decimated
     Ok(decimate_validated(mesh, settings, false))
 }
 
-/// [`decimate_greedy`] of a whole mesh (`tile == false`) or of one tile of a larger mesh
-/// whose locked vertices are the tile borders, checked by [`validate`].
-pub(crate) fn decimate_greedy_in(mesh: &MeshView, settings: &Settings, tile: bool) -> Result<Decimated, DecimateError> {
-    validate(mesh, settings)?;
-    Ok(decimate_validated(mesh, settings, tile))
-}
-
-/// The greedy pass over a mesh that [`validate`] accepted.
+/// The greedy pass over a mesh that [`validate`] accepted: a whole mesh (`tile == false`) or
+/// one tile of a larger mesh, whose locked vertices are the tile borders.
 pub(crate) fn decimate_validated(mesh: &MeshView, settings: &Settings, tile: bool) -> Decimated {
     let mut work = Work::new(mesh, settings);
     work.tile = tile;
