@@ -121,6 +121,21 @@ pub fn prf(pred: &[[bool; 2]], reference: &[[bool; 2]]) -> (f64, f64, f64) {
     (precision, recall, f1)
 }
 
+/// Precision, recall and F1 of per-frame contact sets against one reference set, summed over
+/// the frames (a frame touching nothing adds the whole reference to the misses).
+pub fn set_prf(frames: &[std::collections::BTreeSet<u32>], reference: &std::collections::BTreeSet<u32>) -> (f64, f64, f64) {
+    let (mut tp, mut fp, mut fneg) = (0usize, 0usize, 0usize);
+    for touching in frames {
+        tp += touching.intersection(reference).count();
+        fp += touching.difference(reference).count();
+        fneg += reference.difference(touching).count();
+    }
+    let precision = if tp + fp > 0 { tp as f64 / (tp + fp) as f64 } else { 0.0 };
+    let recall = tp as f64 / (tp + fneg).max(1) as f64;
+    let f1 = if precision + recall > 0.0 { 2.0 * precision * recall / (precision + recall) } else { 0.0 };
+    (precision, recall, f1)
+}
+
 impl Stage for PenFilter {
     type Params = PenFilterParams;
     fn info(&self) -> StageInfo {
@@ -305,26 +320,20 @@ impl Stage for PenFilter {
         };
         let object_prf = match &intended {
             Some(reference) if held > 0 && !reference.is_empty() => {
-                let (mut tp, mut fp, mut fneg) = (0usize, 0usize, 0usize);
-                for f in n.saturating_sub(held)..n {
-                    let mut touching = std::collections::BTreeSet::new();
-                    for v in 0..nv {
-                        let q = [0, 1, 2].map(|c| posed.vertices[[f, v, c]] as f32);
-                        let o = to_object(q);
-                        let (lo, hi) = (object.1, object.2);
-                        let t = p.object_contact_m as f32;
-                        if (0..3).all(|k| o[k] >= lo[k] - t && o[k] <= hi[k] + t) && object.0.distance(o).abs() <= t {
-                            touching.insert(v as u32);
-                        }
-                    }
-                    tp += touching.intersection(reference).count();
-                    fp += touching.difference(reference).count();
-                    fneg += reference.difference(&touching).count();
-                }
-                let precision = if tp + fp > 0 { tp as f64 / (tp + fp) as f64 } else { 0.0 };
-                let recall = tp as f64 / (tp + fneg).max(1) as f64;
-                let f1 = if precision + recall > 0.0 { 2.0 * precision * recall / (precision + recall) } else { 0.0 };
-                Some((precision, recall, f1))
+                let touching: Vec<std::collections::BTreeSet<u32>> = (n.saturating_sub(held)..n)
+                    .map(|f| {
+                        (0..nv)
+                            .filter(|&v| {
+                                let o = to_object([0, 1, 2].map(|c| posed.vertices[[f, v, c]] as f32));
+                                let (lo, hi) = (object.1, object.2);
+                                let t = p.object_contact_m as f32;
+                                (0..3).all(|k| o[k] >= lo[k] - t && o[k] <= hi[k] + t) && object.0.distance(o).abs() <= t
+                            })
+                            .map(|v| v as u32)
+                            .collect()
+                    })
+                    .collect();
+                Some(set_prf(&touching, reference))
             }
             _ => None,
         };
@@ -383,6 +392,17 @@ mod tests {
         let (p, r, f) = prf(&pred, &refc);
         assert!((p - 2.0 / 3.0).abs() < 1e-12 && (r - 2.0 / 3.0).abs() < 1e-12 && (f - 2.0 / 3.0).abs() < 1e-12);
         assert_eq!(prf(&[[false, false]], &[[false, false]]), (1.0, 1.0, 1.0));
+    }
+
+    #[test]
+    fn object_contacts_against_the_intended_set() {
+        let set = |v: &[u32]| v.iter().copied().collect::<std::collections::BTreeSet<u32>>();
+        let reference = set(&[1, 2, 3, 4]);
+        // Frame 1: 3 of 4 intended, 1 extra; frame 2: all 4.
+        let (p, r, f) = set_prf(&[set(&[1, 2, 3, 9]), set(&[1, 2, 3, 4])], &reference);
+        assert!((p - 7.0 / 8.0).abs() < 1e-12 && (r - 7.0 / 8.0).abs() < 1e-12 && (f - 7.0 / 8.0).abs() < 1e-12);
+        // Touching nothing: no precision, no recall.
+        assert_eq!(set_prf(&[set(&[])], &reference), (0.0, 0.0, 0.0));
     }
 
     #[test]
