@@ -782,9 +782,6 @@ struct CollapseQueue {
     current: usize,
     last: u32,
     len: usize,
-    /// Emptied allocations, handed to buckets that receive their first entry (growing each
-    /// new bucket from nothing cost a few percent of a small mesh's run).
-    spare: Vec<Vec<u128>>,
 }
 
 const QUEUE_BUCKETS: usize = 4096;
@@ -793,7 +790,7 @@ const BUCKET_SHIFT: u32 = 19;
 
 impl CollapseQueue {
     fn new() -> Self {
-        CollapseQueue { buckets: vec![Vec::new(); QUEUE_BUCKETS], front: Default::default(), current: 0, last: 0, len: 0, spare: Vec::new() }
+        CollapseQueue { buckets: vec![Vec::new(); QUEUE_BUCKETS], front: Default::default(), current: 0, last: 0, len: 0 }
     }
 
     #[inline]
@@ -805,13 +802,7 @@ impl CollapseQueue {
         if b == self.current {
             self.front.push(std::cmp::Reverse(item));
         } else {
-            let bucket = &mut self.buckets[b];
-            if bucket.capacity() == 0 {
-                if let Some(spare) = self.spare.pop() {
-                    *bucket = spare;
-                }
-            }
-            bucket.push(item);
+            self.buckets[b].push(item);
         }
         self.len += 1;
     }
@@ -822,11 +813,6 @@ impl CollapseQueue {
         while self.front.is_empty() {
             let next = (self.current + 1..QUEUE_BUCKETS).find(|&b| !self.buckets[b].is_empty())?;
             self.current = next;
-            let done = std::mem::take(&mut self.front).into_vec();
-            // A few small ones only, so that the pool never holds a second copy of the queue.
-            if done.capacity() > 0 && done.capacity() <= 4096 && self.spare.len() < 64 {
-                self.spare.push(done.into_iter().map(|r| r.0).collect());
-            }
             self.front = std::mem::take(&mut self.buckets[next]).into_iter().map(std::cmp::Reverse).collect();
         }
         let std::cmp::Reverse(item) = self.front.pop()?;
