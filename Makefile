@@ -22,6 +22,8 @@ help:
 	@echo "make bench-decimate  FA-QEM vs plain QEM vs meshoptimizer (writes docs/decimation.*)"
 	@echo "make bench-geom      PLY loading, occupancy, distance queries"
 	@echo "make bench-body      SMPL-X forward speed"
+	@echo "make bench-scene     per-item stage times on one core, grasp quality and time (demo world)"
+	@echo "make bench-pipeline  accepted sequences per core-second, projection to MOGRAS scale"
 
 build:
 	$(CARGO) build --profile $(PROFILE) --bin mogras
