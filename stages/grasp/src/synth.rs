@@ -41,6 +41,8 @@ pub struct GraspSettings {
     pub max_object_penetration_pct: f64,
     pub max_floor_penetration_pct: f64,
     pub min_fingertip_contacts: usize,
+    /// Whether an accepted grasp must also touch the object with the palm.
+    pub require_palm_contact: bool,
     pub contact_threshold_m: f64,
     pub floor_tolerance_m: f64,
     /// Largest wrist turn of the post-processing alignment, degrees.
@@ -62,6 +64,7 @@ impl Default for GraspSettings {
             max_object_penetration_pct: 1.5,
             max_floor_penetration_pct: 1.0,
             min_fingertip_contacts: 3,
+            require_palm_contact: true,
             contact_threshold_m: 0.005,
             floor_tolerance_m: 0.01,
             wrist_align_max_deg: 10.0,
@@ -180,6 +183,9 @@ fn failures(m: &GraspMetrics, s: &GraspSettings) -> Vec<String> {
     }
     if m.fingertip_contacts < s.min_fingertip_contacts {
         f.push(format!("fingertip_contacts = {} < {}", m.fingertip_contacts, s.min_fingertip_contacts));
+    }
+    if s.require_palm_contact && !m.palm_contact {
+        f.push("palm_contact = false".to_string());
     }
     f
 }

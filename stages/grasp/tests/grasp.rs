@@ -74,7 +74,7 @@ fn free_space_grasp_reaches_contact_without_penetration() {
         let m = &g.metrics;
         eprintln!("{name}: {m:?}");
         assert_eq!(m.object_penetration_pct, 0.0, "{name}: no body vertex inside the object");
-        assert!(m.fingertip_contacts >= 3, "{name}: {} fingertips in contact", m.fingertip_contacts);
+        assert!(m.fingertip_contacts >= 3 && m.palm_contact, "{name}: {} fingertips in contact, palm {}", m.fingertip_contacts, m.palm_contact);
         assert_eq!(m.floor_penetration_pct, 0.0, "{name}");
         assert!(m.hand_target_rms_m < 0.02, "{name}: hand {} m from its candidate", m.hand_target_rms_m);
         assert!(!g.intended_contacts.is_empty());
