@@ -5,13 +5,13 @@
 //! every vertex and face it touches is a cache miss, and a 600k-triangle scene runs at a third
 //! of the speed per collapse of a 6k-triangle model. Large meshes are therefore cut into tiles
 //! of about [`TILE_FACES`] faces, compact boxes from a k-d split of the face centroids; every
-//! vertex used by two tiles is locked, so the tiles can be
-//! decimated independently (one after the other in [`crate::decimate`], on rayon's pool in
-//! [`decimate_parallel`]) with the same terms and constraints, each to 1.25 times its share of
-//! the target plus the faces along its locked border (so it does not decimate its interior
-//! harder to make up for them). The stitched result then goes through one greedy pass over the whole mesh to
-//! the exact target, which removes the full-resolution strips the locks left along the tile
-//! borders where they are cheapest.
+//! vertex used by two tiles is locked, so the tiles can be decimated independently (one after
+//! the other in [`crate::decimate`], on rayon's pool in [`decimate_parallel`]) with the same
+//! terms and constraints, each to 1.25 times its share of the target plus the faces along its
+//! locked border (so it does not decimate its interior harder to make up for them). The
+//! stitched result then goes through one greedy pass over the whole mesh to the exact target,
+//! which removes the full-resolution strips the locks left along the tile borders where they
+//! are cheapest.
 
 use rayon::prelude::*;
 
