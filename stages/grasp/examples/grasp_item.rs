@@ -65,6 +65,24 @@ fn main() -> anyhow::Result<()> {
         Ok(())
     };
     report("final walking pose", &pose, transl)?;
+    // The infilled sequence, when the run has one for this item: per frame of the transition,
+    // the body vertices in occupied voxels by dominant joint.
+    if let Ok(idx) = std::fs::read(run.join("index").join("infill.json")) {
+        let idx: serde_json::Value = serde_json::from_slice(&idx)?;
+        if idx["items"].as_array().is_some_and(|a| a.iter().any(|i| i["item"] == key && i["outcome"] == "ok")) {
+            let seq = scene::motion::Motion::from_parquet(item(run, "infill", key).part("motion.parquet")?)?;
+            let (_, posed) = seq.pose(&model)?;
+            for f in walk.frames().saturating_sub(1)..seq.frames() {
+                let mut by_joint: BTreeMap<&str, usize> = BTreeMap::new();
+                for i in 0..model.num_vertices() {
+                    if ps.occupied([0, 1, 2].map(|c| posed.vertices[[f, i, c]] as f32)) {
+                        *by_joint.entry(body::SMPLX_JOINT_NAMES[dom[i]]).or_default() += 1;
+                    }
+                }
+                println!("frame {f}: {by_joint:?}");
+            }
+        }
+    }
     match synthesize(&model, &shaped, &parts, &object, &scene, pose, transl, &s)? {
         Outcome::Accepted(g) => report("grasp", &g.full_pose, g.transl)?,
         Outcome::Rejected { reason, metrics } => println!("rejected: {reason}\n  {metrics:?}"),

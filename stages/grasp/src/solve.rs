@@ -109,6 +109,31 @@ fn joint_prior(name: &str, grasp_side: &str) -> (f64, f64) {
     }
 }
 
+/// `pose` with the arm of the other side than `grasping` hanging at rest: the shoulder turned
+/// so that the rest arm points down (model frame, -y) and 10° out, elbow and wrist straight.
+/// A swinging arm frozen mid-swing would reach into furniture next to the object during the
+/// transition; a person reaching relaxes the other arm.
+pub fn relaxed_free_arm(model: &BodyModel, shaped: &ShapedBody, pose: &[f64; 165], grasping: crate::hand::Side) -> anyhow::Result<[f64; 165]> {
+    let free = match grasping {
+        crate::hand::Side::Left => "right",
+        crate::hand::Side::Right => "left",
+    };
+    let j = |n: &str| joint_index(&format!("{free}_{n}")).ok_or_else(|| anyhow::anyhow!("no joint {free}_{n}"));
+    let (sh, el, wr) = (j("shoulder")?, j("elbow")?, j("wrist")?);
+    let _ = model;
+    let rest_dir = (shaped.joints_rest[wr] - shaped.joints_rest[sh]).normalize_or_zero();
+    anyhow::ensure!(rest_dir != DVec3::ZERO, "degenerate arm: shoulder and wrist coincide");
+    // Outward is the rest arm's own horizontal direction.
+    let out = DVec3::new(rest_dir.x, 0.0, rest_dir.z).normalize_or(DVec3::X);
+    let down = (-DVec3::Y * 10f64.to_radians().cos() + out * 10f64.to_radians().sin()).normalize();
+    let q = DQuat::from_rotation_arc(rest_dir, down);
+    let mut p = *pose;
+    p[3 * sh..3 * sh + 3].copy_from_slice(&body::rotation::matrix_to_axis_angle(DMat3::from_quat(q)).to_array());
+    p[3 * el..3 * el + 3].copy_from_slice(&[0.0; 3]);
+    p[3 * wr..3 * wr + 3].copy_from_slice(&[0.0; 3]);
+    Ok(p)
+}
+
 /// The problem: everything fixed during one solve.
 pub struct Problem<'a> {
     pub model: &'a BodyModel,
@@ -121,6 +146,9 @@ pub struct Problem<'a> {
     /// the values the solve does not change (jaw, eyes, the other hand).
     pub walk_pose: [f64; 165],
     pub walk_transl: [f64; 3],
+    /// The prior's centre: the walking pose with the free arm (the one not grasping) at rest
+    /// by the side, instead of wherever the walk's swing left it.
+    pub prior_pose: [f64; 165],
     /// Hand-target vertices (model indices) and their targets.
     pub hand_targets: Vec<(u32, DVec3)>,
     /// Intended contact vertices (model indices).
@@ -193,6 +221,7 @@ impl<'a> Problem<'a> {
             }
         }
         let grasp_side = hand.side.name();
+        let prior_pose = relaxed_free_arm(model, shaped, &walk_pose, hand.side)?;
         let prior = (1..22).map(|j| joint_prior(body::SMPLX_JOINT_NAMES[j], grasp_side)).collect();
         let j = |n: &str| joint_index(n).ok_or_else(|| anyhow::anyhow!("no joint {n}"));
         Ok(Problem {
@@ -204,6 +233,7 @@ impl<'a> Problem<'a> {
             settings,
             walk_pose,
             walk_transl,
+            prior_pose,
             hand_targets,
             contacts,
             fingers,
@@ -235,7 +265,7 @@ impl<'a> Problem<'a> {
     pub fn initial(&self) -> Vec<f64> {
         let mut x = vec![0.0; NVAR];
         x[0..3].copy_from_slice(&self.walk_transl);
-        x[3..69].copy_from_slice(&self.walk_pose[0..66]);
+        x[3..69].copy_from_slice(&self.prior_pose[0..66]);
         x[69..].copy_from_slice(&self.fingers);
         x
     }
@@ -409,7 +439,7 @@ impl<'a> Problem<'a> {
             let k0 = 3 + 3 * j;
             for c in 0..3 {
                 let wt = w.prior * stiff;
-                rows.push(wt * (x[k0 + c] - self.walk_pose[3 * j + c]), &[], None, &[(k0 + c, wt)]);
+                rows.push(wt * (x[k0 + c] - self.prior_pose[3 * j + c]), &[], None, &[(k0 + c, wt)]);
             }
         }
         for &j in &a.limits {
