@@ -174,6 +174,10 @@ pub struct Active {
     pub limits: Vec<usize>,
     /// The gaze target direction for the head's forward axis (world).
     pub gaze_dir: DVec3,
+    /// Where the sets were chosen, and the body's vertices there (3V): residual values at
+    /// that point reuse them instead of another pass.
+    pub at: Vec<f64>,
+    pub verts: Vec<f64>,
 }
 
 /// Result of one solve.
@@ -345,6 +349,8 @@ impl<'a> Problem<'a> {
         }
         let eye = 0.5 * (joints[self.eyes[0]] + joints[self.eyes[1]]);
         a.gaze_dir = (self.object.center - eye).normalize_or(DVec3::Z);
+        a.at = x.to_vec();
+        a.verts = verts;
         Ok(a)
     }
 
@@ -364,17 +370,22 @@ impl<'a> Problem<'a> {
         used.sort_unstable();
         used.dedup();
         let used_usize: Vec<usize> = used.iter().map(|&v| v as usize).collect();
-        let vj = self.model.vertex_jacobian(self.shaped, &pose, transl, &used_usize)?;
+        // Values alone at the point the sets were chosen at come from that forward pass.
+        let vj = if !jac && a.at.as_slice() == x && !a.verts.is_empty() { None } else { Some(self.model.vertex_jacobian(self.shaped, &pose, transl, &used_usize)?) };
+        let points: Vec<DVec3> = match &vj {
+            Some(vj) => vj.points.clone(),
+            None => used.iter().map(|&v| v3(&a.verts[3 * v as usize..])).collect(),
+        };
         let row_of = |v: u32| used.binary_search(&v).expect("vertex listed above");
-        let vjm = &vj.jacobian;
-        let pt = |v: u32| vj.points[row_of(v)];
+        let vjm = vj.as_ref().map(|v| &v.jacobian);
+        let pt = |v: u32| points[row_of(v)];
         let axes = [DVec3::X, DVec3::Y, DVec3::Z];
         // Hand target.
         rows.kind = "hand";
         for (v, target) in &self.hand_targets {
             let d = pt(*v) - *target;
             for (c, ax) in axes.iter().enumerate() {
-                rows.push(w.hand * d[c], &[(row_of(*v), *ax * w.hand)], Some(vjm), &[]);
+                rows.push(w.hand * d[c], &[(row_of(*v), *ax * w.hand)], vjm, &[]);
             }
         }
         // Contact (pull in) and object penetration (push out), along the distance gradient.
@@ -383,7 +394,7 @@ impl<'a> Problem<'a> {
             for &v in list.iter() {
                 let (d, g) = Self::sdf_grad(&self.object.sdf, pt(v));
                 if d.is_finite() {
-                    rows.push(weight * (d - target), &[(row_of(v), g * weight)], Some(vjm), &[]);
+                    rows.push(weight * (d - target), &[(row_of(v), g * weight)], vjm, &[]);
                 }
             }
         }
@@ -393,7 +404,7 @@ impl<'a> Problem<'a> {
             for &v in &a.scene {
                 let (d, g) = Self::sdf_grad(sdf, pt(v));
                 if d.is_finite() {
-                    rows.push(w.scene_penetration * (d - s.scene_margin_m), &[(row_of(v), g * w.scene_penetration)], Some(vjm), &[]);
+                    rows.push(w.scene_penetration * (d - s.scene_margin_m), &[(row_of(v), g * w.scene_penetration)], vjm, &[]);
                 }
             }
         }
@@ -403,10 +414,10 @@ impl<'a> Problem<'a> {
             let q = pt(*v);
             let floor = (self.scene.floor)(q.x as f32, q.y as f32).unwrap_or(0.0) as f64;
             if *planted || a.floor_below.contains(v) {
-                rows.push(w.floor * (q.z - floor), &[(row_of(*v), DVec3::Z * w.floor)], Some(vjm), &[]);
+                rows.push(w.floor * (q.z - floor), &[(row_of(*v), DVec3::Z * w.floor)], vjm, &[]);
             }
             for (c, ax) in axes.iter().take(2).enumerate() {
-                rows.push(w.feet * (q[c] - start[c]), &[(row_of(*v), *ax * w.feet)], Some(vjm), &[]);
+                rows.push(w.feet * (q[c] - start[c]), &[(row_of(*v), *ax * w.feet)], vjm, &[]);
             }
         }
         rows.kind = "gaze";

@@ -91,6 +91,7 @@ type SceneEntry = (PreparedScene,);
 static SCENES: DigestCache<SceneEntry> = DigestCache::new(4);
 static OBJECTS: DigestCache<geom::Mesh> = DigestCache::new(16);
 static PARTS: DigestCache<body::PartSets> = DigestCache::new(2);
+static LOCAL_SCENES: DigestCache<Option<SignedDistance>> = DigestCache::new(8);
 
 /// The occupying scene triangles (no floor, no ceiling) within `crop` (xy) of `centre`, as
 /// an exact signed distance (`None` when there are none).
@@ -145,7 +146,7 @@ impl Stage for GraspStage {
     fn info(&self) -> StageInfo {
         StageInfo {
             kind: "grasp",
-            code_version: "7",
+            code_version: "8",
             shape: Shape::Map,
             description: "scene-aware whole-body grasp at the end of each walk (analytic hand candidates, Levenberg-Marquardt body solve)",
             inputs: vec![
@@ -220,10 +221,14 @@ impl Stage for GraspStage {
             pose[k] = *v as f64;
         }
         let transl = walk.transl[last].map(|v| v as f64);
-        let local = local_scene(ps, object.center, p.scene_crop_m);
+        // The local scene depends on the scene and where the object is: one build serves every
+        // walk to the same placement.
+        let pl_digest = &task.one("placements")?.digest;
+        let local_key = format!("{}/{}/{}", scene_item.digest, pl_digest, p.scene_crop_m);
+        let local = LOCAL_SCENES.get_or_try(&local_key, || Ok::<_, anyhow::Error>(local_scene(ps, object.center, p.scene_crop_m)))?;
         let occupied = |q: [f32; 3]| ps.occupied(q);
         let floor = |x: f32, y: f32| ps.floor.at(x, y);
-        let scene = SceneGeom { occupied: &occupied, floor: &floor, sdf: local.as_ref() };
+        let scene = SceneGeom { occupied: &occupied, floor: &floor, sdf: local.as_ref().as_ref() };
         let proposed = match p.backend {
             CandidateBackend::Analytic => None,
             CandidateBackend::Onnx => Some(proposals(task, sample_seed, p, &mesh, pl.translation, pl.yaw)?),
