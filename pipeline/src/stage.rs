@@ -65,6 +65,10 @@ pub enum MetricType {
 }
 
 impl Metric {
+    pub const fn new(name: &'static str, ty: MetricType, unit: &'static str, description: &'static str) -> Metric {
+        Metric { name, ty, unit, description }
+    }
+
     pub fn field(&self) -> Field {
         let ty = match self.ty {
             MetricType::F64 => ColumnType::Float64,

@@ -12,3 +12,21 @@ pub fn tool(var: &str, skipped: &str) -> Option<String> {
         }
     }
 }
+
+/// Runs the Khronos glTF-Validator (`MOGRAS_GLTF_VALIDATOR`, tools/gltf/validate.mjs) on
+/// `bytes`, written to a temporary `label.glb`; skipped with a message when the tool is not
+/// set (failing under `MOGRAS_REQUIRE_TOOLS=1`).
+#[allow(dead_code)] // not every test binary that includes this module validates glTF
+pub fn khronos_validate(bytes: &[u8], label: &str) {
+    let Some(script) = tool("MOGRAS_GLTF_VALIDATOR", &format!("Khronos validation of {label}")) else {
+        return;
+    };
+    let dir = std::env::temp_dir().join(format!("mogras-gltf-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let file = dir.join(format!("{label}.glb"));
+    std::fs::write(&file, bytes).unwrap();
+    let out = std::process::Command::new("node").arg(&script).arg(&file).output().expect("node runs");
+    let report = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    assert!(out.status.success(), "glTF-Validator found errors in {label}:\n{report}");
+    let _ = std::fs::remove_file(&file);
+}

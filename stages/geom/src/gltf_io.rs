@@ -726,31 +726,16 @@ pub fn write_glb(path: &Path, mesh: &Mesh) -> Result<()> {
     write_file(path, &bytes)
 }
 
+/// The workspace's test helpers (the tools `make test` provides).
+#[cfg(test)]
+#[path = "../../../tests/support/mod.rs"]
+mod test_support;
+
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
 
-    /// Runs the Khronos glTF-Validator on `bytes` when `MOGRAS_GLTF_VALIDATOR` names
-    /// `tools/gltf/validate.mjs`; otherwise says why it skipped, or fails when
-    /// `MOGRAS_REQUIRE_TOOLS=1`.
-    pub(crate) fn khronos_validate(bytes: &[u8], label: &str) {
-        let Some(script) = std::env::var_os("MOGRAS_GLTF_VALIDATOR") else {
-            if std::env::var("MOGRAS_REQUIRE_TOOLS").as_deref() == Ok("1") {
-                panic!("MOGRAS_REQUIRE_TOOLS=1 but MOGRAS_GLTF_VALIDATOR (path to tools/gltf/validate.mjs) is not set");
-            }
-            eprintln!("skipped Khronos validation of {label}: MOGRAS_GLTF_VALIDATOR (path to tools/gltf/validate.mjs) is not set");
-            return;
-        };
-        let dir = std::env::temp_dir().join(format!("geom-gltf-{}", std::process::id()));
-        std::fs::create_dir_all(&dir).unwrap();
-        let file = dir.join(format!("{label}.glb"));
-        std::fs::write(&file, bytes).unwrap();
-        let out = std::process::Command::new("node").arg(&script).arg(&file).output().expect("node runs");
-        let report = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
-        assert!(out.status.success(), "glTF-Validator found errors in {label}:\n{report}");
-        eprintln!("{report}");
-        let _ = std::fs::remove_file(&file);
-    }
+    pub(crate) use super::test_support::khronos_validate;
 
     fn attributed_mesh() -> Mesh {
         let mut m = crate::shapes::grid(2.0, 1.0, 0.0, 4, 2);

@@ -50,9 +50,9 @@ fn main() -> anyhow::Result<()> {
     let scene = SceneGeom { occupied: &occupied, floor: &floor, sdf: local.as_ref() };
     let s = GraspSettings::default();
     let dom = model.dominant_joints();
+    let world = grasp::synth::World { model: &model, shaped: &shaped, parts: &parts, object: &object, scene: &scene };
     let report = |label: &str, full: &[f64; 165], tr: [f64; 3]| -> anyhow::Result<()> {
         let hand = grasp::hand::HandModel::new(&model, &shaped, &parts, grasp::hand::Side::Right)?;
-        let world = grasp::synth::World { model: &model, shaped: &shaped, parts: &parts, object: &object, scene: &scene };
         let m = evaluate(&world, &hand, full, tr, &s)?;
         let (v, _) = model.forward(&shaped, full, tr)?;
         let mut by_joint: BTreeMap<&str, usize> = BTreeMap::new();
@@ -83,7 +83,7 @@ fn main() -> anyhow::Result<()> {
             }
         }
     }
-    match synthesize(&model, &shaped, &parts, &object, &scene, pose, transl, &s)? {
+    match synthesize(&world, pose, transl, &s)? {
         Outcome::Accepted(g) => report("grasp", &g.full_pose, g.transl)?,
         Outcome::Rejected { reason, metrics } => println!("rejected: {reason}\n  {metrics:?}"),
     }

@@ -261,7 +261,12 @@ impl<'a> Problem<'a> {
     /// RMS distance of the hand-target vertices to their targets at `x`, m.
     pub fn hand_target_rms(&self, x: &[f64]) -> anyhow::Result<f64> {
         let (pose, transl) = self.full_pose(x);
-        let (verts, _) = self.model.forward(self.shaped, &pose, transl)?;
+        self.hand_target_rms_at(&pose, transl)
+    }
+
+    /// The same at a full pose and translation (e.g. after post-processing).
+    pub fn hand_target_rms_at(&self, pose: &[f64; 165], transl: [f64; 3]) -> anyhow::Result<f64> {
+        let (verts, _) = self.model.forward(self.shaped, pose, transl)?;
         let sum: f64 = self.hand_targets.iter().map(|(v, t)| v3(&verts[3 * *v as usize..]).distance_squared(*t)).sum();
         Ok((sum / self.hand_targets.len().max(1) as f64).sqrt())
     }

@@ -73,9 +73,6 @@ impl Default for GraspParams {
 
 pub struct GraspStage;
 
-fn m(name: &'static str, ty: MetricType, unit: &'static str, description: &'static str) -> Metric {
-    Metric { name, ty, unit, description }
-}
 
 /// A `contacts.parquet` (`scene::filter::contacts_schema`).
 pub fn write_contacts(hand: &str, vertices: &[u32]) -> anyhow::Result<Vec<u8>> {
@@ -87,10 +84,7 @@ pub fn write_contacts(hand: &str, vertices: &[u32]) -> anyhow::Result<Vec<u8>> {
     Ok(b.to_parquet()?)
 }
 
-type SceneEntry = (PreparedScene,);
-static SCENES: DigestCache<SceneEntry> = DigestCache::new(4);
 static OBJECTS: DigestCache<geom::Mesh> = DigestCache::new(16);
-static PARTS: DigestCache<body::PartSets> = DigestCache::new(2);
 static LOCAL_SCENES: DigestCache<Option<SignedDistance>> = DigestCache::new(8);
 
 /// The occupying scene triangles (no floor, no ceiling) within `crop` (xy) of `centre`, as
@@ -157,19 +151,19 @@ impl Stage for GraspStage {
             ],
             output: "grasp",
             metrics: vec![
-                m("scene_penetration_pct", MetricType::F64, "%", "body vertices in occupied voxels at the grasp frame"),
-                m("object_penetration_pct", MetricType::F64, "%", "body vertices inside the object at the grasp frame"),
-                m("floor_penetration_pct", MetricType::F64, "%", "foot vertices more than 1 cm below the floor at the grasp frame"),
-                m("fingertip_contacts", MetricType::I64, "", "fingers with a tip vertex within 5 mm of the object"),
-                m("palm_contact", MetricType::Bool, "", "a palm vertex within 5 mm of the object"),
-                m("iterations", MetricType::I64, "", "Levenberg-Marquardt iterations of the kept solution"),
-                m("restarts", MetricType::I64, "", "starting guesses solved for the kept candidate"),
-                m("candidates", MetricType::I64, "", "hand candidates that passed the approach checks (kept for solving)"),
-                m("candidates_solved", MetricType::I64, "", "candidates solved before one passed"),
-                m("hand_target_rms_m", MetricType::F64, "m", "RMS distance of the hand-target vertices to the candidate's"),
-                m("hand", MetricType::Str, "", "the grasping hand"),
-                m("end_distance_m", MetricType::F64, "m", "from walk_align: last-frame pelvis to object, xy"),
-                m("facing_deg", MetricType::F64, "deg", "from walk_align: last-frame heading to object angle"),
+                Metric::new("scene_penetration_pct", MetricType::F64, "%", "body vertices in occupied voxels at the grasp frame"),
+                Metric::new("object_penetration_pct", MetricType::F64, "%", "body vertices inside the object at the grasp frame"),
+                Metric::new("floor_penetration_pct", MetricType::F64, "%", "foot vertices more than 1 cm below the floor at the grasp frame"),
+                Metric::new("fingertip_contacts", MetricType::I64, "", "fingers with a tip vertex within 5 mm of the object"),
+                Metric::new("palm_contact", MetricType::Bool, "", "a palm vertex within 5 mm of the object"),
+                Metric::new("iterations", MetricType::I64, "", "Levenberg-Marquardt iterations of the kept solution"),
+                Metric::new("restarts", MetricType::I64, "", "starting guesses solved for the kept candidate"),
+                Metric::new("candidates", MetricType::I64, "", "hand candidates that passed the approach checks (kept for solving)"),
+                Metric::new("candidates_solved", MetricType::I64, "", "candidates solved before one passed"),
+                Metric::new("hand_target_rms_m", MetricType::F64, "m", "RMS distance of the hand-target vertices to the candidate's"),
+                Metric::new("hand", MetricType::Str, "", "the grasping hand"),
+                Metric::new("end_distance_m", MetricType::F64, "m", "from walk_align: last-frame pelvis to object, xy"),
+                Metric::new("facing_deg", MetricType::F64, "deg", "from walk_align: last-frame heading to object angle"),
             ],
             datasets: vec!["body"],
         }
@@ -206,13 +200,13 @@ impl Stage for GraspStage {
         anyhow::ensure!(walk.frames() > 0, "walk `{}` has no frames", seq.key);
         let pl = read_placement(task.one("placements")?.part("placement.parquet")?)?;
         let scene_item = task.one("scenes")?;
-        let ps = SCENES.get_or_try(&scene_item.digest, || Ok::<_, anyhow::Error>((PreparedScene::decode(scene_item)?,)))?;
-        let ps = &ps.0;
+        let ps = scene::stages::prepared_scene(scene_item)?;
+        let ps = &*ps;
         let obj_item = task.one("objects")?;
         let mesh = OBJECTS.get_or_try(&obj_item.digest, || geom::gltf_io::read_gltf_bytes(obj_item.part("object.glb")?, &obj_item.key).map_err(anyhow::Error::from))?;
         let object = ObjectGeom::placed(&mesh.positions, &mesh.triangles, pl.translation, pl.yaw).map_err(|e| anyhow::anyhow!("object `{}`: {e}", obj_item.key))?;
         let model = body_model(task, &p.model_file)?;
-        let parts = PARTS.get_or_try(task.file_digest("body", &p.model_file)?, || model.part_sets(&body::PartOptions::default()))?;
+        let parts = scene::stages::body_parts(task, &p.model_file)?;
         let betas: Vec<f64> = walk.betas.iter().map(|&b| b as f64).collect();
         let shaped = model.shape(&betas, &[])?;
         let last = walk.frames() - 1;
@@ -234,7 +228,8 @@ impl Stage for GraspStage {
             CandidateBackend::Onnx => Some(proposals(task, sample_seed, p, &mesh, pl.translation, pl.yaw)?),
         };
         let props = proposed.as_ref().map(|poses| crate::synth::Proposals { poses, refine_fingers: p.refine_fingers });
-        let result = crate::synth::synthesize_with(&model, &shaped, &parts, &object, &scene, pose, transl, &p.settings, props)?;
+        let world = crate::synth::World { model: &model, shaped: &shaped, parts: &parts, object: &object, scene: &scene };
+        let result = crate::synth::synthesize_with(&world, pose, transl, &p.settings, props)?;
         let gm = match &result {
             crate::synth::Outcome::Accepted(g) => g.metrics.clone(),
             crate::synth::Outcome::Rejected { metrics, .. } => metrics.clone(),

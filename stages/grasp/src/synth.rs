@@ -292,6 +292,11 @@ fn settle_fingers(model: &BodyModel, shaped: &ShapedBody, hand: &HandModel, obje
     }
 }
 
+/// Hand-target vertices (model indices) and where `pose` puts them, for hand vertices `sample`.
+fn hand_targets(hand: &HandModel, pose: &HandPose, sample: &[usize]) -> Vec<(u32, DVec3)> {
+    sample.iter().copied().zip(hand.positions(pose, sample.iter().copied())).map(|(i, p)| (hand.vertex(i), p)).collect()
+}
+
 /// The pre-grasp pose: from the grasp solution, the hand brought to the candidate's placement
 /// moved back by `pregrasp_m` along the surface normal with the fingers half open, clear of
 /// the scene (the approach path of an accepted candidate is clear by construction).
@@ -300,27 +305,16 @@ fn pregrasp_pose(w: &World<'_>, hand: &HandModel, s: &GraspSettings, walk: ([f64
     let mut open = cand.hand.clone();
     open.wrist_pos += cand.normal * s.pregrasp_m;
     open.fingers.iter_mut().for_each(|f| *f *= 0.5);
-    let targets: Vec<(u32, DVec3)> = sample.iter().copied().zip(hand.positions(&open, sample.iter().copied())).map(|(i, p)| (hand.vertex(i), p)).collect();
-    let problem = Problem::new(model, shaped, parts, hand, object, scene, &s.solve, walk.0, walk.1, targets, Vec::new(), open.fingers)?;
+    let problem = Problem::new(model, shaped, parts, hand, object, scene, &s.solve, walk.0, walk.1, hand_targets(hand, &open, sample), Vec::new(), open.fingers)?;
     let mut x0 = grasp_x.to_vec();
     x0[69..].copy_from_slice(&open.fingers);
     let sol = problem.solve_free(x0, s.solve.iterations / 2)?;
     Ok(problem.full_pose(&sol.x))
 }
 
-/// Synthesises a grasp of `object` from the final walking pose, with analytic candidates.
-#[allow(clippy::too_many_arguments)]
-pub fn synthesize(
-    model: &BodyModel,
-    shaped: &ShapedBody,
-    parts: &PartSets,
-    object: &ObjectGeom,
-    scene: &SceneGeom<'_>,
-    walk_pose: [f64; 165],
-    walk_transl: [f64; 3],
-    s: &GraspSettings,
-) -> anyhow::Result<Outcome> {
-    synthesize_with(model, shaped, parts, object, scene, walk_pose, walk_transl, s, None)
+/// Synthesises a grasp of `w.object` from the final walking pose, with analytic candidates.
+pub fn synthesize(w: &World<'_>, walk_pose: [f64; 165], walk_transl: [f64; 3], s: &GraspSettings) -> anyhow::Result<Outcome> {
+    synthesize_with(w, walk_pose, walk_transl, s, None)
 }
 
 /// Proposed hand placements (scene frame) for one hand, e.g. from an ONNX grasp model, and
@@ -332,18 +326,8 @@ pub struct Proposals<'a> {
 
 /// [`synthesize`] with the candidates taken from `proposals` when given (for the one hand
 /// `s.hand` names) instead of the analytic generator.
-#[allow(clippy::too_many_arguments)]
-pub fn synthesize_with(
-    model: &BodyModel,
-    shaped: &ShapedBody,
-    parts: &PartSets,
-    object: &ObjectGeom,
-    scene: &SceneGeom<'_>,
-    walk_pose: [f64; 165],
-    walk_transl: [f64; 3],
-    s: &GraspSettings,
-    proposals: Option<Proposals<'_>>,
-) -> anyhow::Result<Outcome> {
+pub fn synthesize_with(w: &World<'_>, walk_pose: [f64; 165], walk_transl: [f64; 3], s: &GraspSettings, proposals: Option<Proposals<'_>>) -> anyhow::Result<Outcome> {
+    let World { model, shaped, parts, object, scene } = *w;
     let t0 = Instant::now();
     let sides: &[Side] = match s.hand {
         HandChoice::Right => &[Side::Right],
@@ -380,10 +364,10 @@ pub fn synthesize_with(
     for (solved, (hand, cand)) in all.iter().enumerate() {
         let stride = (hand.len() / 48).max(1);
         let sample: Vec<usize> = (0..hand.len()).step_by(stride).collect();
-        let targets: Vec<(u32, DVec3)> = sample.iter().copied().zip(hand.positions(&cand.hand, sample.iter().copied())).map(|(i, p)| (hand.vertex(i), p)).collect();
+        let targets = hand_targets(hand, &cand.hand, &sample);
         let cstride = (cand.contacts.len() / 32).max(1);
         let contacts: Vec<u32> = cand.contacts.iter().step_by(cstride).map(|&i| hand.vertex(i)).collect();
-        let problem = Problem::new(model, shaped, parts, hand, object, scene, &s.solve, walk_pose, walk_transl, targets.clone(), contacts, cand.hand.fingers)?;
+        let problem = Problem::new(model, shaped, parts, hand, object, scene, &s.solve, walk_pose, walk_transl, targets, contacts, cand.hand.fingers)?;
         let guesses = [problem.reaching_guess(cand.hand.wrist_pos, cand.hand.wrist_rot), problem.initial()];
         let mut best: Option<crate::solve::Solution> = None;
         let mut restarts = 0;
@@ -402,11 +386,9 @@ pub fn synthesize_with(
         }
         let sol = best.expect("at least one restart");
         let (mut pose, transl) = problem.full_pose(&sol.x);
-        let world = World { model, shaped, parts, object, scene };
-        post_process(&world, hand, &mut pose, transl, s);
-        let mut m = evaluate(&world, hand, &pose, transl, s)?;
-        let (verts, _) = model.forward(shaped, &pose, transl)?;
-        let rms = (targets.iter().map(|(v, p)| DVec3::new(verts[3 * *v as usize], verts[3 * *v as usize + 1], verts[3 * *v as usize + 2]).distance_squared(*p)).sum::<f64>() / targets.len().max(1) as f64).sqrt();
+        post_process(w, hand, &mut pose, transl, s);
+        let mut m = evaluate(w, hand, &pose, transl, s)?;
+        let rms = problem.hand_target_rms_at(&pose, transl)?;
         m.iterations = sol.iterations;
         m.restarts = restarts;
         m.candidates = all.len();
@@ -414,7 +396,7 @@ pub fn synthesize_with(
         m.hand_target_rms_m = rms;
         let fail = failures(&m, s);
         if fail.is_empty() {
-            let pregrasp = if s.pregrasp_m > 0.0 { Some(pregrasp_pose(&world, hand, s, (walk_pose, walk_transl), cand, &sample, &sol.x)?) } else { None };
+            let pregrasp = if s.pregrasp_m > 0.0 { Some(pregrasp_pose(w, hand, s, (walk_pose, walk_transl), cand, &sample, &sol.x)?) } else { None };
             m.wall_ms = t0.elapsed().as_secs_f64() * 1e3;
             let intended = cand.contacts.iter().map(|&i| hand.vertex(i)).collect();
             return Ok(Outcome::Accepted(Box::new(Grasp { side: hand.side, full_pose: pose, transl, intended_contacts: intended, pregrasp, metrics: m })));

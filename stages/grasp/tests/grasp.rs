@@ -4,13 +4,17 @@
 
 use std::sync::OnceLock;
 
+#[path = "../../../tests/support/mod.rs"]
+mod support;
+use support::tool;
+
 use body::{BodyModel, PartOptions, PartSets, ShapedBody};
 use geom::spatial::SignedDistance;
 use glam::{DMat3, DVec3};
 use grasp::approach::{ObjectGeom, SceneGeom};
 use grasp::hand::{HandModel, Side};
 use grasp::solve::{Problem, SolveSettings, NVAR};
-use grasp::synth::{synthesize, GraspSettings, Outcome};
+use grasp::synth::{synthesize, GraspSettings, Outcome, World};
 
 struct Body {
     model: BodyModel,
@@ -65,7 +69,7 @@ fn free_space_grasp_reaches_contact_without_penetration() {
     for (name, at) in [("can", [0.15f32, -0.42, 0.85]), ("bottle", [0.2, -0.4, 0.75]), ("box", [0.1, -0.45, 0.9])] {
         let obj = object(name, at);
         let t = std::time::Instant::now();
-        let out = synthesize(&b.model, &b.shaped, &b.parts, &obj, &scene, pose, transl, &s).unwrap();
+        let out = synthesize(&World { model: &b.model, shaped: &b.shaped, parts: &b.parts, object: &obj, scene: &scene }, pose, transl, &s).unwrap();
         times.push(t.elapsed().as_secs_f64());
         let g = match out {
             Outcome::Accepted(g) => g,
@@ -113,7 +117,7 @@ fn a_grasp_whose_only_approach_is_blocked_by_a_shelf_is_rejected() {
     let inside = move |p: [f32; 3]| panels.iter().any(|(lo, hi)| (0..3).all(|k| p[k] >= lo[k] && p[k] <= hi[k]));
     let scene = SceneGeom { occupied: &inside, floor: &no_floor_below, sdf: Some(&sdf) };
     let obj = object("can", [cx, cy, z0]);
-    let out = synthesize(&b.model, &b.shaped, &b.parts, &obj, &scene, pose, transl, &GraspSettings::default()).unwrap();
+    let out = synthesize(&World { model: &b.model, shaped: &b.shaped, parts: &b.parts, object: &obj, scene: &scene }, pose, transl, &GraspSettings::default()).unwrap();
     match out {
         Outcome::Rejected { reason, .. } => {
             assert!(reason.contains("blocked by the scene"), "{reason}");
@@ -127,7 +131,7 @@ fn a_grasp_whose_only_approach_is_blocked_by_a_shelf_is_rejected() {
     let sdf = SignedDistance::new(&open.positions, &open.triangles);
     let inside = move |p: [f32; 3]| panels[..4].iter().any(|(lo, hi)| (0..3).all(|k| p[k] >= lo[k] && p[k] <= hi[k]));
     let scene = SceneGeom { occupied: &inside, floor: &no_floor_below, sdf: Some(&sdf) };
-    match synthesize(&b.model, &b.shaped, &b.parts, &obj, &scene, pose, transl, &GraspSettings::default()).unwrap() {
+    match synthesize(&World { model: &b.model, shaped: &b.shaped, parts: &b.parts, object: &obj, scene: &scene }, pose, transl, &GraspSettings::default()).unwrap() {
         Outcome::Accepted(g) => assert!(g.metrics.scene_penetration_pct <= 3.0, "{:?}", g.metrics),
         Outcome::Rejected { reason, .. } => panic!("the open shelf was rejected: {reason}"),
     }
@@ -191,19 +195,6 @@ fn solver_jacobian_matches_finite_differences() {
     }
 }
 
-/// The tool's value, or `None` with a message; failing when `MOGRAS_REQUIRE_TOOLS=1` (as
-/// tests/support/mod.rs of the workspace).
-fn tool(var: &str, skipped: &str) -> Option<String> {
-    match std::env::var(var) {
-        Ok(v) if !v.is_empty() => Some(v),
-        _ => {
-            assert!(std::env::var("MOGRAS_REQUIRE_TOOLS").as_deref() != Ok("1"), "{var} is not set but MOGRAS_REQUIRE_TOOLS=1");
-            eprintln!("skipped {skipped}: {var} is not set (run through `make test`)");
-            None
-        }
-    }
-}
-
 #[test]
 fn onnx_grasp_proposals_follow_the_contract_and_reach_contact() {
     let (Some(python), Some(_)) = (tool("MOGRAS_PYTHON", "the ONNX grasp-model test"), tool("ORT_DYLIB_PATH", "the ONNX grasp-model test")) else {
@@ -259,7 +250,7 @@ fn onnx_grasp_proposals_follow_the_contract_and_reach_contact() {
     let free = |_: [f32; 3]| false;
     let scene = SceneGeom { occupied: &free, floor: &no_floor_below, sdf: None };
     let props = grasp::Proposals { poses: &poses, refine_fingers: true };
-    match grasp::synthesize_with(&b.model, &b.shaped, &b.parts, &obj, &scene, pose, transl, &GraspSettings::default(), Some(props)).unwrap() {
+    match grasp::synthesize_with(&World { model: &b.model, shaped: &b.shaped, parts: &b.parts, object: &obj, scene: &scene }, pose, transl, &GraspSettings::default(), Some(props)).unwrap() {
         Outcome::Accepted(g) => {
             assert!(g.metrics.fingertip_contacts >= 3 && g.metrics.object_penetration_pct == 0.0, "{:?}", g.metrics);
             assert!(g.metrics.candidates >= 1, "{:?}", g.metrics);
@@ -271,7 +262,7 @@ fn onnx_grasp_proposals_follow_the_contract_and_reach_contact() {
     assert!(e.contains("junk.onnx") && e.contains("not a model"), "{e}");
     let either = GraspSettings { hand: grasp::HandChoice::Either, ..Default::default() };
     let props = grasp::Proposals { poses: &poses, refine_fingers: true };
-    let e = grasp::synthesize_with(&b.model, &b.shaped, &b.parts, &obj, &scene, pose, transl, &either, Some(props)).err().unwrap().to_string();
+    let e = grasp::synthesize_with(&World { model: &b.model, shaped: &b.shaped, parts: &b.parts, object: &obj, scene: &scene }, pose, transl, &either, Some(props)).err().unwrap().to_string();
     assert!(e.contains("one hand"), "{e}");
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -21,7 +21,6 @@ use anyhow::{bail, ensure, Context};
 use pipeline::{Metric, MetricType, Outcome, PlanView, Registry, Shape, Slot, Stage, StageInfo, TaskCtx, TaskSpec};
 use scene::cache::DigestCache;
 use scene::motion::Motion;
-use scene::scene_io::PreparedScene;
 use serde::{Deserialize, Serialize};
 
 use crate::classical::{infill_classical, BodyContext, ClassicalSettings};
@@ -102,21 +101,18 @@ pub struct Infill {
     passed: Vec<Metric>,
 }
 
-fn m(name: &'static str, ty: MetricType, unit: &'static str, description: &'static str) -> Metric {
-    Metric { name, ty, unit, description }
-}
 
 /// The infill's own metrics.
 fn own_metrics() -> Vec<Metric> {
     vec![
-        m("walk_frames", MetricType::I64, "", "frames of the aligned walk"),
-        m("transition_frames", MetricType::I64, "", "infilled frames"),
-        m("hold_frames", MetricType::I64, "", "frames holding the grasp pose"),
-        m("foot_skate_cm", MetricType::F64, "cm", "horizontal foot travel per frame while in contact, over the transition"),
-        m("jerk", MetricType::F64, "m/s^3", "mean norm of the third difference of the body joints, over the transition"),
-        m("max_root_speed_mps", MetricType::F64, "m/s", "largest root speed between frames, over the transition"),
-        m("scene_penetration_pct", MetricType::F64, "%", "body vertices in occupied voxels, mean over the transition frames"),
-        m("waypoint_frame", MetricType::I64, "", "frame of the pre-grasp waypoint within the transition (null: none used)"),
+        Metric::new("walk_frames", MetricType::I64, "", "frames of the aligned walk"),
+        Metric::new("transition_frames", MetricType::I64, "", "infilled frames"),
+        Metric::new("hold_frames", MetricType::I64, "", "frames holding the grasp pose"),
+        Metric::new("foot_skate_cm", MetricType::F64, "cm", "horizontal foot travel per frame while in contact, over the transition"),
+        Metric::new("jerk", MetricType::F64, "m/s^3", "mean norm of the third difference of the body joints, over the transition"),
+        Metric::new("max_root_speed_mps", MetricType::F64, "m/s", "largest root speed between frames, over the transition"),
+        Metric::new("scene_penetration_pct", MetricType::F64, "%", "body vertices in occupied voxels, mean over the transition frames"),
+        Metric::new("waypoint_frame", MetricType::I64, "", "frame of the pre-grasp waypoint within the transition (null: none used)"),
     ]
 }
 
@@ -124,8 +120,8 @@ impl Default for Infill {
     /// Passes through what `walk_align` measured (and `grasp` passes on).
     fn default() -> Self {
         Infill::passing(vec![
-            m("end_distance_m", MetricType::F64, "m", "from walk_align: last-frame pelvis to object, xy"),
-            m("facing_deg", MetricType::F64, "deg", "from walk_align: last-frame heading to object angle"),
+            Metric::new("end_distance_m", MetricType::F64, "m", "from walk_align: last-frame pelvis to object, xy"),
+            Metric::new("facing_deg", MetricType::F64, "deg", "from walk_align: last-frame heading to object angle"),
         ])
     }
 }
@@ -145,8 +141,6 @@ impl Infill {
     }
 }
 
-static SCENES: DigestCache<PreparedScene> = DigestCache::new(4);
-static PARTS: DigestCache<body::PartSets> = DigestCache::new(2);
 static DENOISERS: DigestCache<Mutex<OnnxDenoiser>> = DigestCache::new(2);
 
 /// The walk, the transition (unknown) and the held grasp as one motion with its mask.
@@ -250,9 +244,9 @@ impl Stage for Infill {
         let contacts = item.part("contacts.parquet")?.to_vec();
         let upstream = item.metrics.clone();
         let scene_item = task.one("scenes")?;
-        let scene = SCENES.get_or_try(&scene_item.digest, || PreparedScene::decode(scene_item))?;
+        let scene = scene::stages::prepared_scene(scene_item)?;
         let model = scene::stages::body_model(task, &p.model_file)?;
-        let parts = PARTS.get_or_try(task.file_digest("body", &p.model_file)?, || model.part_sets(&body::PartOptions::default()))?;
+        let parts = scene::stages::body_parts(task, &p.model_file)?;
         let betas: Vec<f64> = walk.betas.iter().map(|&b| b as f64).collect();
         let shaped = model.shape(&betas, &[])?;
         let floor = |x: f64, y: f64| scene.floor.at(x as f32, y as f32).unwrap_or(0.0) as f64;
@@ -269,14 +263,12 @@ impl Stage for Infill {
             (None, _) => vec![None],
         };
         let mut best: Option<(Motion, crate::metrics::Quality, Option<usize>)> = None;
+        let soles = [sole_or_foot(&parts.left_sole, &parts.left_foot), sole_or_foot(&parts.right_sole, &parts.right_foot)];
+        let ctx = BodyContext { model: &model, shaped: &shaped, soles, floor: &floor };
         for at in options {
             let (seq, known) = assemble(&walk, &grasp, pregrasp.as_ref().filter(|_| at.is_some()), at, p.transition_frames, p.hold_frames)?;
             let out = match p.backend {
-                Backend::Classical => {
-                    let soles = [sole_or_foot(&parts.left_sole, &parts.left_foot), sole_or_foot(&parts.right_sole, &parts.right_foot)];
-                    let ctx = BodyContext { model: &model, shaped: &shaped, soles, floor: &floor };
-                    infill_classical(&seq, &known, Some(&ctx), &p.classical)?.0
-                }
+                Backend::Classical => infill_classical(&seq, &known, Some(&ctx), &p.classical)?.0,
                 Backend::Onnx => {
                     let digest = task.file_digest(MODEL_INPUT, &p.model)?.to_string();
                     let bytes = task.file(MODEL_INPUT, &p.model)?;
@@ -287,7 +279,8 @@ impl Stage for Infill {
             };
             let q = quality(&out, &spans, &model, &shaped, [&parts.left_foot, &parts.right_foot], &floor, Some(&occupied), rule)?;
             if best.as_ref().is_none_or(|b| q.scene_penetration_pct < b.1.scene_penetration_pct - 1e-9) {
-                let used = at.filter(|_| pregrasp.is_some() && known.iter().filter(|k| **k).count() > n + p.hold_frames);
+                // The waypoint, where assemble placed one (it leaves it out without room).
+                let used = at.filter(|&a| known.get(n + a) == Some(&true));
                 best = Some((out, q, used));
             }
         }

@@ -4,6 +4,9 @@
 //! `MOGRAS_REQUIRE_TOOLS=1` (`make test` sets all three).
 
 mod fixture;
+#[path = "../../../tests/support/mod.rs"]
+mod support;
+use support::tool;
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -13,18 +16,6 @@ use infill::onnx::OnnxDenoiser;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
 use scene::motion::{Motion, BETAS};
-
-/// As tests/support/mod.rs of the workspace: the tool's value, or `None` with a message.
-fn tool(var: &str, skipped: &str) -> Option<String> {
-    match std::env::var(var) {
-        Ok(v) if !v.is_empty() => Some(v),
-        _ => {
-            assert!(std::env::var("MOGRAS_REQUIRE_TOOLS").as_deref() != Ok("1"), "{var} is not set but MOGRAS_REQUIRE_TOOLS=1");
-            eprintln!("skipped {skipped}: {var} is not set (run through `make test`)");
-            None
-        }
-    }
-}
 
 fn build_model(python: &str, dir: &Path, name: &str, args: &[&str]) -> Vec<u8> {
     let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../tools/onnx/tiny_denoiser.py");

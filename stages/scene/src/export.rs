@@ -142,8 +142,8 @@ impl Stage for Export {
             ],
             output: "dataset",
             metrics: vec![
-                Metric { name: "sequences", ty: MetricType::I64, unit: "", description: "sequences exported" },
-                Metric { name: "frames", ty: MetricType::I64, unit: "", description: "frames exported" },
+                Metric::new("sequences", MetricType::I64, "", "sequences exported"),
+                Metric::new("frames", MetricType::I64, "", "frames exported"),
             ],
             datasets: vec!["body"],
         }

@@ -26,7 +26,6 @@ use pipeline::{Metric, MetricType, Outcome, PlanView, Shape, Slot, Stage, StageI
 use serde::{Deserialize, Serialize};
 
 use crate::motion::Motion;
-use crate::scene_io::PreparedScene;
 use crate::stages::{body_model, read_placement};
 
 /// The `grasp_contacts` table (written by the grasp stage): the hand vertices a grasp
@@ -82,9 +81,6 @@ impl Default for PenFilterParams {
 
 pub struct PenFilter;
 
-fn m(name: &'static str, ty: MetricType, unit: &'static str, description: &'static str) -> Metric {
-    Metric { name, ty, unit, description }
-}
 
 /// Per-frame foot contacts (left, right) from the lowest foot vertex height above the floor
 /// and the foot's speed.
@@ -153,24 +149,24 @@ impl Stage for PenFilter {
             ],
             output: "sequence",
             metrics: vec![
-                m("scene_penetration_pct", MetricType::F64, "%", "body vertices in occupied voxels, mean over frames"),
-                m("scene_penetration_max_pct", MetricType::F64, "%", "the same, worst frame"),
-                m("object_penetration_pct", MetricType::F64, "%", "body vertices inside the object, mean over frames"),
-                m("floor_penetration_pct", MetricType::F64, "%", "foot vertices below the floor by more than the tolerance, all frames"),
-                m("floor_contact_precision", MetricType::F64, "", "foot contacts against the source clip's"),
-                m("floor_contact_recall", MetricType::F64, "", "foot contacts against the source clip's"),
-                m("floor_contact_f1", MetricType::F64, "", "foot contacts against the source clip's"),
-                m("object_contact_precision", MetricType::F64, "", "body-object contacts over the held grasp frames against the grasp's intended contacts"),
-                m("object_contact_recall", MetricType::F64, "", "body-object contacts over the held grasp frames against the grasp's intended contacts"),
-                m("object_contact_f1", MetricType::F64, "", "body-object contacts over the held grasp frames against the grasp's intended contacts"),
-                m("foot_skate_cm", MetricType::F64, "cm", "horizontal foot travel per frame while in contact"),
-                m("jerk", MetricType::F64, "m/s^3", "mean norm of the third difference of the body joints"),
-                m("max_root_step_m", MetricType::F64, "m", "largest root step between frames"),
-                m("frames", MetricType::I64, "", "frames"),
-                m("end_distance_m", MetricType::F64, "m", "from walk_align: last-frame pelvis to object, xy"),
-                m("facing_deg", MetricType::F64, "deg", "from walk_align: last-frame heading to object angle"),
-                m("fingertip_contacts", MetricType::I64, "", "from grasp: fingers with a tip within 5 mm of the object at the grasp frame"),
-                m("palm_contact", MetricType::Bool, "", "from grasp: a palm vertex within 5 mm of the object at the grasp frame"),
+                Metric::new("scene_penetration_pct", MetricType::F64, "%", "body vertices in occupied voxels, mean over frames"),
+                Metric::new("scene_penetration_max_pct", MetricType::F64, "%", "the same, worst frame"),
+                Metric::new("object_penetration_pct", MetricType::F64, "%", "body vertices inside the object, mean over frames"),
+                Metric::new("floor_penetration_pct", MetricType::F64, "%", "foot vertices below the floor by more than the tolerance, all frames"),
+                Metric::new("floor_contact_precision", MetricType::F64, "", "foot contacts against the source clip's"),
+                Metric::new("floor_contact_recall", MetricType::F64, "", "foot contacts against the source clip's"),
+                Metric::new("floor_contact_f1", MetricType::F64, "", "foot contacts against the source clip's"),
+                Metric::new("object_contact_precision", MetricType::F64, "", "body-object contacts over the held grasp frames against the grasp's intended contacts"),
+                Metric::new("object_contact_recall", MetricType::F64, "", "body-object contacts over the held grasp frames against the grasp's intended contacts"),
+                Metric::new("object_contact_f1", MetricType::F64, "", "body-object contacts over the held grasp frames against the grasp's intended contacts"),
+                Metric::new("foot_skate_cm", MetricType::F64, "cm", "horizontal foot travel per frame while in contact"),
+                Metric::new("jerk", MetricType::F64, "m/s^3", "mean norm of the third difference of the body joints"),
+                Metric::new("max_root_step_m", MetricType::F64, "m", "largest root step between frames"),
+                Metric::new("frames", MetricType::I64, "", "frames"),
+                Metric::new("end_distance_m", MetricType::F64, "m", "from walk_align: last-frame pelvis to object, xy"),
+                Metric::new("facing_deg", MetricType::F64, "deg", "from walk_align: last-frame heading to object angle"),
+                Metric::new("fingertip_contacts", MetricType::I64, "", "from grasp: fingers with a tip within 5 mm of the object at the grasp frame"),
+                Metric::new("palm_contact", MetricType::Bool, "", "from grasp: a palm vertex within 5 mm of the object at the grasp frame"),
             ],
             datasets: vec!["body"],
         }
@@ -197,7 +193,7 @@ impl Stage for PenFilter {
         let source = Motion::from_parquet(task.one("clips")?.part("motion.parquet")?)?;
         let pl = read_placement(task.one("placements")?.part("placement.parquet")?)?;
         let scene_item = task.one("scenes")?;
-        let scene = SCENES.get_or_try(&scene_item.digest, || PreparedScene::decode(scene_item))?;
+        let scene = crate::stages::prepared_scene(scene_item)?;
         let obj_item = task.one("objects")?;
         let object = OBJECTS.get_or_try(&obj_item.digest, || -> anyhow::Result<_> {
             let mesh = geom::gltf_io::read_gltf_bytes(obj_item.part("object.glb")?, &obj_item.key)?;
@@ -206,7 +202,7 @@ impl Stage for PenFilter {
             Ok((sdf, lo, hi))
         })?;
         let model = body_model(task, &p.model_file)?;
-        let parts = PARTS.get_or_try(task.file_digest("body", &p.model_file)?, || model.part_sets(&body::PartOptions::default()))?;
+        let parts = crate::stages::body_parts(task, &p.model_file)?;
         let feet = [&parts.left_foot, &parts.right_foot];
         let posed = motion.pose(&model)?.1;
         let src = source.pose(&model)?.1;
@@ -377,8 +373,6 @@ impl Stage for PenFilter {
     }
 }
 
-static PARTS: crate::cache::DigestCache<body::PartSets> = crate::cache::DigestCache::new(2);
-static SCENES: crate::cache::DigestCache<PreparedScene> = crate::cache::DigestCache::new(4);
 static OBJECTS: crate::cache::DigestCache<(geom::spatial::SignedDistance, [f32; 3], [f32; 3])> = crate::cache::DigestCache::new(16);
 
 #[cfg(test)]

@@ -22,9 +22,6 @@ static PLACEMENT_OTHERS: crate::cache::DigestCache<geom::spatial::TriangleBvh> =
 use crate::prep::{align_and_floor, collision_copy, derive, floor_points, GridSettings};
 use crate::scene_io::PreparedScene;
 
-fn m(name: &'static str, ty: MetricType, unit: &'static str, description: &'static str) -> Metric {
-    Metric { name, ty, unit, description }
-}
 
 /// Registers the scene stage kinds.
 pub fn register(r: &mut Registry) {
@@ -85,13 +82,13 @@ impl Stage for WalkClips {
             inputs: vec![],
             output: "walk_clip",
             metrics: vec![
-                m("frames", MetricType::I64, "", "frames after resampling"),
-                m("duration_s", MetricType::F64, "s", "segment length"),
-                m("source_fps", MetricType::F64, "Hz", "frame rate of the AMASS file"),
-                m("travel_m", MetricType::F64, "m", "root travel in xy over the clip"),
-                m("max_root_step_m", MetricType::F64, "m", "largest root step between output frames"),
-                m("babel_sid", MetricType::Str, "", "BABEL sequence id"),
-                m("label", MetricType::Str, "", "BABEL processed label"),
+                Metric::new("frames", MetricType::I64, "", "frames after resampling"),
+                Metric::new("duration_s", MetricType::F64, "s", "segment length"),
+                Metric::new("source_fps", MetricType::F64, "Hz", "frame rate of the AMASS file"),
+                Metric::new("travel_m", MetricType::F64, "m", "root travel in xy over the clip"),
+                Metric::new("max_root_step_m", MetricType::F64, "m", "largest root step between output frames"),
+                Metric::new("babel_sid", MetricType::Str, "", "BABEL sequence id"),
+                Metric::new("label", MetricType::Str, "", "BABEL processed label"),
             ],
             datasets: vec!["babel", "amass"],
         }
@@ -202,10 +199,10 @@ impl Default for ScenePrepParams {
 
 fn scene_metrics() -> Vec<Metric> {
     vec![
-        m("vertices", MetricType::I64, "", "scene vertices"),
-        m("triangles", MetricType::I64, "", "scene triangles"),
-        m("receptacles", MetricType::I64, "", "receptacle instances"),
-        m("occupied_voxels", MetricType::I64, "", "occupied voxels of the occupancy grid"),
+        Metric::new("vertices", MetricType::I64, "", "scene vertices"),
+        Metric::new("triangles", MetricType::I64, "", "scene triangles"),
+        Metric::new("receptacles", MetricType::I64, "", "receptacle instances"),
+        Metric::new("occupied_voxels", MetricType::I64, "", "occupied voxels of the occupancy grid"),
     ]
 }
 
@@ -223,8 +220,8 @@ impl Stage for ScenePrep {
     type Params = ScenePrepParams;
     fn info(&self) -> StageInfo {
         let mut metrics = scene_metrics();
-        metrics.push(m("floor_offset_m", MetricType::F64, "m", "z translation that put the floor's mean at z = 0"));
-        metrics.push(m("collision_triangles", MetricType::I64, "", "triangles of the decimated collision copy"));
+        metrics.push(Metric::new("floor_offset_m", MetricType::F64, "m", "z translation that put the floor's mean at z = 0"));
+        metrics.push(Metric::new("collision_triangles", MetricType::I64, "", "triangles of the decimated collision copy"));
         StageInfo {
             kind: "scene_prep",
             code_version: "1",
@@ -378,13 +375,13 @@ impl Stage for FloorRefine {
     fn info(&self) -> StageInfo {
         let mut metrics = scene_metrics();
         metrics.extend([
-            m("residual_rms_m", MetricType::F64, "m", "RMS floor height after refinement, on the known floor truth"),
-            m("residual_max_m", MetricType::F64, "m", "largest |floor height| after refinement, on the known floor truth"),
-            m("residual_rms_before_m", MetricType::F64, "m", "the same before refinement"),
-            m("residual_max_before_m", MetricType::F64, "m", "the same before refinement"),
-            m("nonfloor_edge_change_median", MetricType::F64, "", "median relative edge-length change of non-floor triangles"),
-            m("windows", MetricType::I64, "", "refinement windows"),
-            m("windows_fitted", MetricType::I64, "", "windows with enough floor to fit their own plane"),
+            Metric::new("residual_rms_m", MetricType::F64, "m", "RMS floor height after refinement, on the known floor truth"),
+            Metric::new("residual_max_m", MetricType::F64, "m", "largest |floor height| after refinement, on the known floor truth"),
+            Metric::new("residual_rms_before_m", MetricType::F64, "m", "the same before refinement"),
+            Metric::new("residual_max_before_m", MetricType::F64, "m", "the same before refinement"),
+            Metric::new("nonfloor_edge_change_median", MetricType::F64, "", "median relative edge-length change of non-floor triangles"),
+            Metric::new("windows", MetricType::I64, "", "refinement windows"),
+            Metric::new("windows_fitted", MetricType::I64, "", "windows with enough floor to fit their own plane"),
         ]);
         StageInfo {
             kind: "floor_refine",
@@ -499,10 +496,10 @@ impl Stage for ObjectPrep {
             inputs: vec![],
             output: "object",
             metrics: vec![
-                m("vertices", MetricType::I64, "", "object vertices"),
-                m("triangles", MetricType::I64, "", "object triangles"),
-                m("radius_m", MetricType::F64, "m", "footprint radius about the centre"),
-                m("height_m", MetricType::F64, "m", "object height"),
+                Metric::new("vertices", MetricType::I64, "", "object vertices"),
+                Metric::new("triangles", MetricType::I64, "", "object triangles"),
+                Metric::new("radius_m", MetricType::F64, "m", "footprint radius about the centre"),
+                Metric::new("height_m", MetricType::F64, "m", "object height"),
             ],
             datasets: vec!["objects"],
         }
@@ -626,7 +623,7 @@ impl Stage for Split {
             ("objects_val", "objects in val"),
             ("objects_test", "objects in test"),
         ] {
-            metrics.push(m(name, MetricType::I64, "", desc));
+            metrics.push(Metric::new(name, MetricType::I64, "", desc));
         }
         StageInfo {
             kind: "split",
@@ -743,12 +740,12 @@ impl Stage for PlacementStage {
             ],
             output: "placement",
             metrics: vec![
-                m("receptacle", MetricType::Str, "", "NYU40 name of the support"),
-                m("surface_height_m", MetricType::F64, "m", "support height above the floor"),
-                m("clearance_m", MetricType::F64, "m", "distance to other scene geometry"),
-                m("edge_margin_m", MetricType::F64, "m", "free surface around the footprint"),
-                m("attempts", MetricType::I64, "", "candidates tried"),
-                m("split", MetricType::Str, "", "train, val or test"),
+                Metric::new("receptacle", MetricType::Str, "", "NYU40 name of the support"),
+                Metric::new("surface_height_m", MetricType::F64, "m", "support height above the floor"),
+                Metric::new("clearance_m", MetricType::F64, "m", "distance to other scene geometry"),
+                Metric::new("edge_margin_m", MetricType::F64, "m", "free surface around the footprint"),
+                Metric::new("attempts", MetricType::I64, "", "candidates tried"),
+                Metric::new("split", MetricType::Str, "", "train, val or test"),
             ],
             datasets: vec![],
         }
@@ -953,8 +950,23 @@ impl Default for WalkAlignParams {
     }
 }
 
-static SCENES: crate::cache::DigestCache<(PreparedScene, crate::walk::WallDistance)> = crate::cache::DigestCache::new(4);
+static PREPARED: crate::cache::DigestCache<PreparedScene> = crate::cache::DigestCache::new(4);
+static WALLS: crate::cache::DigestCache<crate::walk::WallDistance> = crate::cache::DigestCache::new(4);
 static MODELS: crate::cache::DigestCache<body::BodyModel> = crate::cache::DigestCache::new(2);
+static PARTS: crate::cache::DigestCache<body::PartSets> = crate::cache::DigestCache::new(2);
+
+/// A prepared-scene item, decoded once per process and shared by every stage that reads
+/// scenes (walk_align, grasp, infill, pen_filter).
+pub fn prepared_scene(item: &pipeline::ItemData) -> anyhow::Result<std::sync::Arc<PreparedScene>> {
+    PREPARED.get_or_try(&item.digest, || PreparedScene::decode(item))
+}
+
+/// The part sets (feet, soles, hands, ...) of a task's body model file, derived once per
+/// process.
+pub fn body_parts(task: &TaskCtx<'_>, file: &str) -> anyhow::Result<std::sync::Arc<body::PartSets>> {
+    let model = body_model(task, file)?;
+    PARTS.get_or_try(task.file_digest("body", file)?, || model.part_sets(&body::PartOptions::default()).map_err(anyhow::Error::from))
+}
 
 /// The body model file of a task, parsed once per process.
 pub fn body_model(task: &TaskCtx<'_>, file: &str) -> anyhow::Result<std::sync::Arc<body::BodyModel>> {
@@ -1019,12 +1031,12 @@ impl Stage for WalkAlign {
             ],
             output: "aligned_walk",
             metrics: vec![
-                m("candidates", MetricType::I64, "", "candidates sampled"),
-                m("valid_candidates", MetricType::I64, "", "candidates that passed every check (the search stops after `scored_candidates`)"),
-                m("end_distance_m", MetricType::F64, "m", "last-frame pelvis to object, xy"),
-                m("facing_deg", MetricType::F64, "deg", "angle between the last-frame heading and the direction to the object"),
-                m("scene_penetration_pct", MetricType::F64, "%", "body vertices in occupied voxels, worst frame"),
-                m("frames", MetricType::I64, "", "frames of the aligned walk"),
+                Metric::new("candidates", MetricType::I64, "", "candidates sampled"),
+                Metric::new("valid_candidates", MetricType::I64, "", "candidates that passed every check (the search stops after `scored_candidates`)"),
+                Metric::new("end_distance_m", MetricType::F64, "m", "last-frame pelvis to object, xy"),
+                Metric::new("facing_deg", MetricType::F64, "deg", "angle between the last-frame heading and the direction to the object"),
+                Metric::new("scene_penetration_pct", MetricType::F64, "%", "body vertices in occupied voxels, worst frame"),
+                Metric::new("frames", MetricType::I64, "", "frames of the aligned walk"),
             ],
             datasets: vec!["body"],
         }
@@ -1056,13 +1068,11 @@ impl Stage for WalkAlign {
         let clip = Motion::from_parquet(task.one("clips")?.part("motion.parquet")?)?;
         let scene_item = task.one("scenes")?;
         let settings = &p.settings;
-        let scene = SCENES.get_or_try(&scene_item.digest, || -> anyhow::Result<_> {
-            let ps = PreparedScene::decode(scene_item)?;
-            let walls = WallDistance::new(&ps.mesh, &settings.wall_labels, 0.05);
-            Ok((ps, walls))
-        })?;
+        let ps = prepared_scene(scene_item)?;
+        // The wall distance depends on the wall labels too.
+        let walls = WALLS.get_or_try(&format!("{}/{:?}", scene_item.digest, settings.wall_labels), || Ok::<_, anyhow::Error>(WallDistance::new(&ps.mesh, &settings.wall_labels, 0.05)))?;
         let model = body_model(task, &p.model_file)?;
-        let (ps, walls) = (&scene.0, &scene.1);
+        let (ps, walls) = (&*ps, &*walls);
         // The clip's joints and a body subsample, per frame.
         let (shaped, posed) = clip.pose(&model)?;
         let n = clip.frames();
@@ -1141,10 +1151,10 @@ impl Stage for DecimateStage {
             inputs: vec![Slot { name: "scenes", accepts: "scene", description: "prepared scenes" }],
             output: "scene",
             metrics: vec![
-                m("input_faces", MetricType::I64, "", "faces of the scene"),
-                m("output_faces", MetricType::I64, "", "faces of the collision copy"),
-                m("max_error", MetricType::F64, "", "largest collapse error, relative to the bounding-box diagonal"),
-                m("stop", MetricType::Str, "", "why decimation stopped: target, max_error or constraint_limit"),
+                Metric::new("input_faces", MetricType::I64, "", "faces of the scene"),
+                Metric::new("output_faces", MetricType::I64, "", "faces of the collision copy"),
+                Metric::new("max_error", MetricType::F64, "", "largest collapse error, relative to the bounding-box diagonal"),
+                Metric::new("stop", MetricType::Str, "", "why decimation stopped: target, max_error or constraint_limit"),
             ],
             datasets: vec![],
         }

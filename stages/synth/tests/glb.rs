@@ -2,29 +2,15 @@
 //! geom's writer, pass the Khronos glTF-Validator (`MOGRAS_GLTF_VALIDATOR` names
 //! tools/gltf/validate.mjs; without it the test says that it skipped, unless
 //! `MOGRAS_REQUIRE_TOOLS=1`).
+#[path = "../../../tests/support/mod.rs"]
+mod support;
+use support::khronos_validate;
+
 use body::{BodyModel, SMPLX_JOINT_NAMES};
 use geom::gltf_io::{top4_skin, BodyAnimation, GlbWriter, SkinnedBody};
 use synth::humanoid::synthetic_model_arrays;
 use synth::motion::{generate, MotionKind, MotionSpec, PathShape, FPS};
 use synth::scene::{generate_scene, SceneOptions};
-
-fn validate(bytes: &[u8], label: &str) {
-    let Some(script) = std::env::var_os("MOGRAS_GLTF_VALIDATOR").filter(|s| !s.is_empty()) else {
-        if std::env::var("MOGRAS_REQUIRE_TOOLS").as_deref() == Ok("1") {
-            panic!("MOGRAS_REQUIRE_TOOLS=1 but MOGRAS_GLTF_VALIDATOR (path to tools/gltf/validate.mjs) is not set");
-        }
-        eprintln!("skipped: Khronos validation of {label}: MOGRAS_GLTF_VALIDATOR (path to tools/gltf/validate.mjs) is not set");
-        return;
-    };
-    let dir = std::env::temp_dir().join(format!("mogras-synth-glb-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
-    let file = dir.join(format!("{label}.glb"));
-    std::fs::write(&file, bytes).unwrap();
-    let out = std::process::Command::new("node").arg(&script).arg(&file).output().expect("node runs");
-    let report = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
-    assert!(out.status.success(), "glTF-Validator found errors in {label}:\n{report}");
-    let _ = std::fs::remove_file(&file);
-}
 
 #[test]
 fn scene_glb_passes_the_validator() {
@@ -34,7 +20,7 @@ fn scene_glb_passes_the_validator() {
     mesh.labels = Some(s.labels.clone());
     mesh.instances = Some(s.instances.clone());
     let bytes = geom::gltf_io::write_glb_bytes(&mesh).unwrap();
-    validate(&bytes, "scene");
+    khronos_validate(&bytes, "scene");
     let back = geom::gltf_io::read_gltf_bytes(&bytes, "scene.glb").unwrap();
     assert_eq!(back.triangle_count(), s.triangles.len());
 }
@@ -50,7 +36,7 @@ fn posed_and_animated_body_glb_pass_the_validator() {
     let tris: Vec<[u32; 3]> = model.faces().outer_iter().map(|r| [r[0], r[1], r[2]]).collect();
     let mut posed = geom::Mesh::new(v.chunks(3).map(|c| [c[0] as f32, c[1] as f32, c[2] as f32]).collect(), tris.clone());
     posed.normals = Some(posed.compute_normals());
-    validate(&geom::gltf_io::write_glb_bytes(&posed).unwrap(), "posed_body");
+    khronos_validate(&geom::gltf_io::write_glb_bytes(&posed).unwrap(), "posed_body");
     // the clip as a skinned, animated body
     let rest = geom::Mesh::new(shaped.v_shaped.chunks(3).map(|c| [c[0] as f32, c[1] as f32, c[2] as f32]).collect(), tris);
     let weights: Vec<f32> = model.weights().iter().map(|&w| w as f32).collect();
@@ -76,5 +62,5 @@ fn posed_and_animated_body_glb_pass_the_validator() {
         animation: Some(BodyAnimation { name: "walk", times: &times, rotations: &rotations, root_translations: &root }),
     })
     .unwrap();
-    validate(&w.to_bytes(), "animated_body");
+    khronos_validate(&w.to_bytes(), "animated_body");
 }

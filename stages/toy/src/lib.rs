@@ -45,7 +45,7 @@ fn busy_work(seed: i64, iters: u64) -> i64 {
 }
 
 fn metric_value() -> Vec<Metric> {
-    vec![Metric { name: "value", ty: MetricType::I64, unit: "", description: "the item's value" }]
+    vec![Metric::new("value", MetricType::I64, "", "the item's value")]
 }
 
 /// Source: `count` items `n00000`.., value = index (+ the digest of an optional dataset file).
@@ -290,8 +290,8 @@ impl Stage for ToyReduce {
             inputs: vec![Slot { name: "values", accepts: "toy_number", description: "numbers" }],
             output: "toy_number",
             metrics: vec![
-                Metric { name: "value", ty: MetricType::I64, unit: "", description: "the sum" },
-                Metric { name: "items", ty: MetricType::I64, unit: "", description: "items summed" },
+                Metric::new("value", MetricType::I64, "", "the sum"),
+                Metric::new("items", MetricType::I64, "", "items summed"),
             ],
             datasets: vec![],
         }
