@@ -368,7 +368,12 @@ fn main() {
                     o
                 });
                 let c = median(cpu);
-                println!("profile {} {:.0}%: {} -> {} faces, median {:.2} ms wall, {:.2} ms cpu of {n}, {:.2} Mtri/s (cpu)", mesh.name, ratio * 100.0, mesh.triangles.len(), out.triangles.len(), t, c, mesh.triangles.len() as f64 / c / 1e3);
+                // A fingerprint of the output, so that a change meant to keep the results can be
+                // seen to keep them bit for bit.
+                let mut h = blake3::Hasher::new();
+                out.positions.iter().flatten().for_each(|x| _ = h.update(&x.to_le_bytes()));
+                out.triangles.iter().flatten().for_each(|x| _ = h.update(&x.to_le_bytes()));
+                println!("profile {} {:.0}%: {} -> {} faces, median {:.2} ms wall, {:.2} ms cpu of {n}, {:.2} Mtri/s (cpu), output {}", mesh.name, ratio * 100.0, mesh.triangles.len(), out.triangles.len(), t, c, mesh.triangles.len() as f64 / c / 1e3, &h.finalize().to_hex()[..12]);
             }
         }
         return;

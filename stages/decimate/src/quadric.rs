@@ -96,6 +96,13 @@ impl Quadric {
         e.max(0.0)
     }
 
+    /// The cost at the quadric's minimiser `p` (from [`Quadric::minimizer`]): there `A p = −b`,
+    /// so `pᵀAp + 2bᵀp + c = bᵀp + c`, a fifth of the work of [`Quadric::eval`].
+    #[inline]
+    pub fn eval_at_minimizer(&self, p: [f64; 3]) -> f64 {
+        (self.b0 * p[0] + self.b1 * p[1] + self.b2 * p[2] + self.c).max(0.0)
+    }
+
     /// The minimiser of the quadric, `A p = −b`, or `None` when `A` is ill-conditioned (flat or
     /// straight neighbourhoods, where the minimiser is a plane or a line and any choice along it
     /// is as good: the caller then falls back to the endpoints and the midpoint).
@@ -183,6 +190,11 @@ mod tests {
         let p = q.minimizer().expect("three independent planes");
         assert!((p[0] - 1.0).abs() < 1e-12 && (p[1] - 2.0).abs() < 1e-12 && (p[2] - 3.0).abs() < 1e-12);
         assert!(q.eval(p) < 1e-20);
+        assert!(q.eval_at_minimizer(p) < 1e-12);
+        let mut r = q;
+        r.add(&Quadric::from_point_normal([0.0, 0.0, 1.0], [0.6, 0.0, 0.8], 1.5));
+        let m = r.minimizer().expect("well conditioned");
+        assert!((r.eval_at_minimizer(m) - r.eval(m)).abs() < 1e-12 * (1.0 + r.eval(m)));
         assert!((q.eval([2.0, 2.0, 3.0]) - 1.0).abs() < 1e-12);
         assert!((q.w - 3.5).abs() < 1e-12);
     }

@@ -744,11 +744,10 @@ fn plan_collapse(work: &Work, u: u32, v: u32) -> Option<Plan> {
             let mid = [0.5 * (pu[0] + pv[0]), 0.5 * (pu[1] + pv[1]), 0.5 * (pu[2] + pv[2])];
             // An optimum far outside the edge comes from a nearly singular quadric; using it
             // would spike the surface, so it counts as ill-conditioned.
-            let candidate = match q.minimizer() {
-                Some(p) if dot(sub(p, mid), sub(p, mid)) <= 4.0 * len2 => p,
-                _ => mid,
+            let (candidate, c) = match q.minimizer() {
+                Some(p) if dot(sub(p, mid), sub(p, mid)) <= 4.0 * len2 => (p, q.eval_at_minimizer(p)),
+                _ => (mid, q.eval(mid)),
             };
-            let c = q.eval(candidate);
             // Ties go to the endpoints: exact input positions survive (cube corners).
             if c < best.cost * (1.0 - 1e-9) {
                 best = Plan { keep: best.keep, remove: best.remove, pos: candidate, cost: c, priority: 0.0 };
@@ -764,21 +763,24 @@ fn plan_collapse(work: &Work, u: u32, v: u32) -> Option<Plan> {
 
 /// The collapse queue: a min-queue with lazy invalidation over the f32 bit patterns of the
 /// costs (non-negative finite floats order like their bits). Entries wait in 4096 buckets by
-/// the top 12 bits of their key (a sixteenth of an octave of cost each), an append; only the
-/// lowest non-empty bucket is a binary heap over the full keys, built when it becomes the
-/// lowest. Each entry so moves once, where a radix heap moved it once per bit level it went
-/// down (about six times, a fifth of the loop's time), and pops sift through a heap of only
-/// the entries within a sixteenth of an octave of the minimum, which stays in cache. Keys never
-/// go below the last popped one: a collapse can produce a cheaper edge than itself, which is
-/// clamped to the current key and so is popped next, as an exact heap would also do.
+/// the top 12 bits of their key (a sixteenth of an octave of cost each), an append; the lowest
+/// non-empty bucket is sorted once when it becomes the lowest and then popped from its end, so
+/// each entry moves once on the way in and a pop is a read (a binary heap over the bucket cost
+/// a sift of about ten levels per pop, with six stale entries popped for every collapse).
+/// Entries pushed into that bucket after it was sorted (keys never go below the last popped
+/// one: a collapse can produce a cheaper edge than itself, which is clamped to the current key
+/// and so is popped next, as an exact heap would also do) wait in a small binary heap beside
+/// it, and a pop takes the smaller of the two fronts: the order is exactly that of one heap.
 ///
 /// An entry is the key, the endpoints and their version stamps at push time (low 16 bits: a
 /// wrapped stamp only lets a stale entry through, which is harmless since every popped
 /// collapse is re-planned and re-checked), packed into a u128 that orders by key first.
 struct CollapseQueue {
     buckets: Vec<Vec<u128>>,
-    /// The entries of bucket `current`.
-    front: std::collections::BinaryHeap<std::cmp::Reverse<u128>>,
+    /// The entries of bucket `current` at the time it became the lowest, sorted descending.
+    sorted: Vec<u128>,
+    /// Entries pushed into bucket `current` since.
+    late: std::collections::BinaryHeap<std::cmp::Reverse<u128>>,
     current: usize,
     last: u32,
     len: usize,
@@ -790,7 +792,7 @@ const BUCKET_SHIFT: u32 = 19;
 
 impl CollapseQueue {
     fn new() -> Self {
-        CollapseQueue { buckets: vec![Vec::new(); QUEUE_BUCKETS], front: Default::default(), current: 0, last: 0, len: 0 }
+        CollapseQueue { buckets: vec![Vec::new(); QUEUE_BUCKETS], sorted: Vec::new(), late: Default::default(), current: 0, last: 0, len: 0 }
     }
 
     #[inline]
@@ -800,7 +802,7 @@ impl CollapseQueue {
         let b = (key >> BUCKET_SHIFT) as usize;
         // `key >= last`, whose bucket is `current`, so `b >= current`.
         if b == self.current {
-            self.front.push(std::cmp::Reverse(item));
+            self.late.push(std::cmp::Reverse(item));
         } else {
             self.buckets[b].push(item);
         }
@@ -810,12 +812,18 @@ impl CollapseQueue {
     /// The cheapest entry as (u, v, stamp_u mod 2¹⁶, stamp_v mod 2¹⁶).
     #[inline]
     fn pop(&mut self) -> Option<[u32; 4]> {
-        while self.front.is_empty() {
+        while self.sorted.is_empty() && self.late.is_empty() {
             let next = (self.current + 1..QUEUE_BUCKETS).find(|&b| !self.buckets[b].is_empty())?;
             self.current = next;
-            self.front = std::mem::take(&mut self.buckets[next]).into_iter().map(std::cmp::Reverse).collect();
+            // The emptied bucket keeps the previous front's allocation for its next entries.
+            std::mem::swap(&mut self.sorted, &mut self.buckets[next]);
+            self.sorted.sort_unstable_by(|a, b| b.cmp(a));
         }
-        let std::cmp::Reverse(item) = self.front.pop()?;
+        let item = match (self.sorted.last(), self.late.peek()) {
+            (Some(&a), Some(&std::cmp::Reverse(b))) if b < a => self.late.pop().map(|r| r.0),
+            (Some(_), _) => self.sorted.pop(),
+            (None, _) => self.late.pop().map(|r| r.0),
+        }?;
         self.len -= 1;
         self.last = (item >> 96) as u32;
         Some([(item >> 64) as u32, (item >> 32) as u32, (item as u32) >> 16, item as u32 & 0xffff])
@@ -833,8 +841,10 @@ impl CollapseQueue {
             }
             len += b.len();
         }
-        self.front.retain(|e| fresh(&e.0));
-        self.len = len + self.front.len();
+        // `retain` keeps the order, so the front stays sorted.
+        self.sorted.retain(fresh);
+        self.late.retain(|e| fresh(&e.0));
+        self.len = len + self.sorted.len() + self.late.len();
     }
 }
 
