@@ -424,14 +424,17 @@ fn main() {
                     timed(&mut times[0], &mut || fa = Some(run_fa(mesh, ratio, fa_weights())));
                     peak_fa = Some((PEAK.load(Ordering::Relaxed) - base) as f64 / nf as f64);
                     timed(&mut times[1], &mut || qem = Some(run_fa(mesh, ratio, Weights::PLAIN_QEM)));
+                    // On the same thread as FA-QEM: a rayon worker allocates from its own
+                    // malloc arena, which returns freed memory to the system more eagerly than
+                    // the main thread's, so each run there pays its page faults again.
+                    timed(&mut times[2], &mut || mo = Some(meshopt::simplify(&indices, &adapter, target * 3, 1.0, meshopt::SimplifyOptions::None, None)));
+                    let (mut idx, mut pos) = (indices.clone(), mesh.positions.clone());
+                    timed(&mut times[3], &mut || {
+                        let n = meshopt::simplify_with_update(&mut idx, &mut pos, &mut [], &[], 0, None, target * 3, 1.0, meshopt::SimplifyOptions::None, None);
+                        idx.truncate(n);
+                    });
+                    mu = Some((std::mem::take(&mut idx), std::mem::take(&mut pos)));
                 });
-                timed(&mut times[2], &mut || mo = Some(meshopt::simplify(&indices, &adapter, target * 3, 1.0, meshopt::SimplifyOptions::None, None)));
-                let (mut idx, mut pos) = (indices.clone(), mesh.positions.clone());
-                timed(&mut times[3], &mut || {
-                    let n = meshopt::simplify_with_update(&mut idx, &mut pos, &mut [], &[], 0, None, target * 3, 1.0, meshopt::SimplifyOptions::None, None);
-                    idx.truncate(n);
-                });
-                mu = Some((std::mem::take(&mut idx), std::mem::take(&mut pos)));
                 if nf >= 300_000 {
                     both.install(|| {
                         let c0 = process_cpu_ms();
