@@ -323,7 +323,11 @@ fn unflat(i: &[u32]) -> Vec<[u32; 3]> {
 }
 
 fn main() {
-    let runs: usize = std::env::var("BENCH_RUNS").ok().and_then(|s| s.parse().ok()).unwrap_or(5).max(1);
+    // Small meshes take milliseconds, where one preemption on this shared machine moves a
+    // median of five; they get fifteen runs.
+    let runs_env: Option<usize> = std::env::var("BENCH_RUNS").ok().and_then(|s| s.parse().ok()).map(|r: usize| r.max(1));
+    let runs = runs_env.unwrap_or(5);
+    let runs_for = |faces: usize| runs_env.unwrap_or(if faces < SMALL_MESH { 15 } else { 5 });
     let samples: usize = std::env::var("BENCH_SAMPLES").ok().and_then(|s| s.parse().ok()).unwrap_or(200_000);
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..");
     let shared = std::env::var("MOGRAS_SHARED_MESHES").map(PathBuf::from).unwrap_or_else(|_| root.join("../shared/data/meshes"));
@@ -333,7 +337,7 @@ fn main() {
         .and_then(|s| s.lines().find(|l| l.starts_with("model name")).map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string()))
         .unwrap_or_else(|| "unknown CPU".into());
     let cores = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
-    println!("bench_decimate: {cpu}, {cores} cores; runs {runs} (median), metrics samples {samples} per direction + vertices, seed 7");
+    println!("bench_decimate: {cpu}, {cores} cores; runs {} (median), metrics samples {samples} per direction + vertices, seed 7", runs_text(runs_env));
 
     let mut meshes = Vec::new();
     let paths = shared_meshes(&shared);
@@ -417,6 +421,7 @@ fn main() {
                 f();
                 times.push(t0.elapsed().as_secs_f64() * 1e3);
             };
+            let runs = runs_for(nf);
             for _ in 0..runs {
                 serial.install(|| {
                     PEAK.store(LIVE.load(Ordering::Relaxed), Ordering::Relaxed);
@@ -485,12 +490,23 @@ fn main() {
             ablation.push((label.to_string(), i, row));
         }
     }
-    write_outputs(&out_dir, &cpu, cores, runs, samples, &rows, &ablation, &parallel_lines);
+    write_outputs(&out_dir, &cpu, cores, &runs_text(runs_env), samples, &rows, &ablation, &parallel_lines);
 }
 
 /// Writes the synthetic scenes as OBJ, runs tools/bench_meshlab.py over every mesh and reads
 /// back its (mesh, ratio ‰) → (median ms, output path) table; empty when python3 or pymeshlab
 /// is missing (the script says which).
+/// Meshes below this many triangles get more timed runs ([`runs_text`]).
+const SMALL_MESH: usize = 100_000;
+
+/// The timed-run counts, as the outputs state them.
+fn runs_text(env: Option<usize>) -> String {
+    match env {
+        Some(r) => format!("{r} runs"),
+        None => format!("15 runs for meshes under {SMALL_MESH} triangles, 5 above (MeshLab: 5)"),
+    }
+}
+
 fn run_meshlab(root: &Path, shared: &Path, meshes: &[Mesh], runs: usize) -> std::collections::HashMap<(String, u32), (f64, PathBuf)> {
     let mut table = std::collections::HashMap::new();
     let dir = std::env::temp_dir().join("mogras-bench-decimate");
@@ -623,7 +639,7 @@ fn opt(x: Option<f64>, digits: usize) -> String {
 }
 
 #[allow(clippy::too_many_arguments)]
-fn write_outputs(dir: &Path, cpu: &str, cores: usize, runs: usize, samples: usize, rows: &[Row], ablation: &[(String, usize, Row)], parallel: &[String]) {
+fn write_outputs(dir: &Path, cpu: &str, cores: usize, runs: &str, samples: usize, rows: &[Row], ablation: &[(String, usize, Row)], parallel: &[String]) {
     let mut csv = String::from("mesh,input_faces,method,ratio,target_faces,output_faces,time_ms,threads,input_mtris_per_s,hausdorff,chamfer,normal_consistency,uv_error,color_error,boundary_length_kept,sharp_length_kept,sharp_edges,peak_bytes_per_input_tri,note\n");
     for r in rows {
         let _ = writeln!(csv, "{},{},{},{},{},{},{:.3},{},{:.3},{:.6},{:.7},{:.5},{},{},{:.4},{:.4},{},{},{}", r.mesh, r.input_faces, r.method, r.ratio, r.target_faces, r.output_faces, r.time_ms, r.threads, r.input_faces as f64 / r.time_ms / 1e3, r.hausdorff, r.chamfer, r.normal_consistency, opt(r.uv_error, 6), opt(r.color_error, 6), r.boundary_kept, r.sharp_kept, r.sharp_edges, opt(r.peak_bytes_per_tri, 1), r.note);
@@ -632,7 +648,7 @@ fn write_outputs(dir: &Path, cpu: &str, cores: usize, runs: usize, samples: usiz
     md.push_str(DOC_HEAD);
     let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
     let load = load.split_whitespace().take(3).collect::<Vec<_>>().join(" ");
-    let _ = writeln!(md, "## Measurements\n\nMachine: {cpu}, {cores} cores, shared with other work (load average at the end of the run: {load}; wall times include waiting for a core). Times: the decimation call alone, median of {runs} runs, the methods taking turns within each round, one thread (rayon pool of 1) unless stated; meshoptimizer through the `meshopt` crate in the same process on the same loaded arrays (target_error 1.0, so only the face count stops it; `simplify_with_update` on positions only). Metrics: symmetric Hausdorff and Chamfer (mean of the two one-sided mean distances, not squared), normalised by the input's bounding-box diagonal, from {samples} area-uniform samples per direction plus the vertices, exact point–triangle distances (geom's BVH), sampling seed 7; NC = mean |cos| normal consistency. Boundary / sharp kept = total length of open-border edges / of edges with dihedral > 30° in the output over the input's.\n");
+    let _ = writeln!(md, "## Measurements\n\nMachine: {cpu}, {cores} cores, shared with other work (load average at the end of the run: {load}; wall times include waiting for a core). Times: the decimation call alone, median of {runs}, the methods taking turns within each round, one thread (rayon pool of 1) unless stated; meshoptimizer through the `meshopt` crate in the same process on the same loaded arrays (target_error 1.0, so only the face count stops it; `simplify_with_update` on positions only). Metrics: symmetric Hausdorff and Chamfer (mean of the two one-sided mean distances, not squared), normalised by the input's bounding-box diagonal, from {samples} area-uniform samples per direction plus the vertices, exact point–triangle distances (geom's BVH), sampling seed 7; NC = mean |cos| normal consistency. Boundary / sharp kept = total length of open-border edges / of edges with dihedral > 30° in the output over the input's.\n");
     for ratio in [0.1, 0.01] {
         let _ = writeln!(md, "## {:.0} % of the input faces\n", ratio * 100.0);
         let _ = writeln!(md, "| mesh | input tris | method | output faces | time ms | Mtri/s | Hausdorff | Chamfer | NC | boundary kept | sharp kept | UV err | colour err |");
