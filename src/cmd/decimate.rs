@@ -2,7 +2,7 @@
 //! comparison of two meshes (the `decimate` library; file I/O from `geom`).
 //!
 //! Exit codes: 0 success; 2 invalid command line or settings; 3 a file could not be read or
-//! written; 4 the mesh is invalid (non-finite values, bad indices).
+//! written; 4 a file's content is not a valid mesh (malformed, non-finite values, bad indices).
 
 use std::path::{Path, PathBuf};
 use std::time::Instant;
@@ -121,7 +121,12 @@ pub fn read_mesh(path: &Path) -> Result<Mesh> {
         "glb" | "gltf" => geom::gltf_io::read_gltf(path),
         other => return Err(Failure::Usage(format!("{}: unknown mesh extension `{other}` (expected ply, obj, glb)", path.display())).into()),
     };
-    mesh.with_context(|| format!("reading {}", path.display()))
+    // The readers name the file in their errors. A file that could be read but is no valid
+    // mesh is the mesh's failure (exit 4), not an I/O one.
+    mesh.map_err(|e| match e {
+        geom::Error::Io { .. } => anyhow::Error::from(e).context("reading mesh"),
+        other => Failure::Mesh(format!("reading mesh: {other}")).into(),
+    })
 }
 
 pub fn write_mesh(path: &Path, mesh: &Mesh) -> Result<()> {
@@ -131,7 +136,7 @@ pub fn write_mesh(path: &Path, mesh: &Mesh) -> Result<()> {
         "glb" => geom::gltf_io::write_glb(path, mesh),
         other => return Err(Failure::Usage(format!("{}: unknown mesh extension `{other}` (expected ply, obj, glb)", path.display())).into()),
     };
-    r.with_context(|| format!("writing {}", path.display()))
+    r.context("writing mesh")
 }
 
 /// The library's view of a `geom::Mesh`. Labels and instances are both discrete: their pairs
