@@ -607,8 +607,10 @@ and UV are interpolated along the edge at the projection of the new position (so
 the input range); labels are never interpolated.
 
 Queue: a monotone min-queue over the costs' f32 bits with lazy invalidation by 16-bit version
-stamps: 4096 buckets by the keys' top 12 bits (1/16 octave of cost each), of which only the
-lowest is a binary heap; entries whose endpoints changed are skipped and periodically compacted.
+stamps: 4096 buckets by the keys' top 12 bits (1/16 octave of cost each); the lowest is sorted
+once when it comes up and popped from its end, with a small binary heap beside it for entries
+pushed into it later (the order is exactly a heap's); entries whose endpoints changed are
+skipped and periodically compacted.
 A short-edge tie-break (10⁻⁶ · |e|² · area) spreads collapses over exactly flat regions.
 
 Records: one 128-byte record per vertex (position, face-list range, label, flags, quadric: two
