@@ -641,10 +641,20 @@ fn opt(x: Option<f64>, digits: usize) -> String {
 }
 
 #[allow(clippy::too_many_arguments)]
+/// A normalised distance with `decimals` places, or in scientific notation when that would
+/// show only zeros (near-exact results, whose ratios the target table still compares).
+fn dist(x: f64, decimals: usize) -> String {
+    if x != 0.0 && x.abs() < 10f64.powi(-(decimals as i32)) {
+        format!("{x:.2e}")
+    } else {
+        format!("{x:.decimals$}")
+    }
+}
+
 fn write_outputs(dir: &Path, cpu: &str, cores: usize, runs: &str, samples: usize, rows: &[Row], ablation: &[(String, usize, Row)], parallel: &[String]) {
     let mut csv = String::from("mesh,input_faces,method,ratio,target_faces,output_faces,time_ms,threads,input_mtris_per_s,hausdorff,chamfer,normal_consistency,uv_error,color_error,boundary_length_kept,sharp_length_kept,sharp_edges,peak_bytes_per_input_tri,note\n");
     for r in rows {
-        let _ = writeln!(csv, "{},{},{},{},{},{},{:.3},{},{:.3},{:.6},{:.7},{:.5},{},{},{:.4},{:.4},{},{},{}", r.mesh, r.input_faces, r.method, r.ratio, r.target_faces, r.output_faces, r.time_ms, r.threads, r.input_faces as f64 / r.time_ms / 1e3, r.hausdorff, r.chamfer, r.normal_consistency, opt(r.uv_error, 6), opt(r.color_error, 6), r.boundary_kept, r.sharp_kept, r.sharp_edges, opt(r.peak_bytes_per_tri, 1), r.note);
+        let _ = writeln!(csv, "{},{},{},{},{},{},{:.3},{},{:.3},{:.4e},{:.4e},{:.5},{},{},{:.4},{:.4},{},{},{}", r.mesh, r.input_faces, r.method, r.ratio, r.target_faces, r.output_faces, r.time_ms, r.threads, r.input_faces as f64 / r.time_ms / 1e3, r.hausdorff, r.chamfer, r.normal_consistency, opt(r.uv_error, 6), opt(r.color_error, 6), r.boundary_kept, r.sharp_kept, r.sharp_edges, opt(r.peak_bytes_per_tri, 1), r.note);
     }
     let mut md = String::new();
     md.push_str(DOC_HEAD);
@@ -656,7 +666,7 @@ fn write_outputs(dir: &Path, cpu: &str, cores: usize, runs: &str, samples: usize
         let _ = writeln!(md, "| mesh | input tris | method | output faces | time ms | Mtri/s | Hausdorff | Chamfer | NC | boundary kept | sharp kept | UV err | colour err |");
         let _ = writeln!(md, "|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
         for r in rows.iter().filter(|r| r.ratio == ratio) {
-            let _ = writeln!(md, "| {} | {} | {}{} | {} | {:.2} | {:.2} | {:.5} | {:.6} | {:.4} | {:.3} | {:.3} | {} | {} |", r.mesh, r.input_faces, r.method, if r.threads > 1 { format!(" ({} threads)", r.threads) } else { String::new() }, r.output_faces, r.time_ms, r.input_faces as f64 / r.time_ms / 1e3, r.hausdorff, r.chamfer, r.normal_consistency, r.boundary_kept, r.sharp_kept, opt(r.uv_error, 5), opt(r.color_error, 5));
+            let _ = writeln!(md, "| {} | {} | {}{} | {} | {:.2} | {:.2} | {} | {} | {:.4} | {:.3} | {:.3} | {} | {} |", r.mesh, r.input_faces, r.method, if r.threads > 1 { format!(" ({} threads)", r.threads) } else { String::new() }, r.output_faces, r.time_ms, r.input_faces as f64 / r.time_ms / 1e3, dist(r.hausdorff, 5), dist(r.chamfer, 6), r.normal_consistency, r.boundary_kept, r.sharp_kept, opt(r.uv_error, 5), opt(r.color_error, 5));
         }
         let _ = writeln!(md);
     }
@@ -733,7 +743,7 @@ fn write_outputs(dir: &Path, cpu: &str, cores: usize, runs: &str, samples: usize
     let _ = writeln!(md, "| mesh | configuration | Hausdorff | Chamfer | UV err | NC |");
     let _ = writeln!(md, "|---|---|---:|---:|---:|---:|");
     for (label, _, r) in ablation {
-        let _ = writeln!(md, "| {} | {} | {:.5} | {:.6} | {} | {:.4} |", r.mesh, label, r.hausdorff, r.chamfer, opt(r.uv_error, 5), r.normal_consistency);
+        let _ = writeln!(md, "| {} | {} | {} | {} | {} | {:.4} |", r.mesh, label, dist(r.hausdorff, 5), dist(r.chamfer, 6), opt(r.uv_error, 5), r.normal_consistency);
     }
     // Ratios of absent features (no open border, no sharp edge) read as a dash, not NaN.
     let md = md.replace("| NaN |", "| – |").replace("| NaN |", "| – |").replace("| NaN (best) |", "| – |");
