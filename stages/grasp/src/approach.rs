@@ -112,7 +112,7 @@ impl Default for ApproachSettings {
             approach_m: 0.15,
             max_hand_penetration_m: 0.004,
             keep: 3,
-            max_examined: 16,
+            max_examined: 32,
             close: CloseSettings::default(),
         }
     }
@@ -177,6 +177,9 @@ fn trace(object: &ObjectGeom, from: DVec3, to: DVec3) -> Option<DVec3> {
     None
 }
 
+/// Length of the forearm checked for the way in, m.
+const FOREARM_M: f64 = 0.3;
+
 /// Contact threshold for candidate contacts, m (the hand is closed to 1 mm).
 pub const CANDIDATE_CONTACT_M: f64 = 0.005;
 
@@ -236,8 +239,17 @@ impl Examine<'_> {
             sparse.clone().all(|i| clear(pts[i] + back))
         }) {
             Some(&mut why.blocked_path)
-        } else if !(1..=6).all(|k| clear(wrist_pos + (shoulder - wrist_pos) * (k as f64 / 8.0))) {
-            // The forearm's way in: the wrist back toward the shoulder.
+        } else if !{
+            // The forearm's way in: the line from the wrist toward the shoulder, over a
+            // forearm's length (30 cm, or three quarters of the way when closer), every
+            // centimetre, so that no panel is stepped over; beyond it the elbow can bend
+            // around what the straight line would meet.
+            let to_shoulder = shoulder - wrist_pos;
+            let reach = (0.75 * to_shoulder.length()).min(FOREARM_M);
+            let steps = (reach / 0.01).ceil() as usize;
+            let dir = to_shoulder.normalize_or_zero();
+            (1..=steps).all(|k| clear(wrist_pos + dir * (reach * k as f64 / steps as f64)))
+        } {
             Some(&mut why.blocked_forearm)
         } else {
             None
@@ -309,7 +321,8 @@ pub fn candidates(hand: &HandModel, object: &ObjectGeom, scene: &SceneGeom<'_>, 
     let half_height = 0.5 * (object.max.z - object.min.z);
     let mut rays = Vec::new();
     for &elev in &s.elevations_deg {
-        let steps = if elev >= 89.9 { 1 } else { s.azimuths.max(1) };
+        // From straight above every azimuth is the same ray; it turns the hand instead.
+        let steps = s.azimuths.max(1);
         let heights: &[f64] = if elev.abs() < 1e-6 { &s.side_heights } else { &[0.0] };
         for a in 0..steps {
             for &h in heights {
@@ -337,9 +350,11 @@ pub fn candidates(hand: &HandModel, object: &ObjectGeom, scene: &SceneGeom<'_>, 
                 why.no_surface += 1;
                 continue;
             }
-            // Thumb side up on side approaches; on top approaches, toward the body.
+            // Thumb side up on side approaches; on a face looking up, along the approach's
+            // azimuth (toward the body first), so that a flat object in a cramped spot gets
+            // every turn of the hand tried.
             let up_t = DVec3::Z - normal * normal.z;
-            let lateral = if up_t.length() > 0.5 { up_t } else { to_body - normal * normal.dot(to_body) };
+            let lateral = if up_t.length() > 0.5 { up_t } else { horizontal - normal * normal.dot(horizontal) };
             let (wrist_rot, wrist_pos) = hand.place(surface + normal * s.palm_gap_m, normal, lateral);
             if wrist_pos.distance(shoulder) > s.max_reach_m {
                 why.out_of_reach += 1;
