@@ -200,6 +200,36 @@ impl Examine<'_> {
     fn examine(&self, start: HandPose, surface: DVec3, normal: DVec3, pre: f64, close: bool, why: &mut Discarded) -> Option<Candidate> {
         let Examine { hand, object, scene, shoulder, s, .. } = *self;
         let all = 0..hand.len();
+        // With the exact signed distance, only it decides: voxels a few centimetres wide
+        // would block every hand resting near the support surface.
+        let clear = |p: DVec3| match scene.sdf {
+            Some(_) => scene.distance(p, 0.02) > -1e-3,
+            None => !(scene.occupied)(p.as_vec3().to_array()),
+        };
+        // The forearm's way in: the line from the wrist toward the shoulder, over a forearm's
+        // length (30 cm, or three quarters of the way when closer), every centimetre, so that
+        // no panel is stepped over; beyond it the elbow can bend around what the straight
+        // line would meet.
+        let forearm_clear = |wrist: DVec3| {
+            let to_shoulder = shoulder - wrist;
+            let reach = (0.75 * to_shoulder.length()).min(FOREARM_M);
+            let steps = (reach / 0.01).ceil() as usize;
+            let dir = to_shoulder.normalize_or_zero();
+            (1..=steps).all(|k| clear(wrist + dir * (reach * k as f64 / steps as f64)))
+        };
+        // Neither the palm nor the wrist moves when the fingers close: a palm inside the scene
+        // or a blocked forearm is blocked whatever they do, and closing them (most of an
+        // examination's time) is skipped. (The back-off below moves them by millimetres.)
+        if !hand.positions(&start, hand.palm().iter().copied()).into_iter().all(clear) {
+            why.blocked_hand += 1;
+            why.blocked += 1;
+            return None;
+        }
+        if !forearm_clear(start.wrist_pos) {
+            why.blocked_forearm += 1;
+            why.blocked += 1;
+            return None;
+        }
         let stop = |p: DVec3| object.distance(p, 0.03).min(scene.distance(p, 0.03));
         let mut pose = start;
         let (mut closed, mut pts, mut dist);
@@ -224,12 +254,6 @@ impl Examine<'_> {
             why.hand_in_object += 1;
             return None;
         }
-        // With the exact signed distance, only it decides: voxels a few centimetres wide
-        // would block every hand resting near the support surface.
-        let clear = |p: DVec3| match scene.sdf {
-            Some(_) => scene.distance(p, 0.02) > -1e-3,
-            None => !(scene.occupied)(p.as_vec3().to_array()),
-        };
         let sparse = (0..hand.len()).step_by(4);
         let steps_back = (s.approach_m / 0.025).ceil() as usize;
         let blocked = if !pts.iter().all(|p| clear(*p)) {
@@ -239,17 +263,7 @@ impl Examine<'_> {
             sparse.clone().all(|i| clear(pts[i] + back))
         }) {
             Some(&mut why.blocked_path)
-        } else if !{
-            // The forearm's way in: the line from the wrist toward the shoulder, over a
-            // forearm's length (30 cm, or three quarters of the way when closer), every
-            // centimetre, so that no panel is stepped over; beyond it the elbow can bend
-            // around what the straight line would meet.
-            let to_shoulder = shoulder - wrist_pos;
-            let reach = (0.75 * to_shoulder.length()).min(FOREARM_M);
-            let steps = (reach / 0.01).ceil() as usize;
-            let dir = to_shoulder.normalize_or_zero();
-            (1..=steps).all(|k| clear(wrist_pos + dir * (reach * k as f64 / steps as f64)))
-        } {
+        } else if !forearm_clear(wrist_pos) {
             Some(&mut why.blocked_forearm)
         } else {
             None
