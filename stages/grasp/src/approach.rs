@@ -177,6 +177,50 @@ fn trace(object: &ObjectGeom, from: DVec3, to: DVec3) -> Option<DVec3> {
     None
 }
 
+/// A placement before the fingers close: pre-score, surface point, its outward normal, wrist.
+type Placement = (f64, DVec3, DVec3, DMat3, DVec3);
+
+/// Placements on the rim of an open object (a bowl): when a vertical ray down the middle does
+/// not meet the object within its top 30 %, the object has a cavity that the rays aimed at its
+/// centre fall into. Then for each azimuth the rim's lip (the highest surface point traced
+/// from above along the radius) gets the palm facing down on it, the hand turned either way
+/// along the rim, so that the fingers reach over the outer wall and the thumb into the cavity.
+fn rim_placements(hand: &HandModel, object: &ObjectGeom, shoulder: DVec3, to_body: DVec3, s: &ApproachSettings, placed: &mut Vec<Placement>, why: &mut Discarded) {
+    let (c, height) = (object.center, object.max.z - object.min.z);
+    let above = object.max.z + 0.05;
+    if height <= 0.0 || trace(object, DVec3::new(c.x, c.y, above), DVec3::new(c.x, c.y, object.max.z - 0.3 * height)).is_some() {
+        return;
+    }
+    let reach_r = 0.5 * (object.max.x - object.min.x).max(object.max.y - object.min.y);
+    let side = DVec3::Z.cross(to_body);
+    for a in 0..s.azimuths.max(1) {
+        let az = std::f64::consts::TAU * a as f64 / s.azimuths.max(1) as f64;
+        let h = to_body * az.cos() + side * az.sin();
+        // The lip: the highest hit of vertical rays from the outside inward, every 3 mm.
+        let lip = (0..=(0.5 * reach_r / 0.003) as usize)
+            .filter_map(|k| {
+                let at = DVec3::new(c.x, c.y, 0.0) + h * (reach_r - 0.003 * k as f64);
+                trace(object, DVec3::new(at.x, at.y, above), DVec3::new(at.x, at.y, object.min.z))
+            })
+            .max_by(|p, q| p.z.total_cmp(&q.z));
+        for sign in [1.0, -1.0] {
+            why.directions += 1;
+            let Some(surface) = lip else {
+                why.no_surface += 1;
+                continue;
+            };
+            let (wrist_rot, wrist_pos) = hand.place(surface + DVec3::Z * s.palm_gap_m, DVec3::Z, DVec3::Z.cross(h) * sign);
+            if wrist_pos.distance(shoulder) > s.max_reach_m {
+                why.out_of_reach += 1;
+                continue;
+            }
+            // The side of the rim facing the body first, like the side approaches.
+            let pre = wrist_pos.distance(shoulder) + 0.25 * (1.0 - h.dot(to_body));
+            placed.push((pre, surface, DVec3::Z, wrist_rot, wrist_pos));
+        }
+    }
+}
+
 /// Length of the forearm checked for the way in, m.
 const FOREARM_M: f64 = 0.3;
 
@@ -378,6 +422,7 @@ pub fn candidates(hand: &HandModel, object: &ObjectGeom, scene: &SceneGeom<'_>, 
             placed.push((pre, surface, normal, wrist_rot, wrist_pos));
         }
     }
+    rim_placements(hand, object, shoulder, to_body, s, &mut placed, &mut why);
     placed.sort_by(|a, b| a.0.total_cmp(&b.0));
     why.not_examined = placed.len().saturating_sub(s.max_examined);
     placed.truncate(s.max_examined);

@@ -266,3 +266,32 @@ fn onnx_grasp_proposals_follow_the_contract_and_reach_contact() {
     assert!(e.contains("one hand"), "{e}");
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+#[test]
+fn a_bowl_on_a_table_is_grasped_by_its_rim() {
+    let b = body();
+    let (pose, transl) = standing(b);
+    // A low open bowl on a table: side approaches put the palm into the table top and rays
+    // from above fall into the cavity, so only a placement on the rim can grasp it.
+    let (cx, cy) = (0.15f32, -0.42f32);
+    let obj = object("bowl", [cx, cy, 0.83]);
+    let top = obj.min.z as f32;
+    let table = [([cx - 0.4, cy - 0.3, top - 0.04], [cx + 0.4, cy + 0.3, top])];
+    let mesh = boxes(&table);
+    let sdf = SignedDistance::new(&mesh.positions, &mesh.triangles);
+    let inside = move |p: [f32; 3]| table.iter().any(|(lo, hi)| (0..3).all(|k| p[k] >= lo[k] && p[k] <= hi[k]));
+    let scene = SceneGeom { occupied: &inside, floor: &no_floor_below, sdf: Some(&sdf) };
+    let g = match synthesize(&World { model: &b.model, shaped: &b.shaped, parts: &b.parts, object: &obj, scene: &scene }, pose, transl, &GraspSettings::default()).unwrap() {
+        Outcome::Accepted(g) => g,
+        Outcome::Rejected { reason, metrics } => panic!("the bowl was rejected: {reason} ({metrics:?})"),
+    };
+    let m = &g.metrics;
+    assert!(m.fingertip_contacts >= 3 && m.palm_contact, "{m:?}");
+    assert_eq!(m.object_penetration_pct, 0.0, "{m:?}");
+    assert!(m.scene_penetration_pct <= 3.0, "{m:?}");
+    // The hand is over the rim, not beside the bowl.
+    let kin = b.model.kinematics(&b.shaped, &g.full_pose);
+    let wrist = kin.world_pos[body::joint_index("right_wrist").unwrap()] + DVec3::from(g.transl);
+    assert!(wrist.z > obj.max.z, "wrist at {:.3} m, rim at {:.3} m", wrist.z, obj.max.z);
+}
+
