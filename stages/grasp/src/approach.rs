@@ -422,18 +422,23 @@ pub fn candidates(hand: &HandModel, object: &ObjectGeom, scene: &SceneGeom<'_>, 
             placed.push((pre, surface, normal, wrist_rot, wrist_pos));
         }
     }
-    rim_placements(hand, object, shoulder, to_body, s, &mut placed, &mut why);
-    placed.sort_by(|a, b| a.0.total_cmp(&b.0));
-    why.not_examined = placed.len().saturating_sub(s.max_examined);
-    placed.truncate(s.max_examined);
+    // Rim placements are a fallback: examined (with a budget of their own) only when the
+    // approach directions leave fewer than `keep` candidates, so that a cup is still held by
+    // its side.
+    let mut rim = Vec::new();
+    rim_placements(hand, object, shoulder, to_body, s, &mut rim, &mut why);
     let ctx = Examine { hand, object, scene, shoulder, s };
-    for (pre, surface, normal, wrist_rot, wrist_pos) in placed {
-        if out.len() >= s.keep.max(1) {
-            break;
-        }
-        let open = HandPose { wrist_rot, wrist_pos, fingers: [0.0; 45] };
-        if let Some(c) = ctx.examine(open, surface, normal, pre, true, &mut why) {
-            out.push(c);
+    for mut list in [placed, rim] {
+        list.sort_by(|a, b| a.0.total_cmp(&b.0));
+        for (k, (pre, surface, normal, wrist_rot, wrist_pos)) in list.iter().copied().enumerate() {
+            if out.len() >= s.keep.max(1) || k == s.max_examined {
+                why.not_examined += list.len() - k;
+                break;
+            }
+            let open = HandPose { wrist_rot, wrist_pos, fingers: [0.0; 45] };
+            if let Some(c) = ctx.examine(open, surface, normal, pre, true, &mut why) {
+                out.push(c);
+            }
         }
     }
     out.sort_by(|a, b| a.score.total_cmp(&b.score));
