@@ -8,7 +8,8 @@
 //! files; default `docs/`), `BENCH_PROFILE=N` (FA-QEM alone, N runs, no metrics), `BENCH_ONLY`
 //! (comma-separated mesh-name parts to keep), `BENCH_MESHLAB=0` (skip MeshLab), `BENCH_WEIGHTS`
 //! (FA-QEM weights over the defaults, `area=..,boundary=..`), `BENCH_RATIOS` (default `0.1,0.01`),
-//! `BENCH_ABLATION=0` (skip the ablation).
+//! `BENCH_ABLATION=0` (skip the ablation), `BENCH_MESHLAB_PYTHON` (the Python with pymeshlab;
+//! default `python3`; e.g. a venv made with `python3 -m venv V && V/bin/pip install pymeshlab`).
 //!
 //! MeshLab's quadric edge collapse runs through tools/bench_meshlab.py (pymeshlab) on the same
 //! files (the synthetic rooms exported as OBJ); its outputs are measured here like the rest.
@@ -529,7 +530,8 @@ fn run_meshlab(root: &Path, shared: &Path, meshes: &[Mesh], runs: usize) -> std:
         }
     }
     let script = root.join("tools/bench_meshlab.py");
-    let status = std::process::Command::new("python3")
+    let python = std::env::var("BENCH_MESHLAB_PYTHON").unwrap_or_else(|_| "python3".into());
+    let status = std::process::Command::new(&python)
         .arg(&script)
         .arg("--out")
         .arg(&dir)
@@ -544,7 +546,7 @@ fn run_meshlab(root: &Path, shared: &Path, meshes: &[Mesh], runs: usize) -> std:
             return table;
         }
         Err(e) => {
-            println!("MeshLab rows skipped: python3: {e}");
+            println!("MeshLab rows skipped: {python}: {e}");
             return table;
         }
     }
