@@ -262,36 +262,67 @@ pub fn infill_classical(motion: &Motion, known: &[bool], body: Option<&BodyConte
     for (gi, g) in gaps(known).iter().enumerate() {
         let (mut poses, transl, tau) = interpolate_gap(motion, known, g, s);
         report.root_share = report.root_share.min(tau);
-        if let (Some(body), Some(a), Some(b), true) = (body, g.before, g.after, s.foot_lock) {
-            let start = ends(body, motion, known, a, a.checked_sub(1), s).context("foot contacts at the gap start")?;
-            let end = ends(body, motion, known, b, Some(b + 1), s).context("foot contacts at the gap end")?;
-            if gi == 0 {
-                report.locked = start.contact;
-            }
-            let plans = plan_feet(body, &poses, &transl, &start, &end, s, &mut report);
-            for (k, pose) in poses.iter_mut().enumerate() {
-                let kin = body.model.kinematics(body.shaped, pose);
-                for side in 0..2 {
-                    if let Some((target, rot)) = plans[side][k] {
-                        let miss = solve_leg(body.model, &kin, transl[k], LEGS[side], target, rot, pose);
-                        report.max_reach_deficit_m = report.max_reach_deficit_m.max(miss);
-                    }
-                }
-            }
-        }
         if let Some(body) = body {
-            floor_guard(body, &mut poses, &transl, &mut report)?;
+            lock_gap(body, motion, known, g, gi, &mut poses, &transl, s, &mut report)?;
         }
-        for (k, i) in (g.start..g.end).enumerate() {
-            for (dst, src) in out.poses[i].iter_mut().zip(poses[k].iter()) {
-                *dst = *src as f32;
-            }
-            out.transl[i] = [transl[k].x as f32, transl[k].y as f32, transl[k].z as f32];
-        }
+        write_gap(&mut out, g, &poses, &transl);
     }
     // Known frames are the input's own values (the loop above only writes gap frames).
     debug_assert!(known.iter().enumerate().all(|(i, &k)| !k || (out.poses[i] == motion.poses[i] && out.transl[i] == motion.transl[i])));
     Ok((out, report))
+}
+
+/// Foot locking and the floor guard over the gaps of a motion that another backend has
+/// already filled (an ONNX model's prediction, which knows nothing of the floor): each gap's
+/// frames are treated as the classical backend treats its interpolation. The root path and
+/// every joint but the legs' stay as given; known frames are untouched.
+pub fn lock_feet(filled: &Motion, known: &[bool], body: &BodyContext, s: &ClassicalSettings) -> anyhow::Result<(Motion, ClassicalReport)> {
+    check_input(filled, known)?;
+    ensure!(filled.poses.iter().flatten().chain(filled.transl.iter().flatten()).all(|x| x.is_finite()), "the filled motion has non-finite values");
+    ensure!(body.model.num_joints() == body::SMPLX_NUM_JOINTS, "the infill needs the SMPL-X joint layout (55 joints), the model has {}", body.model.num_joints());
+    ensure!(body.soles.iter().all(|s| !s.is_empty()), "the body model has no sole vertices");
+    let mut out = filled.clone();
+    let mut report = ClassicalReport { root_share: 1.0, ..Default::default() };
+    for (gi, g) in gaps(known).iter().enumerate() {
+        let mut poses: Vec<[f64; 165]> = (g.start..g.end).map(|i| std::array::from_fn(|k| filled.poses[i][k] as f64)).collect();
+        let transl: Vec<DVec3> = (g.start..g.end).map(|i| DVec3::new(filled.transl[i][0] as f64, filled.transl[i][1] as f64, filled.transl[i][2] as f64)).collect();
+        lock_gap(body, filled, known, g, gi, &mut poses, &transl, s, &mut report)?;
+        write_gap(&mut out, g, &poses, &transl);
+    }
+    Ok((out, report))
+}
+
+/// Locks the feet over one gap (`poses`/`transl`: its frames) and lifts soles below the floor.
+#[allow(clippy::too_many_arguments)]
+fn lock_gap(body: &BodyContext, motion: &Motion, known: &[bool], g: &Gap, gi: usize, poses: &mut [[f64; 165]], transl: &[DVec3], s: &ClassicalSettings, report: &mut ClassicalReport) -> anyhow::Result<()> {
+    if let (Some(a), Some(b), true) = (g.before, g.after, s.foot_lock) {
+        let start = ends(body, motion, known, a, a.checked_sub(1), s).context("foot contacts at the gap start")?;
+        let end = ends(body, motion, known, b, Some(b + 1), s).context("foot contacts at the gap end")?;
+        if gi == 0 {
+            report.locked = start.contact;
+        }
+        let plans = plan_feet(body, poses, transl, &start, &end, s, report);
+        for (k, pose) in poses.iter_mut().enumerate() {
+            let kin = body.model.kinematics(body.shaped, pose);
+            for side in 0..2 {
+                if let Some((target, rot)) = plans[side][k] {
+                    let miss = solve_leg(body.model, &kin, transl[k], LEGS[side], target, rot, pose);
+                    report.max_reach_deficit_m = report.max_reach_deficit_m.max(miss);
+                }
+            }
+        }
+    }
+    floor_guard(body, poses, transl, report)
+}
+
+/// Writes one gap's frames into `out`.
+fn write_gap(out: &mut Motion, g: &Gap, poses: &[[f64; 165]], transl: &[DVec3]) {
+    for (k, i) in (g.start..g.end).enumerate() {
+        for (dst, src) in out.poses[i].iter_mut().zip(poses[k].iter()) {
+            *dst = *src as f32;
+        }
+        out.transl[i] = [transl[k].x as f32, transl[k].y as f32, transl[k].z as f32];
+    }
 }
 
 /// Plans both feet over one gap: locked targets, steps, end locks.

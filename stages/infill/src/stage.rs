@@ -23,7 +23,7 @@ use scene::cache::DigestCache;
 use scene::motion::Motion;
 use serde::{Deserialize, Serialize};
 
-use crate::classical::{infill_classical, BodyContext, ClassicalSettings};
+use crate::classical::{infill_classical, lock_feet, BodyContext, ClassicalSettings};
 use crate::diffusion::{infill_diffusion, SamplerSettings};
 use crate::metrics::{quality, ContactRule, Spans};
 use crate::onnx::OnnxDenoiser;
@@ -55,7 +55,9 @@ pub struct InfillParams {
     pub hold_frames: usize,
     /// The SMPL-X model file inside the `body` input.
     pub model_file: String,
-    /// Classical backend: foot locking, contacts, steps, root share (flat keys).
+    /// Classical backend: foot locking, contacts, steps, root share (flat keys); the onnx
+    /// backend's prediction gets the same foot locking and floor guard unless `foot_lock`
+    /// is false.
     #[serde(flatten)]
     pub classical: ClassicalSettings,
     /// Onnx backend: `steps`, `train_steps`, `eta` (flat keys).
@@ -200,7 +202,7 @@ impl Stage for Infill {
         metrics.extend(self.passed.iter().cloned());
         StageInfo {
             kind: "infill",
-            code_version: "3",
+            code_version: "4",
             shape: Shape::Map,
             description: "walk, infilled transition to the grasp pose (classical: Hermite root, eased slerps, foot locking; or diffusion inpainting with an ONNX denoiser), grasp held",
             inputs: vec![
@@ -274,7 +276,16 @@ impl Stage for Infill {
                     let bytes = task.file(MODEL_INPUT, &p.model)?;
                     let den = DENOISERS.get_or_try(&digest, || OnnxDenoiser::from_bytes(bytes, &format!("{MODEL_INPUT}:{}", p.model)).map(Mutex::new))?;
                     let mut den = den.lock().map_err(|_| anyhow::anyhow!("the denoiser of `{}` is unusable after a failed run", p.model))?;
-                    infill_diffusion(&seq, &known, &mut *den, &p.sampler, &mut task.rng)?
+                    let filled = infill_diffusion(&seq, &known, &mut *den, &p.sampler, &mut task.rng)?;
+                    drop(den);
+                    // The model's prediction knows nothing of the floor: its feet are locked and
+                    // kept above the floor as the classical backend's are (`foot_lock = false`
+                    // keeps the prediction as it is).
+                    if p.classical.foot_lock {
+                        lock_feet(&filled, &known, &ctx, &p.classical)?.0
+                    } else {
+                        filled
+                    }
                 }
             };
             let q = quality(&out, &spans, &model, &shaped, [&parts.left_foot, &parts.right_foot], &floor, Some(&occupied), rule)?;

@@ -179,3 +179,48 @@ fn short_transitions_and_one_frame_walks_run() {
     let out = run(&Infill::default(), &InfillParams::default(), sequence_item(&one, &g, "o"), vec![]).unwrap();
     assert_eq!(Motion::from_parquet(&out.parts["motion.parquet"]).unwrap().frames(), 41);
 }
+
+#[test]
+fn foot_locking_applies_to_a_motion_another_backend_filled() {
+    use infill::classical::{infill_classical, lock_feet, BodyContext, ClassicalSettings};
+    use infill::metrics::{quality, ContactRule, Spans};
+    let model = model();
+    let (w, g) = (walk(&model), grasp(&model, &walk(&model)));
+    let (seq, known) = infill::stage::assemble(&w, &g, None, None, 30, 10).unwrap();
+    // A fill that knows nothing of feet or floor (what a learned model's prediction is to this
+    // code): the interpolation alone, its feet sliding with the root.
+    let s = ClassicalSettings::default();
+    let (free, _) = infill_classical(&seq, &known, None, &s).unwrap();
+    let betas: Vec<f64> = w.betas.iter().map(|&b| b as f64).collect();
+    let shaped = model.shape(&betas, &[]).unwrap();
+    let parts = model.part_sets(&body::PartOptions::default()).unwrap();
+    let floor = |_: f64, _: f64| 0.0;
+    let ctx = BodyContext { model: &model, shaped: &shaped, soles: [&parts.left_sole, &parts.right_sole], floor: &floor };
+    let (locked, report) = lock_feet(&free, &known, &ctx, &s).unwrap();
+    assert!(report.locked.iter().any(|&l| l), "a foot is planted at the walk's end: {report:?}");
+    for i in 0..known.len() {
+        if known[i] {
+            assert_eq!(locked.poses[i].map(f32::to_bits), free.poses[i].map(f32::to_bits), "frame {i}");
+            assert_eq!(locked.transl[i], free.transl[i], "frame {i}");
+        } else {
+            assert_eq!(locked.transl[i], free.transl[i], "frame {i}: the root path is the fill's");
+        }
+    }
+    let n = w.frames();
+    let spans = Spans::transition(n - 1, n + 30, n + 40);
+    let rule = ContactRule { height_m: s.contact_height_m, speed_mps: s.contact_speed_mps };
+    let feet = [&parts.left_foot[..], &parts.right_foot[..]];
+    let skate = |m: &Motion| quality(m, &spans, &model, &shaped, feet, &floor, None, rule).unwrap().foot_skate_cm;
+    let (a, b) = (skate(&locked), skate(&free));
+    eprintln!("foot skate over the transition: {a:.3} cm with the feet locked after the fill, {b:.3} cm as filled");
+    assert!(a < b && a < 1.0, "{a} vs {b}");
+    // The same as the classical backend with its own locking over the same interpolation,
+    // up to the f32 rounding of the fill it starts from.
+    let (classical, _) = infill_classical(&seq, &known, Some(&ctx), &s).unwrap();
+    let worst = locked.poses.iter().flatten().zip(classical.poses.iter().flatten()).map(|(a, b)| (a - b).abs()).fold(0f32, f32::max);
+    assert!(worst < 1e-3, "joint angles differ by up to {worst} rad");
+    // Non-finite values in the fill are an error, not a panic.
+    let mut bad = free.clone();
+    bad.poses[n + 3][10] = f32::NAN;
+    assert!(lock_feet(&bad, &known, &ctx, &s).is_err());
+}
