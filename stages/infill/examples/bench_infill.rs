@@ -59,6 +59,7 @@ fn main() -> anyhow::Result<()> {
     let floor = |_: f64, _: f64| 0.0;
     let rule = ContactRule { height_m: 0.03, speed_mps: 0.25 };
     let (mut t_infill, mut t_metrics, mut t_onnx) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut t_onnx_lock, mut onnx_skate) = (Vec::new(), Vec::new());
     let mut denoiser = match args.get(3) {
         Some(path) => Some(infill::onnx::OnnxDenoiser::from_bytes(&std::fs::read(path)?, path)?),
         None => None,
@@ -86,8 +87,17 @@ fn main() -> anyhow::Result<()> {
         t_metrics.push(t1.elapsed().as_secs_f64() * 1e3);
         if let Some(den) = denoiser.as_mut() {
             let t2 = Instant::now();
-            infill::diffusion::infill_diffusion(&seq, &known, den, &infill::diffusion::SamplerSettings::default(), &mut rng)?;
+            let predicted = infill::diffusion::infill_diffusion(&seq, &known, den, &infill::diffusion::SamplerSettings::default(), &mut rng)?;
             t_onnx.push(t2.elapsed().as_secs_f64() * 1e3);
+            // What the stage does after the prediction: the classical foot locking.
+            let t3 = Instant::now();
+            let (locked, _) = infill::classical::lock_feet(&predicted, &known, &ctx, &ClassicalSettings::default())?;
+            t_onnx_lock.push(t3.elapsed().as_secs_f64() * 1e3);
+            let spans = Spans::transition(n - 1, n + 30, out.frames());
+            onnx_skate.push((
+                quality(&locked, &spans, &model, &shaped, feet, &floor, None, rule)?.foot_skate_cm,
+                quality(&predicted, &spans, &model, &shaped, feet, &floor, None, rule)?.foot_skate_cm,
+            ));
         }
         let (free, _) = infill_classical(&seq, &known, Some(&ctx), &ClassicalSettings { foot_lock: false, ..Default::default() })?;
         let fr = quality(&free, &Spans::transition(n - 1, n + 30, out.frames()), &model, &shaped, feet, &floor, None, rule)?;
@@ -98,7 +108,12 @@ fn main() -> anyhow::Result<()> {
     println!("{k} walking segments of {}, transition 30 frames, hold 10, 30 fps", world.display());
     println!("classical infill per sequence: median {:.1} ms (metrics {:.1} ms), RAYON_NUM_THREADS={}", median(t_infill), median(t_metrics), std::env::var("RAYON_NUM_THREADS").unwrap_or_else(|_| "unset".into()));
     if !t_onnx.is_empty() {
-        println!("onnx backend per sequence (50 steps): median {:.1} ms", median(t_onnx));
+        println!("onnx backend per sequence (50 steps): median {:.1} ms, then foot locking {:.1} ms", median(t_onnx), median(t_onnx_lock));
+        println!(
+            "onnx backend foot skate, cm per frame in contact (median): {:.3} with the feet locked after the prediction, {:.3} as predicted",
+            median(onnx_skate.iter().map(|s| s.0).collect()),
+            median(onnx_skate.iter().map(|s| s.1).collect())
+        );
     }
     let col = |f: &dyn Fn(&(infill::metrics::Quality, infill::metrics::Quality, infill::metrics::Quality, infill::classical::ClassicalReport)) -> f64| median(rows.iter().map(f).collect());
     println!("| measure (median over segments) | transition, feet locked | transition, no locking | the walk itself |");
