@@ -111,7 +111,7 @@ impl Default for ApproachSettings {
             max_reach_m: 0.8,
             approach_m: 0.15,
             max_hand_penetration_m: 0.004,
-            keep: 3,
+            keep: 5,
             max_examined: 32,
             close: CloseSettings::default(),
         }
