@@ -274,6 +274,7 @@ impl Examine<'_> {
             why.blocked += 1;
             return None;
         }
+        let start_wrist = start.wrist_pos;
         let stop = |p: DVec3| object.distance(p, 0.03).min(scene.distance(p, 0.03));
         let mut pose = start;
         let (mut closed, mut pts, mut dist);
@@ -307,7 +308,8 @@ impl Examine<'_> {
             sparse.clone().all(|i| clear(pts[i] + back))
         }) {
             Some(&mut why.blocked_path)
-        } else if !forearm_clear(wrist_pos) {
+        } else if wrist_pos != start_wrist && !forearm_clear(wrist_pos) {
+            // (Checked before closing at the start wrist; only a back-off moves it.)
             Some(&mut why.blocked_forearm)
         } else {
             None
@@ -375,7 +377,7 @@ pub fn candidates(hand: &HandModel, object: &ObjectGeom, scene: &SceneGeom<'_>, 
     // Cheap checks first (a surface, reach), then the placements in order of a pre-score
     // (short reach, facing the body) get their fingers closed and the expensive checks,
     // until `keep` candidates are found.
-    let mut placed = Vec::new();
+    let mut placed: Vec<Placement> = Vec::new();
     let half_height = 0.5 * (object.max.z - object.min.z);
     let mut rays = Vec::new();
     for &elev in &s.elevations_deg {
@@ -422,13 +424,8 @@ pub fn candidates(hand: &HandModel, object: &ObjectGeom, scene: &SceneGeom<'_>, 
             placed.push((pre, surface, normal, wrist_rot, wrist_pos));
         }
     }
-    // Rim placements are a fallback: examined (with a budget of their own) only when the
-    // approach directions leave fewer than `keep` candidates, so that a cup is still held by
-    // its side.
-    let mut rim = Vec::new();
-    rim_placements(hand, object, shoulder, to_body, s, &mut rim, &mut why);
     let ctx = Examine { hand, object, scene, shoulder, s };
-    for mut list in [placed, rim] {
+    let examine_all = |mut list: Vec<Placement>, out: &mut Vec<Candidate>, why: &mut Discarded| {
         list.sort_by(|a, b| a.0.total_cmp(&b.0));
         for (k, (pre, surface, normal, wrist_rot, wrist_pos)) in list.iter().copied().enumerate() {
             if out.len() >= s.keep.max(1) || k == s.max_examined {
@@ -436,10 +433,19 @@ pub fn candidates(hand: &HandModel, object: &ObjectGeom, scene: &SceneGeom<'_>, 
                 break;
             }
             let open = HandPose { wrist_rot, wrist_pos, fingers: [0.0; 45] };
-            if let Some(c) = ctx.examine(open, surface, normal, pre, true, &mut why) {
+            if let Some(c) = ctx.examine(open, surface, normal, pre, true, why) {
                 out.push(c);
             }
         }
+    };
+    examine_all(placed, &mut out, &mut why);
+    // Rim placements are a fallback, made and examined (with a budget of their own) only when
+    // the approach directions leave fewer than `keep` candidates, so that a cup is still held
+    // by its side.
+    if out.len() < s.keep.max(1) {
+        let mut rim = Vec::new();
+        rim_placements(hand, object, shoulder, to_body, s, &mut rim, &mut why);
+        examine_all(rim, &mut out, &mut why);
     }
     out.sort_by(|a, b| a.score.total_cmp(&b.score));
     out.truncate(s.keep.max(1));

@@ -20,12 +20,13 @@
 //! step and held fixed while the step is computed, so every Jacobian is exact for the residual
 //! it belongs to (checked against finite differences in the tests).
 
-use body::{joint_index, BodyModel, PartSets, ShapedBody};
+use body::{joint_index, BodyModel, ShapedBody};
 use glam::{DMat3, DQuat, DVec3};
 use serde::{Deserialize, Serialize};
 
 use crate::approach::{ObjectGeom, SceneGeom};
 use crate::hand::HandModel;
+use crate::synth::World;
 
 pub const NVAR: usize = 3 + 3 + 63 + 45;
 
@@ -195,12 +196,8 @@ fn v3(s: &[f64]) -> DVec3 {
 impl<'a> Problem<'a> {
     #[allow(clippy::too_many_arguments)]
     pub fn new(
-        model: &'a BodyModel,
-        shaped: &'a ShapedBody,
-        parts: &PartSets,
+        world: &World<'a>,
         hand: &'a HandModel,
-        object: &'a ObjectGeom,
-        scene: &'a SceneGeom<'a>,
         settings: &'a SolveSettings,
         walk_pose: [f64; 165],
         walk_transl: [f64; 3],
@@ -208,6 +205,7 @@ impl<'a> Problem<'a> {
         contacts: Vec<u32>,
         fingers: [f64; 45],
     ) -> anyhow::Result<Problem<'a>> {
+        let World { model, shaped, parts, object, scene } = *world;
         let nv = model.num_vertices();
         let step = (nv / settings.body_samples.max(1)).max(1);
         let mut checked: Vec<u32> = (0..nv as u32).step_by(step).collect();

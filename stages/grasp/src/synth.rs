@@ -301,11 +301,10 @@ fn hand_targets(hand: &HandModel, pose: &HandPose, sample: &[usize]) -> Vec<(u32
 /// moved back by `pregrasp_m` along the surface normal with the fingers half open, clear of
 /// the scene (the approach path of an accepted candidate is clear by construction).
 fn pregrasp_pose(w: &World<'_>, hand: &HandModel, s: &GraspSettings, walk: ([f64; 165], [f64; 3]), cand: &Candidate, sample: &[usize], grasp_x: &[f64]) -> anyhow::Result<([f64; 165], [f64; 3])> {
-    let World { model, shaped, parts, object, scene } = *w;
     let mut open = cand.hand.clone();
     open.wrist_pos += cand.normal * s.pregrasp_m;
     open.fingers.iter_mut().for_each(|f| *f *= 0.5);
-    let problem = Problem::new(model, shaped, parts, hand, object, scene, &s.solve, walk.0, walk.1, hand_targets(hand, &open, sample), Vec::new(), open.fingers)?;
+    let problem = Problem::new(w, hand, &s.solve, walk.0, walk.1, hand_targets(hand, &open, sample), Vec::new(), open.fingers)?;
     let mut x0 = grasp_x.to_vec();
     x0[69..].copy_from_slice(&open.fingers);
     let sol = problem.solve_free(x0, s.solve.iterations / 2)?;
@@ -367,7 +366,7 @@ pub fn synthesize_with(w: &World<'_>, walk_pose: [f64; 165], walk_transl: [f64; 
         let targets = hand_targets(hand, &cand.hand, &sample);
         let cstride = (cand.contacts.len() / 32).max(1);
         let contacts: Vec<u32> = cand.contacts.iter().step_by(cstride).map(|&i| hand.vertex(i)).collect();
-        let problem = Problem::new(model, shaped, parts, hand, object, scene, &s.solve, walk_pose, walk_transl, targets, contacts, cand.hand.fingers)?;
+        let problem = Problem::new(w, hand, &s.solve, walk_pose, walk_transl, targets, contacts, cand.hand.fingers)?;
         let guesses = [problem.reaching_guess(cand.hand.wrist_pos, cand.hand.wrist_rot), problem.initial()];
         let mut best: Option<crate::solve::Solution> = None;
         let mut restarts = 0;

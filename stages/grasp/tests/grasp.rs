@@ -155,7 +155,7 @@ fn solver_jacobian_matches_finite_differences() {
     let sample: Vec<usize> = (0..hand.len()).step_by(20).collect();
     let targets = sample.iter().copied().zip(hand.positions(&hp, sample.iter().copied())).map(|(i, p)| (hand.vertex(i), p)).collect();
     let contacts: Vec<u32> = hand.tips(1).iter().map(|&i| hand.vertex(i)).collect();
-    let problem = Problem::new(&b.model, &b.shaped, &b.parts, &hand, &obj, &scene, &settings, pose, transl, targets, contacts, [0.1; 45]).unwrap();
+    let problem = Problem::new(&World { model: &b.model, shaped: &b.shaped, parts: &b.parts, object: &obj, scene: &scene }, &hand, &settings, pose, transl, targets, contacts, [0.1; 45]).unwrap();
     let mut x = problem.reaching_guess(pos, rot);
     for (k, v) in x.iter_mut().enumerate() {
         *v += 0.02 * ((k * 7919 % 13) as f64 / 13.0 - 0.5);

@@ -105,6 +105,15 @@ pub struct BodyContext<'a> {
     pub floor: &'a dyn Fn(f64, f64) -> f64,
 }
 
+impl BodyContext<'_> {
+    /// What the body-aware parts rely on: the SMPL-X joint layout and sole vertices.
+    fn check(&self) -> anyhow::Result<()> {
+        ensure!(self.model.num_joints() == body::SMPLX_NUM_JOINTS, "the infill needs the SMPL-X joint layout (55 joints), the model has {}", self.model.num_joints());
+        ensure!(self.soles.iter().all(|s| !s.is_empty()), "the body model has no sole vertices");
+        Ok(())
+    }
+}
+
 /// What the classical infill did, for the audit and the tests.
 #[derive(Clone, Debug, Default, PartialEq)]
 pub struct ClassicalReport {
@@ -254,8 +263,7 @@ fn ends(body: &BodyContext, motion: &Motion, known: &[bool], k: usize, other: Op
 pub fn infill_classical(motion: &Motion, known: &[bool], body: Option<&BodyContext>, s: &ClassicalSettings) -> anyhow::Result<(Motion, ClassicalReport)> {
     check_input(motion, known)?;
     if let Some(b) = body {
-        ensure!(b.model.num_joints() == body::SMPLX_NUM_JOINTS, "the infill needs the SMPL-X joint layout (55 joints), the model has {}", b.model.num_joints());
-        ensure!(b.soles.iter().all(|s| !s.is_empty()), "the body model has no sole vertices");
+        b.check()?;
     }
     let mut out = motion.clone();
     let mut report = ClassicalReport { root_share: 1.0, ..Default::default() };
@@ -279,8 +287,7 @@ pub fn infill_classical(motion: &Motion, known: &[bool], body: Option<&BodyConte
 pub fn lock_feet(filled: &Motion, known: &[bool], body: &BodyContext, s: &ClassicalSettings) -> anyhow::Result<(Motion, ClassicalReport)> {
     check_input(filled, known)?;
     ensure!(filled.poses.iter().flatten().chain(filled.transl.iter().flatten()).all(|x| x.is_finite()), "the filled motion has non-finite values");
-    ensure!(body.model.num_joints() == body::SMPLX_NUM_JOINTS, "the infill needs the SMPL-X joint layout (55 joints), the model has {}", body.model.num_joints());
-    ensure!(body.soles.iter().all(|s| !s.is_empty()), "the body model has no sole vertices");
+    body.check()?;
     let mut out = filled.clone();
     let mut report = ClassicalReport { root_share: 1.0, ..Default::default() };
     for (gi, g) in gaps(known).iter().enumerate() {
