@@ -71,6 +71,10 @@ fn audit(out: &Path, stage: &str, info: pipeline::StageInfo) -> Table {
 fn info_of(kind: &str) -> pipeline::StageInfo {
     let mut r = Registry::new();
     scene::register(&mut r);
+    place::register(&mut r);
+    walk::register(&mut r);
+    filter::register(&mut r);
+    export::register(&mut r);
     grasp::register(&mut r);
     infill::register(&mut r);
     r.get(kind).unwrap().info()
@@ -106,11 +110,11 @@ fn synthetic_world_runs_end_to_end_within_targets() {
     let mut checked = 0;
     for it in pl_idx["items"].as_array().unwrap().iter().filter(|i| i["outcome"] == "ok") {
         let key = it["item"].as_str().unwrap();
-        let row = scene::stages::read_placement(item_data(&out, "placements", key).part("placement.parquet").unwrap()).unwrap();
-        let ps = scene::scene_io::PreparedScene::decode(&item_data(&out, "floors", &row.scene)).unwrap();
+        let row = items::PlacementRow::from_parquet(item_data(&out, "placements", key).part("placement.parquet").unwrap()).unwrap();
+        let ps = items::PreparedScene::decode(&item_data(&out, "floors", &row.scene)).unwrap();
         let obj = item_data(&out, "objects", &row.object);
         let object = geom::gltf_io::read_gltf_bytes(obj.part("object.glb").unwrap(), "object").unwrap();
-        let tris = scene::prep::occupying_triangles(&ps.mesh, &scene::prep::GridSettings::default().free_labels);
+        let tris = items::grids::occupying_triangles(&ps.mesh, &items::grids::GridSettings::default().free_labels);
         let sdf = SignedDistance::new(&ps.mesh.positions, &tris);
         let (s, c) = row.yaw.sin_cos();
         for v in &object.positions {
@@ -145,9 +149,9 @@ fn synthetic_world_runs_end_to_end_within_targets() {
     // Infilled sequences: the walk, the transition and the held grasp; known frames exact.
     let infill_idx = index(&out, "infill");
     let seq_key = infill_idx["items"].as_array().unwrap().iter().find(|i| i["outcome"] == "ok").expect("an infilled sequence")["item"].as_str().unwrap().to_string();
-    let walk = scene::motion::Motion::from_parquet(item_data(&out, "walks", &seq_key).part("motion.parquet").unwrap()).unwrap();
-    let grasp_pose = scene::motion::Motion::from_parquet(item_data(&out, "grasps", &seq_key).part("grasp.parquet").unwrap()).unwrap();
-    let full = scene::motion::Motion::from_parquet(item_data(&out, "infill", &seq_key).part("motion.parquet").unwrap()).unwrap();
+    let walk = items::Motion::from_parquet(item_data(&out, "walks", &seq_key).part("motion.parquet").unwrap()).unwrap();
+    let grasp_pose = items::Motion::from_parquet(item_data(&out, "grasps", &seq_key).part("grasp.parquet").unwrap()).unwrap();
+    let full = items::Motion::from_parquet(item_data(&out, "infill", &seq_key).part("motion.parquet").unwrap()).unwrap();
     assert!(full.frames() > walk.frames() + 1);
     assert_eq!(full.poses[..walk.frames()], walk.poses[..], "the walk's frames are kept exactly");
     assert_eq!(full.poses[full.frames() - 1], grasp_pose.poses[0], "the sequence ends holding the grasp exactly");
@@ -180,7 +184,7 @@ fn synthetic_world_runs_end_to_end_within_targets() {
         .iter()
         .map(|s| {
             let bytes = std::fs::read(out_glb.join("dataset").join(s).join("sequences.parquet")).unwrap();
-            Table::from_parquet(&bytes, &scene::export::sequences_schema()).unwrap().rows() as u64
+            Table::from_parquet(&bytes, &export::sequences_schema()).unwrap().rows() as u64
         })
         .sum();
     assert_eq!(seq_glbs.len() as u64, sequences, "one GLB per sequence");
@@ -261,5 +265,36 @@ fn synthetic_world_runs_end_to_end_within_targets() {
         let check = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/python/check_sequence_glb.py");
         let o = Command::new(&py).arg(check).arg(glb).arg(split.join("frames.parquet")).arg(&id).arg(&model).output().unwrap();
         assert!(o.status.success(), "{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+    }
+}
+
+/// Every file under `dir`, by relative path.
+fn files_under(dir: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
+    let mut out = BTreeMap::new();
+    let mut todo = vec![dir.to_path_buf()];
+    while let Some(d) = todo.pop() {
+        for e in std::fs::read_dir(&d).unwrap().flatten() {
+            let p = e.path();
+            if p.is_dir() {
+                todo.push(p);
+            } else {
+                out.insert(p.strip_prefix(dir).unwrap().to_path_buf(), std::fs::read(&p).unwrap());
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn the_dataset_is_byte_identical_across_runs_and_jobs() {
+    let (d, cfg) = world();
+    let (one, two) = (d.join("det-jobs1"), d.join("det-jobs2"));
+    run(&cfg, &one, "1");
+    run(&cfg, &two, "2");
+    let (a, b) = (files_under(&one.join("dataset")), files_under(&two.join("dataset")));
+    assert!(a.keys().any(|p| p.ends_with("sequences.parquet")), "the run exported a dataset: {:?}", a.keys());
+    assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>(), "the same files");
+    for (path, bytes) in &a {
+        assert!(bytes == &b[path], "{} differs between --jobs 1 and --jobs 2", path.display());
     }
 }

@@ -387,7 +387,7 @@ pub fn all_schemas() -> Vec<(String, String)> {
         out.push((format!("audit_{}.json", info.kind), schema.to_json()));
     }
     out.push(("toy_values.json".into(), toy::values_schema().to_json()));
-    for schema in scene::schemas() {
+    for schema in items::schemas().into_iter().chain(export::schemas()) {
         out.push((format!("{}.json", schema.name), schema.to_json()));
     }
     out.sort();

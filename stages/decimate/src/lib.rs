@@ -24,7 +24,7 @@ pub mod terms;
 
 pub use metrics::{mesh_metrics, MeshMetrics, MetricsSettings};
 pub use parallel::decimate_parallel;
-pub use simplify::decimate;
+pub use simplify::decimate_greedy;
 
 /// Borrowed input mesh. Every optional array, when present, has one entry per vertex.
 #[derive(Clone, Copy, Debug)]
@@ -200,4 +200,11 @@ pub enum DecimateError {
     TooManyVertices(usize),
     #[error("setting `{key}`: {reason}")]
     Setting { key: String, reason: String },
+}
+
+/// Decimates `mesh` on the calling thread: meshes far larger than the cache go through
+/// cache-sized tiles first ([`decimate_parallel`]'s tiling on one thread), the rest straight
+/// through [`decimate_greedy`] (thesis Algorithm 2, [`simplify`]).
+pub fn decimate(mesh: &MeshView, settings: &Settings) -> Result<Decimated, DecimateError> {
+    parallel::decimate_tiled(mesh, settings, 1, false)
 }

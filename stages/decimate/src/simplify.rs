@@ -29,12 +29,6 @@ const DEAD: u8 = 128;
 
 const NONE: u32 = u32::MAX;
 
-/// Decimates `mesh` on the calling thread: meshes far larger than the cache go through
-/// cache-sized tiles first ([`crate::parallel`]), the rest straight through [`decimate_greedy`].
-pub fn decimate(mesh: &MeshView, settings: &Settings) -> Result<Decimated, DecimateError> {
-    crate::parallel::decimate_tiled(mesh, settings, 1, false)
-}
-
 /// Algorithm 2 over the whole mesh at once: one queue, strictly cheapest collapse first.
 pub fn decimate_greedy(mesh: &MeshView, settings: &Settings) -> Result<Decimated, DecimateError> {
     validate(mesh, settings)?;
@@ -1315,7 +1309,7 @@ fn compact(work: &Work, mesh: &MeshView, settings: &Settings, target_faces: usiz
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
-    use crate::{MeshView, Settings, Target, Weights};
+    use crate::{decimate, MeshView, Settings, Target, Weights};
     use std::collections::HashMap;
 
     /// A cube of side 2 with each face an n×n grid, outward normals, welded corners and edges.

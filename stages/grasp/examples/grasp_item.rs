@@ -30,9 +30,9 @@ fn main() -> anyhow::Result<()> {
     anyhow::ensure!(args.len() >= 4, "usage: grasp_item RUN_DIR BODY_MODEL.npz ITEM");
     let (run, model_path, key) = (Path::new(&args[1]), Path::new(&args[2]), args[3].as_str());
     let parts_of_key: Vec<&str> = key.split('/').collect();
-    let walk = scene::motion::Motion::from_parquet(item(run, "walks", key).part("motion.parquet")?)?;
-    let pl = scene::stages::read_placement(item(run, "placements", &parts_of_key[..3].join("/")).part("placement.parquet")?)?;
-    let ps = scene::scene_io::PreparedScene::decode(&item(run, "floors", parts_of_key[0]))?;
+    let walk = items::Motion::from_parquet(item(run, "walks", key).part("motion.parquet")?)?;
+    let pl = items::PlacementRow::from_parquet(item(run, "placements", &parts_of_key[..3].join("/")).part("placement.parquet")?)?;
+    let ps = items::PreparedScene::decode(&item(run, "floors", parts_of_key[0]))?;
     let mesh = geom::gltf_io::read_gltf_bytes(item(run, "objects", parts_of_key[1]).part("object.glb")?, "object")?;
     let object = ObjectGeom::placed(&mesh.positions, &mesh.triangles, pl.translation, pl.yaw)?;
     let model = body::BodyModel::load(model_path)?;
@@ -50,7 +50,7 @@ fn main() -> anyhow::Result<()> {
     let scene = SceneGeom { occupied: &occupied, floor: &floor, sdf: local.as_ref() };
     let s = GraspSettings::default();
     let dom = model.dominant_joints();
-    let world = grasp::synth::World { model: &model, shaped: &shaped, parts: &parts, object: &object, scene: &scene };
+    let world = grasp::World { model: &model, shaped: &shaped, parts: &parts, object: &object, scene: &scene };
     let report = |label: &str, full: &[f64; 165], tr: [f64; 3]| -> anyhow::Result<()> {
         let hand = grasp::hand::HandModel::new(&model, &shaped, &parts, grasp::hand::Side::Right)?;
         let m = evaluate(&world, &hand, full, tr, &s)?;
@@ -70,7 +70,7 @@ fn main() -> anyhow::Result<()> {
     if let Ok(idx) = std::fs::read(run.join("index").join("infill.json")) {
         let idx: serde_json::Value = serde_json::from_slice(&idx)?;
         if idx["items"].as_array().is_some_and(|a| a.iter().any(|i| i["item"] == key && i["outcome"] == "ok")) {
-            let seq = scene::motion::Motion::from_parquet(item(run, "infill", key).part("motion.parquet")?)?;
+            let seq = items::Motion::from_parquet(item(run, "infill", key).part("motion.parquet")?)?;
             let (_, posed) = seq.pose(&model)?;
             for f in walk.frames().saturating_sub(1)..seq.frames() {
                 let mut by_joint: BTreeMap<&str, usize> = BTreeMap::new();

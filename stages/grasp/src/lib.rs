@@ -10,8 +10,10 @@ pub mod onnx;
 pub mod solve;
 pub mod stage;
 pub mod synth;
+pub mod world;
 
 pub use approach::{ObjectGeom, SceneGeom};
 pub use hand::{HandModel, Side};
 pub use stage::register;
 pub use synth::{synthesize, synthesize_with, Grasp, GraspMetrics, GraspSettings, HandChoice, Outcome, Proposals};
+pub use world::World;

@@ -45,7 +45,7 @@ pub struct OnnxGraspModel {
 impl OnnxGraspModel {
     /// Loads a model from its bytes (`name` for messages) and checks its input and outputs.
     pub fn from_bytes(bytes: &[u8], name: &str) -> anyhow::Result<OnnxGraspModel> {
-        let env = infill::onnx::runtime()?;
+        let env = onnxrt::runtime()?;
         let describe = |what: &str| format!("{name}: the grasp-model contract (points [1,N,3] f32 -> wrist [1,K,4,4] f32, hand_pose [1,K,45] f32) is not met: {what}");
         // One thread per session: the engine already runs one task per core.
         let mut builder = Session::builder(env).map_err(|e| anyhow!("{name}: {e}"))?.with_intra_threads(1).map_err(|e| anyhow!("{name}: {e}"))?;

@@ -26,7 +26,7 @@ use serde::{Deserialize, Serialize};
 
 use crate::approach::{ObjectGeom, SceneGeom};
 use crate::hand::HandModel;
-use crate::synth::World;
+use crate::world::World;
 
 pub const NVAR: usize = 3 + 3 + 63 + 45;
 

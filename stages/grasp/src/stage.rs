@@ -14,12 +14,12 @@
 use std::collections::BTreeMap;
 
 use geom::spatial::SignedDistance;
-use pipeline::table::{Cell, TableBuilder};
 use pipeline::{Metric, MetricType, Outcome, PlanView, Registry, Shape, Slot, Stage, StageInfo, TaskCtx, TaskSpec};
-use scene::cache::DigestCache;
-use scene::motion::Motion;
-use scene::scene_io::PreparedScene;
-use scene::stages::{body_model, read_placement};
+use items::Motion;
+use items::PreparedScene;
+use items::cache::{body_model, body_parts, prepared_scene, DigestCache};
+use items::contacts::write_contacts;
+use items::{PlacementRow, SequenceKey};
 use serde::{Deserialize, Serialize};
 
 use crate::approach::{ObjectGeom, SceneGeom};
@@ -74,24 +74,14 @@ impl Default for GraspParams {
 pub struct GraspStage;
 
 
-/// A `contacts.parquet` (`scene::filter::contacts_schema`).
-pub fn write_contacts(hand: &str, vertices: &[u32]) -> anyhow::Result<Vec<u8>> {
-    let schema = scene::filter::contacts_schema();
-    let mut b = TableBuilder::new(&schema);
-    for &v in vertices {
-        b.push(vec![Cell::I64(v as i64), Cell::Str(hand.to_string())])?;
-    }
-    Ok(b.to_parquet()?)
-}
-
 static OBJECTS: DigestCache<geom::Mesh> = DigestCache::new(16);
 static LOCAL_SCENES: DigestCache<Option<SignedDistance>> = DigestCache::new(8);
 
 /// The occupying scene triangles (no floor, no ceiling) within `crop` (xy) of `centre`, as
 /// an exact signed distance (`None` when there are none).
 pub fn local_scene(ps: &PreparedScene, centre: glam::DVec3, crop: f32) -> Option<SignedDistance> {
-    let free = scene::prep::GridSettings::default().free_labels;
-    let tris = scene::prep::occupying_triangles(&ps.mesh, &free);
+    let free = items::grids::GridSettings::default().free_labels;
+    let tris = items::grids::occupying_triangles(&ps.mesh, &free);
     let p = &ps.mesh.positions;
     let (cx, cy) = (centre.x as f32, centre.y as f32);
     // A triangle is near when its xy bounding box overlaps the crop square (large triangles,
@@ -171,13 +161,13 @@ impl Stage for GraspStage {
     fn plan(&self, p: &GraspParams, view: &dyn PlanView) -> anyhow::Result<Vec<TaskSpec>> {
         if p.backend == CandidateBackend::Onnx {
             // Reported before anything runs: no runtime, or no model file.
-            infill::onnx::runtime()?;
+            onnxrt::runtime()?;
             anyhow::ensure!(view.file_exists(MODEL_INPUT, &p.model), "backend = \"onnx\": no file `{}` in the dataset input `{MODEL_INPUT}` (add `{MODEL_INPUT} = \"FOLDER\"` under [inputs])", p.model);
             anyhow::ensure!(p.settings.hand != crate::synth::HandChoice::Either, "backend = \"onnx\" proposes grasps for one hand: set `hand` to \"left\" or \"right\"");
         }
         let mut tasks = Vec::new();
         for s in view.upstream("sequences")? {
-            let k = scene::stages::SequenceKey::parse(&s.key)?;
+            let k = SequenceKey::parse(&s.key)?;
             let mut t = TaskSpec::new(s.key.clone())
                 .item("sequences", &s.key)
                 .item("placements", &k.placement)
@@ -198,15 +188,15 @@ impl Stage for GraspStage {
         let seq = task.one("sequences")?;
         let walk = Motion::from_parquet(seq.part("motion.parquet")?)?;
         anyhow::ensure!(walk.frames() > 0, "walk `{}` has no frames", seq.key);
-        let pl = read_placement(task.one("placements")?.part("placement.parquet")?)?;
+        let pl = PlacementRow::from_parquet(task.one("placements")?.part("placement.parquet")?)?;
         let scene_item = task.one("scenes")?;
-        let ps = scene::stages::prepared_scene(scene_item)?;
+        let ps = prepared_scene(scene_item)?;
         let ps = &*ps;
         let obj_item = task.one("objects")?;
         let mesh = OBJECTS.get_or_try(&obj_item.digest, || geom::gltf_io::read_gltf_bytes(obj_item.part("object.glb")?, &obj_item.key).map_err(anyhow::Error::from))?;
         let object = ObjectGeom::placed(&mesh.positions, &mesh.triangles, pl.translation, pl.yaw).map_err(|e| anyhow::anyhow!("object `{}`: {e}", obj_item.key))?;
         let model = body_model(task, &p.model_file)?;
-        let parts = scene::stages::body_parts(task, &p.model_file)?;
+        let parts = body_parts(task, &p.model_file)?;
         let betas: Vec<f64> = walk.betas.iter().map(|&b| b as f64).collect();
         let shaped = model.shape(&betas, &[])?;
         let last = walk.frames() - 1;
@@ -228,7 +218,7 @@ impl Stage for GraspStage {
             CandidateBackend::Onnx => Some(proposals(task, sample_seed, p, &mesh, pl.translation, pl.yaw)?),
         };
         let props = proposed.as_ref().map(|poses| crate::synth::Proposals { poses, refine_fingers: p.refine_fingers });
-        let world = crate::synth::World { model: &model, shaped: &shaped, parts: &parts, object: &object, scene: &scene };
+        let world = crate::world::World { model: &model, shaped: &shaped, parts: &parts, object: &object, scene: &scene };
         let result = crate::synth::synthesize_with(&world, pose, transl, &p.settings, props)?;
         let gm = match &result {
             crate::synth::Outcome::Accepted(g) => g.metrics.clone(),

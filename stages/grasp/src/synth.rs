@@ -11,13 +11,14 @@
 
 use std::time::Instant;
 
-use body::{BodyModel, PartSets, ShapedBody};
+use body::{BodyModel, ShapedBody};
 use glam::{DMat3, DQuat, DVec3};
 use serde::{Deserialize, Serialize};
 
-use crate::approach::{candidates, ApproachSettings, Candidate, ObjectGeom, SceneGeom};
+use crate::approach::{candidates, ApproachSettings, Candidate, ObjectGeom};
 use crate::hand::{HandModel, HandPose, Side};
 use crate::solve::{Problem, SolveSettings};
+use crate::world::World;
 
 /// Which hand may grasp.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -111,16 +112,6 @@ pub struct Grasp {
 pub enum Outcome {
     Accepted(Box<Grasp>),
     Rejected { reason: String, metrics: GraspMetrics },
-}
-
-/// What every step of one grasp reads: the body, its part sets, the object and the scene.
-#[derive(Clone, Copy)]
-pub struct World<'a> {
-    pub model: &'a BodyModel,
-    pub shaped: &'a ShapedBody,
-    pub parts: &'a PartSets,
-    pub object: &'a ObjectGeom,
-    pub scene: &'a SceneGeom<'a>,
 }
 
 struct Posed {

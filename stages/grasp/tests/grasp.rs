@@ -14,7 +14,8 @@ use glam::{DMat3, DVec3};
 use grasp::approach::{ObjectGeom, SceneGeom};
 use grasp::hand::{HandModel, Side};
 use grasp::solve::{Problem, SolveSettings, NVAR};
-use grasp::synth::{synthesize, GraspSettings, Outcome, World};
+use grasp::synth::{synthesize, GraspSettings, Outcome};
+use grasp::World;
 
 struct Body {
     model: BodyModel,

@@ -16,7 +16,7 @@ use body::BodyModel;
 use infill::classical::{infill_classical, BodyContext, ClassicalSettings};
 use infill::metrics::{quality, ContactRule, Spans};
 use infill::stage::assemble;
-use scene::motion::Motion;
+use items::Motion;
 use synth::motion::{generate, MotionKind, MotionSpec};
 
 fn grasp_for(model: &BodyModel, walk: &Motion) -> anyhow::Result<Motion> {

@@ -23,7 +23,7 @@
 use anyhow::{bail, ensure, Context};
 use body::{BodyModel, ShapedBody};
 use glam::{DMat3, DQuat, DVec3};
-use scene::motion::Motion;
+use items::Motion;
 use serde::{Deserialize, Serialize};
 
 use crate::legs::{foot_state, joint_world, solve_leg, LEGS};
@@ -477,7 +477,7 @@ mod tests {
     fn motion(n: usize) -> Motion {
         let poses = (0..n).map(|i| std::array::from_fn(|k| ((i * 7 + k * 13) % 17) as f32 * 0.01)).collect();
         let transl = (0..n).map(|i| [0.04 * i as f32, 0.01, 0.9]).collect();
-        Motion { fps: 30.0, poses, transl, betas: [0.0; scene::motion::BETAS] }
+        Motion { fps: 30.0, poses, transl, betas: [0.0; items::motion::BETAS] }
     }
 
     #[test]

@@ -22,7 +22,7 @@
 use anyhow::{bail, ensure};
 use glam::{DMat3, DQuat};
 use rand::Rng;
-use scene::motion::Motion;
+use items::Motion;
 use serde::{Deserialize, Serialize};
 
 use crate::classical::{check_input, gaps};
@@ -244,7 +244,7 @@ mod tests {
 
     fn walk(n: usize) -> Motion {
         let poses = (0..n).map(|i| std::array::from_fn(|k| if k % 3 == 1 { 0.2 + 0.01 * i as f32 } else { 0.05 * (k % 5) as f32 })).collect();
-        Motion { fps: 30.0, poses, transl: (0..n).map(|i| [2.0 + 0.04 * i as f32, -1.0, 0.9]).collect(), betas: [0.0; scene::motion::BETAS] }
+        Motion { fps: 30.0, poses, transl: (0..n).map(|i| [2.0 + 0.04 * i as f32, -1.0, 0.9]).collect(), betas: [0.0; items::motion::BETAS] }
     }
 
     #[test]

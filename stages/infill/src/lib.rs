@@ -1,6 +1,6 @@
 //! Motion infilling between a walk and a grasp pose (METHOD.md 6; thesis 4.2.2 step 5).
 //!
-//! A sequence is a [`scene::motion::Motion`] (per frame the 165-value SMPL-X full pose in
+//! A sequence is a [`items::Motion`] (per frame the 165-value SMPL-X full pose in
 //! axis-angle and the root translation, z up) with a known-frame mask; every gap of unknown
 //! frames between known ones is filled, and known frames come out bit-exactly as they went in.
 //! - [`classical`]: cubic Hermite root, eased shortest-arc slerps, foot locking by leg IK,

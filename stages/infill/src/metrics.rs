@@ -10,7 +10,7 @@
 use std::ops::Range;
 
 use body::{BodyModel, ShapedBody};
-use scene::motion::Motion;
+use items::Motion;
 
 /// Which frames each measure looks at.
 #[derive(Clone, Debug, PartialEq, Eq)]

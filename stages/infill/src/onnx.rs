@@ -13,57 +13,14 @@
 //! inpaints each gap in a window of that many frames.
 //!
 //! # The runtime
-//! ONNX Runtime is not linked: `ort` loads the shared library named by `ORT_DYLIB_PATH` at
-//! run time (feature `load-dynamic`, runtime 1.20 or newer). `make tools` installs the
-//! `onnxruntime` wheel into `.venv` and `make test` points the variable at its library.
-
-use std::path::PathBuf;
-use std::sync::OnceLock;
+//! The process's ONNX Runtime environment comes from [`onnxrt::runtime`] (loaded at run time
+//! from `ORT_DYLIB_PATH`), shared with the grasp stage's ONNX candidates.
 
 use anyhow::{anyhow, bail, ensure};
-use ort::environment::Environment;
 use ort::session::Session;
 use ort::value::{Tensor, TensorElementType, ValueType};
 
 use crate::diffusion::{Denoiser, FEATURES};
-
-/// What to do when no runtime is found.
-pub const INSTALL_HINT: &str = "the onnx backend needs ONNX Runtime (1.20 or newer): run `make tools` (or `pip install onnxruntime`) and set ORT_DYLIB_PATH to the library inside the package, .../site-packages/onnxruntime/capi/libonnxruntime.so.<version>";
-
-/// The runtime library named by the value of `ORT_DYLIB_PATH` (`None`: unset), checked to be
-/// a file.
-pub fn dylib_path(var: Option<&str>) -> Result<PathBuf, String> {
-    let Some(v) = var.filter(|v| !v.is_empty()) else {
-        return Err(format!("ORT_DYLIB_PATH is not set; {INSTALL_HINT}"));
-    };
-    let p = PathBuf::from(v);
-    if !p.is_file() {
-        return Err(format!("ORT_DYLIB_PATH = {v} is not a file; {INSTALL_HINT}"));
-    }
-    Ok(p)
-}
-
-static RUNTIME: OnceLock<Result<Environment, String>> = OnceLock::new();
-
-/// The process's ONNX Runtime environment, loaded once from `ORT_DYLIB_PATH`. A missing or
-/// unloadable library is an error that says how to install one, never a panic (the loader is
-/// called inside `catch_unwind` in case a version of `ort` panics).
-pub fn runtime() -> anyhow::Result<&'static Environment> {
-    let env = RUNTIME.get_or_init(|| {
-        let path = dylib_path(std::env::var("ORT_DYLIB_PATH").ok().as_deref())?;
-        let shown = path.display().to_string();
-        let loaded = std::panic::catch_unwind(move || -> Result<Environment, String> {
-            let builder = ort::init_from(&path).map_err(|e| e.to_string())?;
-            builder.with_name("mogras-infill").with_telemetry(false).build().map_err(|e| e.to_string())
-        });
-        match loaded {
-            Ok(Ok(env)) => Ok(env),
-            Ok(Err(e)) => Err(format!("ONNX Runtime at ORT_DYLIB_PATH = {shown} did not load: {e}; {INSTALL_HINT}")),
-            Err(_) => Err(format!("loading ONNX Runtime from ORT_DYLIB_PATH = {shown} panicked; {INSTALL_HINT}")),
-        }
-    });
-    env.as_ref().map_err(|e| anyhow!("{e}"))
-}
 
 /// A denoiser running an ONNX model of the documented contract.
 pub struct OnnxDenoiser {
@@ -84,7 +41,7 @@ impl OnnxDenoiser {
     /// Loads a model from its bytes (`name` for messages) and checks its inputs and output
     /// against the contract.
     pub fn from_bytes(bytes: &[u8], name: &str) -> anyhow::Result<OnnxDenoiser> {
-        let env = runtime()?;
+        let env = onnxrt::runtime()?;
         let mut builder = Session::builder(env).map_err(|e| anyhow!("{name}: {e}"))?;
         // One thread per session: the engine already runs one task per core.
         builder = builder.with_intra_threads(1).map_err(|e| anyhow!("{name}: {e}"))?;
@@ -129,22 +86,5 @@ impl Denoiser for OnnxDenoiser {
         let dims: Vec<i64> = shape.iter().copied().collect();
         ensure!(dims == [1, frames as i64, FEATURES as i64], "{name}: output x0 has shape {dims:?}, expected [1, {frames}, {FEATURES}]");
         Ok(data.to_vec())
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    #[test]
-    fn the_library_path_is_checked_with_a_message_that_says_how_to_install() {
-        let e = dylib_path(None).unwrap_err();
-        assert!(e.contains("ORT_DYLIB_PATH is not set") && e.contains("pip install onnxruntime") && e.contains("make tools"), "{e}");
-        let e = dylib_path(Some("")).unwrap_err();
-        assert!(e.contains("not set"), "{e}");
-        let e = dylib_path(Some("/nonexistent/libonnxruntime.so.1.20.0")).unwrap_err();
-        assert!(e.contains("is not a file") && e.contains("libonnxruntime.so"), "{e}");
-        let here = env!("CARGO_MANIFEST_DIR");
-        assert!(dylib_path(Some(&format!("{here}/Cargo.toml"))).is_ok(), "an existing file passes the check (loading it is the loader's job)");
     }
 }

@@ -19,8 +19,9 @@ use std::sync::Mutex;
 
 use anyhow::{bail, ensure, Context};
 use pipeline::{Metric, MetricType, Outcome, PlanView, Registry, Shape, Slot, Stage, StageInfo, TaskCtx, TaskSpec};
-use scene::cache::DigestCache;
-use scene::motion::Motion;
+use items::cache::{body_model, body_parts, prepared_scene, DigestCache};
+use items::SequenceKey;
+use items::Motion;
 use serde::{Deserialize, Serialize};
 
 use crate::classical::{infill_classical, lock_feet, BodyContext, ClassicalSettings};
@@ -218,14 +219,14 @@ impl Stage for Infill {
         p.check()?;
         if p.backend == Backend::Onnx {
             // Both problems are reported before anything runs.
-            crate::onnx::runtime()?;
+            onnxrt::runtime()?;
             if !view.file_exists(MODEL_INPUT, &p.model) {
                 bail!("backend = \"onnx\": the denoiser `{}` is not in the dataset input `{MODEL_INPUT}` (declare `{MODEL_INPUT} = \"FOLDER\"` under [inputs] and set `model` to the file's path inside it)", p.model);
             }
         }
         let mut tasks = Vec::new();
         for s in view.upstream("sequences")? {
-            let k = scene::stages::SequenceKey::parse(&s.key)?;
+            let k = SequenceKey::parse(&s.key)?;
             let mut t = TaskSpec::new(s.key.clone()).item("sequences", &s.key).item("scenes", &k.scene).file("body", &p.model_file);
             if p.backend == Backend::Onnx {
                 t = t.file(MODEL_INPUT, &p.model);
@@ -246,9 +247,9 @@ impl Stage for Infill {
         let contacts = item.part("contacts.parquet")?.to_vec();
         let upstream = item.metrics.clone();
         let scene_item = task.one("scenes")?;
-        let scene = scene::stages::prepared_scene(scene_item)?;
-        let model = scene::stages::body_model(task, &p.model_file)?;
-        let parts = scene::stages::body_parts(task, &p.model_file)?;
+        let scene = prepared_scene(scene_item)?;
+        let model = body_model(task, &p.model_file)?;
+        let parts = body_parts(task, &p.model_file)?;
         let betas: Vec<f64> = walk.betas.iter().map(|&b| b as f64).collect();
         let shaped = model.shape(&betas, &[])?;
         let floor = |x: f64, y: f64| scene.floor.at(x as f32, y as f32).unwrap_or(0.0) as f64;
@@ -332,7 +333,7 @@ mod waypoint_tests {
     fn motion(frames: usize, x0: f32) -> Motion {
         let poses = (0..frames).map(|i| std::array::from_fn(|k| 0.01 * ((i * 7 + k) % 11) as f32)).collect();
         let transl = (0..frames).map(|i| [x0 + 0.03 * i as f32, 0.1, 0.9]).collect();
-        Motion { fps: 30.0, poses, transl, betas: [0.0; scene::motion::BETAS] }
+        Motion { fps: 30.0, poses, transl, betas: [0.0; items::motion::BETAS] }
     }
 
     #[test]

@@ -15,7 +15,7 @@ use infill::diffusion::{infill_diffusion, SamplerSettings};
 use infill::onnx::OnnxDenoiser;
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use scene::motion::{Motion, BETAS};
+use items::motion::{Motion, BETAS};
 
 fn build_model(python: &str, dir: &Path, name: &str, args: &[&str]) -> Vec<u8> {
     let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../tools/onnx/tiny_denoiser.py");

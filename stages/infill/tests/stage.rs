@@ -6,7 +6,7 @@ use fixture::{grasp, model, run, scene_item, sequence_item, walk, KEY};
 use infill::{Backend, Infill, InfillParams};
 use pipeline::stage::UpstreamItem;
 use pipeline::{Metric, MetricType, MetricValue, PlanView, Stage};
-use scene::motion::Motion;
+use items::Motion;
 
 fn f64_metric(o: &pipeline::Outcome, name: &str) -> f64 {
     match o.metrics.get(name) {

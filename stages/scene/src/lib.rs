@@ -1,18 +1,19 @@
-//! Scene stages: scene preparation, piecewise-rigid floor refinement, receptacle
-//! extraction and object placement.
-//!
-//! The algorithms are plain functions over meshes; the engine glue (stage kinds with typed
-//! params) lives in [`stages`].
+//! The scene stages: `scene_prep` (ScanNet scene to a prepared scene), `floor_refine`
+//! (piecewise-rigid floor refinement) and `decimate` (the FA-QEM collision copy), one file
+//! each, over the algorithm modules [`align`] (alignment, floor offset, collision copy) and
+//! [`floor`] (the floor field). The prepared scene itself is `items::scene`.
 
+pub mod align;
+pub mod collision;
 pub mod floor;
-pub mod prep;
-pub mod placement;
-pub mod scene_io;
-pub mod motion;
-pub mod stages;
+pub mod floor_refine;
+pub mod scene_prep;
 
-pub use stages::{register, schemas};
-pub mod walk;
-pub mod cache;
-pub mod export;
-pub mod filter;
+pub use collision::DecimateStage;
+pub use floor_refine::FloorRefine;
+pub use scene_prep::ScenePrep;
+
+/// Registers `scene_prep`, `floor_refine` and `decimate`.
+pub fn register(r: &mut pipeline::Registry) {
+    r.register(ScenePrep).register(FloorRefine).register(DecimateStage);
+}

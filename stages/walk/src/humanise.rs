@@ -15,7 +15,7 @@ use rand::seq::SliceRandom;
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::prep::FloorHeight;
+use items::grids::FloorHeight;
 
 /// SMPL-X joint indices used here.
 pub mod joints {
@@ -334,7 +334,7 @@ pub fn align(clip: &ClipGeometry, scene: &SceneView, object: [f32; 3], s: &WalkA
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
-    use crate::prep::{derive, testscene, GridSettings};
+    use items::grids::{derive, testscene, GridSettings};
     use rand::SeedableRng;
 
     /// A straight 2 m walk along +x ending at x = 2, as joints only (pelvis 0.9 m high).
@@ -357,7 +357,7 @@ pub(crate) mod tests {
         ClipGeometry { joints, body }
     }
 
-    fn scene_with_wall() -> (Mesh, crate::prep::Derived) {
+    fn scene_with_wall() -> (Mesh, items::grids::Derived) {
         let mut m = testscene::room(|_, _| 0.0);
         let mut wall = geom::shapes::cuboid([0.0, 2.95, 0.0], [4.0, 3.0, 2.5]);
         let n = wall.positions.len();

@@ -16,7 +16,7 @@ use ndarray::{Array2, Array3};
 use ndarray_npy::{ReadNpyExt, WriteNpyExt};
 use serde::{Deserialize, Serialize};
 
-use crate::prep::{Derived, FloorHeight, Receptacle};
+use crate::grids::{Derived, FloorHeight, Receptacle};
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct GridMeta {

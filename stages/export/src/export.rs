@@ -15,8 +15,10 @@ use pipeline::table::{Cell, ColumnType, Field, TableBuilder, TableSchema};
 use pipeline::{Metric, MetricType, MetricValue, Outcome, PlanView, Shape, Slot, Stage, StageInfo, TaskCtx, TaskSpec};
 use serde::{Deserialize, Serialize};
 
-use crate::motion::{Motion, BETAS};
-use crate::stages::{read_placement, SPLITS};
+use items::cache::body_model;
+use items::motion::BETAS;
+use items::split::SPLITS;
+use items::{Motion, PlacementRow, SequenceKey};
 
 pub struct Export;
 
@@ -157,7 +159,7 @@ impl Stage for Export {
         let mut objects = BTreeSet::new();
         let mut placements = BTreeSet::new();
         for s in view.upstream("sequences")? {
-            let k = crate::stages::SequenceKey::parse(&s.key)?;
+            let k = SequenceKey::parse(&s.key)?;
             t = t.item("sequences", &s.key);
             placements.insert(k.placement);
             scenes.insert(k.scene);
@@ -186,7 +188,7 @@ impl Stage for Export {
         for seq in &sequences {
             let parts: Vec<&str> = seq.key.split('/').collect();
             let placement_key = parts[..3].join("/");
-            let pl = read_placement(task.item("placements", &placement_key)?.part("placement.parquet")?)?;
+            let pl = PlacementRow::from_parquet(task.item("placements", &placement_key)?.part("placement.parquet")?)?;
             let motion = Motion::from_parquet(seq.part("motion.parquet")?)?;
             let split = SPLITS.iter().find(|s| **s == pl.split).copied().ok_or_else(|| anyhow::anyhow!("placement `{placement_key}` has split `{}`", pl.split))?;
             let e = &mut per_split.iter_mut().find(|(s, _)| *s == split).expect("three splits").1;
@@ -275,9 +277,9 @@ const Z_TO_Y: glam::DQuat = glam::DQuat::from_xyzw(-std::f64::consts::FRAC_1_SQR
 /// object at its pose and the scene, converted from z up to glTF's y up. The conversion C is
 /// applied as a change of basis: rest geometry and joints by C, every local joint rotation
 /// as C·R·Cᵀ, so the skinned result is C applied to the SMPL-X result.
-fn sequence_glb(task: &TaskCtx<'_>, model_file: &str, motion: &Motion, pl: &crate::stages::PlacementRow, key: &str) -> anyhow::Result<Vec<u8>> {
+fn sequence_glb(task: &TaskCtx<'_>, model_file: &str, motion: &Motion, pl: &PlacementRow, key: &str) -> anyhow::Result<Vec<u8>> {
     use geom::gltf_io::{top4_skin, BodyAnimation, GlbWriter, NodeDesc, SkinnedBody};
-    let model = crate::stages::body_model(task, model_file)?;
+    let model = body_model(task, model_file)?;
     let betas: Vec<f64> = motion.betas.iter().map(|&b| b as f64).collect();
     let shaped = model.shape(&betas, &[])?;
     let c = Z_TO_Y;

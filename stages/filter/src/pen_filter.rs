@@ -25,25 +25,9 @@
 use pipeline::{Metric, MetricType, Outcome, PlanView, Shape, Slot, Stage, StageInfo, TaskCtx, TaskSpec};
 use serde::{Deserialize, Serialize};
 
-use crate::motion::Motion;
-use crate::stages::{body_model, read_placement};
-
-/// The `grasp_contacts` table (written by the grasp stage): the hand vertices a grasp
-/// intends to touch the object with.
-pub fn contacts_schema() -> pipeline::table::TableSchema {
-    use pipeline::table::{ColumnType, Field, TableSchema};
-    TableSchema::new(
-        "grasp_contacts",
-        "the grasp candidate's intended hand-object contacts: body-model vertex indices within 5 mm of the object's surface at the candidate",
-        vec![Field::new("vertex", ColumnType::Int64, "SMPL-X vertex index"), Field::new("hand", ColumnType::Utf8, "left or right")],
-    )
-}
-
-/// Intended contact vertices from a `contacts.parquet`.
-pub fn read_contacts(bytes: &[u8]) -> anyhow::Result<Vec<u32>> {
-    let t = pipeline::table::Table::from_parquet(bytes, &contacts_schema())?;
-    t.i64s("vertex")?.into_iter().map(|v| u32::try_from(v).map_err(|_| anyhow::anyhow!("contact vertex {v} out of range"))).collect()
-}
+use items::cache::{body_model, body_parts, prepared_scene, DigestCache};
+use items::contacts::read_contacts;
+use items::{Motion, PlacementRow, SequenceKey};
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -174,7 +158,7 @@ impl Stage for PenFilter {
     fn plan(&self, p: &PenFilterParams, view: &dyn PlanView) -> anyhow::Result<Vec<TaskSpec>> {
         let mut tasks = Vec::new();
         for s in view.upstream("sequences")? {
-            let k = crate::stages::SequenceKey::parse(&s.key)?;
+            let k = SequenceKey::parse(&s.key)?;
             tasks.push(
                 TaskSpec::new(s.key.clone())
                     .item("sequences", &s.key)
@@ -191,9 +175,9 @@ impl Stage for PenFilter {
         let seq_item = task.one("sequences")?;
         let motion = Motion::from_parquet(seq_item.part("motion.parquet")?)?;
         let source = Motion::from_parquet(task.one("clips")?.part("motion.parquet")?)?;
-        let pl = read_placement(task.one("placements")?.part("placement.parquet")?)?;
+        let pl = PlacementRow::from_parquet(task.one("placements")?.part("placement.parquet")?)?;
         let scene_item = task.one("scenes")?;
-        let scene = crate::stages::prepared_scene(scene_item)?;
+        let scene = prepared_scene(scene_item)?;
         let obj_item = task.one("objects")?;
         let object = OBJECTS.get_or_try(&obj_item.digest, || -> anyhow::Result<_> {
             let mesh = geom::gltf_io::read_gltf_bytes(obj_item.part("object.glb")?, &obj_item.key)?;
@@ -202,7 +186,7 @@ impl Stage for PenFilter {
             Ok((sdf, lo, hi))
         })?;
         let model = body_model(task, &p.model_file)?;
-        let parts = crate::stages::body_parts(task, &p.model_file)?;
+        let parts = body_parts(task, &p.model_file)?;
         let feet = [&parts.left_foot, &parts.right_foot];
         let posed = motion.pose(&model)?.1;
         let src = source.pose(&model)?.1;
@@ -373,7 +357,7 @@ impl Stage for PenFilter {
     }
 }
 
-static OBJECTS: crate::cache::DigestCache<(geom::spatial::SignedDistance, [f32; 3], [f32; 3])> = crate::cache::DigestCache::new(16);
+static OBJECTS: DigestCache<(geom::spatial::SignedDistance, [f32; 3], [f32; 3])> = DigestCache::new(16);
 
 #[cfg(test)]
 mod tests {

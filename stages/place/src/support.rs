@@ -13,7 +13,7 @@ use geom::Mesh;
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 
-use crate::prep::FloorHeight;
+use items::grids::FloorHeight;
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -354,14 +354,14 @@ pub fn standable(q: &SceneQueries, x: f32, y: f32, s: &PlacementSettings) -> boo
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::prep::{derive, testscene, GridSettings};
+    use items::grids::{derive, testscene, GridSettings};
     use rand::SeedableRng;
 
     /// Runs `f` on the test room's scene queries and its table's clearance BVH.
     fn with_room(f: impl FnOnce(&Mesh, &SceneQueries, &TriangleBvh)) {
         let m = testscene::room(|_, _| 0.0);
         let d = derive(&m, &GridSettings::default()).unwrap();
-        let tris = crate::prep::occupying_triangles(&m, &GridSettings::default().free_labels);
+        let tris = items::grids::occupying_triangles(&m, &GridSettings::default().free_labels);
         let sdf = SignedDistance::new(&m.positions, &tris);
         let occ = |p: [f32; 3]| d.occupancy.is_occupied(p);
         let others = others_bvh(&m, &tris, 1);

@@ -7,7 +7,7 @@ use std::collections::BTreeMap;
 use std::path::Path;
 
 use pipeline::{Config, Metric, MetricType, Outcome, Pipeline, PlanView, Registry, RunOptions, Shape, Slot, Stage, StageInfo, TaskCtx, TaskSpec};
-use scene::motion::Motion;
+use items::Motion;
 use serde::{Deserialize, Serialize};
 
 struct GraspStub;
@@ -116,6 +116,8 @@ hold_frames = 5
     );
     let mut r = Registry::new();
     scene::register(&mut r);
+    place::register(&mut r);
+    walk::register(&mut r);
     r.register(GraspStub);
     infill::register(&mut r);
     let config = Config::parse("infill.toml", &text, &d, &[]).unwrap_or_else(|e| panic!("{e:?}"));

@@ -3,9 +3,14 @@
 //! Many tasks read the same scene or body model; decoding them once per process is an
 //! optimisation only: the key is the content digest, so a cached value is exactly what
 //! decoding the bytes again would give, and stages stay pure functions of their inputs.
+//! [`prepared_scene`], [`body_model`] and [`body_parts`] are the caches the stages share.
 
 use std::collections::VecDeque;
 use std::sync::{Arc, Mutex};
+
+use pipeline::TaskCtx;
+
+use crate::scene::PreparedScene;
 
 pub struct DigestCache<T> {
     entries: Mutex<VecDeque<(String, Arc<T>)>>,
@@ -32,6 +37,34 @@ impl<T> DigestCache<T> {
         }
         Ok(v)
     }
+}
+
+// The process-wide caches of what every scene- or body-reading stage decodes
+// (walk_align, grasp, infill, pen_filter, export).
+static PREPARED: DigestCache<PreparedScene> = DigestCache::new(4);
+static MODELS: DigestCache<body::BodyModel> = DigestCache::new(2);
+static PARTS: DigestCache<body::PartSets> = DigestCache::new(2);
+
+/// A prepared-scene item, decoded once per process.
+pub fn prepared_scene(item: &pipeline::ItemData) -> anyhow::Result<Arc<PreparedScene>> {
+    PREPARED.get_or_try(&item.digest, || PreparedScene::decode(item))
+}
+
+/// The body model file of a task (dataset input `body`), parsed once per process.
+pub fn body_model(task: &TaskCtx<'_>, file: &str) -> anyhow::Result<Arc<body::BodyModel>> {
+    let digest = task.file_digest("body", file)?.to_string();
+    MODELS.get_or_try(&digest, || {
+        body::BodyModel::load_bytes(task.file("body", file)?, &format!("body/{file}")).map_err(anyhow::Error::from)
+    })
+}
+
+/// The part sets (feet, soles, hands, ...) of a task's body model file, derived once per
+/// process.
+pub fn body_parts(task: &TaskCtx<'_>, file: &str) -> anyhow::Result<Arc<body::PartSets>> {
+    let model = body_model(task, file)?;
+    PARTS.get_or_try(task.file_digest("body", file)?, || {
+        model.part_sets(&body::PartOptions::default()).map_err(anyhow::Error::from)
+    })
 }
 
 #[cfg(test)]
