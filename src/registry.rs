@@ -13,6 +13,8 @@ pub fn registry() -> Registry {
     // The infill passes on what the filter reports from the walk and the grasp.
     let grasp_info = pipeline::Stage::info(&grasp::stage::GraspStage);
     let keep = ["end_distance_m", "facing_deg", "fingertip_contacts", "palm_contact"];
-    r.register(infill::stage::Infill::passing(grasp_info.metrics.into_iter().filter(|m| keep.contains(&m.name)).collect()));
+    r.register(infill::stage::Infill::passing(
+        grasp_info.metrics.into_iter().filter(|m| keep.contains(&m.name)).collect(),
+    ));
     r
 }

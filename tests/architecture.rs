@@ -35,7 +35,8 @@ fn workspace() -> Vec<Crate> {
         .expect("cargo metadata runs");
     assert!(out.status.success(), "cargo metadata: {}", String::from_utf8_lossy(&out.stderr));
     let meta: serde_json::Value = serde_json::from_slice(&out.stdout).expect("cargo metadata prints JSON");
-    let members: BTreeSet<&str> = meta["workspace_members"].as_array().unwrap().iter().filter_map(|m| m.as_str()).collect();
+    let members: BTreeSet<&str> =
+        meta["workspace_members"].as_array().unwrap().iter().filter_map(|m| m.as_str()).collect();
     meta["packages"]
         .as_array()
         .unwrap()
@@ -146,7 +147,8 @@ fn code_of(text: &str) -> String {
 #[test]
 fn stage_crates_register_kinds_and_libraries_hold_none() {
     for c in workspace().iter().filter(|c| is_stage_dir(c)) {
-        let code: String = rust_files(&c.dir.join("src")).iter().map(|f| code_of(&std::fs::read_to_string(f).unwrap())).collect();
+        let code: String =
+            rust_files(&c.dir.join("src")).iter().map(|f| code_of(&std::fs::read_to_string(f).unwrap())).collect();
         let implements = code.contains("impl Stage for") || code.contains("impl pipeline::Stage for");
         match library(&c.name) {
             Some(_) => assert!(!implements, "library {} implements a stage kind", c.name),
@@ -298,7 +300,8 @@ const IO: [&str; 8] =
 #[test]
 fn stage_crates_do_no_io_of_their_own() {
     let mut found = Vec::new();
-    for c in workspace().iter().filter(|c| is_stage_dir(c) && (library(&c.name).is_none() || c.name == "mogras-items")) {
+    for c in workspace().iter().filter(|c| is_stage_dir(c) && (library(&c.name).is_none() || c.name == "mogras-items"))
+    {
         for f in rust_files(&c.dir.join("src")) {
             let code = code_of(&std::fs::read_to_string(&f).unwrap());
             for pat in IO.iter().filter(|p| code.contains(*p)) {
@@ -306,5 +309,9 @@ fn stage_crates_do_no_io_of_their_own() {
             }
         }
     }
-    assert!(found.is_empty(), "stage code doing I/O (everything arrives from the engine as bytes):\n{}", found.join("\n"));
+    assert!(
+        found.is_empty(),
+        "stage code doing I/O (everything arrives from the engine as bytes):\n{}",
+        found.join("\n")
+    );
 }

@@ -110,7 +110,16 @@ fn decimate_reaches_each_kind_of_target_and_reports_it() {
 
     // --faces, with plain-QEM weights, into OBJ.
     let out = d.join("faces.obj");
-    let j = json(&ok(mogras(&["decimate", &s(&input), &s(&out), "--faces", "500", "--weights", "area=0,plane_area=0,boundary=0,normal=0,curvature=0", "--json"])));
+    let j = json(&ok(mogras(&[
+        "decimate",
+        &s(&input),
+        &s(&out),
+        "--faces",
+        "500",
+        "--weights",
+        "area=0,plane_area=0,boundary=0,normal=0,curvature=0",
+        "--json",
+    ])));
     assert!((j["output_faces"].as_f64().unwrap() - 500.0).abs() <= 5.0);
     assert_eq!(j["settings"]["weights"]["area"], 0.0);
     assert_eq!(read(&out).triangles.len() as u64, j["output_faces"].as_u64().unwrap());

@@ -34,7 +34,12 @@ fn run_ok(config: &Path, out: &Path, extra: &[&str]) -> Output {
     let mut args = vec!["run", config.to_str().unwrap(), "--out", out.to_str().unwrap(), "-q"];
     args.extend_from_slice(extra);
     let o = mogras(&args);
-    assert!(o.status.success(), "mogras run failed: {}\n{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+    assert!(
+        o.status.success(),
+        "mogras run failed: {}\n{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    );
     o
 }
 
@@ -53,10 +58,14 @@ fn executed(out: &Path) -> BTreeMap<String, u64> {
 fn digests(out: &Path, stages: &[&str]) -> BTreeMap<(String, String), String> {
     let mut m = BTreeMap::new();
     for s in stages {
-        let v: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("index").join(format!("{s}.json"))).unwrap()).unwrap();
+        let v: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(out.join("index").join(format!("{s}.json"))).unwrap()).unwrap();
         for it in v["items"].as_array().unwrap() {
             let parts = it["parts"].to_string();
-            m.insert((s.to_string(), it["item"].as_str().unwrap().to_string()), format!("{} {} {parts}", it["outcome"], it["result"]));
+            m.insert(
+                (s.to_string(), it["item"].as_str().unwrap().to_string()),
+                format!("{} {} {parts}", it["outcome"], it["result"]),
+            );
         }
     }
     m
@@ -70,7 +79,12 @@ fn assert_store_consistent(out: &Path) {
         for f in std::fs::read_dir(d.path()).unwrap().flatten() {
             let name = f.file_name().to_string_lossy().to_string();
             let bytes = std::fs::read(f.path()).unwrap();
-            assert_eq!(blake3::hash(&bytes).to_hex().to_string(), name, "partial or corrupt file visible in the store: {}", f.path().display());
+            assert_eq!(
+                blake3::hash(&bytes).to_hex().to_string(),
+                name,
+                "partial or corrupt file visible in the store: {}",
+                f.path().display()
+            );
         }
     }
     // Every manifest parses.
@@ -79,7 +93,11 @@ fn assert_store_consistent(out: &Path) {
         for d in dirs.flatten() {
             for f in std::fs::read_dir(d.path()).unwrap().flatten() {
                 let b = std::fs::read(f.path()).unwrap();
-                assert!(serde_json::from_slice::<serde_json::Value>(&b).is_ok(), "partial manifest {}", f.path().display());
+                assert!(
+                    serde_json::from_slice::<serde_json::Value>(&b).is_ok(),
+                    "partial manifest {}",
+                    f.path().display()
+                );
             }
         }
     }
@@ -194,7 +212,8 @@ fn determinism_across_jobs_and_shards() {
     let out = d.join("sharded");
     let mut executed_by_shard = Vec::new();
     for s in ["0/3", "1/3", "2/3"] {
-        let o = mogras(&["run", cfg.to_str().unwrap(), "--out", out.to_str().unwrap(), "-q", "--shard", s, "--jobs", "2"]);
+        let o =
+            mogras(&["run", cfg.to_str().unwrap(), "--out", out.to_str().unwrap(), "-q", "--shard", s, "--jobs", "2"]);
         assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
         let f = out.join(format!("status.shard-{}-of-3.json", &s[..1]));
         let v: serde_json::Value = serde_json::from_slice(&std::fs::read(f).unwrap()).unwrap();
@@ -230,7 +249,8 @@ fn incremental_reruns_and_early_cutoff() {
     let ex = executed(&out);
     assert_eq!((ex["scaled"], ex["groups"], ex["total"]), (900, 0, 0), "early cut-off: {ex:?}");
     // plan explains why.
-    let o = mogras(&["plan", cfg.to_str().unwrap(), "--out", out.to_str().unwrap(), "--set", "stages.children.children=4"]);
+    let o =
+        mogras(&["plan", cfg.to_str().unwrap(), "--out", out.to_str().unwrap(), "--set", "stages.children.children=4"]);
     let text = String::from_utf8_lossy(&o.stdout);
     assert!(text.contains("params changed (children: 3 -> 4)"), "{text}");
     assert!(text.contains("stage scaled (toy_map)"), "{text}");
@@ -243,7 +263,13 @@ fn incremental_reruns_and_early_cutoff() {
     let data = d.join("data");
     std::fs::create_dir_all(&data).unwrap();
     std::fs::write(data.join("salt.txt"), "abc").unwrap();
-    let cfg2 = write(&d, "c2.toml", &PIPELINE.replace("seed = 11", "seed = 11\n[inputs]\nd = \"data\"").replace("count = 300", "count = 300\nsalt_file = \"d:salt.txt\""));
+    let cfg2 = write(
+        &d,
+        "c2.toml",
+        &PIPELINE
+            .replace("seed = 11", "seed = 11\n[inputs]\nd = \"data\"")
+            .replace("count = 300", "count = 300\nsalt_file = \"d:salt.txt\""),
+    );
     let out2 = d.join("out2");
     run_ok(&cfg2, &out2, &[]);
     run_ok(&cfg2, &out2, &[]);
@@ -262,7 +288,8 @@ fn corruption_is_detected_recomputed_and_reported() {
     let out = d.join("out");
     run_ok(&cfg, &out, &[]);
     let before = digests(&out, STAGES);
-    let idx: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("index/numbers.json")).unwrap()).unwrap();
+    let idx: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("index/numbers.json")).unwrap()).unwrap();
     let flip = |digest: &str| {
         let p = out.join("store").join(&digest[..2]).join(digest);
         let mut b = std::fs::read(&p).unwrap();
@@ -309,7 +336,8 @@ fn failures_are_recorded_and_dependants_skipped() {
     assert!(failed > 0);
     assert_eq!(st["scaled"]["done"].as_u64().unwrap() + failed, 900);
     assert!(st["groups"]["note"].as_str().unwrap().contains("failed"), "{:?}", st["groups"]);
-    let v: serde_json::Value = serde_json::from_slice(&mogras(&["status", out.to_str().unwrap(), "--json"]).stdout).unwrap();
+    let v: serde_json::Value =
+        serde_json::from_slice(&mogras(&["status", out.to_str().unwrap(), "--json"]).stdout).unwrap();
     let f = &v["failures"][0];
     assert_eq!(f["stage"], "scaled");
     assert!(f["error"][0].as_str().unwrap().contains("fail_every = 50"), "{f}");
@@ -317,7 +345,8 @@ fn failures_are_recorded_and_dependants_skipped() {
     run_ok(&cfg, &out, &["--set", "stages.scaled.fail_every=1000000007"]);
     // --fail-fast stops early.
     let out2 = d.join("out2");
-    let o = mogras(&["run", cfg.to_str().unwrap(), "--out", out2.to_str().unwrap(), "-q", "--fail-fast", "--jobs", "1"]);
+    let o =
+        mogras(&["run", cfg.to_str().unwrap(), "--out", out2.to_str().unwrap(), "-q", "--fail-fast", "--jobs", "1"]);
     assert_eq!(o.status.code(), Some(1));
     let st = status(&out2);
     assert_eq!(st["scaled"]["failed"].as_u64().unwrap(), 1, "{:?}", st["scaled"]);
@@ -398,11 +427,20 @@ fn tables_read_with_pyarrow_and_duckdb() {
     let schemas = Path::new(env!("CARGO_MANIFEST_DIR")).join("schemas");
     let mut args = Vec::new();
     for s in STAGES {
-        let idx: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("index").join(format!("{s}.json"))).unwrap()).unwrap();
+        let idx: serde_json::Value =
+            serde_json::from_slice(&std::fs::read(out.join("index").join(format!("{s}.json"))).unwrap()).unwrap();
         let kind = idx["kind"].as_str().unwrap();
-        args.push(format!("{}={}", out.join("audit").join(format!("{s}.parquet")).display(), schemas.join(format!("audit_{kind}.json")).display()));
+        args.push(format!(
+            "{}={}",
+            out.join("audit").join(format!("{s}.parquet")).display(),
+            schemas.join(format!("audit_{kind}.json")).display()
+        ));
     }
-    args.push(format!("{}={}", out.join("summary/values.parquet").display(), schemas.join("toy_values.json").display()));
+    args.push(format!(
+        "{}={}",
+        out.join("summary/values.parquet").display(),
+        schemas.join("toy_values.json").display()
+    ));
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/python/check_tables.py");
     let o = Command::new(py).arg(script).args(&args).output().unwrap();
     assert!(o.status.success(), "{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
@@ -424,7 +462,17 @@ fn slurm_script_runs_shards_concurrently_then_assembles() {
     let path = format!("{}:{}", bin_dir.display(), std::env::var("PATH").unwrap_or_default());
     let out = d.join("cluster");
     let o = Command::new(bin())
-        .args(["slurm", cfg.to_str().unwrap(), "--out", out.to_str().unwrap(), "--shards", "3", "--cpus", "1", "--submit"])
+        .args([
+            "slurm",
+            cfg.to_str().unwrap(),
+            "--out",
+            out.to_str().unwrap(),
+            "--shards",
+            "3",
+            "--cpus",
+            "1",
+            "--submit",
+        ])
         .env("PATH", path)
         .env("FAKE_SBATCH_LOG", &log)
         .output()
@@ -437,5 +485,9 @@ fn slurm_script_runs_shards_concurrently_then_assembles() {
         assert!(out.join(format!("status.shard-{i}-of-3.json")).exists(), "shard {i} ran");
     }
     assert_store_consistent(&out);
-    assert_eq!(digests(&out, STAGES), digests(&reference, STAGES), "concurrent shards + assembly differ from one process");
+    assert_eq!(
+        digests(&out, STAGES),
+        digests(&reference, STAGES),
+        "concurrent shards + assembly differ from one process"
+    );
 }

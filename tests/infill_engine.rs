@@ -6,8 +6,11 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 
-use pipeline::{Config, Metric, MetricType, Outcome, Pipeline, PlanView, Registry, RunOptions, Shape, Slot, Stage, StageInfo, TaskCtx, TaskSpec};
 use items::Motion;
+use pipeline::{
+    Config, Metric, MetricType, Outcome, Pipeline, PlanView, Registry, RunOptions, Shape, Slot, Stage, StageInfo,
+    TaskCtx, TaskSpec,
+};
 use serde::{Deserialize, Serialize};
 
 struct GraspStub;
@@ -26,7 +29,12 @@ impl Stage for GraspStub {
             description: "test stand-in for grasp: the walk's last frame, arm raised, as the grasp",
             inputs: vec![Slot { name: "sequences", accepts: "aligned_walk", description: "aligned walks" }],
             output: "grasp",
-            metrics: vec![Metric { name: "end_distance_m", ty: MetricType::F64, unit: "m", description: "from walk_align" }],
+            metrics: vec![Metric {
+                name: "end_distance_m",
+                ty: MetricType::F64,
+                unit: "m",
+                description: "from walk_align",
+            }],
             datasets: vec![],
         }
     }
@@ -59,13 +67,24 @@ fn blob(out: &Path, digest: &str) -> Vec<u8> {
 
 /// (item key, part name -> bytes) of every ok item of a stage.
 fn items(out: &Path, stage: &str) -> Vec<(String, BTreeMap<String, Vec<u8>>)> {
-    let idx: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("index").join(format!("{stage}.json"))).unwrap()).unwrap();
+    let idx: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("index").join(format!("{stage}.json"))).unwrap()).unwrap();
     idx["items"]
         .as_array()
         .unwrap()
         .iter()
         .filter(|i| i["outcome"] == "ok")
-        .map(|i| (i["item"].as_str().unwrap().to_string(), i["parts"].as_object().unwrap().iter().map(|(k, v)| (k.clone(), blob(out, v.as_str().unwrap()))).collect()))
+        .map(|i| {
+            (
+                i["item"].as_str().unwrap().to_string(),
+                i["parts"]
+                    .as_object()
+                    .unwrap()
+                    .iter()
+                    .map(|(k, v)| (k.clone(), blob(out, v.as_str().unwrap())))
+                    .collect(),
+            )
+        })
         .collect()
 }
 
@@ -74,7 +93,11 @@ fn infill_runs_in_the_engine_after_the_scene_stages() {
     let d = std::env::temp_dir().join(format!("mogras-infill-pipeline-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&d);
     let world = d.join("world");
-    synth::generate(&synth::SynthOptions { preset: synth::Preset::Demo, scenes: 1, clips: 8, objects: 2, seed: 5 }, &world).unwrap();
+    synth::generate(
+        &synth::SynthOptions { preset: synth::Preset::Demo, scenes: 1, clips: 8, objects: 2, seed: 5 },
+        &world,
+    )
+    .unwrap();
     let w = world.display();
     let text = format!(
         r#"seed = 1
@@ -123,7 +146,9 @@ hold_frames = 5
     let config = Config::parse("infill.toml", &text, &d, &[]).unwrap_or_else(|e| panic!("{e:?}"));
     let p = Pipeline::build(config, &r).unwrap_or_else(|e| panic!("{e:?}"));
     let out = d.join("run");
-    let report = pipeline::run(&p, &out, &RunOptions { jobs: 2, progress: pipeline::Progress::Quiet, ..Default::default() }).unwrap();
+    let report =
+        pipeline::run(&p, &out, &RunOptions { jobs: 2, progress: pipeline::Progress::Quiet, ..Default::default() })
+            .unwrap();
     assert!(report.failures.is_empty(), "{:?}", report.failures);
     let infill = report.stages.iter().find(|s| s.name == "infill").unwrap();
     let walks = items(&out, "walks");
@@ -139,12 +164,18 @@ hold_frames = 5
     }
     // The audit table has the infill's columns and the passed-through one.
     let info = r.get("infill").unwrap().info();
-    let audit = pipeline::table::Table::from_parquet(&std::fs::read(out.join("audit/infill.parquet")).unwrap(), &pipeline::run::audit_schema_for("infill", &info)).unwrap();
+    let audit = pipeline::table::Table::from_parquet(
+        &std::fs::read(out.join("audit/infill.parquet")).unwrap(),
+        &pipeline::run::audit_schema_for("infill", &info),
+    )
+    .unwrap();
     assert_eq!(audit.rows(), walks.len());
     let skate = audit.f64s("foot_skate_cm").unwrap();
     assert!(skate.iter().all(|x| x.is_finite() && *x >= 0.0), "{skate:?}");
     // A second run finds everything cached.
-    let again = pipeline::run(&p, &out, &RunOptions { jobs: 2, progress: pipeline::Progress::Quiet, ..Default::default() }).unwrap();
+    let again =
+        pipeline::run(&p, &out, &RunOptions { jobs: 2, progress: pipeline::Progress::Quiet, ..Default::default() })
+            .unwrap();
     assert_eq!(again.stages.iter().find(|s| s.name == "infill").unwrap().executed_last_run, 0);
     let _ = std::fs::remove_dir_all(&d);
 }

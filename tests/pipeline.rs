@@ -24,7 +24,8 @@ fn ok(o: std::process::Output) -> std::process::Output {
     o
 }
 
-const STAGES: &[&str] = &["clips", "scenes", "floors", "objects", "split", "placements", "walks", "grasps", "infill", "filter", "export"];
+const STAGES: &[&str] =
+    &["clips", "scenes", "floors", "objects", "split", "placements", "walks", "grasps", "infill", "filter", "export"];
 
 /// A small world and a config pointing at it, made once per test binary.
 fn world() -> (PathBuf, PathBuf) {
@@ -34,8 +35,21 @@ fn world() -> (PathBuf, PathBuf) {
             let d = std::env::temp_dir().join(format!("mogras-pipeline-{}", std::process::id()));
             let _ = std::fs::remove_dir_all(&d);
             let w = d.join("world");
-            ok(mogras(&["synth", "--out", w.to_str().unwrap(), "--scenes", "2", "--clips", "24", "--objects", "4", "--seed", "3"]));
-            let demo = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/demo.toml")).unwrap();
+            ok(mogras(&[
+                "synth",
+                "--out",
+                w.to_str().unwrap(),
+                "--scenes",
+                "2",
+                "--clips",
+                "24",
+                "--objects",
+                "4",
+                "--seed",
+                "3",
+            ]));
+            let demo =
+                std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/demo.toml")).unwrap();
             let cfg = demo.replace("../data/synth", w.to_str().unwrap());
             let cfg_path = d.join("pipeline.toml");
             std::fs::write(&cfg_path, cfg).unwrap();
@@ -58,9 +72,24 @@ fn blob(out: &Path, digest: &str) -> Vec<u8> {
 
 fn item_data(out: &Path, stage: &str, key: &str) -> pipeline::ItemData {
     let idx = index(out, stage);
-    let it = idx["items"].as_array().unwrap().iter().find(|i| i["item"] == key).unwrap_or_else(|| panic!("{stage}: no item {key}"));
-    let parts = it["parts"].as_object().unwrap().iter().map(|(k, v)| (k.clone(), std::sync::Arc::new(blob(out, v.as_str().unwrap())))).collect();
-    pipeline::ItemData { key: key.to_string(), digest: it["result"].as_str().unwrap_or_default().to_string(), parts, metrics: BTreeMap::new() }
+    let it = idx["items"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|i| i["item"] == key)
+        .unwrap_or_else(|| panic!("{stage}: no item {key}"));
+    let parts = it["parts"]
+        .as_object()
+        .unwrap()
+        .iter()
+        .map(|(k, v)| (k.clone(), std::sync::Arc::new(blob(out, v.as_str().unwrap()))))
+        .collect();
+    pipeline::ItemData {
+        key: key.to_string(),
+        digest: it["result"].as_str().unwrap_or_default().to_string(),
+        parts,
+        metrics: BTreeMap::new(),
+    }
 }
 
 fn audit(out: &Path, stage: &str, info: pipeline::StageInfo) -> Table {
@@ -85,19 +114,30 @@ fn synthetic_world_runs_end_to_end_within_targets() {
     let (d, cfg) = world();
     let out = d.join("run");
     run(&cfg, &out, "2");
-    let st: serde_json::Value = serde_json::from_slice(&ok(mogras(&["status", out.to_str().unwrap(), "--json"])).stdout).unwrap();
+    let st: serde_json::Value =
+        serde_json::from_slice(&ok(mogras(&["status", out.to_str().unwrap(), "--json"])).stdout).unwrap();
     for s in st["stages"].as_array().unwrap() {
         assert_eq!(s["failed"], 0, "{s}");
         assert_eq!(s["pending"], 0, "{s}");
         assert!(s["total"].as_u64().unwrap() > 0, "{s}");
     }
-    let by_name: BTreeMap<String, serde_json::Value> = st["stages"].as_array().unwrap().iter().map(|s| (s["name"].as_str().unwrap().to_string(), s.clone())).collect();
-    assert!(by_name["walks"]["done"].as_u64().unwrap() > by_name["walks"]["rejected"].as_u64().unwrap(), "some walks align: {}", by_name["walks"]);
+    let by_name: BTreeMap<String, serde_json::Value> =
+        st["stages"].as_array().unwrap().iter().map(|s| (s["name"].as_str().unwrap().to_string(), s.clone())).collect();
+    assert!(
+        by_name["walks"]["done"].as_u64().unwrap() > by_name["walks"]["rejected"].as_u64().unwrap(),
+        "some walks align: {}",
+        by_name["walks"]
+    );
 
     // Floor refinement targets on the synthetic warps (1-5 cm): RMS <= 5 mm, max <= 15 mm,
     // median non-floor edge-length change <= 1 %.
     let floors = audit(&out, "floors", info_of("floor_refine"));
-    let (rms, max, before, edge) = (floors.f64s("residual_rms_m").unwrap(), floors.f64s("residual_max_m").unwrap(), floors.f64s("residual_max_before_m").unwrap(), floors.f64s("nonfloor_edge_change_median").unwrap());
+    let (rms, max, before, edge) = (
+        floors.f64s("residual_rms_m").unwrap(),
+        floors.f64s("residual_max_m").unwrap(),
+        floors.f64s("residual_max_before_m").unwrap(),
+        floors.f64s("nonfloor_edge_change_median").unwrap(),
+    );
     for i in 0..floors.rows() {
         assert!(before[i] > 0.01, "the world has a warp to remove: {}", before[i]);
         assert!(rms[i] <= 0.005, "residual RMS {} m", rms[i]);
@@ -110,7 +150,9 @@ fn synthetic_world_runs_end_to_end_within_targets() {
     let mut checked = 0;
     for it in pl_idx["items"].as_array().unwrap().iter().filter(|i| i["outcome"] == "ok") {
         let key = it["item"].as_str().unwrap();
-        let row = items::PlacementRow::from_parquet(item_data(&out, "placements", key).part("placement.parquet").unwrap()).unwrap();
+        let row =
+            items::PlacementRow::from_parquet(item_data(&out, "placements", key).part("placement.parquet").unwrap())
+                .unwrap();
         let ps = items::PreparedScene::decode(&item_data(&out, "floors", &row.scene)).unwrap();
         let obj = item_data(&out, "objects", &row.object);
         let object = geom::gltf_io::read_gltf_bytes(obj.part("object.glb").unwrap(), "object").unwrap();
@@ -118,7 +160,11 @@ fn synthetic_world_runs_end_to_end_within_targets() {
         let sdf = SignedDistance::new(&ps.mesh.positions, &tris);
         let (s, c) = row.yaw.sin_cos();
         for v in &object.positions {
-            let w = [c * v[0] - s * v[1] + row.translation[0], s * v[0] + c * v[1] + row.translation[1], v[2] + row.translation[2]];
+            let w = [
+                c * v[0] - s * v[1] + row.translation[0],
+                s * v[0] + c * v[1] + row.translation[1],
+                v[2] + row.translation[2],
+            ];
             let dist = sdf.distance(w);
             assert!(dist >= -0.002, "{key}: object vertex {w:?} is {dist} m inside the scene");
         }
@@ -128,10 +174,16 @@ fn synthetic_world_runs_end_to_end_within_targets() {
 
     // Aligned walks end facing the object within arm's reach.
     let walks = audit(&out, "walks", info_of("walk_align"));
-    let (outcome, facing, dist) = (walks.strings("outcome").unwrap(), walks.f64s("facing_deg").unwrap(), walks.f64s("end_distance_m").unwrap());
+    let (outcome, facing, dist) =
+        (walks.strings("outcome").unwrap(), walks.f64s("facing_deg").unwrap(), walks.f64s("end_distance_m").unwrap());
     for i in 0..walks.rows() {
         if outcome[i] == "ok" {
-            assert!(facing[i] <= 30.0 + 1e-4 && (0.25 - 1e-4..=0.6 + 1e-4).contains(&dist[i]), "walk {i}: facing {} deg, end distance {} m", facing[i], dist[i]);
+            assert!(
+                facing[i] <= 30.0 + 1e-4 && (0.25 - 1e-4..=0.6 + 1e-4).contains(&dist[i]),
+                "walk {i}: facing {} deg, end distance {} m",
+                facing[i],
+                dist[i]
+            );
         }
     }
 
@@ -139,19 +191,38 @@ fn synthetic_world_runs_end_to_end_within_targets() {
     let grasps = audit(&out, "grasps", info_of("grasp"));
     let go = grasps.strings("outcome").unwrap();
     assert!(go.iter().any(|o| o == "ok"), "some grasps succeed");
-    let (gs, gob, gfl, gtips) = (grasps.f64s("scene_penetration_pct").unwrap(), grasps.f64s("object_penetration_pct").unwrap(), grasps.f64s("floor_penetration_pct").unwrap(), grasps.i64s("fingertip_contacts").unwrap());
+    let (gs, gob, gfl, gtips) = (
+        grasps.f64s("scene_penetration_pct").unwrap(),
+        grasps.f64s("object_penetration_pct").unwrap(),
+        grasps.f64s("floor_penetration_pct").unwrap(),
+        grasps.i64s("fingertip_contacts").unwrap(),
+    );
     for i in 0..grasps.rows() {
         if go[i] == "ok" {
-            assert!(gs[i] <= 3.0 && gob[i] <= 1.5 && gfl[i] <= 1.0 && gtips[i] >= 3, "grasp {i}: scene {} %, object {} %, floor {} %, {} fingertips", gs[i], gob[i], gfl[i], gtips[i]);
+            assert!(
+                gs[i] <= 3.0 && gob[i] <= 1.5 && gfl[i] <= 1.0 && gtips[i] >= 3,
+                "grasp {i}: scene {} %, object {} %, floor {} %, {} fingertips",
+                gs[i],
+                gob[i],
+                gfl[i],
+                gtips[i]
+            );
         }
     }
 
     // Infilled sequences: the walk, the transition and the held grasp; known frames exact.
     let infill_idx = index(&out, "infill");
-    let seq_key = infill_idx["items"].as_array().unwrap().iter().find(|i| i["outcome"] == "ok").expect("an infilled sequence")["item"].as_str().unwrap().to_string();
+    let seq_key =
+        infill_idx["items"].as_array().unwrap().iter().find(|i| i["outcome"] == "ok").expect("an infilled sequence")
+            ["item"]
+            .as_str()
+            .unwrap()
+            .to_string();
     let walk = items::Motion::from_parquet(item_data(&out, "walks", &seq_key).part("motion.parquet").unwrap()).unwrap();
-    let grasp_pose = items::Motion::from_parquet(item_data(&out, "grasps", &seq_key).part("grasp.parquet").unwrap()).unwrap();
-    let full = items::Motion::from_parquet(item_data(&out, "infill", &seq_key).part("motion.parquet").unwrap()).unwrap();
+    let grasp_pose =
+        items::Motion::from_parquet(item_data(&out, "grasps", &seq_key).part("grasp.parquet").unwrap()).unwrap();
+    let full =
+        items::Motion::from_parquet(item_data(&out, "infill", &seq_key).part("motion.parquet").unwrap()).unwrap();
     assert!(full.frames() > walk.frames() + 1);
     assert_eq!(full.poses[..walk.frames()], walk.poses[..], "the walk's frames are kept exactly");
     assert_eq!(full.poses[full.frames() - 1], grasp_pose.poses[0], "the sequence ends holding the grasp exactly");
@@ -160,7 +231,11 @@ fn synthetic_world_runs_end_to_end_within_targets() {
     // The penetration filter measured every kept sequence within its thresholds, with the
     // object contacts against the grasp's intended ones.
     let filter = audit(&out, "filter", info_of("pen_filter"));
-    let (fo, fpen, ffloor) = (filter.strings("outcome").unwrap(), filter.f64s("scene_penetration_pct").unwrap(), filter.f64s("floor_penetration_pct").unwrap());
+    let (fo, fpen, ffloor) = (
+        filter.strings("outcome").unwrap(),
+        filter.f64s("scene_penetration_pct").unwrap(),
+        filter.f64s("floor_penetration_pct").unwrap(),
+    );
     assert!(fo.iter().any(|o| o == "ok"));
     let of1 = filter.f64s("object_contact_f1").unwrap();
     for i in 0..filter.rows() {
@@ -172,7 +247,15 @@ fn synthetic_world_runs_end_to_end_within_targets() {
 
     // One animated GLB per sequence on request, each valid.
     let out_glb = d.join("run-glb");
-    ok(mogras(&["run", cfg.to_str().unwrap(), "--out", out_glb.to_str().unwrap(), "-q", "--set", "stages.export.glb_per_sequence=true"]));
+    ok(mogras(&[
+        "run",
+        cfg.to_str().unwrap(),
+        "--out",
+        out_glb.to_str().unwrap(),
+        "-q",
+        "--set",
+        "stages.export.glb_per_sequence=true",
+    ]));
     let seq_glbs: Vec<PathBuf> = ["train", "val", "test"]
         .iter()
         .filter_map(|s| std::fs::read_dir(out_glb.join("dataset").join(s).join("sequences")).ok())
@@ -194,7 +277,14 @@ fn synthetic_world_runs_end_to_end_within_targets() {
     run(&cfg, &out1, "1");
     for s in STAGES {
         let (a, b) = (index(&out, s), index(&out1, s));
-        let pick = |v: &serde_json::Value| v["items"].as_array().unwrap().iter().map(|i| (i["item"].to_string(), i["result"].to_string())).collect::<Vec<_>>();
+        let pick = |v: &serde_json::Value| {
+            v["items"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|i| (i["item"].to_string(), i["result"].to_string()))
+                .collect::<Vec<_>>()
+        };
         assert_eq!(pick(&a), pick(&b), "stage {s} differs between --jobs 2 and --jobs 1");
     }
 
@@ -202,7 +292,10 @@ fn synthetic_world_runs_end_to_end_within_targets() {
     let ds = out.join("dataset");
     for split in ["train", "val", "test"] {
         for t in ["sequences.parquet", "frames.parquet"] {
-            let (a, b) = (std::fs::read(ds.join(split).join(t)).unwrap(), std::fs::read(out1.join("dataset").join(split).join(t)).unwrap());
+            let (a, b) = (
+                std::fs::read(ds.join(split).join(t)).unwrap(),
+                std::fs::read(out1.join("dataset").join(split).join(t)).unwrap(),
+            );
             assert_eq!(a, b, "{split}/{t} differs between runs");
         }
     }
@@ -219,20 +312,49 @@ fn synthetic_world_runs_end_to_end_within_targets() {
     assert!(!glbs.is_empty());
     if let Some(v) = support::tool("MOGRAS_GLTF_VALIDATOR", "glTF validation of the dataset") {
         let o = Command::new("node").arg(&v).args(&glbs).args(&seq_glbs).output().unwrap();
-        assert!(o.status.success(), "glTF-Validator: {}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+        assert!(
+            o.status.success(),
+            "glTF-Validator: {}{}",
+            String::from_utf8_lossy(&o.stdout),
+            String::from_utf8_lossy(&o.stderr)
+        );
     }
 
     // Every table of the run reads with pyarrow and DuckDB against its published schema.
     if let Some(py) = support::tool("MOGRAS_PYTHON", "the pyarrow/DuckDB table check and the example reader") {
         let schemas = Path::new(env!("CARGO_MANIFEST_DIR")).join("schemas");
         let mut args = Vec::new();
-        let kinds = [("clips", "walk_clips"), ("scenes", "scene_prep"), ("floors", "floor_refine"), ("objects", "object_prep"), ("split", "split"), ("placements", "placement"), ("walks", "walk_align"), ("grasps", "grasp"), ("infill", "infill"), ("filter", "pen_filter"), ("export", "export")];
+        let kinds = [
+            ("clips", "walk_clips"),
+            ("scenes", "scene_prep"),
+            ("floors", "floor_refine"),
+            ("objects", "object_prep"),
+            ("split", "split"),
+            ("placements", "placement"),
+            ("walks", "walk_align"),
+            ("grasps", "grasp"),
+            ("infill", "infill"),
+            ("filter", "pen_filter"),
+            ("export", "export"),
+        ];
         for split in ["train", "val", "test"] {
-            args.push(format!("{}={}", ds.join(split).join("sequences.parquet").display(), schemas.join("sequences.json").display()));
-            args.push(format!("{}={}", ds.join(split).join("frames.parquet").display(), schemas.join("frames.json").display()));
+            args.push(format!(
+                "{}={}",
+                ds.join(split).join("sequences.parquet").display(),
+                schemas.join("sequences.json").display()
+            ));
+            args.push(format!(
+                "{}={}",
+                ds.join(split).join("frames.parquet").display(),
+                schemas.join("frames.json").display()
+            ));
         }
         for (stage, kind) in kinds {
-            args.push(format!("{}={}", out.join("audit").join(format!("{stage}.parquet")).display(), schemas.join(format!("audit_{kind}.json")).display()));
+            args.push(format!(
+                "{}={}",
+                out.join("audit").join(format!("{stage}.parquet")).display(),
+                schemas.join(format!("audit_{kind}.json")).display()
+            ));
         }
         for (stage, part, schema) in [
             ("walks", "motion.parquet", "smplx_motion"),
@@ -246,7 +368,11 @@ fn synthetic_world_runs_end_to_end_within_targets() {
             let idx = index(&out, stage);
             if let Some(it) = idx["items"].as_array().unwrap().iter().find(|i| i["parts"].get(part).is_some()) {
                 let digest = it["parts"][part].as_str().unwrap();
-                args.push(format!("{}={}", out.join("store").join(&digest[..2]).join(digest).display(), schemas.join(format!("{schema}.json")).display()));
+                args.push(format!(
+                    "{}={}",
+                    out.join("store").join(&digest[..2]).join(digest).display(),
+                    schemas.join(format!("{schema}.json")).display()
+                ));
             }
         }
         let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/python/check_tables.py");
@@ -257,13 +383,24 @@ fn synthetic_world_runs_end_to_end_within_targets() {
         let model = d.join("world/body/SMPLX_NEUTRAL.npz");
         let o = Command::new(&py).arg(example).arg(&ds).arg("--model").arg(&model).output().unwrap();
         assert!(o.status.success(), "{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
-        assert!(String::from_utf8_lossy(&o.stdout).contains("posed frame 0 of"), "{}", String::from_utf8_lossy(&o.stdout));
+        assert!(
+            String::from_utf8_lossy(&o.stdout).contains("posed frame 0 of"),
+            "{}",
+            String::from_utf8_lossy(&o.stdout)
+        );
         // A sequence GLB's skin, evaluated as a viewer would, matches the published parameters.
         let glb = &seq_glbs[0];
         let split = glb.parent().unwrap().parent().unwrap();
         let id = glb.file_stem().unwrap().to_string_lossy().replace("__", "/");
         let check = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/python/check_sequence_glb.py");
-        let o = Command::new(&py).arg(check).arg(glb).arg(split.join("frames.parquet")).arg(&id).arg(&model).output().unwrap();
+        let o = Command::new(&py)
+            .arg(check)
+            .arg(glb)
+            .arg(split.join("frames.parquet"))
+            .arg(&id)
+            .arg(&model)
+            .output()
+            .unwrap();
         assert!(o.status.success(), "{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
     }
 }

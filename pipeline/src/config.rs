@@ -176,10 +176,7 @@ impl Config {
         }
         let mut inputs = BTreeMap::new();
         for (name, p) in &raw.inputs {
-            inputs.insert(
-                name.clone(),
-                Located { value: base_dir.join(p.get_ref()), at: loc(p.span()) },
-            );
+            inputs.insert(name.clone(), Located { value: base_dir.join(p.get_ref()), at: loc(p.span()) });
         }
         let mut stages = BTreeMap::new();
         for (name, table) in raw.stages {
@@ -206,14 +203,14 @@ impl Config {
                         inputs_at = vat.clone();
                         match parse_inputs(v) {
                             Ok(list) => {
-                                stage_inputs =
-                                    list.into_iter().map(|(s, st)| (s, Located { value: st, at: vat.clone() })).collect()
+                                stage_inputs = list
+                                    .into_iter()
+                                    .map(|(s, st)| (s, Located { value: st, at: vat.clone() }))
+                                    .collect()
                             }
-                            Err(m) => errors.push(ConfigError {
-                                at: vat,
-                                key: format!("stages.{name}.inputs"),
-                                message: m,
-                            }),
+                            Err(m) => {
+                                errors.push(ConfigError { at: vat, key: format!("stages.{name}.inputs"), message: m })
+                            }
                         }
                     }
                     "publish" => match v {
@@ -294,13 +291,19 @@ impl Config {
                         decl.uses = Located { value: s, at };
                     }
                     ["inputs", slot] => {
-                        let toml::Value::String(s) = value else { return Err(err("an input expects a stage name".into())) };
+                        let toml::Value::String(s) = value else {
+                            return Err(err("an input expects a stage name".into()));
+                        };
                         decl.inputs.retain(|(sl, _)| sl != slot);
                         decl.inputs.push((slot.to_string(), Located { value: s, at }));
                     }
                     [param, nested @ ..] => {
                         let mut slot = decl.params.entry(param.to_string()).or_insert_with(|| {
-                            if nested.is_empty() { toml::Value::Boolean(false) } else { toml::Value::Table(Default::default()) }
+                            if nested.is_empty() {
+                                toml::Value::Boolean(false)
+                            } else {
+                                toml::Value::Table(Default::default())
+                            }
                         });
                         for n in nested {
                             let toml::Value::Table(t) = slot else {

@@ -42,7 +42,11 @@ impl Pipeline {
         let mut nodes: BTreeMap<String, Node> = BTreeMap::new();
         let file_loc = Location::Unknown(config.file.clone());
         if config.stages.is_empty() {
-            errors.push(ConfigError { at: file_loc.clone(), key: "stages".into(), message: "no stages are defined".into() });
+            errors.push(ConfigError {
+                at: file_loc.clone(),
+                key: "stages".into(),
+                message: "no stages are defined".into(),
+            });
         }
         for (name, decl) in &config.stages {
             let Some(stage) = registry.get(&decl.uses.value) else {

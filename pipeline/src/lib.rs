@@ -16,4 +16,7 @@ pub mod table;
 pub use config::{Config, ConfigError, ConfigErrors};
 pub use dag::Pipeline;
 pub use run::{run, Progress, RunOptions, RunReport, Shard, StageStatus};
-pub use stage::{Dep, ItemData, Metric, MetricType, MetricValue, Outcome, PlanView, Registry, Shape, Slot, Stage, StageInfo, TaskCtx, TaskSpec};
+pub use stage::{
+    Dep, ItemData, Metric, MetricType, MetricValue, Outcome, PlanView, Registry, Shape, Slot, Stage, StageInfo,
+    TaskCtx, TaskSpec,
+};

@@ -360,10 +360,7 @@ pub trait Stage: Send + Sync + 'static {
 /// Object-safe form of [`Stage`], used by the registry.
 pub trait DynStage: Send + Sync {
     fn info(&self) -> StageInfo;
-    fn parse_params(
-        &self,
-        value: toml::Value,
-    ) -> Result<(Box<dyn Any + Send + Sync>, serde_json::Value), ParamError>;
+    fn parse_params(&self, value: toml::Value) -> Result<(Box<dyn Any + Send + Sync>, serde_json::Value), ParamError>;
     fn plan(&self, params: &(dyn Any + Send + Sync), view: &dyn PlanView) -> anyhow::Result<Vec<TaskSpec>>;
     fn run(&self, params: &(dyn Any + Send + Sync), task: &mut TaskCtx<'_>) -> anyhow::Result<Outcome>;
 }
@@ -379,18 +376,11 @@ impl<S: Stage> DynStage for S {
     fn info(&self) -> StageInfo {
         Stage::info(self)
     }
-    fn parse_params(
-        &self,
-        value: toml::Value,
-    ) -> Result<(Box<dyn Any + Send + Sync>, serde_json::Value), ParamError> {
-        let params: S::Params = serde_path_to_error::deserialize(value).map_err(|e| ParamError {
-            path: e.path().to_string(),
-            message: e.inner().to_string(),
-        })?;
-        let canonical = crate::hash::canonical_json(&params).map_err(|e| ParamError {
-            path: String::new(),
-            message: format!("params do not serialise: {e}"),
-        })?;
+    fn parse_params(&self, value: toml::Value) -> Result<(Box<dyn Any + Send + Sync>, serde_json::Value), ParamError> {
+        let params: S::Params = serde_path_to_error::deserialize(value)
+            .map_err(|e| ParamError { path: e.path().to_string(), message: e.inner().to_string() })?;
+        let canonical = crate::hash::canonical_json(&params)
+            .map_err(|e| ParamError { path: String::new(), message: format!("params do not serialise: {e}") })?;
         Ok((Box::new(params), canonical))
     }
     fn plan(&self, params: &(dyn Any + Send + Sync), view: &dyn PlanView) -> anyhow::Result<Vec<TaskSpec>> {

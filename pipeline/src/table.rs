@@ -12,8 +12,7 @@ use arrow_array::builder::{
     BooleanBuilder, FixedSizeListBuilder, Float32Builder, Float64Builder, Int64Builder, StringBuilder,
 };
 use arrow_array::{
-    Array, ArrayRef, BooleanArray, FixedSizeListArray, Float32Array, Float64Array, Int64Array, RecordBatch,
-    StringArray,
+    Array, ArrayRef, BooleanArray, FixedSizeListArray, Float32Array, Float64Array, Int64Array, RecordBatch, StringArray,
 };
 use arrow_schema::{DataType, Field as ArrowField, Schema};
 use parquet::arrow::arrow_reader::ParquetRecordBatchReaderBuilder;
@@ -206,22 +205,23 @@ pub struct TableBuilder<'s> {
 
 impl<'s> TableBuilder<'s> {
     pub fn new(schema: &'s TableSchema) -> Self {
-        let columns = schema
-            .fields
-            .iter()
-            .map(|f| match f.ty {
-                ColumnType::Utf8 => ColumnBuilder::Utf8(StringBuilder::new()),
-                ColumnType::Bool => ColumnBuilder::Bool(BooleanBuilder::new()),
-                ColumnType::Int64 => ColumnBuilder::Int64(Int64Builder::new()),
-                ColumnType::Float32 => ColumnBuilder::Float32(Float32Builder::new()),
-                ColumnType::Float64 => ColumnBuilder::Float64(Float64Builder::new()),
-                ColumnType::F32Vec(n) => ColumnBuilder::F32Vec(
-                    FixedSizeListBuilder::new(Float32Builder::new(), n as i32)
-                        .with_field(Arc::new(ArrowField::new("item", DataType::Float32, false))),
-                    n,
-                ),
-            })
-            .collect();
+        let columns =
+            schema
+                .fields
+                .iter()
+                .map(|f| match f.ty {
+                    ColumnType::Utf8 => ColumnBuilder::Utf8(StringBuilder::new()),
+                    ColumnType::Bool => ColumnBuilder::Bool(BooleanBuilder::new()),
+                    ColumnType::Int64 => ColumnBuilder::Int64(Int64Builder::new()),
+                    ColumnType::Float32 => ColumnBuilder::Float32(Float32Builder::new()),
+                    ColumnType::Float64 => ColumnBuilder::Float64(Float64Builder::new()),
+                    ColumnType::F32Vec(n) => ColumnBuilder::F32Vec(
+                        FixedSizeListBuilder::new(Float32Builder::new(), n as i32)
+                            .with_field(Arc::new(ArrowField::new("item", DataType::Float32, false))),
+                        n,
+                    ),
+                })
+                .collect();
         TableBuilder { schema, columns, rows: 0 }
     }
 
@@ -355,10 +355,8 @@ impl Table {
         let batch = if batches.is_empty() {
             RecordBatch::new_empty(arrow_schema.clone())
         } else {
-            arrow_select_concat(&arrow_schema, &batches).map_err(|message| TableError::Schema {
-                table: table.clone(),
-                message,
-            })?
+            arrow_select_concat(&arrow_schema, &batches)
+                .map_err(|message| TableError::Schema { table: table.clone(), message })?
         };
         let found: Vec<(String, DataType)> =
             batch.schema().fields().iter().map(|f| (f.name().clone(), f.data_type().clone())).collect();
@@ -490,15 +488,12 @@ mod tests {
     fn cell_type_errors_name_the_column() {
         let s = schema();
         let mut b = TableBuilder::new(&s);
-        let e = b
-            .push(vec!["a".into(), 1.5f64.into(), Cell::Null, true.into(), Cell::F32Vec(vec![0.0; 3])])
-            .unwrap_err();
+        let e =
+            b.push(vec!["a".into(), 1.5f64.into(), Cell::Null, true.into(), Cell::F32Vec(vec![0.0; 3])]).unwrap_err();
         assert!(e.to_string().contains("column `n`"), "{e}");
         let e = b.push(vec!["a".into()]).unwrap_err();
         assert!(e.to_string().contains("1 cells"), "{e}");
-        let e = b
-            .push(vec![Cell::Null, 1i64.into(), Cell::Null, true.into(), Cell::F32Vec(vec![0.0; 3])])
-            .unwrap_err();
+        let e = b.push(vec![Cell::Null, 1i64.into(), Cell::Null, true.into(), Cell::F32Vec(vec![0.0; 3])]).unwrap_err();
         assert!(e.to_string().contains("not nullable"), "{e}");
     }
 

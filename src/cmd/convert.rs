@@ -39,7 +39,11 @@ fn format_of(path: &Path, writing: bool) -> Result<Format> {
         "obj" => Format::Obj,
         "glb" => Format::Glb,
         "gltf" if !writing => Format::Glb,
-        _ => bail!("{}: unknown mesh extension `.{ext}` (expected .ply, .obj or .glb{})", path.display(), if writing { "" } else { " or .gltf" }),
+        _ => bail!(
+            "{}: unknown mesh extension `.{ext}` (expected .ply, .obj or .glb{})",
+            path.display(),
+            if writing { "" } else { " or .gltf" }
+        ),
     })
 }
 
@@ -68,7 +72,13 @@ fn convert(args: &ConvertArgs) -> Result<()> {
         Format::Obj => geom::obj::read_obj(&args.input)?,
         Format::Glb => geom::gltf_io::read_gltf(&args.input)?,
     };
-    println!("read {}: {} vertices, {} triangles ({})", args.input.display(), mesh.vertex_count(), mesh.triangle_count(), attributes(&mesh));
+    println!(
+        "read {}: {} vertices, {} triangles ({})",
+        args.input.display(),
+        mesh.vertex_count(),
+        mesh.triangle_count(),
+        attributes(&mesh)
+    );
     let mut dropped = Vec::new();
     match to {
         Format::Obj => {
@@ -87,7 +97,11 @@ fn convert(args: &ConvertArgs) -> Result<()> {
                 PlyLayoutArg::ScannetLabels => geom::ply::PlyLayout::ScanNetLabels,
             };
             if layout != geom::ply::PlyLayout::Full {
-                for (name, had) in [("normals", mesh.normals.is_some()), ("uvs", mesh.uvs.is_some()), ("instances", mesh.instances.is_some())] {
+                for (name, had) in [
+                    ("normals", mesh.normals.is_some()),
+                    ("uvs", mesh.uvs.is_some()),
+                    ("instances", mesh.instances.is_some()),
+                ] {
                     if had {
                         dropped.push(name);
                     }
@@ -111,7 +125,9 @@ fn convert(args: &ConvertArgs) -> Result<()> {
 
 /// Runs the command; returns the process exit code.
 pub fn run(args: ConvertArgs) -> i32 {
-    match convert(&args).with_context(|| format!("cannot convert {} to {}", args.input.display(), args.output.display())) {
+    match convert(&args)
+        .with_context(|| format!("cannot convert {} to {}", args.input.display(), args.output.display()))
+    {
         Ok(()) => 0,
         Err(e) => {
             eprintln!("mogras convert: {e:#}");

@@ -119,7 +119,13 @@ pub fn read_mesh(path: &Path) -> Result<Mesh> {
         "ply" => geom::ply::read_ply(path),
         "obj" => geom::obj::read_obj(path),
         "glb" | "gltf" => geom::gltf_io::read_gltf(path),
-        other => return Err(Failure::Usage(format!("{}: unknown mesh extension `{other}` (expected ply, obj, glb)", path.display())).into()),
+        other => {
+            return Err(Failure::Usage(format!(
+                "{}: unknown mesh extension `{other}` (expected ply, obj, glb)",
+                path.display()
+            ))
+            .into())
+        }
     };
     // The readers name the file in their errors. A file that could be read but is no valid
     // mesh is the mesh's failure (exit 4), not an I/O one.
@@ -134,7 +140,13 @@ pub fn write_mesh(path: &Path, mesh: &Mesh) -> Result<()> {
         "ply" => geom::ply::write_ply(path, mesh, geom::ply::PlyLayout::Full),
         "obj" => geom::obj::write_obj(path, mesh),
         "glb" => geom::gltf_io::write_glb(path, mesh),
-        other => return Err(Failure::Usage(format!("{}: unknown mesh extension `{other}` (expected ply, obj, glb)", path.display())).into()),
+        other => {
+            return Err(Failure::Usage(format!(
+                "{}: unknown mesh extension `{other}` (expected ply, obj, glb)",
+                path.display()
+            ))
+            .into())
+        }
     };
     r.context("writing mesh")
 }
@@ -147,7 +159,8 @@ struct Flat {
 }
 
 fn flatten(mesh: &Mesh, attributes: bool) -> Flat {
-    let colors = if attributes { mesh.colors.as_ref().map(|c| c.iter().map(|x| x.map(|v| v as f32)).collect()) } else { None };
+    let colors =
+        if attributes { mesh.colors.as_ref().map(|c| c.iter().map(|x| x.map(|v| v as f32)).collect()) } else { None };
     let labels = match (&mesh.labels, &mesh.instances) {
         (None, None) => None,
         (l, i) => {
@@ -197,9 +210,9 @@ fn run_decimate(a: &DecimateArgs) -> Result<()> {
     let t0 = Instant::now();
     let out = if a.blocks > 1 { decimate_parallel(&input, &settings, a.blocks) } else { decimate(&input, &settings) }
         .map_err(|e| match e {
-            decimate::DecimateError::Setting { .. } => Failure::Usage(e.to_string()),
-            _ => Failure::Mesh(format!("{}: {e}", a.input.display())),
-        })?;
+        decimate::DecimateError::Setting { .. } => Failure::Usage(e.to_string()),
+        _ => Failure::Mesh(format!("{}: {e}", a.input.display())),
+    })?;
     let time_ms = t0.elapsed().as_secs_f64() * 1e3;
     let src = &out.source_vertex;
     let mut result = Mesh {
@@ -276,7 +289,8 @@ fn run_metrics(a: &MeshMetricsArgs) -> Result<()> {
     let (ma, mb) = (read_mesh(&a.a)?, read_mesh(&a.b)?);
     let (fa, fb) = (flatten(&ma, true), flatten(&mb, true));
     let settings = MetricsSettings { samples: a.samples, seed: a.seed };
-    let m = mesh_metrics(&view(&ma, &fa, true), &view(&mb, &fb, true), &settings).map_err(|e| Failure::Mesh(e.to_string()))?;
+    let m = mesh_metrics(&view(&ma, &fa, true), &view(&mb, &fb, true), &settings)
+        .map_err(|e| Failure::Mesh(e.to_string()))?;
     if a.json {
         let line = serde_json::json!({
             "a": a.a.display().to_string(),
@@ -297,9 +311,19 @@ fn run_metrics(a: &MeshMetricsArgs) -> Result<()> {
         });
         println!("{line}");
     } else {
-        println!("{} vs {}: samples {} per mesh + vertices, seed {}, distances / diagonal of A ({:.6})", a.a.display(), a.b.display(), a.samples, a.seed, m.diagonal);
+        println!(
+            "{} vs {}: samples {} per mesh + vertices, seed {}, distances / diagonal of A ({:.6})",
+            a.a.display(),
+            a.b.display(),
+            a.samples,
+            a.seed,
+            m.diagonal
+        );
         println!("hausdorff {:.6e} (A→B {:.6e}, B→A {:.6e})", m.hausdorff, m.hausdorff_ab, m.hausdorff_ba);
-        println!("chamfer   {:.6e} (A→B {:.6e}, B→A {:.6e}; mean of one-sided means, not squared)", m.chamfer, m.chamfer_ab, m.chamfer_ba);
+        println!(
+            "chamfer   {:.6e} (A→B {:.6e}, B→A {:.6e}; mean of one-sided means, not squared)",
+            m.chamfer, m.chamfer_ab, m.chamfer_ba
+        );
         println!("normal consistency {:.5}", m.normal_consistency);
         if let Some(c) = m.color_error {
             println!("colour error {c:.4} (RGBA 0-255, mean Euclidean)");

@@ -68,7 +68,10 @@ fn sh(s: &str) -> String {
 
 /// The batch script: no polling; SLURM's dependency chain sequences the two steps.
 pub fn slurm_script(a: &SlurmArgs, exe: &Path) -> String {
-    let abs = |p: &Path| std::fs::canonicalize(p).unwrap_or_else(|_| std::env::current_dir().map(|d| d.join(p)).unwrap_or(p.to_path_buf()));
+    let abs = |p: &Path| {
+        std::fs::canonicalize(p)
+            .unwrap_or_else(|_| std::env::current_dir().map(|d| d.join(p)).unwrap_or(p.to_path_buf()))
+    };
     let config = abs(&a.cfg.config);
     let out = abs(&a.out);
     let sets: String = a.cfg.set.iter().map(|s| format!(" --set {}", sh(s))).collect();
@@ -80,7 +83,13 @@ pub fn slurm_script(a: &SlurmArgs, exe: &Path) -> String {
         common.push_str(&format!(" --time={}", sh(t)));
     }
     let limit = if a.max_running > 0 { format!("%{}", a.max_running) } else { String::new() };
-    let run = format!("{} run {}{sets} --out {} --jobs {} --no-progress", sh(&exe.display().to_string()), sh(&config.display().to_string()), sh(&out.display().to_string()), a.cpus);
+    let run = format!(
+        "{} run {}{sets} --out {} --jobs {} --no-progress",
+        sh(&exe.display().to_string()),
+        sh(&config.display().to_string()),
+        sh(&out.display().to_string()),
+        a.cpus
+    );
     let n = a.shards.max(1);
     format!(
         "#!/usr/bin/env bash\n\
@@ -218,7 +227,12 @@ pub fn run(cmd: EngineCommand) -> i32 {
         EngineCommand::Status(a) => cmd_status(a),
         EngineCommand::Validate(a) => match load(&a) {
             Ok(p) => {
-                println!("{}: valid, {} stages: {}", a.config.display(), p.nodes.len(), p.nodes.iter().map(|n| n.name.as_str()).collect::<Vec<_>>().join(" -> "));
+                println!(
+                    "{}: valid, {} stages: {}",
+                    a.config.display(),
+                    p.nodes.len(),
+                    p.nodes.iter().map(|n| n.name.as_str()).collect::<Vec<_>>().join(" -> ")
+                );
                 0
             }
             Err(c) => c,
@@ -247,11 +261,23 @@ fn cmd_run(a: RunArgs) -> i32 {
         Ok(p) => p,
         Err(c) => return c,
     };
-    let mut opts = RunOptions { shard: a.shard, fail_fast: a.fail_fast, retries: a.retries, verify: a.verify, ..Default::default() };
+    let mut opts = RunOptions {
+        shard: a.shard,
+        fail_fast: a.fail_fast,
+        retries: a.retries,
+        verify: a.verify,
+        ..Default::default()
+    };
     if let Some(j) = a.jobs {
         opts.jobs = j.max(1);
     }
-    opts.progress = if a.quiet { Progress::Quiet } else if a.no_progress { Progress::Lines } else { Progress::Auto };
+    opts.progress = if a.quiet {
+        Progress::Quiet
+    } else if a.no_progress {
+        Progress::Lines
+    } else {
+        Progress::Auto
+    };
     match pipeline::run(&p, &a.out, &opts) {
         Ok(report) => {
             if !a.quiet {
@@ -332,7 +358,14 @@ fn cmd_plan(a: PlanArgs) -> i32 {
             for s in &r.stages {
                 let runs: Vec<_> = r.would_run.iter().filter(|w| w.stage == s.name).collect();
                 let note = s.note.as_ref().map(|n| format!(" ({n})")).unwrap_or_default();
-                println!("stage {} ({}): {} planned, {} cached, {} would run{note}", s.name, s.kind, s.total, s.done, runs.len());
+                println!(
+                    "stage {} ({}): {} planned, {} cached, {} would run{note}",
+                    s.name,
+                    s.kind,
+                    s.total,
+                    s.done,
+                    runs.len()
+                );
                 let limit = if a.all { usize::MAX } else { 20 };
                 for w in runs.iter().take(limit) {
                     println!("  run {}: {}", w.item, w.reason);

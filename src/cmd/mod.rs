@@ -1,5 +1,5 @@
-pub mod engine;
+pub mod body;
 pub mod convert;
 pub mod decimate;
-pub mod body;
+pub mod engine;
 pub mod synth;

@@ -43,7 +43,15 @@ fn synth(a: &SynthArgs) -> Result<()> {
     o.objects = a.objects.unwrap_or(o.objects);
     let m = synth::generate(&o, &a.out)?;
     let bytes: u64 = m.files.iter().map(|f| f.bytes).sum();
-    println!("wrote {} files ({:.1} MB) to {}: {} scenes, {} clips, {} objects", m.files.len(), bytes as f64 / 1e6, a.out.display(), o.scenes, o.clips, o.objects);
+    println!(
+        "wrote {} files ({:.1} MB) to {}: {} scenes, {} clips, {} objects",
+        m.files.len(),
+        bytes as f64 / 1e6,
+        a.out.display(),
+        o.scenes,
+        o.clips,
+        o.objects
+    );
     Ok(())
 }
 
@@ -66,7 +74,15 @@ mod tests {
         let base = std::env::temp_dir().join(format!("mogras-cmd-synth-{}", std::process::id()));
         let run = |name: &str| {
             let out = base.join(name);
-            synth(&SynthArgs { out: out.clone(), scenes: Some(1), clips: Some(3), objects: Some(2), seed: 9, preset: PresetArg::Demo }).unwrap();
+            synth(&SynthArgs {
+                out: out.clone(),
+                scenes: Some(1),
+                clips: Some(3),
+                objects: Some(2),
+                seed: 9,
+                preset: PresetArg::Demo,
+            })
+            .unwrap();
             out
         };
         let (a, b) = (run("a"), run("b"));

@@ -37,7 +37,10 @@ pub(super) fn error_chain(e: &anyhow::Error) -> Vec<String> {
 }
 
 pub(super) fn is_io_error(e: &anyhow::Error) -> bool {
-    e.chain().any(|c| c.downcast_ref::<std::io::Error>().is_some() || matches!(c.downcast_ref::<StoreError>(), Some(StoreError::Io { .. })))
+    e.chain().any(|c| {
+        c.downcast_ref::<std::io::Error>().is_some()
+            || matches!(c.downcast_ref::<StoreError>(), Some(StoreError::Io { .. }))
+    })
 }
 
 impl<'a> Exec<'a> {
@@ -62,7 +65,13 @@ impl<'a> Exec<'a> {
     }
 
     /// Plans, resolves and executes the tasks of one stage.
-    pub(super) fn stage(&self, idx: usize, node: &Node, prev: &[StageState], would_run: &mut Vec<PlannedRun>) -> StageState {
+    pub(super) fn stage(
+        &self,
+        idx: usize,
+        node: &Node,
+        prev: &[StageState],
+        would_run: &mut Vec<PlannedRun>,
+    ) -> StageState {
         let mut state = StageState::default();
         let ups: Vec<(&String, usize)> = node
             .inputs
@@ -114,7 +123,11 @@ impl<'a> Exec<'a> {
             Err(e) => {
                 let chain = error_chain(&e);
                 self.log(&format!("stage `{}`: planning failed: {}", node.name, chain.join(": ")));
-                self.failures.lock().expect("lock").push(Failure { stage: node.name.clone(), item: "(plan)".into(), error: chain.clone() });
+                self.failures.lock().expect("lock").push(Failure {
+                    stage: node.name.clone(),
+                    item: "(plan)".into(),
+                    error: chain.clone(),
+                });
                 state.note = Some(format!("failed to plan: {}", chain.join(": ")));
                 return state;
             }
@@ -122,7 +135,11 @@ impl<'a> Exec<'a> {
         tasks.sort_by(|a, b| a.key.cmp(&b.key));
         if let Some(w) = tasks.windows(2).find(|w| w[0].key == w[1].key) {
             let msg = format!("planned the item key `{}` twice", w[0].key);
-            self.failures.lock().expect("lock").push(Failure { stage: node.name.clone(), item: "(plan)".into(), error: vec![msg.clone()] });
+            self.failures.lock().expect("lock").push(Failure {
+                stage: node.name.clone(),
+                item: "(plan)".into(),
+                error: vec![msg.clone()],
+            });
             state.note = Some(format!("failed to plan: {msg}"));
             return state;
         }
@@ -137,7 +154,9 @@ impl<'a> Exec<'a> {
             .items
             .iter()
             .enumerate()
-            .filter(|(_, it)| it.status == Status::Pending && it.action.is_some() && self.shard_mine(node.info.shape, &it.shard_root))
+            .filter(|(_, it)| {
+                it.status == Status::Pending && it.action.is_some() && self.shard_mine(node.info.shape, &it.shard_root)
+            })
             .map(|(i, _)| i)
             .collect();
         let cached = state.items.iter().filter(|it| it.manifest.is_some()).count();
@@ -145,9 +164,20 @@ impl<'a> Exec<'a> {
             let old = read_index(&self.store, &node.name);
             for &i in &to_run {
                 let it = &state.items[i];
-                would_run.push(PlannedRun { stage: node.name.clone(), item: it.task.key.clone(), reason: explain(node, self.p.seed, it, old.as_ref()) });
+                would_run.push(PlannedRun {
+                    stage: node.name.clone(),
+                    item: it.task.key.clone(),
+                    reason: explain(node, self.p.seed, it, old.as_ref()),
+                });
             }
-            self.log(&format!("stage `{}` ({}): {} tasks: {} would run, {} cached", node.name, node.info.kind, state.items.len(), to_run.len(), cached));
+            self.log(&format!(
+                "stage `{}` ({}): {} tasks: {} would run, {} cached",
+                node.name,
+                node.info.kind,
+                state.items.len(),
+                to_run.len(),
+                cached
+            ));
             // Downstream can be planned only from what is already done.
             state.complete = state.items.iter().all(|it| it.status != Status::Pending);
             state.clean = state.items.iter().all(|it| !matches!(it.status, Status::Failed | Status::Skipped));
@@ -177,7 +207,10 @@ impl<'a> Exec<'a> {
                     match &r {
                         Err(e) if attempt < self.opts.retries && is_io_error(e) => {
                             attempt += 1;
-                            self.log(&format!("stage `{}` item `{}`: I/O error, retry {attempt}: {e:#}", node.name, it.task.key));
+                            self.log(&format!(
+                                "stage `{}` item `{}`: I/O error, retry {attempt}: {e:#}",
+                                node.name, it.task.key
+                            ));
                         }
                         _ => break r,
                     }
@@ -219,7 +252,11 @@ impl<'a> Exec<'a> {
                     let chain = error_chain(&e);
                     it.status = Status::Failed;
                     it.reason = Some(chain.join(": "));
-                    self.failures.lock().expect("lock").push(Failure { stage: node.name.clone(), item: it.task.key.clone(), error: chain });
+                    self.failures.lock().expect("lock").push(Failure {
+                        stage: node.name.clone(),
+                        item: it.task.key.clone(),
+                        error: chain,
+                    });
                 }
             }
         }
@@ -244,7 +281,13 @@ impl<'a> Exec<'a> {
     }
 
     /// Computes a task's action key and whether it is already done.
-    pub(super) fn resolve(&self, node: &Node, task: TaskSpec, prev: &[StageState], ups: &[(&String, usize)]) -> ItemState {
+    pub(super) fn resolve(
+        &self,
+        node: &Node,
+        task: TaskSpec,
+        prev: &[StageState],
+        ups: &[(&String, usize)],
+    ) -> ItemState {
         let mut st = ItemState {
             shard_root: task.key.clone(),
             task,
@@ -323,8 +366,12 @@ impl<'a> Exec<'a> {
     /// and its producer recomputed (stages are deterministic, so the bytes come back equal).
     pub(super) fn load_item(&self, stage_idx: usize, key: &str, prev: &[StageState]) -> anyhow::Result<ItemData> {
         let node = &self.p.nodes[stage_idx];
-        let item = prev[stage_idx].get(key).ok_or_else(|| anyhow::anyhow!("upstream `{}` has no item `{key}`", node.name))?;
-        let m = item.manifest.as_ref().ok_or_else(|| anyhow::anyhow!("upstream `{}` item `{key}` is not done", node.name))?;
+        let item =
+            prev[stage_idx].get(key).ok_or_else(|| anyhow::anyhow!("upstream `{}` has no item `{key}`", node.name))?;
+        let m = item
+            .manifest
+            .as_ref()
+            .ok_or_else(|| anyhow::anyhow!("upstream `{}` item `{key}` is not done", node.name))?;
         let mut parts = BTreeMap::new();
         for (name, part) in &m.parts {
             let bytes = match self.store.read_blob(part) {
@@ -365,7 +412,14 @@ impl<'a> Exec<'a> {
     }
 
     /// Runs one task and records its outcome in the store.
-    pub(super) fn execute(&self, idx: usize, node: &Node, it: &ItemState, prev: &[StageState], ups: &[(&String, usize)]) -> anyhow::Result<Manifest> {
+    pub(super) fn execute(
+        &self,
+        idx: usize,
+        node: &Node,
+        it: &ItemState,
+        prev: &[StageState],
+        ups: &[(&String, usize)],
+    ) -> anyhow::Result<Manifest> {
         let _ = idx;
         let action = it.action.as_ref().expect("resolved task");
         let mut items = BTreeMap::new();
@@ -409,7 +463,9 @@ impl<'a> Exec<'a> {
                 (MetricType::I64, MetricValue::I64(x)) => MetricValue::I64(x),
                 (MetricType::Str, MetricValue::Str(x)) => MetricValue::Str(x),
                 (MetricType::Bool, MetricValue::Bool(x)) => MetricValue::Bool(x),
-                (t, v) => anyhow::bail!("stage kind `{}`: metric `{name}` is declared {t:?} but got {v:?}", node.info.kind),
+                (t, v) => {
+                    anyhow::bail!("stage kind `{}`: metric `{name}` is declared {t:?} but got {v:?}", node.info.kind)
+                }
             };
             metrics.insert(name, v);
         }
@@ -441,7 +497,6 @@ impl<'a> Exec<'a> {
         tracing::debug!(stage = %node.name, item = %it.task.key, outcome = %m.outcome, wall_ms, "task executed");
         Ok(m)
     }
-
 }
 
 struct View<'e, 'a> {
@@ -485,7 +540,10 @@ impl<'e, 'a> PlanView for View<'e, 'a> {
     }
     fn run_info(&self) -> serde_json::Value {
         let p = self.exec.p;
-        let file = std::path::Path::new(&p.config.file).file_name().map(|f| f.to_string_lossy().to_string()).unwrap_or_default();
+        let file = std::path::Path::new(&p.config.file)
+            .file_name()
+            .map(|f| f.to_string_lossy().to_string())
+            .unwrap_or_default();
         serde_json::json!({
             "seed": p.seed,
             "config_file": file,

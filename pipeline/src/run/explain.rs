@@ -1,7 +1,5 @@
 //! `--explain`: why a task runs again, from the stage index the last run wrote.
 
-
-
 use crate::dag::Node;
 use crate::store::Store;
 
@@ -48,7 +46,13 @@ fn diff_params(old: &serde_json::Value, new: &serde_json::Value) -> String {
     let changed: Vec<String> = keys
         .into_iter()
         .filter(|k| o.get(*k) != n.get(*k))
-        .map(|k| format!("{k}: {} -> {}", o.get(k).map(|v| v.to_string()).unwrap_or("-".into()), n.get(k).map(|v| v.to_string()).unwrap_or("-".into())))
+        .map(|k| {
+            format!(
+                "{k}: {} -> {}",
+                o.get(k).map(|v| v.to_string()).unwrap_or("-".into()),
+                n.get(k).map(|v| v.to_string()).unwrap_or("-".into())
+            )
+        })
         .collect();
     changed.join("; ")
 }

@@ -1,8 +1,6 @@
 //! Action keys: what a task's result depends on, and nothing else (stage kind, code version,
 //! canonical params, upstream result digests, dataset file digests, item key, run seed).
 
-
-
 use crate::dag::Node;
 use crate::hash::{Digest, KeyHasher};
 use crate::stage::{Dep, TaskSpec};
@@ -34,7 +32,13 @@ impl Exec<'_> {
             match dep {
                 Dep::Item { slot, key } => {
                     let Some((_, u)) = ups.iter().find(|(s, _)| *s == slot) else {
-                        return Err((Blocked::Skipped(format!("the task names slot `{slot}`, which stage `{}` does not bind", node.name)), root));
+                        return Err((
+                            Blocked::Skipped(format!(
+                                "the task names slot `{slot}`, which stage `{}` does not bind",
+                                node.name
+                            )),
+                            root,
+                        ));
                     };
                     let up = &self.p.nodes[*u];
                     let Some(item) = prev[*u].get(key) else {
@@ -49,10 +53,16 @@ impl Exec<'_> {
                             inputs.str("item").str(slot).str(key).str(&m.result);
                         }
                         Status::Rejected => {
-                            return Err((Blocked::Skipped(format!("upstream `{}` item `{key}` was rejected", up.name)), root))
+                            return Err((
+                                Blocked::Skipped(format!("upstream `{}` item `{key}` was rejected", up.name)),
+                                root,
+                            ))
                         }
                         Status::Failed | Status::Skipped => {
-                            return Err((Blocked::Skipped(format!("upstream `{}` item `{key}` {}", up.name, item.status.word())), root))
+                            return Err((
+                                Blocked::Skipped(format!("upstream `{}` item `{key}` {}", up.name, item.status.word())),
+                                root,
+                            ))
                         }
                         Status::Pending => pending = true,
                     }
@@ -81,4 +91,3 @@ impl Exec<'_> {
         Ok((action, inputs, root))
     }
 }
-

@@ -142,7 +142,9 @@ pub struct RunReport {
 
 impl RunReport {
     pub fn any_failed(&self) -> bool {
-        self.stages.iter().any(|s| s.failed > 0 || s.skipped > 0 || s.note.as_deref().is_some_and(|n| n.starts_with("failed")))
+        self.stages
+            .iter()
+            .any(|s| s.failed > 0 || s.skipped > 0 || s.note.as_deref().is_some_and(|n| n.starts_with("failed")))
     }
 }
 
@@ -237,7 +239,9 @@ pub fn run(pipeline: &Pipeline, out: &std::path::Path, opts: &RunOptions) -> Res
         .build()
         .expect("thread pool");
     let progress = match opts.progress {
-        Progress::Auto if std::io::stderr().is_terminal() => Some(MultiProgress::with_draw_target(ProgressDrawTarget::stderr())),
+        Progress::Auto if std::io::stderr().is_terminal() => {
+            Some(MultiProgress::with_draw_target(ProgressDrawTarget::stderr()))
+        }
         _ => None,
     };
     let exec = Exec {
@@ -280,4 +284,3 @@ pub fn run(pipeline: &Pipeline, out: &std::path::Path, opts: &RunOptions) -> Res
     }
     Ok(report)
 }
-

@@ -1,7 +1,5 @@
 //! Publishing: a stage's outputs materialised as plain files under `DIR/<publish>/`.
 
-
-
 use crate::dag::Node;
 use crate::hash::digest_bytes;
 use crate::stage::Shape;
@@ -17,7 +15,8 @@ impl Exec<'_> {
         for it in &s.items {
             let Some(m) = &it.manifest else { continue };
             for (name, part) in &m.parts {
-                let path = if node.info.shape == Shape::Global { base.join(name) } else { base.join(&it.task.key).join(name) };
+                let path =
+                    if node.info.shape == Shape::Global { base.join(name) } else { base.join(&it.task.key).join(name) };
                 let same = std::fs::read(&path).map(|b| digest_bytes(&b) == part.digest).unwrap_or(false);
                 if !same {
                     let bytes = self.store.read_blob(part)?;
@@ -28,4 +27,3 @@ impl Exec<'_> {
         Ok(())
     }
 }
-

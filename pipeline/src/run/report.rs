@@ -1,8 +1,6 @@
 //! What a stage leaves beside its results: the status line of the run report, the audit table
 //! (one row per item, the stage's metrics as columns) and the stage index.
 
-
-
 use crate::dag::Node;
 use crate::stage::MetricValue;
 use crate::store::StoreError;
@@ -72,7 +70,9 @@ impl Exec<'_> {
             }
         }
         match b.to_parquet() {
-            Ok(bytes) => self.store.write_if_changed(&root.join("audit").join(format!("{}{suffix}.parquet", node.name)), &bytes)?,
+            Ok(bytes) => self
+                .store
+                .write_if_changed(&root.join("audit").join(format!("{}{suffix}.parquet", node.name)), &bytes)?,
             Err(e) => self.log(&format!("audit table of `{}`: {e}", node.name)),
         }
         if !s.planned {
@@ -125,7 +125,9 @@ pub fn audit_schema_for(table: &str, info: &crate::stage::StageInfo) -> TableSch
         Field::new("item", ColumnType::Utf8, "item key"),
         Field::new("outcome", ColumnType::Utf8, "ok, rejected, failed, skipped or pending"),
         Field::new("reason", ColumnType::Utf8, "why the item was rejected, failed, skipped or is pending").nullable(),
-        Field::new("wall_ms", ColumnType::Float64, "wall time of the execution that produced the result").unit("ms").nullable(),
+        Field::new("wall_ms", ColumnType::Float64, "wall time of the execution that produced the result")
+            .unit("ms")
+            .nullable(),
         Field::new("executed", ColumnType::Bool, "executed by the last run (false: cached or not run)"),
     ];
     fields.extend(info.metrics.iter().map(|m| m.field()));

@@ -56,8 +56,17 @@ fn main() {
     let mut models: Vec<(String, BodyModel)> = [false, true]
         .iter()
         .map(|&dense| {
-            let m = BodyModel::from_arrays(random_model_arrays(&RandomModelOptions { num_vertices: nv, dense_posedirs: dense, seed: 2 })).expect("model");
-            let what = if dense { "dense posedirs (official layout, every vertex x 486 features)" } else { "local posedirs (each vertex corrected by its own joint)" };
+            let m = BodyModel::from_arrays(random_model_arrays(&RandomModelOptions {
+                num_vertices: nv,
+                dense_posedirs: dense,
+                seed: 2,
+            }))
+            .expect("model");
+            let what = if dense {
+                "dense posedirs (official layout, every vertex x 486 features)"
+            } else {
+                "local posedirs (each vertex corrected by its own joint)"
+            };
             (what.to_string(), m)
         })
         .collect();
@@ -83,10 +92,18 @@ fn main() {
             }
         });
         t.sort_by(|a, b| a.total_cmp(b));
-        println!("  {what}: vertex Jacobian of {} vertices + joint Jacobian (168 columns): CPU median {:.2} ms", ids.len(), t[t.len() / 2]);
+        println!(
+            "  {what}: vertex Jacobian of {} vertices + joint Jacobian (168 columns): CPU median {:.2} ms",
+            ids.len(),
+            t[t.len() / 2]
+        );
     }
     for (what, m) in models {
-        println!("  {what}: density {:.3}, {} layout", m.pose_dirs_density(), if m.pose_dirs_are_sparse() { "sparse" } else { "dense" });
+        println!(
+            "  {what}: density {:.3}, {} layout",
+            m.pose_dirs_density(),
+            if m.pose_dirs_are_sparse() { "sparse" } else { "dense" }
+        );
         let (med, min, cpu) = time_batch(&m, frames, repeats, &one);
         println!("    1 thread : wall median {med:.2} ms, min {min:.2} ms, CPU median {cpu:.2} ms per {frames} frames ({:.3} ms/frame)", cpu / frames as f64);
         if threads > 1 {

@@ -44,9 +44,7 @@ pub struct PosedBatch {
 fn blend(dirs: &Array2<f64>, coeffs: &[f64], what: &str, out: &mut [f64]) -> Result<(), BodyError> {
     let n = dirs.ncols();
     if let Some((i, x)) = coeffs.iter().enumerate().skip(n).find(|(_, x)| **x != 0.0) {
-        return Err(BodyError::Params(format!(
-            "{what}[{i}] = {x} but the model has only {n} {what} directions"
-        )));
+        return Err(BodyError::Params(format!("{what}[{i}] = {x} but the model has only {n} {what} directions")));
     }
     if let Some(x) = coeffs.iter().find(|x| !x.is_finite()) {
         return Err(BodyError::Params(format!("{what} contains {x}")));
@@ -203,7 +201,13 @@ impl BodyModel {
 
     /// Sparse correctives and skinning in one pass over the vertices, so that the posed rest
     /// mesh is never stored: the frame's cost is then dominated by arithmetic, not memory.
-    fn correct_and_skin_sparse(&self, shaped: &ShapedBody, features: &[f64], transforms: &[[f64; 12]], out: &mut [f64]) {
+    fn correct_and_skin_sparse(
+        &self,
+        shaped: &ShapedBody,
+        features: &[f64],
+        transforms: &[[f64; 12]],
+        out: &mut [f64],
+    ) {
         if let PoseDirs::Sparse { offsets, blocks, coeffs } = &self.pose_dirs {
             let rows = out.chunks_exact_mut(3).zip(shaped.v_shaped.chunks_exact(3)).enumerate();
             for (vi, (o, v)) in rows {
@@ -214,7 +218,12 @@ impl BodyModel {
     }
 
     /// One frame: returns vertices (3V) and joints (world, with `transl`).
-    pub fn forward(&self, shaped: &ShapedBody, full_pose: &[f64], transl: [f64; 3]) -> Result<(Vec<f64>, Vec<DVec3>), BodyError> {
+    pub fn forward(
+        &self,
+        shaped: &ShapedBody,
+        full_pose: &[f64],
+        transl: [f64; 3],
+    ) -> Result<(Vec<f64>, Vec<DVec3>), BodyError> {
         self.check_pose(full_pose)?;
         let kin = self.kinematics(shaped, full_pose);
         let v_posed = self.posed_rest_vertices(shaped, &kin);
@@ -227,7 +236,12 @@ impl BodyModel {
 
     /// All frames of a sequence with one shape: `poses` N x 3J (full pose), `transl` N x 3.
     /// Frames run in parallel on the current rayon pool.
-    pub fn forward_batch(&self, shaped: &ShapedBody, poses: ArrayView2<f64>, transl: ArrayView2<f64>) -> Result<PosedBatch, BodyError> {
+    pub fn forward_batch(
+        &self,
+        shaped: &ShapedBody,
+        poses: ArrayView2<f64>,
+        transl: ArrayView2<f64>,
+    ) -> Result<PosedBatch, BodyError> {
         let n = poses.nrows();
         let (nv, nj) = (self.num_vertices(), self.num_joints());
         let mut vertices = vec![0.0f64; n * nv * 3];
@@ -294,11 +308,8 @@ impl BodyModel {
             }
             PoseDirs::Sparse { .. } => None,
         };
-        vertices
-            .par_chunks_mut(3 * nv.max(1))
-            .zip(joints.par_chunks_mut(3 * nj))
-            .enumerate()
-            .for_each(|(i, (vout, jout))| {
+        vertices.par_chunks_mut(3 * nv.max(1)).zip(joints.par_chunks_mut(3 * nj)).enumerate().for_each(
+            |(i, (vout, jout))| {
                 let kin = &kins[i];
                 let t = DVec3::new(transl[[i, 0]], transl[[i, 1]], transl[[i, 2]]);
                 let transforms = self.skinning_transforms(shaped, kin, t);
@@ -316,7 +327,8 @@ impl BodyModel {
                     let p = kin.world_pos[j] + t;
                     jout[3 * j..3 * j + 3].copy_from_slice(&[p.x, p.y, p.z]);
                 }
-            });
+            },
+        );
         Ok(())
     }
 }

@@ -29,9 +29,17 @@ fn put_block(jac: &mut Array2<f64>, row: usize, col: usize, m: DMat3) {
 }
 
 impl BodyModel {
-    fn pose_frames(&self, shaped: &ShapedBody, full_pose: &[f64]) -> Result<(crate::forward::Kinematics, Vec<DMat3>), BodyError> {
+    fn pose_frames(
+        &self,
+        shaped: &ShapedBody,
+        full_pose: &[f64],
+    ) -> Result<(crate::forward::Kinematics, Vec<DMat3>), BodyError> {
         if full_pose.len() != 3 * self.num_joints() {
-            return Err(BodyError::Params(format!("full pose has {} values, expected {}", full_pose.len(), 3 * self.num_joints())));
+            return Err(BodyError::Params(format!(
+                "full pose has {} values, expected {}",
+                full_pose.len(),
+                3 * self.num_joints()
+            )));
         }
         if let Some(x) = full_pose.iter().find(|x| !x.is_finite()) {
             return Err(BodyError::Params(format!("full pose contains {x}")));
@@ -48,7 +56,12 @@ impl BodyModel {
     }
 
     /// Jacobian of all posed joint positions (world, with `transl`).
-    pub fn joint_jacobian(&self, shaped: &ShapedBody, full_pose: &[f64], transl: [f64; 3]) -> Result<PoseJacobian, BodyError> {
+    pub fn joint_jacobian(
+        &self,
+        shaped: &ShapedBody,
+        full_pose: &[f64],
+        transl: [f64; 3],
+    ) -> Result<PoseJacobian, BodyError> {
         let nj = self.num_joints();
         let (kin, rate) = self.pose_frames(shaped, full_pose)?;
         let t = DVec3::from(transl);
@@ -68,7 +81,11 @@ impl BodyModel {
     fn vertex_pose_coeffs(&self, v: usize) -> Vec<(usize, DVec3)> {
         match &self.pose_dirs {
             PoseDirs::Sparse { offsets, blocks, coeffs } => (offsets[v] as usize..offsets[v + 1] as usize)
-                .flat_map(|i| (0..9).map(move |m| (9 * blocks[i] as usize + m, DVec3::new(coeffs[i][0][m], coeffs[i][1][m], coeffs[i][2][m]))))
+                .flat_map(|i| {
+                    (0..9).map(move |m| {
+                        (9 * blocks[i] as usize + m, DVec3::new(coeffs[i][0][m], coeffs[i][1][m], coeffs[i][2][m]))
+                    })
+                })
                 .filter(|(_, c)| *c != DVec3::ZERO)
                 .collect(),
             PoseDirs::Dense(m) => (0..m.ncols())
@@ -79,7 +96,13 @@ impl BodyModel {
     }
 
     /// Jacobian of the chosen posed vertices (world, with `transl`).
-    pub fn vertex_jacobian(&self, shaped: &ShapedBody, full_pose: &[f64], transl: [f64; 3], vertices: &[usize]) -> Result<PoseJacobian, BodyError> {
+    pub fn vertex_jacobian(
+        &self,
+        shaped: &ShapedBody,
+        full_pose: &[f64],
+        transl: [f64; 3],
+        vertices: &[usize],
+    ) -> Result<PoseJacobian, BodyError> {
         let nj = self.num_joints();
         let nv = self.num_vertices();
         if let Some(&v) = vertices.iter().find(|&&v| v >= nv) {

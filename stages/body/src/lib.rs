@@ -17,5 +17,7 @@ pub use forward::{Kinematics, PosedBatch, ShapedBody};
 pub use jacobian::PoseJacobian;
 pub use model::{BodyModel, HandArrays, ModelArrays};
 pub use npz::{read_model_arrays, read_model_arrays_bytes};
-pub use params::{joint_index, replace_rigidly, Hand, SmplxParams, FULL_POSE_LEN, SMPLX_JOINT_NAMES, SMPLX_NUM_JOINTS, SMPLX_PARENTS};
+pub use params::{
+    joint_index, replace_rigidly, Hand, SmplxParams, FULL_POSE_LEN, SMPLX_JOINT_NAMES, SMPLX_NUM_JOINTS, SMPLX_PARENTS,
+};
 pub use parts::{PartOptions, PartSets};

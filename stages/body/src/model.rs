@@ -95,7 +95,13 @@ fn split_shapedirs(total: usize) -> Result<(usize, usize), BodyError> {
 impl PoseDirs {
     /// Corrective offset of vertex `v` in the sparse layout for the given pose features.
     #[inline(always)]
-    pub(crate) fn sparse_offset(offsets: &[u32], blocks: &[u16], coeffs: &[[[f64; 9]; 3]], v: usize, features: &[f64]) -> [f64; 3] {
+    pub(crate) fn sparse_offset(
+        offsets: &[u32],
+        blocks: &[u16],
+        coeffs: &[[[f64; 9]; 3]],
+        v: usize,
+        features: &[f64],
+    ) -> [f64; 3] {
         let mut d = [0.0f64; 3];
         let (s, e) = (offsets[v] as usize, offsets[v + 1] as usize);
         for (&b, c) in blocks[s..e].iter().zip(&coeffs[s..e]) {
@@ -128,11 +134,17 @@ impl BodyModel {
         for (j, &p) in a.kintree_table.row(0).iter().enumerate() {
             if j == 0 {
                 if (0..nj as i64).contains(&p) {
-                    return Err(bad("kintree_table", format!("root's parent is {p}, expected a sentinel outside 0..{nj}")));
+                    return Err(bad(
+                        "kintree_table",
+                        format!("root's parent is {p}, expected a sentinel outside 0..{nj}"),
+                    ));
                 }
                 parents.push(None);
             } else if p < 0 || p as usize >= j {
-                return Err(bad("kintree_table", format!("joint {j} has parent {p}: parents must precede their children")));
+                return Err(bad(
+                    "kintree_table",
+                    format!("joint {j} has parent {p}: parents must precede their children"),
+                ));
             } else {
                 parents.push(Some(p as usize));
             }
@@ -191,9 +203,11 @@ impl BodyModel {
             }
             PoseDirs::Sparse { offsets, blocks, coeffs }
         } else {
-            let m = a.posedirs.to_shape((3 * nv, nf)).map(|v| v.to_owned()).unwrap_or_else(|_| {
-                Array2::from_shape_fn((3 * nv, nf), |(r, k)| a.posedirs[[r / 3, r % 3, k]])
-            });
+            let m = a
+                .posedirs
+                .to_shape((3 * nv, nf))
+                .map(|v| v.to_owned())
+                .unwrap_or_else(|_| Array2::from_shape_fn((3 * nv, nf), |(r, k)| a.posedirs[[r / 3, r % 3, k]]));
             PoseDirs::Dense(m)
         };
 
@@ -279,7 +293,8 @@ impl BodyModel {
         &self.weights
     }
     pub fn v_template(&self) -> ndarray::ArrayView2<'_, f64> {
-        ndarray::ArrayView2::from_shape((self.num_vertices(), 3), &self.v_template).expect("length is 3V by construction")
+        ndarray::ArrayView2::from_shape((self.num_vertices(), 3), &self.v_template)
+            .expect("length is 3V by construction")
     }
     /// Fraction of nonzero pose-corrective coefficients; decides the sparse or dense layout.
     pub fn pose_dirs_density(&self) -> f64 {

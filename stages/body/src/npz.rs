@@ -9,7 +9,11 @@ use std::path::Path;
 impl From<&SmplxModel> for ModelArrays {
     fn from(m: &SmplxModel) -> Self {
         let nj = m.parents.len();
-        let kintree_table = Array2::from_shape_fn((2, nj), |(r, k)| if r == 1 { k as i64 } else { m.parents[k].map_or(-1, |p| p as i64) });
+        let kintree_table =
+            Array2::from_shape_fn(
+                (2, nj),
+                |(r, k)| if r == 1 { k as i64 } else { m.parents[k].map_or(-1, |p| p as i64) },
+            );
         let f = Array2::from_shape_fn((m.faces.len(), 3), |(t, c)| m.faces[t][c]);
         let hands = match (&m.hands_components_l, &m.hands_components_r, &m.hands_mean_l, &m.hands_mean_r) {
             (Some(cl), Some(cr), Some(ml), Some(mr)) => Some(HandArrays {
@@ -35,7 +39,11 @@ impl From<&SmplxModel> for ModelArrays {
 
 /// Reads the arrays of an SMPL-X model file from its bytes; `name` appears in errors.
 pub fn read_model_arrays_bytes(bytes: &[u8], name: &str) -> Result<ModelArrays, BodyError> {
-    let m = geom::npz::read_smplx_model_bytes(bytes, name).map_err(|e| BodyError::File { path: name.into(), key: String::new(), problem: e.to_string() })?;
+    let m = geom::npz::read_smplx_model_bytes(bytes, name).map_err(|e| BodyError::File {
+        path: name.into(),
+        key: String::new(),
+        problem: e.to_string(),
+    })?;
     Ok(ModelArrays::from(&m))
 }
 
@@ -60,7 +68,9 @@ impl BodyModel {
 
     fn from_arrays_named(arrays: ModelArrays, path: &Path) -> Result<Self, BodyError> {
         BodyModel::from_arrays(arrays).map_err(|e| match e {
-            BodyError::BadArray { key, problem } => BodyError::File { path: path.to_path_buf(), key: key.to_string(), problem },
+            BodyError::BadArray { key, problem } => {
+                BodyError::File { path: path.to_path_buf(), key: key.to_string(), problem }
+            }
             other => other,
         })
     }

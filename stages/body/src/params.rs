@@ -7,14 +7,61 @@ use serde::{Deserialize, Serialize};
 
 /// Joint names of SMPL-X in model order.
 pub const SMPLX_JOINT_NAMES: [&str; 55] = [
-    "pelvis", "left_hip", "right_hip", "spine1", "left_knee", "right_knee", "spine2", "left_ankle",
-    "right_ankle", "spine3", "left_foot", "right_foot", "neck", "left_collar", "right_collar", "head",
-    "left_shoulder", "right_shoulder", "left_elbow", "right_elbow", "left_wrist", "right_wrist", "jaw",
-    "left_eye_smplhf", "right_eye_smplhf", "left_index1", "left_index2", "left_index3", "left_middle1",
-    "left_middle2", "left_middle3", "left_pinky1", "left_pinky2", "left_pinky3", "left_ring1", "left_ring2",
-    "left_ring3", "left_thumb1", "left_thumb2", "left_thumb3", "right_index1", "right_index2", "right_index3",
-    "right_middle1", "right_middle2", "right_middle3", "right_pinky1", "right_pinky2", "right_pinky3",
-    "right_ring1", "right_ring2", "right_ring3", "right_thumb1", "right_thumb2", "right_thumb3",
+    "pelvis",
+    "left_hip",
+    "right_hip",
+    "spine1",
+    "left_knee",
+    "right_knee",
+    "spine2",
+    "left_ankle",
+    "right_ankle",
+    "spine3",
+    "left_foot",
+    "right_foot",
+    "neck",
+    "left_collar",
+    "right_collar",
+    "head",
+    "left_shoulder",
+    "right_shoulder",
+    "left_elbow",
+    "right_elbow",
+    "left_wrist",
+    "right_wrist",
+    "jaw",
+    "left_eye_smplhf",
+    "right_eye_smplhf",
+    "left_index1",
+    "left_index2",
+    "left_index3",
+    "left_middle1",
+    "left_middle2",
+    "left_middle3",
+    "left_pinky1",
+    "left_pinky2",
+    "left_pinky3",
+    "left_ring1",
+    "left_ring2",
+    "left_ring3",
+    "left_thumb1",
+    "left_thumb2",
+    "left_thumb3",
+    "right_index1",
+    "right_index2",
+    "right_index3",
+    "right_middle1",
+    "right_middle2",
+    "right_middle3",
+    "right_pinky1",
+    "right_pinky2",
+    "right_pinky3",
+    "right_ring1",
+    "right_ring2",
+    "right_ring3",
+    "right_thumb1",
+    "right_thumb2",
+    "right_thumb3",
 ];
 
 /// SMPL-X parents in model order (the root's is -1).
@@ -83,7 +130,10 @@ impl SmplxParams {
     /// Splits a full pose into the named parameters (inverse of [`SmplxParams::full_pose`]).
     pub fn from_full_pose(full_pose: &[f64], transl: [f64; 3], betas: &[f64]) -> Result<Self, BodyError> {
         if full_pose.len() != FULL_POSE_LEN {
-            return Err(BodyError::Params(format!("full pose has {} values, expected {FULL_POSE_LEN}", full_pose.len())));
+            return Err(BodyError::Params(format!(
+                "full pose has {} values, expected {FULL_POSE_LEN}",
+                full_pose.len()
+            )));
         }
         let s = |a: usize, b: usize| full_pose[a..b].to_vec();
         Ok(SmplxParams {
@@ -118,7 +168,11 @@ impl BodyModel {
             Hand::Right => (&h.hands_componentsr, &h.hands_meanr),
         };
         if coeffs.len() > comp.nrows() {
-            return Err(BodyError::Params(format!("{} hand PCA coefficients, the model has {}", coeffs.len(), comp.nrows())));
+            return Err(BodyError::Params(format!(
+                "{} hand PCA coefficients, the model has {}",
+                coeffs.len(),
+                comp.nrows()
+            )));
         }
         let mut pose = if flat_hand_mean { vec![0.0; 45] } else { mean.to_vec() };
         for (k, c) in coeffs.iter().enumerate() {

@@ -96,7 +96,9 @@ impl BodyModel {
             (0..dom.len()).filter(|&v| joints.contains(&dom[v])).map(|v| v as u32).collect()
         };
         let mut out = PartSets::default();
-        for (side, foot, sole) in [("left", &mut out.left_foot, &mut out.left_sole), ("right", &mut out.right_foot, &mut out.right_sole)] {
+        for (side, foot, sole) in
+            [("left", &mut out.left_foot, &mut out.left_sole), ("right", &mut out.right_foot, &mut out.right_sole)]
+        {
             *foot = select(&[idx(&format!("{side}_ankle")), idx(&format!("{side}_foot"))]);
             let min_y = foot.iter().map(|&v| pos(v as usize).y).fold(f64::INFINITY, f64::min);
             *sole = foot

@@ -5,11 +5,7 @@ use glam::{DMat3, DVec3};
 const SMALL_ANGLE: f64 = 1e-6;
 
 pub fn skew(v: DVec3) -> DMat3 {
-    DMat3::from_cols(
-        DVec3::new(0.0, v.z, -v.y),
-        DVec3::new(-v.z, 0.0, v.x),
-        DVec3::new(v.y, -v.x, 0.0),
-    )
+    DMat3::from_cols(DVec3::new(0.0, v.z, -v.y), DVec3::new(-v.z, 0.0, v.x), DVec3::new(v.y, -v.x, 0.0))
 }
 
 /// Rodrigues' formula, as `batch_rodrigues` of the reference implementation.
@@ -42,7 +38,7 @@ pub fn right_jacobian(aa: DVec3) -> DMat3 {
         (0.5 - t * t / 24.0, 1.0 / 6.0 - t * t / 120.0)
     } else {
         ((1.0 - t.cos()) / (t * t), (t - t.sin()) / (t * t * t))
-    }; 
+    };
     DMat3::IDENTITY - a * k + b * (k * k)
 }
 

@@ -5,7 +5,12 @@ use ndarray::{Array2, Axis};
 use support::random_model::{random_model_arrays, random_poses, RandomModelOptions};
 
 fn model(nv: usize, dense: bool) -> BodyModel {
-    BodyModel::from_arrays(random_model_arrays(&RandomModelOptions { num_vertices: nv, dense_posedirs: dense, seed: 7 })).expect("valid model")
+    BodyModel::from_arrays(random_model_arrays(&RandomModelOptions {
+        num_vertices: nv,
+        dense_posedirs: dense,
+        seed: 7,
+    }))
+    .expect("valid model")
 }
 
 fn max_abs_diff(a: &[f64], b: &[f64]) -> f64 {
@@ -43,7 +48,8 @@ fn rotating_one_joint_moves_only_the_vertices_it_skins() {
         let dom = m.dominant_joints();
         let mut moved_count = 0;
         for v in 0..m.num_vertices() {
-            let influence: f64 = (0..m.num_joints()).filter(|&k| m.is_ancestor_or_self(joint, k)).map(|k| w[[v, k]]).sum();
+            let influence: f64 =
+                (0..m.num_joints()).filter(|&k| m.is_ancestor_or_self(joint, k)).map(|k| w[[v, k]]).sum();
             // the random model's correctives act on the dominant joint's vertices only
             let corrected = dom[v] == joint;
             let d = max_abs_diff(&moved[3 * v..3 * v + 3], &rest[3 * v..3 * v + 3]);
@@ -70,7 +76,8 @@ fn pelvis_pivot_replacement_equals_moving_the_posed_mesh() {
         let (v, _) = m.forward(&shaped, &pose, t0).unwrap();
         let r = DMat3::from_axis_angle(DVec3::new(0.2, 0.9, -0.4).normalize(), 1.1 + i as f64);
         let t = DVec3::new(1.5, -0.3, 2.0);
-        let (orient, new_transl) = replace_rigidly(shaped.pelvis(), DVec3::new(pose[0], pose[1], pose[2]), DVec3::from(t0), r, t);
+        let (orient, new_transl) =
+            replace_rigidly(shaped.pelvis(), DVec3::new(pose[0], pose[1], pose[2]), DVec3::from(t0), r, t);
         let mut pose2 = pose.clone();
         pose2[0..3].copy_from_slice(&orient.to_array());
         let (v2, _) = m.forward(&shaped, &pose2, new_transl.to_array()).unwrap();
@@ -90,7 +97,8 @@ fn batch_equals_frame_by_frame() {
         let (poses, transl) = random_poses(6, 0.8, 11);
         let batch = m.forward_batch(&shaped, poses.view(), transl.view()).unwrap();
         for i in 0..6 {
-            let (v, j) = m.forward(&shaped, &poses.row(i).to_vec(), [transl[[i, 0]], transl[[i, 1]], transl[[i, 2]]]).unwrap();
+            let (v, j) =
+                m.forward(&shaped, &poses.row(i).to_vec(), [transl[[i, 0]], transl[[i, 1]], transl[[i, 2]]]).unwrap();
             let bv: Vec<f64> = batch.vertices.index_axis(Axis(0), i).iter().copied().collect();
             assert!(max_abs_diff(&v, &bv) < 1e-10);
             let bj: Vec<f64> = batch.joints.index_axis(Axis(0), i).iter().copied().collect();

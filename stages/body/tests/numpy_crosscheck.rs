@@ -31,7 +31,8 @@ fn forward_matches_numpy_reference() {
     let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/lbs_reference.py");
     let mut worst: f64 = 0.0;
     for (case, dense) in [(0u64, false), (1, true)] {
-        let arrays = random_model_arrays(&RandomModelOptions { num_vertices: 700, dense_posedirs: dense, seed: 40 + case });
+        let arrays =
+            random_model_arrays(&RandomModelOptions { num_vertices: 700, dense_posedirs: dense, seed: 40 + case });
         let model_path = dir.join(format!("model{case}.npz"));
         let mut w = NpzWriter::new(File::create(&model_path).unwrap());
         w.add_array("v_template", &arrays.v_template).unwrap();
@@ -55,7 +56,13 @@ fn forward_matches_numpy_reference() {
         w.add_array("transl", &transl).unwrap();
         w.finish().unwrap();
         let out = dir.join(format!("out{case}.npz"));
-        let status = std::process::Command::new(&py).arg(&script).arg(&model_path).arg(&inputs).arg(&out).status().unwrap_or_else(|e| panic!("running {}: {e}", py.display()));
+        let status = std::process::Command::new(&py)
+            .arg(&script)
+            .arg(&model_path)
+            .arg(&inputs)
+            .arg(&out)
+            .status()
+            .unwrap_or_else(|e| panic!("running {}: {e}", py.display()));
         assert!(status.success(), "{} {} failed: {status}", py.display(), script.display());
         let mut r = NpzReader::new(File::open(&out).unwrap()).unwrap();
         let ref_v: Array3<f64> = r.by_name("vertices").unwrap();
@@ -65,7 +72,10 @@ fn forward_matches_numpy_reference() {
         let ours = model.forward_batch(&shaped, poses.view(), transl.view()).unwrap();
         let dv = (&ours.vertices - &ref_v).iter().map(|x| x.abs()).fold(0.0, f64::max);
         let dj = (&ours.joints - &ref_j).iter().map(|x| x.abs()).fold(0.0, f64::max);
-        eprintln!("numpy cross-check ({} posedirs): max |dv| = {dv:.2e} m, max |dj| = {dj:.2e} m", if dense { "dense" } else { "sparse" });
+        eprintln!(
+            "numpy cross-check ({} posedirs): max |dv| = {dv:.2e} m, max |dj| = {dj:.2e} m",
+            if dense { "dense" } else { "sparse" }
+        );
         worst = worst.max(dv).max(dj);
     }
     std::fs::remove_dir_all(&dir).ok();

@@ -83,7 +83,14 @@ impl Mesh {
 fn load_obj(path: &Path) -> Result<Mesh, String> {
     let opts = tobj::LoadOptions { single_index: true, triangulate: true, ..Default::default() };
     let (models, _) = tobj::load_obj(path, &opts).map_err(|e| format!("{}: {e}", path.display()))?;
-    let mut m = Mesh { name: path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default(), positions: vec![], triangles: vec![], colors: None, uvs: None, labels: None };
+    let mut m = Mesh {
+        name: path.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default(),
+        positions: vec![],
+        triangles: vec![],
+        colors: None,
+        uvs: None,
+        labels: None,
+    };
     let with_uv = models.iter().all(|x| !x.mesh.texcoords.is_empty());
     let with_color = models.iter().all(|x| !x.mesh.vertex_color.is_empty());
     let (mut uvs, mut colors) = (Vec::new(), Vec::new());
@@ -118,7 +125,8 @@ fn shared_meshes(dir: &Path) -> Vec<PathBuf> {
         if p.is_dir() {
             if let Ok(sub) = std::fs::read_dir(&p) {
                 out.extend(sub.flatten().map(|e| e.path()).filter(|q| {
-                    q.extension().is_some_and(|x| x == "obj") && q.file_name().is_some_and(|n| n.to_string_lossy().contains("triangulated"))
+                    q.extension().is_some_and(|x| x == "obj")
+                        && q.file_name().is_some_and(|n| n.to_string_lossy().contains("triangulated"))
                 }));
             }
         } else if p.extension().is_some_and(|x| x == "obj") {
@@ -134,10 +142,23 @@ fn shared_meshes(dir: &Path) -> Vec<PathBuf> {
 /// and NYU40 labels (wall 1, floor 2, cabinet 3, bed 4, chair 5, table 7).
 fn synthetic_room(name: &str, seed: u64, spacing: f32) -> Mesh {
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
-    let mut m = Mesh { name: name.into(), positions: vec![], triangles: vec![], colors: Some(vec![]), uvs: None, labels: Some(vec![]) };
+    let mut m = Mesh {
+        name: name.into(),
+        positions: vec![],
+        triangles: vec![],
+        colors: Some(vec![]),
+        uvs: None,
+        labels: Some(vec![]),
+    };
     let (w, d, h) = (6.0f32 + rng.random::<f32>(), 5.0f32 + rng.random::<f32>(), 2.6f32);
     // A box with some of its six faces; each face a grid, the faces welded along their edges.
-    let add_box = |m: &mut Mesh, rng: &mut ChaCha8Rng, lo: [f32; 3], size: [f32; 3], faces: &[(usize, i32)], label: u32, color: [f32; 3]| {
+    let add_box = |m: &mut Mesh,
+                   rng: &mut ChaCha8Rng,
+                   lo: [f32; 3],
+                   size: [f32; 3],
+                   faces: &[(usize, i32)],
+                   label: u32,
+                   color: [f32; 3]| {
         let n = size.map(|s| ((s / spacing).ceil() as i64).max(1));
         let mut index = std::collections::HashMap::new();
         for &(axis, sign) in faces {
@@ -151,11 +172,18 @@ fn synthetic_room(name: &str, seed: u64, spacing: f32) -> Mesh {
                 c[ua] = i;
                 c[va] = j;
                 *index.entry(c).or_insert_with(|| {
-                    let p: [f32; 3] = std::array::from_fn(|k| lo[k] + size[k] * c[k] as f32 / n[k] as f32 + 0.003 * (rng.random::<f32>() - 0.5) * 2.0);
+                    let p: [f32; 3] = std::array::from_fn(|k| {
+                        lo[k] + size[k] * c[k] as f32 / n[k] as f32 + 0.003 * (rng.random::<f32>() - 0.5) * 2.0
+                    });
                     let shade = 0.06 * (rng.random::<f32>() - 0.5) + 0.04 * (p[0] * 7.0).sin() * (p[1] * 5.0).cos();
                     m.positions.push(p);
                     if let Some(c) = m.colors.as_mut() {
-                        c.push([(color[0] + shade).clamp(0.0, 1.0), (color[1] + shade).clamp(0.0, 1.0), (color[2] + shade).clamp(0.0, 1.0), 1.0]);
+                        c.push([
+                            (color[0] + shade).clamp(0.0, 1.0),
+                            (color[1] + shade).clamp(0.0, 1.0),
+                            (color[2] + shade).clamp(0.0, 1.0),
+                            1.0,
+                        ]);
                     }
                     if let Some(l) = m.labels.as_mut() {
                         l.push(label);
@@ -165,7 +193,8 @@ fn synthetic_room(name: &str, seed: u64, spacing: f32) -> Mesh {
             };
             for j in 0..n[va] {
                 for i in 0..n[ua] {
-                    let (a, b, c, dd) = (id(m, rng, i, j), id(m, rng, i + 1, j), id(m, rng, i + 1, j + 1), id(m, rng, i, j + 1));
+                    let (a, b, c, dd) =
+                        (id(m, rng, i, j), id(m, rng, i + 1, j), id(m, rng, i + 1, j + 1), id(m, rng, i, j + 1));
                     m.triangles.push([a, b, c]);
                     m.triangles.push([a, c, dd]);
                 }
@@ -186,7 +215,8 @@ fn synthetic_room(name: &str, seed: u64, spacing: f32) -> Mesh {
     ];
     for k in 0..9 {
         let (size, label, color) = furniture[k % furniture.len()];
-        let lo = [0.3 + rng.random::<f32>() * (w - size[0] - 0.6), 0.3 + rng.random::<f32>() * (d - size[1] - 0.6), 0.0];
+        let lo =
+            [0.3 + rng.random::<f32>() * (w - size[0] - 0.6), 0.3 + rng.random::<f32>() * (d - size[1] - 0.6), 0.0];
         add_box(&mut m, &mut rng, lo, size, &[(0, 1), (0, -1), (1, 1), (1, -1), (2, 1)], label, color);
     }
     m
@@ -208,7 +238,10 @@ fn process_cpu_ms() -> f64 {
     let Ok(tasks) = std::fs::read_dir("/proc/self/task") else { return f64::NAN };
     let mut ns = 0.0;
     for t in tasks.flatten() {
-        let Some(x) = std::fs::read_to_string(t.path().join("schedstat")).ok().and_then(|s| s.split_whitespace().next().and_then(|x| x.parse::<f64>().ok())) else {
+        let Some(x) = std::fs::read_to_string(t.path().join("schedstat"))
+            .ok()
+            .and_then(|s| s.split_whitespace().next().and_then(|x| x.parse::<f64>().ok()))
+        else {
             return f64::NAN;
         };
         ns += x;
@@ -274,8 +307,22 @@ fn ratio_of(a: f64, b: f64) -> f64 {
 }
 
 #[allow(clippy::too_many_arguments)]
-fn measure(mesh: &Mesh, input_features: &FeatureLengths, method: &str, ratio: f64, time_ms: f64, threads: usize, out: &Output, samples: usize, peak: Option<f64>) -> Row {
-    let view = MeshView { colors: out.colors.as_deref(), uvs: out.uvs.as_deref(), ..MeshView::new(&out.positions, &out.triangles) };
+fn measure(
+    mesh: &Mesh,
+    input_features: &FeatureLengths,
+    method: &str,
+    ratio: f64,
+    time_ms: f64,
+    threads: usize,
+    out: &Output,
+    samples: usize,
+    peak: Option<f64>,
+) -> Row {
+    let view = MeshView {
+        colors: out.colors.as_deref(),
+        uvs: out.uvs.as_deref(),
+        ..MeshView::new(&out.positions, &out.triangles)
+    };
     let m = mesh_metrics(&mesh.view(), &view, &MetricsSettings { samples, seed: 7 }).expect("metrics");
     let f = feature_lengths(&view, 30.0);
     Row {
@@ -326,16 +373,22 @@ fn unflat(i: &[u32]) -> Vec<[u32; 3]> {
 fn main() {
     // Small meshes take milliseconds, where one preemption on this shared machine moves a
     // median of five; they get fifteen runs.
-    let runs_env: Option<usize> = std::env::var("BENCH_RUNS").ok().and_then(|s| s.parse().ok()).map(|r: usize| r.max(1));
+    let runs_env: Option<usize> =
+        std::env::var("BENCH_RUNS").ok().and_then(|s| s.parse().ok()).map(|r: usize| r.max(1));
     let runs = runs_env.unwrap_or(5);
     let runs_for = |faces: usize| runs_env.unwrap_or(if faces < SMALL_MESH { 15 } else { 5 });
     let samples: usize = std::env::var("BENCH_SAMPLES").ok().and_then(|s| s.parse().ok()).unwrap_or(200_000);
     let root = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../..");
-    let shared = std::env::var("MOGRAS_SHARED_MESHES").map(PathBuf::from).unwrap_or_else(|_| root.join("../shared/data/meshes"));
+    let shared =
+        std::env::var("MOGRAS_SHARED_MESHES").map(PathBuf::from).unwrap_or_else(|_| root.join("../shared/data/meshes"));
     let out_dir = std::env::var("BENCH_OUT").map(PathBuf::from).unwrap_or_else(|_| root.join("docs"));
     let cpu = std::fs::read_to_string("/proc/cpuinfo")
         .ok()
-        .and_then(|s| s.lines().find(|l| l.starts_with("model name")).map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string()))
+        .and_then(|s| {
+            s.lines()
+                .find(|l| l.starts_with("model name"))
+                .map(|l| l.split(':').nth(1).unwrap_or("").trim().to_string())
+        })
         .unwrap_or_else(|| "unknown CPU".into());
     let cores = std::thread::available_parallelism().map(|n| n.get()).unwrap_or(1);
     println!("bench_decimate: {cpu}, {cores} cores; runs {} (median), metrics samples {samples} per direction + vertices, seed 7", runs_text(runs_env));
@@ -383,13 +436,21 @@ fn main() {
         }
         return;
     }
-    let meshlab = if std::env::var("BENCH_MESHLAB").is_ok_and(|v| v == "0") { Default::default() } else { run_meshlab(&root, &shared, &meshes, runs) };
+    let meshlab = if std::env::var("BENCH_MESHLAB").is_ok_and(|v| v == "0") {
+        Default::default()
+    } else {
+        run_meshlab(&root, &shared, &meshes, runs)
+    };
     let serial = rayon::ThreadPoolBuilder::new().num_threads(1).build().expect("pool");
     let both = rayon::ThreadPoolBuilder::new().num_threads(cores.max(2)).build().expect("pool");
     let mut rows: Vec<Row> = Vec::new();
     let mut ablation: Vec<(String, usize, Row)> = Vec::new();
     let mut parallel_lines = Vec::new();
-    let ratios: Vec<f64> = std::env::var("BENCH_RATIOS").unwrap_or_else(|_| "0.1,0.01".into()).split(',').filter_map(|x| x.trim().parse().ok()).collect();
+    let ratios: Vec<f64> = std::env::var("BENCH_RATIOS")
+        .unwrap_or_else(|_| "0.1,0.01".into())
+        .split(',')
+        .filter_map(|x| x.trim().parse().ok())
+        .collect();
     let ablate = !std::env::var("BENCH_ABLATION").is_ok_and(|v| v == "0");
     let ablation_steps: [(&str, Weights); 5] = {
         let f = fa_weights();
@@ -405,13 +466,21 @@ fn main() {
     for mesh in &meshes {
         let nf = mesh.triangles.len();
         let inf = feature_lengths(&mesh.view(), 30.0);
-        println!("\n{}: {} vertices, {} triangles{}{}{}", mesh.name, mesh.positions.len(), nf,
-            if mesh.uvs.is_some() { ", uvs" } else { "" }, if mesh.colors.is_some() { ", colours" } else { "" }, if mesh.labels.is_some() { ", labels" } else { "" });
+        println!(
+            "\n{}: {} vertices, {} triangles{}{}{}",
+            mesh.name,
+            mesh.positions.len(),
+            nf,
+            if mesh.uvs.is_some() { ", uvs" } else { "" },
+            if mesh.colors.is_some() { ", colours" } else { "" },
+            if mesh.labels.is_some() { ", labels" } else { "" }
+        );
         let indices = flat(&mesh.triangles);
         for &ratio in &ratios {
             let target = (ratio * nf as f64).round() as usize;
             let mut peak_fa = None;
-            let adapter = meshopt::VertexDataAdapter::new(meshopt::typed_to_bytes(&mesh.positions), 12, 0).expect("adapter");
+            let adapter =
+                meshopt::VertexDataAdapter::new(meshopt::typed_to_bytes(&mesh.positions), 12, 0).expect("adapter");
             // The methods take turns within each round, so that a change in the machine's load
             // (it is shared) hits all of them alike and their ratios stay comparable.
             let mut times: [Vec<f64>; 5] = Default::default();
@@ -433,10 +502,30 @@ fn main() {
                     // On the same thread as FA-QEM: a rayon worker allocates from its own
                     // malloc arena, which returns freed memory to the system more eagerly than
                     // the main thread's, so each run there pays its page faults again.
-                    timed(&mut times[2], &mut || mo = Some(meshopt::simplify(&indices, &adapter, target * 3, 1.0, meshopt::SimplifyOptions::None, None)));
+                    timed(&mut times[2], &mut || {
+                        mo = Some(meshopt::simplify(
+                            &indices,
+                            &adapter,
+                            target * 3,
+                            1.0,
+                            meshopt::SimplifyOptions::None,
+                            None,
+                        ))
+                    });
                     let (mut idx, mut pos) = (indices.clone(), mesh.positions.clone());
                     timed(&mut times[3], &mut || {
-                        let n = meshopt::simplify_with_update(&mut idx, &mut pos, &mut [], &[], 0, None, target * 3, 1.0, meshopt::SimplifyOptions::None, None);
+                        let n = meshopt::simplify_with_update(
+                            &mut idx,
+                            &mut pos,
+                            &mut [],
+                            &[],
+                            0,
+                            None,
+                            target * 3,
+                            1.0,
+                            meshopt::SimplifyOptions::None,
+                            None,
+                        );
                         idx.truncate(n);
                     });
                     mu = Some((std::mem::take(&mut idx), std::mem::take(&mut pos)));
@@ -445,32 +534,92 @@ fn main() {
                     both.install(|| {
                         let c0 = process_cpu_ms();
                         timed(&mut times[4], &mut || {
-                            let d = decimate_parallel(&mesh.view(), &fa_settings(ratio, fa_weights()), cores.max(2)).expect("parallel");
-                            par = Some(Output { positions: d.positions, triangles: d.triangles, colors: d.colors, uvs: d.uvs, note: String::new() });
+                            let d = decimate_parallel(&mesh.view(), &fa_settings(ratio, fa_weights()), cores.max(2))
+                                .expect("parallel");
+                            par = Some(Output {
+                                positions: d.positions,
+                                triangles: d.triangles,
+                                colors: d.colors,
+                                uvs: d.uvs,
+                                note: String::new(),
+                            });
                         });
                         par_busy.push((process_cpu_ms() - c0) / times[4].last().copied().unwrap_or(f64::NAN));
                     });
                 }
             }
             let [t_fa, t_qem, t_mo, t_mu, t_par] = times.map(|t| if t.is_empty() { f64::NAN } else { median(t) });
-            let (fa, qem, mo, (mu_idx, mu_pos)) = (fa.expect("runs >= 1"), qem.expect("runs >= 1"), mo.expect("runs >= 1"), mu.expect("runs >= 1"));
+            let (fa, qem, mo, (mu_idx, mu_pos)) =
+                (fa.expect("runs >= 1"), qem.expect("runs >= 1"), mo.expect("runs >= 1"), mu.expect("runs >= 1"));
             let outs = [
                 ("FA-QEM", t_fa, 1usize, fa, peak_fa),
                 ("plain QEM", t_qem, 1, qem, None),
-                ("meshopt simplify", t_mo, 1, Output { positions: mesh.positions.clone(), triangles: unflat(&mo), colors: mesh.colors.clone(), uvs: mesh.uvs.clone(), note: String::new() }, None),
-                ("meshopt simplify_with_update", t_mu, 1, Output { positions: mu_pos, triangles: unflat(&mu_idx), colors: None, uvs: None, note: "positions only".into() }, None),
+                (
+                    "meshopt simplify",
+                    t_mo,
+                    1,
+                    Output {
+                        positions: mesh.positions.clone(),
+                        triangles: unflat(&mo),
+                        colors: mesh.colors.clone(),
+                        uvs: mesh.uvs.clone(),
+                        note: String::new(),
+                    },
+                    None,
+                ),
+                (
+                    "meshopt simplify_with_update",
+                    t_mu,
+                    1,
+                    Output {
+                        positions: mu_pos,
+                        triangles: unflat(&mu_idx),
+                        colors: None,
+                        uvs: None,
+                        note: "positions only".into(),
+                    },
+                    None,
+                ),
             ];
             for (method, t, threads, out, peak) in outs {
                 let row = measure(mesh, &inf, method, ratio, t, threads, &out, samples, peak);
-                println!("  {:>4.0}% {:<30} {:>8} faces {:>9.2} ms {:>6.2} Mtri/s  H {:.5}  C {:.6}  NC {:.4}{}", ratio * 100.0, method, row.output_faces, t, nf as f64 / t / 1e3, row.hausdorff, row.chamfer, row.normal_consistency, if row.note.is_empty() { String::new() } else { format!("  ({})", row.note) });
+                println!(
+                    "  {:>4.0}% {:<30} {:>8} faces {:>9.2} ms {:>6.2} Mtri/s  H {:.5}  C {:.6}  NC {:.4}{}",
+                    ratio * 100.0,
+                    method,
+                    row.output_faces,
+                    t,
+                    nf as f64 / t / 1e3,
+                    row.hausdorff,
+                    row.chamfer,
+                    row.normal_consistency,
+                    if row.note.is_empty() { String::new() } else { format!("  ({})", row.note) }
+                );
                 rows.push(row);
             }
             if let Some((t, path)) = meshlab.get(&(mesh.name.clone(), (ratio * 1000.0).round() as u32)) {
                 match geom::ply::read_ply(path) {
                     Ok(m) => {
-                        let out = Output { positions: m.positions, triangles: m.triangles, colors: None, uvs: None, note: "tools/bench_meshlab.py".into() };
-                        let row = measure(mesh, &inf, "MeshLab quadric edge collapse", ratio, *t, 1, &out, samples, None);
-                        println!("  {:>4.0}% {:<30} {:>8} faces {:>9.2} ms {:>6.2} Mtri/s  H {:.5}  C {:.6}  NC {:.4}", ratio * 100.0, row.method, row.output_faces, t, nf as f64 / t / 1e3, row.hausdorff, row.chamfer, row.normal_consistency);
+                        let out = Output {
+                            positions: m.positions,
+                            triangles: m.triangles,
+                            colors: None,
+                            uvs: None,
+                            note: "tools/bench_meshlab.py".into(),
+                        };
+                        let row =
+                            measure(mesh, &inf, "MeshLab quadric edge collapse", ratio, *t, 1, &out, samples, None);
+                        println!(
+                            "  {:>4.0}% {:<30} {:>8} faces {:>9.2} ms {:>6.2} Mtri/s  H {:.5}  C {:.6}  NC {:.4}",
+                            ratio * 100.0,
+                            row.method,
+                            row.output_faces,
+                            t,
+                            nf as f64 / t / 1e3,
+                            row.hausdorff,
+                            row.chamfer,
+                            row.normal_consistency
+                        );
                         rows.push(row);
                     }
                     Err(e) => println!("  MeshLab output {}: {e}", path.display()),
@@ -508,13 +657,21 @@ fn runs_text(env: Option<usize>) -> String {
     }
 }
 
-fn run_meshlab(root: &Path, shared: &Path, meshes: &[Mesh], runs: usize) -> std::collections::HashMap<(String, u32), (f64, PathBuf)> {
+fn run_meshlab(
+    root: &Path,
+    shared: &Path,
+    meshes: &[Mesh],
+    runs: usize,
+) -> std::collections::HashMap<(String, u32), (f64, PathBuf)> {
     let mut table = std::collections::HashMap::new();
     let dir = std::env::temp_dir().join("mogras-bench-decimate");
     if std::fs::create_dir_all(&dir).is_err() {
         return table;
     }
-    let mut paths: Vec<PathBuf> = shared_meshes(shared).into_iter().filter(|p| meshes.iter().any(|m| p.file_stem().is_some_and(|s| s.to_string_lossy() == m.name))).collect();
+    let mut paths: Vec<PathBuf> = shared_meshes(shared)
+        .into_iter()
+        .filter(|p| meshes.iter().any(|m| p.file_stem().is_some_and(|s| s.to_string_lossy() == m.name)))
+        .collect();
     for m in meshes.iter().filter(|m| m.name.starts_with("synthetic")) {
         let path = dir.join(format!("{}.obj", m.name));
         let mut text = String::with_capacity(m.positions.len() * 64 + m.triangles.len() * 32);
@@ -653,10 +810,41 @@ fn dist(x: f64, decimals: usize) -> String {
     }
 }
 
-fn write_outputs(dir: &Path, cpu: &str, cores: usize, runs: &str, samples: usize, rows: &[Row], ablation: &[(String, usize, Row)], parallel: &[String]) {
+fn write_outputs(
+    dir: &Path,
+    cpu: &str,
+    cores: usize,
+    runs: &str,
+    samples: usize,
+    rows: &[Row],
+    ablation: &[(String, usize, Row)],
+    parallel: &[String],
+) {
     let mut csv = String::from("mesh,input_faces,method,ratio,target_faces,output_faces,time_ms,threads,input_mtris_per_s,hausdorff,chamfer,normal_consistency,uv_error,color_error,boundary_length_kept,sharp_length_kept,sharp_edges,peak_bytes_per_input_tri,note\n");
     for r in rows {
-        let _ = writeln!(csv, "{},{},{},{},{},{},{:.3},{},{:.3},{:.4e},{:.4e},{:.5},{},{},{:.4},{:.4},{},{},{}", r.mesh, r.input_faces, r.method, r.ratio, r.target_faces, r.output_faces, r.time_ms, r.threads, r.input_faces as f64 / r.time_ms / 1e3, r.hausdorff, r.chamfer, r.normal_consistency, opt(r.uv_error, 6), opt(r.color_error, 6), r.boundary_kept, r.sharp_kept, r.sharp_edges, opt(r.peak_bytes_per_tri, 1), r.note);
+        let _ = writeln!(
+            csv,
+            "{},{},{},{},{},{},{:.3},{},{:.3},{:.4e},{:.4e},{:.5},{},{},{:.4},{:.4},{},{},{}",
+            r.mesh,
+            r.input_faces,
+            r.method,
+            r.ratio,
+            r.target_faces,
+            r.output_faces,
+            r.time_ms,
+            r.threads,
+            r.input_faces as f64 / r.time_ms / 1e3,
+            r.hausdorff,
+            r.chamfer,
+            r.normal_consistency,
+            opt(r.uv_error, 6),
+            opt(r.color_error, 6),
+            r.boundary_kept,
+            r.sharp_kept,
+            r.sharp_edges,
+            opt(r.peak_bytes_per_tri, 1),
+            r.note
+        );
     }
     let mut md = String::new();
     md.push_str(DOC_HEAD);
@@ -668,7 +856,24 @@ fn write_outputs(dir: &Path, cpu: &str, cores: usize, runs: &str, samples: usize
         let _ = writeln!(md, "| mesh | input tris | method | output faces | time ms | Mtri/s | Hausdorff | Chamfer | NC | boundary kept | sharp kept | UV err | colour err |");
         let _ = writeln!(md, "|---|---:|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
         for r in rows.iter().filter(|r| r.ratio == ratio) {
-            let _ = writeln!(md, "| {} | {} | {}{} | {} | {:.2} | {:.2} | {} | {} | {:.4} | {:.3} | {:.3} | {} | {} |", r.mesh, r.input_faces, r.method, if r.threads > 1 { format!(" ({} threads)", r.threads) } else { String::new() }, r.output_faces, r.time_ms, r.input_faces as f64 / r.time_ms / 1e3, dist(r.hausdorff, 5), dist(r.chamfer, 6), r.normal_consistency, r.boundary_kept, r.sharp_kept, opt(r.uv_error, 5), opt(r.color_error, 5));
+            let _ = writeln!(
+                md,
+                "| {} | {} | {}{} | {} | {:.2} | {:.2} | {} | {} | {:.4} | {:.3} | {:.3} | {} | {} |",
+                r.mesh,
+                r.input_faces,
+                r.method,
+                if r.threads > 1 { format!(" ({} threads)", r.threads) } else { String::new() },
+                r.output_faces,
+                r.time_ms,
+                r.input_faces as f64 / r.time_ms / 1e3,
+                dist(r.hausdorff, 5),
+                dist(r.chamfer, 6),
+                r.normal_consistency,
+                r.boundary_kept,
+                r.sharp_kept,
+                opt(r.uv_error, 5),
+                opt(r.color_error, 5)
+            );
         }
         let _ = writeln!(md);
     }
@@ -686,7 +891,20 @@ fn write_outputs(dir: &Path, cpu: &str, cores: usize, runs: &str, samples: usize
             if let (Some(fa), Some(qem), Some(mo)) = (find("FA-QEM"), find("plain QEM"), find("meshopt simplify")) {
                 let best_c = qem.chamfer.min(mo.chamfer);
                 let best_h = qem.hausdorff.min(mo.hausdorff);
-                let _ = writeln!(md, "| {} | {:.0} % | {:.3} {} | {:.3} {} | {:.2} {} | {:.2} | {} |", m, ratio * 100.0, fa.chamfer / best_c, if fa.chamfer < best_c { "met" } else { "**missed**" }, fa.hausdorff / best_h, if fa.hausdorff < best_h { "met" } else { "**missed**" }, fa.time_ms / mo.time_ms, if fa.time_ms <= 2.0 * mo.time_ms { "met" } else { "**missed**" }, fa.input_faces as f64 / fa.time_ms / 1e3, opt(fa.peak_bytes_per_tri, 0));
+                let _ = writeln!(
+                    md,
+                    "| {} | {:.0} % | {:.3} {} | {:.3} {} | {:.2} {} | {:.2} | {} |",
+                    m,
+                    ratio * 100.0,
+                    fa.chamfer / best_c,
+                    if fa.chamfer < best_c { "met" } else { "**missed**" },
+                    fa.hausdorff / best_h,
+                    if fa.hausdorff < best_h { "met" } else { "**missed**" },
+                    fa.time_ms / mo.time_ms,
+                    if fa.time_ms <= 2.0 * mo.time_ms { "met" } else { "**missed**" },
+                    fa.input_faces as f64 / fa.time_ms / 1e3,
+                    opt(fa.peak_bytes_per_tri, 0)
+                );
             }
         }
     }
@@ -712,12 +930,30 @@ fn write_outputs(dir: &Path, cpu: &str, cores: usize, runs: &str, samples: usize
     let _ = writeln!(md, "|---|---:|---|---:|---:|---:|");
     for m in meshes.iter().filter(|m| m.contains("fandisk") || m.contains("teapot")) {
         for ratio in [0.1, 0.01] {
-            let cands: Vec<&Row> = rows.iter().filter(|r| r.mesh == *m && r.ratio == ratio && ["FA-QEM", "plain QEM", "meshopt simplify"].contains(&r.method.as_str())).collect();
+            let cands: Vec<&Row> = rows
+                .iter()
+                .filter(|r| {
+                    r.mesh == *m
+                        && r.ratio == ratio
+                        && ["FA-QEM", "plain QEM", "meshopt simplify"].contains(&r.method.as_str())
+                })
+                .collect();
             let dev = |x: f64| if x.is_nan() { 0.0 } else { (1.0 - x).abs() };
             let best_b = cands.iter().map(|r| dev(r.boundary_kept)).fold(f64::INFINITY, f64::min);
             let best_s = cands.iter().map(|r| dev(r.sharp_kept)).fold(f64::INFINITY, f64::min);
             for r in &cands {
-                let _ = writeln!(md, "| {} | {:.0} % | {} | {:.3}{} | {:.3}{} | {} |", r.mesh, ratio * 100.0, r.method, r.boundary_kept, if dev(r.boundary_kept) == best_b && !r.boundary_kept.is_nan() { " (best)" } else { "" }, r.sharp_kept, if dev(r.sharp_kept) == best_s { " (best)" } else { "" }, r.sharp_edges);
+                let _ = writeln!(
+                    md,
+                    "| {} | {:.0} % | {} | {:.3}{} | {:.3}{} | {} |",
+                    r.mesh,
+                    ratio * 100.0,
+                    r.method,
+                    r.boundary_kept,
+                    if dev(r.boundary_kept) == best_b && !r.boundary_kept.is_nan() { " (best)" } else { "" },
+                    r.sharp_kept,
+                    if dev(r.sharp_kept) == best_s { " (best)" } else { "" },
+                    r.sharp_edges
+                );
             }
         }
     }
@@ -739,13 +975,34 @@ fn write_outputs(dir: &Path, cpu: &str, cores: usize, runs: &str, samples: usize
         }
         let n = rs.len() as f64;
         let uv: Vec<f64> = rs.iter().filter_map(|r| r.uv_error).collect();
-        let _ = writeln!(md, "| {} | {:.4} | {:.4} | {} | {:.4} |", ablation.iter().find(|a| a.1 == step).map_or("", |a| a.0.as_str()), 10.0 * rs.iter().map(|r| r.hausdorff).sum::<f64>() / n, 10.0 * rs.iter().map(|r| r.chamfer).sum::<f64>() / n, if uv.is_empty() { String::new() } else { format!("{:.4}", 10.0 * uv.iter().sum::<f64>() / uv.len() as f64) }, rs.iter().map(|r| r.normal_consistency).sum::<f64>() / n);
+        let _ = writeln!(
+            md,
+            "| {} | {:.4} | {:.4} | {} | {:.4} |",
+            ablation.iter().find(|a| a.1 == step).map_or("", |a| a.0.as_str()),
+            10.0 * rs.iter().map(|r| r.hausdorff).sum::<f64>() / n,
+            10.0 * rs.iter().map(|r| r.chamfer).sum::<f64>() / n,
+            if uv.is_empty() {
+                String::new()
+            } else {
+                format!("{:.4}", 10.0 * uv.iter().sum::<f64>() / uv.len() as f64)
+            },
+            rs.iter().map(|r| r.normal_consistency).sum::<f64>() / n
+        );
     }
     let _ = writeln!(md, "\nPer mesh:\n");
     let _ = writeln!(md, "| mesh | configuration | Hausdorff | Chamfer | UV err | NC |");
     let _ = writeln!(md, "|---|---|---:|---:|---:|---:|");
     for (label, _, r) in ablation {
-        let _ = writeln!(md, "| {} | {} | {} | {} | {} | {:.4} |", r.mesh, label, dist(r.hausdorff, 5), dist(r.chamfer, 6), opt(r.uv_error, 5), r.normal_consistency);
+        let _ = writeln!(
+            md,
+            "| {} | {} | {} | {} | {} | {:.4} |",
+            r.mesh,
+            label,
+            dist(r.hausdorff, 5),
+            dist(r.chamfer, 6),
+            opt(r.uv_error, 5),
+            r.normal_consistency
+        );
     }
     // Ratios of absent features (no open border, no sharp edge) read as a dash, not NaN.
     let md = md.replace("| NaN |", "| – |").replace("| NaN |", "| – |").replace("| NaN (best) |", "| – |");

@@ -74,16 +74,18 @@ impl Weights {
     /// Parses `area=..,plane_area=..,boundary=..,normal=..,curvature=..` over these weights.
     pub fn parse_over(mut self, spec: &str) -> Result<Weights, DecimateError> {
         for item in spec.split(',').map(str::trim).filter(|s| !s.is_empty()) {
-            let (key, value) = item.split_once('=').ok_or_else(|| DecimateError::Setting {
-                key: item.to_string(),
-                reason: "expected key=value".into(),
-            })?;
+            let (key, value) = item
+                .split_once('=')
+                .ok_or_else(|| DecimateError::Setting { key: item.to_string(), reason: "expected key=value".into() })?;
             let v: f64 = value.trim().parse().map_err(|_| DecimateError::Setting {
                 key: key.to_string(),
                 reason: format!("`{value}` is not a number"),
             })?;
             if !(v.is_finite() && v >= 0.0) {
-                return Err(DecimateError::Setting { key: key.to_string(), reason: format!("{v} must be finite and >= 0") });
+                return Err(DecimateError::Setting {
+                    key: key.to_string(),
+                    reason: format!("{v} must be finite and >= 0"),
+                });
             }
             match key.trim() {
                 "area" => self.area = v,

@@ -8,9 +8,9 @@ use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
 use rayon::prelude::*;
 
-use geom::spatial::{Closest, TriangleBvh};
 use crate::quadric::{cross, norm, sub};
 use crate::MeshView;
+use geom::spatial::{Closest, TriangleBvh};
 
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct MetricsSettings {
@@ -335,8 +335,9 @@ mod tests {
     fn offset_plane_is_at_its_offset() {
         let (p, t) = grid(8, |_, _| 0.0);
         let (q, u) = grid(3, |_, _| 0.1);
-        let r = mesh_metrics(&MeshView::new(&p, &t), &MeshView::new(&q, &u), &MetricsSettings { samples: 5000, seed: 2 })
-            .expect("metrics");
+        let r =
+            mesh_metrics(&MeshView::new(&p, &t), &MeshView::new(&q, &u), &MetricsSettings { samples: 5000, seed: 2 })
+                .expect("metrics");
         let d = 0.1 / 2f64.sqrt();
         assert!((r.hausdorff - d).abs() < 1e-6, "{}", r.hausdorff);
         assert!((r.chamfer - d).abs() < 1e-6, "{}", r.chamfer);

@@ -58,7 +58,12 @@ fn tile_count(nf: usize, target_faces: usize, target: Target, min_tiles: usize, 
 
 /// Tiled decimation; `parallel` runs the tiles on rayon's pool, else one after the other on
 /// the calling thread.
-pub(crate) fn decimate_tiled(mesh: &MeshView, settings: &Settings, min_tiles: usize, parallel: bool) -> Result<Decimated, DecimateError> {
+pub(crate) fn decimate_tiled(
+    mesh: &MeshView,
+    settings: &Settings,
+    min_tiles: usize,
+    parallel: bool,
+) -> Result<Decimated, DecimateError> {
     validate(mesh, settings)?;
     let nf = mesh.triangles.len();
     let target_faces = match settings.target {
@@ -103,7 +108,9 @@ pub(crate) fn decimate_tiled(mesh: &MeshView, settings: &Settings, min_tiles: us
         let strip = sub.triangles.iter().filter(|t| t.iter().any(|&i| sub.locked[i as usize])).count();
         let tile_target = match settings.target {
             Target::MaxError(e) => Target::MaxError(e),
-            _ => Target::Faces(((sub.triangles.len() as f64) * TILE_SHARE * target_faces as f64 / nf as f64).round() as usize + strip),
+            _ => Target::Faces(
+                ((sub.triangles.len() as f64) * TILE_SHARE * target_faces as f64 / nf as f64).round() as usize + strip,
+            ),
         };
         // A tile is part of the validated input (same values, indices remapped into it).
         let out = decimate_validated(&view, &Settings { target: tile_target, ..*settings }, true);
@@ -161,7 +168,13 @@ fn kd_tiles(mesh: &MeshView, tiles: usize) -> (Vec<u32>, Vec<usize>) {
     (items.into_iter().map(|(_, f)| f).collect(), starts)
 }
 
-fn split_node(items: &mut [([f32; 3], u32)], scratch: &mut [([f32; 3], u32)], tiles: usize, offset: usize, starts: &mut Vec<usize>) {
+fn split_node(
+    items: &mut [([f32; 3], u32)],
+    scratch: &mut [([f32; 3], u32)],
+    tiles: usize,
+    offset: usize,
+    starts: &mut Vec<usize>,
+) {
     let n = items.len();
     if tiles <= 1 || n < 2 {
         starts.push(offset + n);
@@ -176,7 +189,13 @@ fn split_node(items: &mut [([f32; 3], u32)], scratch: &mut [([f32; 3], u32)], ti
         }
     }
     let ext = [hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]];
-    let axis = if ext[0] >= ext[1] && ext[0] >= ext[2] { 0 } else if ext[1] >= ext[2] { 1 } else { 2 };
+    let axis = if ext[0] >= ext[1] && ext[0] >= ext[2] {
+        0
+    } else if ext[1] >= ext[2] {
+        1
+    } else {
+        2
+    };
     const BINS: usize = 1024;
     let scale = if ext[axis] > 0.0 { BINS as f32 / ext[axis] } else { 0.0 };
     let (lo_axis, last_bin) = (lo[axis], BINS - 1);
@@ -362,7 +381,8 @@ mod tests {
         assert!(tile_count(t.len(), t.len() / 10, Target::Ratio(0.1), 1, false) > 1, "the serial call is tiled too");
         for (ratio, parallel) in [(0.1, true), (0.01, true), (0.1, false), (0.01, false)] {
             let settings = Settings::new(Target::Ratio(ratio));
-            let par = if parallel { decimate_parallel(&mesh, &settings, 2) } else { crate::decimate(&mesh, &settings) }.expect("tiled");
+            let par = if parallel { decimate_parallel(&mesh, &settings, 2) } else { crate::decimate(&mesh, &settings) }
+                .expect("tiled");
             let target = (ratio * t.len() as f64).round() as usize;
             assert_eq!(par.report.stop, Stop::Target, "{:?}", par.report);
             assert!(par.triangles.len() <= target && par.triangles.len() + target / 100 + 2 >= target);
@@ -387,7 +407,9 @@ mod tests {
         let t: Vec<[u32; 3]> = t
             .into_iter()
             .filter(|tri| {
-                let c = tri.iter().fold([0.0f32; 2], |acc, &i| [acc[0] + p[i as usize][0] / 3.0, acc[1] + p[i as usize][1] / 3.0]);
+                let c = tri
+                    .iter()
+                    .fold([0.0f32; 2], |acc, &i| [acc[0] + p[i as usize][0] / 3.0, acc[1] + p[i as usize][1] / 3.0]);
                 !holes.iter().any(|&(x, y)| (c[0] - x).abs() < 0.05 && (c[1] - y).abs() < 0.05)
             })
             .collect();

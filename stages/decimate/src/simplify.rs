@@ -106,7 +106,10 @@ pub fn validate(mesh: &MeshView, settings: &Settings) -> Result<(), DecimateErro
         ("curvature", w.curvature),
     ] {
         if !(v.is_finite() && v >= 0.0) {
-            return Err(DecimateError::Setting { key: format!("weights.{key}"), reason: format!("{v} must be finite and >= 0") });
+            return Err(DecimateError::Setting {
+                key: format!("weights.{key}"),
+                reason: format!("{v} must be finite and >= 0"),
+            });
         }
     }
     match settings.target {
@@ -114,13 +117,19 @@ pub fn validate(mesh: &MeshView, settings: &Settings) -> Result<(), DecimateErro
             return Err(DecimateError::Setting { key: "ratio".into(), reason: format!("{r} must be in (0, 1]") })
         }
         Target::MaxError(e) if !(e >= 0.0 && e.is_finite()) => {
-            return Err(DecimateError::Setting { key: "max_error".into(), reason: format!("{e} must be finite and >= 0") })
+            return Err(DecimateError::Setting {
+                key: "max_error".into(),
+                reason: format!("{e} must be finite and >= 0"),
+            })
         }
         _ => {}
     }
     let a = settings.max_normal_rotation_deg;
     if !(a > 0.0 && a <= 180.0) {
-        return Err(DecimateError::Setting { key: "max_normal_rotation_deg".into(), reason: format!("{a} must be in (0, 180]") });
+        return Err(DecimateError::Setting {
+            key: "max_normal_rotation_deg".into(),
+            reason: format!("{a} must be in (0, 180]"),
+        });
     }
     Ok(())
 }
@@ -261,7 +270,11 @@ fn weld_wedges(mesh: &MeshView, settings: &Settings) -> Work {
         .iter()
         .map(|&w| {
             let p = mesh.positions[w as usize];
-            Vert { pos: [p[0] as f64, p[1] as f64, p[2] as f64], label: labels.map_or(0, |l| l[w as usize]), ..Vert::default() }
+            Vert {
+                pos: [p[0] as f64, p[1] as f64, p[2] as f64],
+                label: labels.map_or(0, |l| l[w as usize]),
+                ..Vert::default()
+            }
         })
         .collect();
     let mut lo = [f64::INFINITY; 3];
@@ -734,7 +747,11 @@ fn plan_collapse(work: &Work, u: u32, v: u32) -> Option<Plan> {
         (false, true) => Some(Plan { keep: u, remove: v, pos: pu, cost: q.eval(pu), priority: 0.0 }),
         (true, true) => {
             let (cu, cv) = (q.eval(pu), q.eval(pv));
-            let mut best = if cu < cv { Plan { keep: u, remove: v, pos: pu, cost: cu, priority: 0.0 } } else { Plan { keep: v, remove: u, pos: pv, cost: cv, priority: 0.0 } };
+            let mut best = if cu < cv {
+                Plan { keep: u, remove: v, pos: pu, cost: cu, priority: 0.0 }
+            } else {
+                Plan { keep: v, remove: u, pos: pv, cost: cv, priority: 0.0 }
+            };
             let mid = [0.5 * (pu[0] + pv[0]), 0.5 * (pu[1] + pv[1]), 0.5 * (pu[2] + pv[2])];
             // An optimum far outside the edge comes from a nearly singular quadric; using it
             // would spike the surface, so it counts as ill-conditioned.
@@ -786,13 +803,23 @@ const BUCKET_SHIFT: u32 = 19;
 
 impl CollapseQueue {
     fn new() -> Self {
-        CollapseQueue { buckets: vec![Vec::new(); QUEUE_BUCKETS], sorted: Vec::new(), late: Default::default(), current: 0, last: 0, len: 0 }
+        CollapseQueue {
+            buckets: vec![Vec::new(); QUEUE_BUCKETS],
+            sorted: Vec::new(),
+            late: Default::default(),
+            current: 0,
+            last: 0,
+            len: 0,
+        }
     }
 
     #[inline]
     fn push(&mut self, cost: f64, e: [u32; 4]) {
         let key = ((cost as f32).min(f32::MAX).to_bits()).max(self.last);
-        let item = (key as u128) << 96 | (e[0] as u128) << 64 | (e[1] as u128) << 32 | ((e[2] & 0xffff) << 16 | (e[3] & 0xffff)) as u128;
+        let item = (key as u128) << 96
+            | (e[0] as u128) << 64
+            | (e[1] as u128) << 32
+            | ((e[2] & 0xffff) << 16 | (e[3] & 0xffff)) as u128;
         let b = (key >> BUCKET_SHIFT) as usize;
         // `key >= last`, whose bucket is `current`, so `b >= current`.
         if b == self.current {
@@ -826,7 +853,10 @@ impl CollapseQueue {
     /// Drops the entries that stale stamps have invalidated, so that the queue shrinks with
     /// the mesh instead of keeping every superseded cost.
     fn compact(&mut self, stamp: &[u16]) {
-        let fresh = |e: &u128| stamp[(*e >> 64) as u32 as usize] as u32 == (*e as u32) >> 16 && stamp[(*e >> 32) as u32 as usize] as u32 == *e as u32 & 0xffff;
+        let fresh = |e: &u128| {
+            stamp[(*e >> 64) as u32 as usize] as u32 == (*e as u32) >> 16
+                && stamp[(*e >> 32) as u32 as usize] as u32 == *e as u32 & 0xffff
+        };
         let mut len = 0;
         for b in &mut self.buckets {
             b.retain(fresh);
@@ -874,7 +904,12 @@ fn rank_edges(work: &mut Work) -> CollapseQueue {
 /// Phase 7: the collapse loop. When the heap runs dry before the target, the edges are ranked
 /// again once more: collapses rejected earlier (normal rotation, link condition) may have
 /// become valid as their neighbourhood changed.
-fn collapse_edges(work: &mut Work, mut heap: CollapseQueue, target_faces: usize, max_error: Option<f64>) -> (Stop, usize) {
+fn collapse_edges(
+    work: &mut Work,
+    mut heap: CollapseQueue,
+    target_faces: usize,
+    max_error: Option<f64>,
+) -> (Stop, usize) {
     let mut collapses = 0usize;
     let mut maps: [(u32, u32); 2] = [(NONE, NONE); 2];
     loop {
@@ -931,7 +966,13 @@ fn gather_star(work: &Work, v: u32, star: &mut Vec<StarFace>) {
             continue;
         }
         let fg = work.face_geo(f);
-        let corner = if fg[0] == v { 0 } else if fg[1] == v { 1 } else { 2 };
+        let corner = if fg[0] == v {
+            0
+        } else if fg[1] == v {
+            1
+        } else {
+            2
+        };
         star.push(StarFace { face: f as u32, geo: fg, corner });
     }
 }
@@ -989,7 +1030,9 @@ fn check_stars(
         } else {
             let (f0, f1) = (shared[0] as usize, shared[1] as usize);
             let (t0, t1) = (work.faces[f0].wedge, work.faces[f1].wedge);
-            if t0[work.corner(f0, keep)] != t1[work.corner(f1, keep)] || t0[work.corner(f0, remove)] != t1[work.corner(f1, remove)] {
+            if t0[work.corner(f0, keep)] != t1[work.corner(f1, keep)]
+                || t0[work.corner(f0, remove)] != t1[work.corner(f1, remove)]
+            {
                 edge_bits |= SEAM;
             }
         }
@@ -1172,7 +1215,8 @@ fn perform_collapse(work: &mut Work, plan: &Plan, shared: [u32; 2], maps: &[(u32
         }
         let k = s.corner as usize;
         let wr = work.faces[f].wedge[k];
-        work.faces[f].wedge[k] = if work.wedged { maps.iter().find(|m| m.0 == wr).map_or(wr, |m| m.1) } else { keep_wedge };
+        work.faces[f].wedge[k] =
+            if work.wedged { maps.iter().find(|m| m.0 == wr).map_or(wr, |m| m.1) } else { keep_wedge };
         work.faces[f].geo[k] = plan.keep;
         work.refs.push(f as u32);
     }
@@ -1250,7 +1294,14 @@ fn push_edges_of(work: &mut Work, plan: &Plan, heap: &mut CollapseQueue) {
 }
 
 /// Phase 8: the surviving faces over renumbered wedges.
-fn compact(work: &Work, mesh: &MeshView, settings: &Settings, target_faces: usize, stop: Stop, collapses: usize) -> Decimated {
+fn compact(
+    work: &Work,
+    mesh: &MeshView,
+    settings: &Settings,
+    target_faces: usize,
+    stop: Stop,
+    collapses: usize,
+) -> Decimated {
     let n = mesh.positions.len();
     let mut remap = vec![NONE; n];
     let mut source_vertex = Vec::new();
@@ -1279,11 +1330,19 @@ fn compact(work: &Work, mesh: &MeshView, settings: &Settings, target_faces: usiz
         .collect();
     let keep_attr = settings.attributes;
     let colors = match (keep_attr, mesh.colors) {
-        (true, Some(c)) => Some(if work.colors.is_empty() { source_vertex.iter().map(|&w| c[w as usize]).collect() } else { source_vertex.iter().map(|&w| work.colors[w as usize]).collect() }),
+        (true, Some(c)) => Some(if work.colors.is_empty() {
+            source_vertex.iter().map(|&w| c[w as usize]).collect()
+        } else {
+            source_vertex.iter().map(|&w| work.colors[w as usize]).collect()
+        }),
         _ => None,
     };
     let uvs = match (keep_attr, mesh.uvs) {
-        (true, Some(c)) => Some(if work.uvs.is_empty() { source_vertex.iter().map(|&w| c[w as usize]).collect() } else { source_vertex.iter().map(|&w| work.uvs[w as usize]).collect() }),
+        (true, Some(c)) => Some(if work.uvs.is_empty() {
+            source_vertex.iter().map(|&w| c[w as usize]).collect()
+        } else {
+            source_vertex.iter().map(|&w| work.uvs[w as usize]).collect()
+        }),
         _ => None,
     };
     let labels = mesh.labels.map(|l| source_vertex.iter().map(|&w| l[w as usize]).collect());
@@ -1374,9 +1433,8 @@ pub(crate) mod tests {
     pub(crate) fn noisy_sphere(level: u32, noise: f32, seed: u64) -> (Vec<[f32; 3]>, Vec<[u32; 3]>) {
         let mut positions: Vec<[f32; 3]> =
             vec![[1., 0., 0.], [-1., 0., 0.], [0., 1., 0.], [0., -1., 0.], [0., 0., 1.], [0., 0., -1.]];
-        let mut triangles: Vec<[u32; 3]> = vec![
-            [0, 2, 4], [2, 1, 4], [1, 3, 4], [3, 0, 4], [2, 0, 5], [1, 2, 5], [3, 1, 5], [0, 3, 5],
-        ];
+        let mut triangles: Vec<[u32; 3]> =
+            vec![[0, 2, 4], [2, 1, 4], [1, 3, 4], [3, 0, 4], [2, 0, 5], [1, 2, 5], [3, 1, 5], [0, 3, 5]];
         for _ in 0..level {
             let mut mid: HashMap<(u32, u32), u32> = HashMap::new();
             let mut next = Vec::with_capacity(triangles.len() * 4);
@@ -1503,7 +1561,8 @@ pub(crate) mod tests {
     fn tessellated_cube_decimates_to_twelve_triangles_with_exact_corners() {
         let (p, t) = tessellated_cube(12);
         for weights in [Weights::FA_QEM, Weights::PLAIN_QEM] {
-            let out = decimate(&MeshView::new(&p, &t), &Settings { weights, ..settings(Target::Faces(12)) }).expect("decimate");
+            let out = decimate(&MeshView::new(&p, &t), &Settings { weights, ..settings(Target::Faces(12)) })
+                .expect("decimate");
             assert_eq!(out.triangles.len(), 12, "{:?}", out.report);
             assert_eq!(out.positions.len(), 8);
             for q in &out.positions {
@@ -1579,7 +1638,10 @@ pub(crate) mod tests {
                 let input_dev = t.iter().map(|&tri| radial_angle(tri, &p)).fold(0.0, f64::max);
                 let worst = out.triangles.iter().map(|&tri| radial_angle(tri, &out.positions)).fold(0.0, f64::max);
                 let limit = Settings::new(Target::Ratio(1.0)).max_normal_rotation_deg;
-                assert!(worst <= limit + input_dev, "seed {seed} ratio {ratio}: a face at {worst:.1}° from the surface normal");
+                assert!(
+                    worst <= limit + input_dev,
+                    "seed {seed} ratio {ratio}: a face at {worst:.1}° from the surface normal"
+                );
             }
         }
     }
@@ -1591,13 +1653,16 @@ pub(crate) mod tests {
         let t: Vec<[u32; 3]> = t
             .into_iter()
             .filter(|tri| {
-                let c = tri.iter().fold([0.0f32; 2], |acc, &i| [acc[0] + p[i as usize][0] / 3.0, acc[1] + p[i as usize][1] / 3.0]);
+                let c = tri
+                    .iter()
+                    .fold([0.0f32; 2], |acc, &i| [acc[0] + p[i as usize][0] / 3.0, acc[1] + p[i as usize][1] / 3.0]);
                 !(c[0] > 0.4 && c[0] < 0.6 && c[1] > 0.4 && c[1] < 0.6)
             })
             .collect();
         assert_eq!(border_loops(&p, &t), 2);
         for weights in [Weights::FA_QEM, Weights::PLAIN_QEM] {
-            let out = decimate(&MeshView::new(&p, &t), &Settings { weights, ..settings(Target::Ratio(0.05)) }).expect("decimate");
+            let out = decimate(&MeshView::new(&p, &t), &Settings { weights, ..settings(Target::Ratio(0.05)) })
+                .expect("decimate");
             check_manifold(&out.positions, &out.triangles).expect("manifold");
             assert_eq!(border_loops(&out.positions, &out.triangles), 2, "{:?}", out.report);
             let target = (0.05 * t.len() as f64).round() as usize;
@@ -1678,10 +1743,16 @@ pub(crate) mod tests {
         let (mut p, t) = grid(2, |_, _| 0.0);
         let s = settings(Target::Ratio(0.5));
         p[3][1] = f32::NAN;
-        assert!(matches!(decimate(&MeshView::new(&p, &t), &s), Err(DecimateError::NonFinitePosition { vertex: 3, .. })));
+        assert!(matches!(
+            decimate(&MeshView::new(&p, &t), &s),
+            Err(DecimateError::NonFinitePosition { vertex: 3, .. })
+        ));
         p[3][1] = 0.0;
         let bad = vec![[0u32, 1, 99]];
-        assert!(matches!(decimate(&MeshView::new(&p, &bad), &s), Err(DecimateError::IndexOutOfRange { index: 99, .. })));
+        assert!(matches!(
+            decimate(&MeshView::new(&p, &bad), &s),
+            Err(DecimateError::IndexOutOfRange { index: 99, .. })
+        ));
         let colors = vec![[0.0f32; 4]; 2];
         let m = MeshView { colors: Some(&colors), ..MeshView::new(&p, &t) };
         assert!(matches!(decimate(&m, &s), Err(DecimateError::AttributeLength { attribute: "colors", .. })));

@@ -54,23 +54,49 @@ pub fn sequences_schema() -> TableSchema {
             Field::new("frames", ColumnType::Int64, "frames of the sequence"),
             Field::new("fps", ColumnType::Float64, "frame rate").unit("Hz"),
             Field::new("receptacle", ColumnType::Utf8, "NYU40 name of the object's support"),
-            Field::new("object_translation", ColumnType::F32Vec(3), "object origin (resting frame)").unit("m").frame("scene, z up"),
+            Field::new("object_translation", ColumnType::F32Vec(3), "object origin (resting frame)")
+                .unit("m")
+                .frame("scene, z up"),
             Field::new("object_yaw", ColumnType::Float32, "object rotation about +z").unit("rad"),
             Field::new("end_distance_m", ColumnType::Float64, "last-frame pelvis to object, xy").unit("m"),
             Field::new("facing_deg", ColumnType::Float64, "last-frame heading to object angle").unit("deg"),
-            Field::new("scene_penetration_pct", ColumnType::Float64, "body vertices in occupied voxels (pen_filter: mean over frames; walk_align: worst frame)").unit("%").nullable(),
-            Field::new("object_penetration_pct", ColumnType::Float64, "body vertices inside the object, mean over frames (pen_filter)").unit("%").nullable(),
-            Field::new("floor_penetration_pct", ColumnType::Float64, "foot vertices below the floor (pen_filter)").unit("%").nullable(),
-            Field::new("floor_contact_f1", ColumnType::Float64, "foot contacts against the source clip's (pen_filter)").nullable(),
-            Field::new("object_contact_f1", ColumnType::Float64, "hand contacts against the grasp's (pen_filter, with a grasp stage)").nullable(),
-            Field::new("foot_skate_cm", ColumnType::Float64, "foot travel per frame in contact (pen_filter)").unit("cm").nullable(),
+            Field::new(
+                "scene_penetration_pct",
+                ColumnType::Float64,
+                "body vertices in occupied voxels (pen_filter: mean over frames; walk_align: worst frame)",
+            )
+            .unit("%")
+            .nullable(),
+            Field::new(
+                "object_penetration_pct",
+                ColumnType::Float64,
+                "body vertices inside the object, mean over frames (pen_filter)",
+            )
+            .unit("%")
+            .nullable(),
+            Field::new("floor_penetration_pct", ColumnType::Float64, "foot vertices below the floor (pen_filter)")
+                .unit("%")
+                .nullable(),
+            Field::new("floor_contact_f1", ColumnType::Float64, "foot contacts against the source clip's (pen_filter)")
+                .nullable(),
+            Field::new(
+                "object_contact_f1",
+                ColumnType::Float64,
+                "hand contacts against the grasp's (pen_filter, with a grasp stage)",
+            )
+            .nullable(),
+            Field::new("foot_skate_cm", ColumnType::Float64, "foot travel per frame in contact (pen_filter)")
+                .unit("cm")
+                .nullable(),
         ],
     )
 }
 
 /// `frames.parquet`: the SMPL-X parameters under their standard names.
 pub fn frames_schema() -> TableSchema {
-    let r = |name: &str, n: usize, desc: &str| Field::new(name, ColumnType::F32Vec(n), desc).unit("rad").frame("scene, z up");
+    let r = |name: &str, n: usize, desc: &str| {
+        Field::new(name, ColumnType::F32Vec(n), desc).unit("rad").frame("scene, z up")
+    };
     TableSchema::new(
         "frames",
         "per frame of every sequence: SMPL-X parameters (smplx naming; axis-angle, no hand PCA) and the object pose",
@@ -88,7 +114,9 @@ pub fn frames_schema() -> TableSchema {
             Field::new("betas", ColumnType::F32Vec(BETAS), "shape coefficients"),
             Field::new("expression", ColumnType::F32Vec(10), "expression coefficients (zero)"),
             Field::new("object_translation", ColumnType::F32Vec(3), "object origin").unit("m").frame("scene, z up"),
-            Field::new("object_orient", ColumnType::F32Vec(3), "object rotation, axis-angle").unit("rad").frame("scene, z up"),
+            Field::new("object_orient", ColumnType::F32Vec(3), "object rotation, axis-angle")
+                .unit("rad")
+                .frame("scene, z up"),
         ],
     )
 }
@@ -102,7 +130,14 @@ fn opt(x: f64) -> Cell {
 }
 
 /// The metric columns of thesis table 4.3, as the card reports their means.
-const TABLE_43: [&str; 6] = ["scene_penetration_pct", "object_penetration_pct", "floor_penetration_pct", "object_contact_f1", "floor_contact_f1", "foot_skate_cm"];
+const TABLE_43: [&str; 6] = [
+    "scene_penetration_pct",
+    "object_penetration_pct",
+    "floor_penetration_pct",
+    "object_contact_f1",
+    "floor_contact_f1",
+    "foot_skate_cm",
+];
 
 fn metric_f64(m: &BTreeMap<String, MetricValue>, k: &str) -> f64 {
     match m.get(k) {
@@ -180,8 +215,25 @@ impl Stage for Export {
         let seq_schema = sequences_schema();
         let frame_schema = frames_schema();
         // In SPLITS order (train, val, test) for the card.
-        let mut per_split: Vec<(&str, (TableBuilder, TableBuilder, BTreeSet<String>, BTreeSet<String>, usize, Vec<[f64; 6]>))> =
-            SPLITS.iter().map(|s| (*s, (TableBuilder::new(&seq_schema), TableBuilder::new(&frame_schema), BTreeSet::new(), BTreeSet::new(), 0, Vec::new()))).collect();
+        let mut per_split: Vec<(
+            &str,
+            (TableBuilder, TableBuilder, BTreeSet<String>, BTreeSet<String>, usize, Vec<[f64; 6]>),
+        )> = SPLITS
+            .iter()
+            .map(|s| {
+                (
+                    *s,
+                    (
+                        TableBuilder::new(&seq_schema),
+                        TableBuilder::new(&frame_schema),
+                        BTreeSet::new(),
+                        BTreeSet::new(),
+                        0,
+                        Vec::new(),
+                    ),
+                )
+            })
+            .collect();
         let mut total_frames = 0usize;
         let mut out_glbs: Vec<(String, Vec<u8>)> = Vec::new();
         let sequences = task.items("sequences");
@@ -190,7 +242,11 @@ impl Stage for Export {
             let placement_key = parts[..3].join("/");
             let pl = PlacementRow::from_parquet(task.item("placements", &placement_key)?.part("placement.parquet")?)?;
             let motion = Motion::from_parquet(seq.part("motion.parquet")?)?;
-            let split = SPLITS.iter().find(|s| **s == pl.split).copied().ok_or_else(|| anyhow::anyhow!("placement `{placement_key}` has split `{}`", pl.split))?;
+            let split = SPLITS
+                .iter()
+                .find(|s| **s == pl.split)
+                .copied()
+                .ok_or_else(|| anyhow::anyhow!("placement `{placement_key}` has split `{}`", pl.split))?;
             let e = &mut per_split.iter_mut().find(|(s, _)| *s == split).expect("three splits").1;
             let pen = metric_f64(&seq.metrics, "scene_penetration_pct");
             e.0.push(vec![
@@ -260,7 +316,11 @@ impl Stage for Export {
             }
             let means = [0, 1, 2, 3, 4, 5].map(|k| {
                 let v: Vec<f64> = pens.iter().map(|r| r[k]).filter(|x| x.is_finite()).collect();
-                if v.is_empty() { f64::NAN } else { v.iter().sum::<f64>() / v.len() as f64 }
+                if v.is_empty() {
+                    f64::NAN
+                } else {
+                    v.iter().sum::<f64>() / v.len() as f64
+                }
             });
             card_rows.push((split, n, nframes, scenes.len(), objects.len(), means));
         }
@@ -270,14 +330,21 @@ impl Stage for Export {
 }
 
 /// z up → y up: −90° about x.
-const Z_TO_Y: glam::DQuat = glam::DQuat::from_xyzw(-std::f64::consts::FRAC_1_SQRT_2, 0.0, 0.0, std::f64::consts::FRAC_1_SQRT_2);
+const Z_TO_Y: glam::DQuat =
+    glam::DQuat::from_xyzw(-std::f64::consts::FRAC_1_SQRT_2, 0.0, 0.0, std::f64::consts::FRAC_1_SQRT_2);
 
 /// One sequence as an animated GLB: the skinned body (linear blend skinning with the model's
 /// four strongest weights per vertex; pose correctives are not expressible in glTF), the
 /// object at its pose and the scene, converted from z up to glTF's y up. The conversion C is
 /// applied as a change of basis: rest geometry and joints by C, every local joint rotation
 /// as C·R·Cᵀ, so the skinned result is C applied to the SMPL-X result.
-fn sequence_glb(task: &TaskCtx<'_>, model_file: &str, motion: &Motion, pl: &PlacementRow, key: &str) -> anyhow::Result<Vec<u8>> {
+fn sequence_glb(
+    task: &TaskCtx<'_>,
+    model_file: &str,
+    motion: &Motion,
+    pl: &PlacementRow,
+    key: &str,
+) -> anyhow::Result<Vec<u8>> {
     use geom::gltf_io::{top4_skin, BodyAnimation, GlbWriter, NodeDesc, SkinnedBody};
     let model = body_model(task, model_file)?;
     let betas: Vec<f64> = motion.betas.iter().map(|&b| b as f64).collect();
@@ -285,7 +352,8 @@ fn sequence_glb(task: &TaskCtx<'_>, model_file: &str, motion: &Motion, pl: &Plac
     let c = Z_TO_Y;
     let conv = |v: glam::DVec3| (c * v).as_vec3().to_array();
     let tris: Vec<[u32; 3]> = model.faces().outer_iter().map(|r| [r[0], r[1], r[2]]).collect();
-    let rest = geom::Mesh::new(shaped.v_shaped.chunks(3).map(|p| conv(glam::DVec3::new(p[0], p[1], p[2]))).collect(), tris);
+    let rest =
+        geom::Mesh::new(shaped.v_shaped.chunks(3).map(|p| conv(glam::DVec3::new(p[0], p[1], p[2]))).collect(), tris);
     let weights: Vec<f32> = model.weights().iter().map(|&w| w as f32).collect();
     let (sj, sw) = top4_skin(&weights, model.num_joints());
     let names: Vec<String> = body::SMPLX_JOINT_NAMES.iter().map(|s| s.to_string()).collect();
@@ -294,9 +362,22 @@ fn sequence_glb(task: &TaskCtx<'_>, model_file: &str, motion: &Motion, pl: &Plac
     let rotations: Vec<[f32; 4]> = motion
         .poses
         .iter()
-        .flat_map(|p| p.chunks(3).map(|aa| (c * glam::DQuat::from_scaled_axis(glam::DVec3::new(aa[0] as f64, aa[1] as f64, aa[2] as f64)) * c.conjugate()).as_quat().to_array()).collect::<Vec<_>>())
+        .flat_map(|p| {
+            p.chunks(3)
+                .map(|aa| {
+                    (c * glam::DQuat::from_scaled_axis(glam::DVec3::new(aa[0] as f64, aa[1] as f64, aa[2] as f64))
+                        * c.conjugate())
+                    .as_quat()
+                    .to_array()
+                })
+                .collect::<Vec<_>>()
+        })
         .collect();
-    let root: Vec<[f32; 3]> = motion.transl.iter().map(|t| conv(shaped.pelvis() + glam::DVec3::new(t[0] as f64, t[1] as f64, t[2] as f64))).collect();
+    let root: Vec<[f32; 3]> = motion
+        .transl
+        .iter()
+        .map(|t| conv(shaped.pelvis() + glam::DVec3::new(t[0] as f64, t[1] as f64, t[2] as f64)))
+        .collect();
     let mut w = GlbWriter::new();
     w.add_skinned_body(&SkinnedBody {
         name: key,
@@ -341,9 +422,15 @@ fn card(p: &ExportParams, task: &TaskCtx<'_>, rows: &[(&str, usize, usize, usize
     let title = if p.title.is_empty() { "MOGRAS-style dataset" } else { p.title.as_str() };
     let mut s = String::new();
     let _ = writeln!(s, "# {title}\n");
-    let _ = writeln!(s, "Generated by `mogras run {}` (seed {}).\n", info["config_file"].as_str().unwrap_or("?"), info["seed"]);
+    let _ = writeln!(
+        s,
+        "Generated by `mogras run {}` (seed {}).\n",
+        info["config_file"].as_str().unwrap_or("?"),
+        info["seed"]
+    );
     let _ = writeln!(s, "Sequences are walks that end facing a placed object within arm's reach; scenes and objects are disjoint across splits.\n");
-    let _ = writeln!(s, "## Table 4.1: size\n\n| split | samples | frames | scenes | objects |\n|---|---:|---:|---:|---:|");
+    let _ =
+        writeln!(s, "## Table 4.1: size\n\n| split | samples | frames | scenes | objects |\n|---|---:|---:|---:|---:|");
     let (mut ts, mut tf, mut tsc, mut to) = (0, 0, 0, 0);
     for (split, n, f, sc, o, _) in rows {
         let _ = writeln!(s, "| {split} | {n} | {f} | {sc} | {o} |");
@@ -353,23 +440,34 @@ fn card(p: &ExportParams, task: &TaskCtx<'_>, rows: &[(&str, usize, usize, usize
         to += o;
     }
     let _ = writeln!(s, "| total | {ts} | {tf} | {tsc} | {to} |\n");
-    let _ = writeln!(s, "## Table 4.2: split shares\n\n| split | samples % | scenes % | objects % |\n|---|---:|---:|---:|");
+    let _ =
+        writeln!(s, "## Table 4.2: split shares\n\n| split | samples % | scenes % | objects % |\n|---|---:|---:|---:|");
     let pct = |a: usize, b: usize| if b == 0 { 0.0 } else { 100.0 * a as f64 / b as f64 };
     for (split, n, _, sc, o, _) in rows {
         let _ = writeln!(s, "| {split} | {:.1} | {:.1} | {:.1} |", pct(*n, ts), pct(*sc, tsc), pct(*o, to));
     }
     let _ = writeln!(s, "\n## Table 4.3: metric means over sequences\n\nDefinitions (the `pen_filter` stage, over every frame): scene penetration = share of body vertices inside occupied voxels of the prepared scene (every voxel under an occupied one occupied), mean over frames; object penetration = share of body vertices with a negative signed distance to the object; floor penetration = share of foot vertices more than 1 cm below the floor; floor-contact F1 against the source clip's contacts (lowest foot vertex within 3 cm of the floor and foot speed below 0.25 m/s); object-contact F1 over the frames holding the grasp, body vertices within 5 mm of the object against the grasp candidate's intended contacts; foot skate = horizontal foot travel per frame while in contact. `-`: no sequence in the split.\n\n| split | scene pen. % | object pen. % | floor pen. % | object-contact F1 | floor-contact F1 | foot skate cm |\n|---|---:|---:|---:|---:|---:|---:|");
     for (split, _, _, _, _, means) in rows {
-        let cells: Vec<String> = means.iter().map(|x| if x.is_finite() { format!("{x:.3}") } else { "-".into() }).collect();
+        let cells: Vec<String> =
+            means.iter().map(|x| if x.is_finite() { format!("{x:.3}") } else { "-".into() }).collect();
         let _ = writeln!(s, "| {split} | {} |", cells.join(" | "));
     }
     let _ = writeln!(s, "\n## Stages\n\n| stage | kind | code version |\n|---|---|---|");
     if let Some(stages) = info["stages"].as_array() {
         for st in stages {
-            let _ = writeln!(s, "| {} | {} | {} |", st["name"].as_str().unwrap_or(""), st["kind"].as_str().unwrap_or(""), st["code_version"].as_str().unwrap_or(""));
+            let _ = writeln!(
+                s,
+                "| {} | {} | {} |",
+                st["name"].as_str().unwrap_or(""),
+                st["kind"].as_str().unwrap_or(""),
+                st["code_version"].as_str().unwrap_or("")
+            );
         }
     }
-    let _ = writeln!(s, "\n## Inputs\n\nContent digests (blake3) of the upstream results this export read, per stage slot:\n");
+    let _ = writeln!(
+        s,
+        "\n## Inputs\n\nContent digests (blake3) of the upstream results this export read, per stage slot:\n"
+    );
     let mut by_slot: BTreeMap<String, blake3::Hasher> = BTreeMap::new();
     for (slot, key, digest) in task.item_digests() {
         let h = by_slot.entry(slot).or_default();

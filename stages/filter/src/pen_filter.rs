@@ -65,7 +65,6 @@ impl Default for PenFilterParams {
 
 pub struct PenFilter;
 
-
 /// Per-frame foot contacts (left, right) from the lowest foot vertex height above the floor
 /// and the foot's speed.
 fn contacts(lowest: &[[f64; 2]], centre: &[[[f64; 3]; 2]], fps: f64, p: &PenFilterParams) -> Vec<[bool; 2]> {
@@ -74,7 +73,10 @@ fn contacts(lowest: &[[f64; 2]], centre: &[[[f64; 3]; 2]], fps: f64, p: &PenFilt
         .map(|f| {
             [0, 1].map(|k| {
                 let g = if f + 1 < n { f + 1 } else { f.saturating_sub(1) };
-                let d = ((centre[g][k][0] - centre[f][k][0]).powi(2) + (centre[g][k][1] - centre[f][k][1]).powi(2) + (centre[g][k][2] - centre[f][k][2]).powi(2)).sqrt();
+                let d = ((centre[g][k][0] - centre[f][k][0]).powi(2)
+                    + (centre[g][k][1] - centre[f][k][1]).powi(2)
+                    + (centre[g][k][2] - centre[f][k][2]).powi(2))
+                .sqrt();
                 let speed = if g == f { 0.0 } else { d * fps };
                 lowest[f][k] < p.contact_height_m && speed < p.contact_speed_mps
             })
@@ -103,7 +105,10 @@ pub fn prf(pred: &[[bool; 2]], reference: &[[bool; 2]]) -> (f64, f64, f64) {
 
 /// Precision, recall and F1 of per-frame contact sets against one reference set, summed over
 /// the frames (a frame touching nothing adds the whole reference to the misses).
-pub fn set_prf(frames: &[std::collections::BTreeSet<u32>], reference: &std::collections::BTreeSet<u32>) -> (f64, f64, f64) {
+pub fn set_prf(
+    frames: &[std::collections::BTreeSet<u32>],
+    reference: &std::collections::BTreeSet<u32>,
+) -> (f64, f64, f64) {
     let (mut tp, mut fp, mut fneg) = (0usize, 0usize, 0usize);
     for touching in frames {
         tp += touching.intersection(reference).count();
@@ -277,7 +282,8 @@ impl Stage for PenFilter {
         for f in 3..n {
             for j in 0..22 {
                 let d = [0, 1, 2].map(|c| {
-                    posed.joints[[f, j, c]] - 3.0 * posed.joints[[f - 1, j, c]] + 3.0 * posed.joints[[f - 2, j, c]] - posed.joints[[f - 3, j, c]]
+                    posed.joints[[f, j, c]] - 3.0 * posed.joints[[f - 1, j, c]] + 3.0 * posed.joints[[f - 2, j, c]]
+                        - posed.joints[[f - 3, j, c]]
                 });
                 jerk += (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt() * motion.fps.powi(3);
                 jerk_n += 1;
@@ -307,7 +313,8 @@ impl Stage for PenFilter {
                                 let o = to_object([0, 1, 2].map(|c| posed.vertices[[f, v, c]] as f32));
                                 let (lo, hi) = (object.1, object.2);
                                 let t = p.object_contact_m as f32;
-                                (0..3).all(|k| o[k] >= lo[k] - t && o[k] <= hi[k] + t) && object.0.distance(o).abs() <= t
+                                (0..3).all(|k| o[k] >= lo[k] - t && o[k] <= hi[k] + t)
+                                    && object.0.distance(o).abs() <= t
                             })
                             .map(|v| v as u32)
                             .collect()
@@ -333,7 +340,10 @@ impl Stage for PenFilter {
             .metric("max_root_step_m", max_step)
             .metric("frames", n);
         if let Some((op, or, of1)) = object_prf {
-            out = out.metric("object_contact_precision", op).metric("object_contact_recall", or).metric("object_contact_f1", of1);
+            out = out
+                .metric("object_contact_precision", op)
+                .metric("object_contact_recall", or)
+                .metric("object_contact_f1", of1);
         }
         for k in ["end_distance_m", "facing_deg", "fingertip_contacts", "palm_contact"] {
             if let Some(v) = seq_item.metrics.get(k) {
@@ -348,7 +358,8 @@ impl Stage for PenFilter {
             ("max_root_step_m", max_step, p.max_root_step_m),
             ("jerk", jerk, p.max_jerk),
         ];
-        let failing: Vec<String> = checks.iter().filter(|(_, v, t)| v > t).map(|(name, v, t)| format!("{name} = {v:.4} > {t}")).collect();
+        let failing: Vec<String> =
+            checks.iter().filter(|(_, v, t)| v > t).map(|(name, v, t)| format!("{name} = {v:.4} > {t}")).collect();
         if !failing.is_empty() {
             out.rejected = Some(failing.join(", "));
             return Ok(out);

@@ -60,9 +60,11 @@ pub struct BabelLabel {
 /// Parses a BABEL label file. A malformed file is reported with the JSON path of the
 /// offending value.
 pub fn read_babel_bytes(bytes: &[u8], name: &str) -> Result<BTreeMap<String, BabelSequence>> {
-    let text = std::str::from_utf8(bytes).map_err(|e| Error::format(name, format!("BABEL JSON is not valid UTF-8 (at byte {})", e.valid_up_to())))?;
+    let text = std::str::from_utf8(bytes)
+        .map_err(|e| Error::format(name, format!("BABEL JSON is not valid UTF-8 (at byte {})", e.valid_up_to())))?;
     let de = &mut serde_json::Deserializer::from_str(text);
-    serde_path_to_error::deserialize(de).map_err(|e| Error::format(name, format!("malformed BABEL JSON at `{}`: {}", e.path(), e.inner())))
+    serde_path_to_error::deserialize(de)
+        .map_err(|e| Error::format(name, format!("malformed BABEL JSON at `{}`: {}", e.path(), e.inner())))
 }
 
 /// Reads a BABEL label file from disk.
@@ -94,7 +96,12 @@ pub struct WalkRules {
 
 impl Default for WalkRules {
     fn default() -> Self {
-        WalkRules { min_s: 1.0, max_s: 4.0, long_segments: LongSegments::Drop, subsets: HUMANISE_SUBSETS.iter().map(|s| s.to_string()).collect() }
+        WalkRules {
+            min_s: 1.0,
+            max_s: 4.0,
+            long_segments: LongSegments::Drop,
+            subsets: HUMANISE_SUBSETS.iter().map(|s| s.to_string()).collect(),
+        }
     }
 }
 
@@ -128,7 +135,8 @@ fn is_walk(label: &BabelLabel) -> bool {
 /// path component, spaces become `_`, `_poses.` becomes `_stageii.`.
 pub fn amass_smplx_path(feat_p: &str) -> String {
     let parts: Vec<&str> = feat_p.split('/').collect();
-    let kept: Vec<&str> = if parts.len() > 2 { std::iter::once(parts[0]).chain(parts[2..].iter().copied()).collect() } else { parts };
+    let kept: Vec<&str> =
+        if parts.len() > 2 { std::iter::once(parts[0]).chain(parts[2..].iter().copied()).collect() } else { parts };
     kept.join("/").replace(' ', "_").replace("_poses.", "_stageii.")
 }
 
@@ -217,7 +225,9 @@ pub fn resample(motion: &AmassMotion, start_t: f64, end_t: f64, fps: f64) -> Ama
         let f1 = (f0 + 1).min(n - 1);
         let w = if f1 == f0 { 0.0 } else { (f - f0 as f64).clamp(0.0, 1.0) as f32 };
         for j in 0..joints {
-            let aa = |fr: usize| Vec3::new(motion.poses[[fr, 3 * j]], motion.poses[[fr, 3 * j + 1]], motion.poses[[fr, 3 * j + 2]]);
+            let aa = |fr: usize| {
+                Vec3::new(motion.poses[[fr, 3 * j]], motion.poses[[fr, 3 * j + 1]], motion.poses[[fr, 3 * j + 2]])
+            };
             let r = if w == 0.0 {
                 aa(f0)
             } else {
@@ -235,7 +245,14 @@ pub fn resample(motion: &AmassMotion, start_t: f64, end_t: f64, fps: f64) -> Ama
             trans[[i, k]] = motion.trans[[f0, k]] * (1.0 - w) + motion.trans[[f1, k]] * w;
         }
     }
-    AmassMotion { poses, trans, betas: motion.betas.clone(), mocap_frame_rate: fps, gender: motion.gender.clone(), surface_model_type: motion.surface_model_type.clone() }
+    AmassMotion {
+        poses,
+        trans,
+        betas: motion.betas.clone(),
+        mocap_frame_rate: fps,
+        gender: motion.gender.clone(),
+        surface_model_type: motion.surface_model_type.clone(),
+    }
 }
 
 #[cfg(test)]
@@ -265,7 +282,8 @@ mod tests {
     fn walking_segments_follow_the_humanise_rules() {
         let babel = read_babel_bytes(SAMPLE.as_bytes(), "train.json").unwrap();
         let segs = walking_segments(&babel, &WalkRules::default());
-        let summary: Vec<(&str, f64, f64, bool)> = segs.iter().map(|s| (s.sid.as_str(), s.start_t, s.end_t, s.from_sequence_label)).collect();
+        let summary: Vec<(&str, f64, f64, bool)> =
+            segs.iter().map(|s| (s.sid.as_str(), s.start_t, s.end_t, s.from_sequence_label)).collect();
         // 7: the 2.5 s "walk" frame label only ("walking" is not \bwalk\b, short and long
         // ones are dropped); 8: no frame labels, whole 3.2 s clip from the sequence label;
         // 9: SFU is not a HUMANISE subset.
@@ -281,7 +299,10 @@ mod tests {
     fn walk_word_boundaries_and_path_mapping() {
         assert!(mentions_walk("walk") && mentions_walk("fast walk") && mentions_walk("walk-back"));
         assert!(!mentions_walk("walking") && !mentions_walk("sidewalk") && !mentions_walk("walks"));
-        assert_eq!(amass_smplx_path("Eyes Japan Dataset/Eyes Japan Dataset/aita/walk-01-normal-aita_poses.npz"), "Eyes_Japan_Dataset/aita/walk-01-normal-aita_stageii.npz");
+        assert_eq!(
+            amass_smplx_path("Eyes Japan Dataset/Eyes Japan Dataset/aita/walk-01-normal-aita_poses.npz"),
+            "Eyes_Japan_Dataset/aita/walk-01-normal-aita_stageii.npz"
+        );
     }
 
     #[test]

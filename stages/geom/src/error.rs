@@ -34,18 +34,8 @@ impl Error {
     pub(crate) fn unsupported(file: &str, problem: impl Into<String>) -> Self {
         Error::Unsupported { file: file.to_string(), problem: problem.into() }
     }
-    pub(crate) fn key(
-        file: &str,
-        key: &str,
-        expected: impl Into<String>,
-        found: impl Into<String>,
-    ) -> Self {
-        Error::Key {
-            file: file.to_string(),
-            key: key.to_string(),
-            expected: expected.into(),
-            found: found.into(),
-        }
+    pub(crate) fn key(file: &str, key: &str, expected: impl Into<String>, found: impl Into<String>) -> Self {
+        Error::Key { file: file.to_string(), key: key.to_string(), expected: expected.into(), found: found.into() }
     }
     pub(crate) fn invalid_mesh(file: &str, error: crate::mesh::MeshError) -> Self {
         Error::InvalidMesh { file: file.to_string(), error }

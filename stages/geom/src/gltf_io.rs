@@ -35,7 +35,10 @@ pub fn read_gltf_bytes(bytes: &[u8], name: &str) -> Result<Mesh> {
         match declared {
             None => return Err(Error::format(name, "truncated GLB header")),
             Some(d) if d < 12 || d > bytes.len() => {
-                return Err(Error::format(name, format!("GLB header declares {d} bytes but the file has {}", bytes.len())))
+                return Err(Error::format(
+                    name,
+                    format!("GLB header declares {d} bytes but the file has {}", bytes.len()),
+                ))
             }
             Some(_) => {}
         }
@@ -69,7 +72,12 @@ pub fn read_gltf_bytes(bytes: &[u8], name: &str) -> Result<Mesh> {
     while let Some((node, parent)) = stack.pop() {
         match visited.get_mut(node.index()) {
             Some(seen) if !*seen => *seen = true,
-            _ => return Err(Error::format(name, format!("glTF node {} has more than one parent or is part of a cycle", node.index()))),
+            _ => {
+                return Err(Error::format(
+                    name,
+                    format!("glTF node {} has more than one parent or is part of a cycle", node.index()),
+                ))
+            }
         }
         let world = parent * Mat4::from_cols_array_2d(&node.transform().matrix());
         if let Some(mesh) = node.mesh() {
@@ -77,10 +85,19 @@ pub fn read_gltf_bytes(bytes: &[u8], name: &str) -> Result<Mesh> {
             let m = if node.skin().is_some() { Mat4::IDENTITY } else { world };
             for prim in mesh.primitives() {
                 if prim.mode() != gltf::mesh::Mode::Triangles {
-                    return Err(Error::unsupported(name, format!("glTF mesh `{}` has a {:?} primitive; only triangles are read", mesh.name().unwrap_or(""), prim.mode())));
+                    return Err(Error::unsupported(
+                        name,
+                        format!(
+                            "glTF mesh `{}` has a {:?} primitive; only triangles are read",
+                            mesh.name().unwrap_or(""),
+                            prim.mode()
+                        ),
+                    ));
                 }
-                let read = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| read_primitive(&prim, &buffers, &m, name)))
-                    .map_err(|_| Error::format(name, "malformed glTF primitive (the glTF reader gave up on it)"))?;
+                let read = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                    read_primitive(&prim, &buffers, &m, name)
+                }))
+                .map_err(|_| Error::format(name, "malformed glTF primitive (the glTF reader gave up on it)"))?;
                 out.append(&read?);
             }
         }
@@ -103,7 +120,8 @@ fn check_position_accessors(bytes: &[u8], name: &str) -> Result<()> {
     };
     // The spec requires UTF-8 JSON. The glTF parser skips unknown keys without checking
     // them, so a file this check could not read would reach its unchecked indexing.
-    let doc = serde_json::from_slice::<Value>(json).map_err(|e| Error::format(name, format!("glTF JSON is not valid UTF-8 JSON: {e}")))?;
+    let doc = serde_json::from_slice::<Value>(json)
+        .map_err(|e| Error::format(name, format!("glTF JSON is not valid UTF-8 JSON: {e}")))?;
     let accessors = doc.get("accessors").and_then(Value::as_array).map_or(0, Vec::len);
     let meshes = doc.get("meshes").and_then(Value::as_array).map(Vec::as_slice).unwrap_or(&[]);
     for (m, mesh) in meshes.iter().enumerate() {
@@ -111,7 +129,12 @@ fn check_position_accessors(bytes: &[u8], name: &str) -> Result<()> {
         for (p, prim) in prims.iter().enumerate() {
             if let Some(i) = prim.get("attributes").and_then(|a| a.get("POSITION")).and_then(Value::as_u64) {
                 if i as usize >= accessors {
-                    return Err(Error::format(name, format!("glTF mesh {m} primitive {p}: POSITION refers to accessor {i}, but there are {accessors}")));
+                    return Err(Error::format(
+                        name,
+                        format!(
+                            "glTF mesh {m} primitive {p}: POSITION refers to accessor {i}, but there are {accessors}"
+                        ),
+                    ));
                 }
             }
         }
@@ -125,12 +148,22 @@ fn check_accessor_types(prim: &gltf::Primitive, name: &str) -> Result<()> {
     use gltf::accessor::{DataType as T, Dimensions as D};
     use gltf::Semantic as S;
     let bad = |what: &str, a: &gltf::Accessor| {
-        Err(Error::format(name, format!("glTF {what} accessor {} has type {:?} {:?}, which the spec does not allow", a.index(), a.data_type(), a.dimensions())))
+        Err(Error::format(
+            name,
+            format!(
+                "glTF {what} accessor {} has type {:?} {:?}, which the spec does not allow",
+                a.index(),
+                a.data_type(),
+                a.dimensions()
+            ),
+        ))
     };
     for (semantic, a) in prim.attributes() {
         let ok = match semantic {
             S::Positions | S::Normals => (a.data_type(), a.dimensions()) == (T::F32, D::Vec3),
-            S::Colors(_) => matches!(a.data_type(), T::U8 | T::U16 | T::F32) && matches!(a.dimensions(), D::Vec3 | D::Vec4),
+            S::Colors(_) => {
+                matches!(a.data_type(), T::U8 | T::U16 | T::F32) && matches!(a.dimensions(), D::Vec3 | D::Vec4)
+            }
             S::TexCoords(_) => matches!(a.data_type(), T::U8 | T::U16 | T::F32) && a.dimensions() == D::Vec2,
             _ => true,
         };
@@ -166,10 +199,18 @@ fn check_accessor_range(a: &gltf::Accessor, name: &str) -> Result<()> {
     if stride < size {
         return fail(format!("byteStride {stride} is smaller than its element size {size}"));
     }
-    let end = stride.checked_mul(a.count() - 1).and_then(|x| x.checked_add(size)).and_then(|x| x.checked_add(a.offset()));
+    let end =
+        stride.checked_mul(a.count() - 1).and_then(|x| x.checked_add(size)).and_then(|x| x.checked_add(a.offset()));
     match end {
         Some(end) if end <= view.length() => {}
-        _ => return fail(format!("{} elements at offset {} with stride {stride} do not fit its bufferView of {} bytes", a.count(), a.offset(), view.length())),
+        _ => {
+            return fail(format!(
+                "{} elements at offset {} with stride {stride} do not fit its bufferView of {} bytes",
+                a.count(),
+                a.offset(),
+                view.length()
+            ))
+        }
     }
     match view.offset().checked_add(view.length()) {
         Some(end) if end <= view.buffer().length() => Ok(()),
@@ -192,11 +233,16 @@ fn read_primitive(prim: &gltf::Primitive, buffers: &[gltf::buffer::Data], world:
         None => (0..n as u32).collect(),
     };
     if indices.len() % 3 != 0 {
-        return Err(Error::format(name, format!("glTF triangle primitive has {} indices, not a multiple of 3", indices.len())));
+        return Err(Error::format(
+            name,
+            format!("glTF triangle primitive has {} indices, not a multiple of 3", indices.len()),
+        ));
     }
     let mut mesh = Mesh::new(positions, indices.chunks_exact(3).map(|c| [c[0], c[1], c[2]]).collect());
     let normal_matrix = glam::Mat3::from_mat4(*world).inverse().transpose();
-    mesh.normals = reader.read_normals().map(|it| it.map(|v| (normal_matrix * Vec3::from(v)).normalize_or_zero().to_array()).collect());
+    mesh.normals = reader
+        .read_normals()
+        .map(|it| it.map(|v| (normal_matrix * Vec3::from(v)).normalize_or_zero().to_array()).collect());
     mesh.colors = reader.read_colors(0).map(|c| c.into_rgba_u8().collect());
     mesh.uvs = reader.read_tex_coords(0).map(|t| t.into_f32().map(|[u, v]| [u, 1.0 - v]).collect());
     mesh.labels = read_custom_u32(prim, "LABEL", buffers, name)?;
@@ -206,7 +252,12 @@ fn read_primitive(prim: &gltf::Primitive, buffers: &[gltf::buffer::Data], world:
     Ok(mesh)
 }
 
-fn read_custom_u32(prim: &gltf::Primitive, semantic: &str, buffers: &[gltf::buffer::Data], name: &str) -> Result<Option<Vec<u32>>> {
+fn read_custom_u32(
+    prim: &gltf::Primitive,
+    semantic: &str,
+    buffers: &[gltf::buffer::Data],
+    name: &str,
+) -> Result<Option<Vec<u32>>> {
     let Some(acc) = prim.get(&gltf::Semantic::Extras(semantic.to_string())) else { return Ok(None) };
     if acc.dimensions() != gltf::accessor::Dimensions::Scalar {
         return Err(Error::format(name, format!("glTF attribute _{semantic} must be a scalar")));
@@ -218,8 +269,16 @@ fn read_custom_u32(prim: &gltf::Primitive, semantic: &str, buffers: &[gltf::buff
         DataType::U8 => Iter::<u8>::new(acc, get).ok_or_else(bad)?.map(u32::from).collect(),
         DataType::U16 => Iter::<u16>::new(acc, get).ok_or_else(bad)?.map(u32::from).collect(),
         DataType::U32 => Iter::<u32>::new(acc, get).ok_or_else(bad)?.collect(),
-        DataType::F32 => Iter::<f32>::new(acc, get).ok_or_else(bad)?.map(|v| if v.is_finite() { v.max(0.0).round() as u32 } else { 0 }).collect(),
-        other => return Err(Error::format(name, format!("glTF attribute _{semantic} has component type {other:?}; expected an unsigned integer"))),
+        DataType::F32 => Iter::<f32>::new(acc, get)
+            .ok_or_else(bad)?
+            .map(|v| if v.is_finite() { v.max(0.0).round() as u32 } else { 0 })
+            .collect(),
+        other => {
+            return Err(Error::format(
+                name,
+                format!("glTF attribute _{semantic} has component type {other:?}; expected an unsigned integer"),
+            ))
+        }
     };
     Ok(Some(values))
 }
@@ -251,7 +310,14 @@ pub struct NodeDesc {
 impl NodeDesc {
     /// A node with the identity transform.
     pub fn named(name: &str) -> NodeDesc {
-        NodeDesc { name: name.to_string(), parent: None, translation: [0.0; 3], rotation: [0.0, 0.0, 0.0, 1.0], scale: [1.0; 3], mesh: None }
+        NodeDesc {
+            name: name.to_string(),
+            parent: None,
+            translation: [0.0; 3],
+            rotation: [0.0, 0.0, 0.0, 1.0],
+            scale: [1.0; 3],
+            mesh: None,
+        }
     }
 }
 
@@ -357,7 +423,15 @@ impl GlbWriter {
         self.buffer_views.len() - 1
     }
 
-    fn accessor(&mut self, data: &[u8], target: Option<u32>, component: u32, ty: &str, count: usize, extra: Value) -> usize {
+    fn accessor(
+        &mut self,
+        data: &[u8],
+        target: Option<u32>,
+        component: u32,
+        ty: &str,
+        count: usize,
+        extra: Value,
+    ) -> usize {
         let view = self.view(data, target);
         let mut a = json!({"bufferView": view, "componentType": component, "count": count, "type": ty});
         if let (Value::Object(a), Value::Object(e)) = (&mut a, extra) {
@@ -367,7 +441,14 @@ impl GlbWriter {
         self.accessors.len() - 1
     }
 
-    fn f32_accessor(&mut self, values: &[f32], width: usize, ty: &str, target: Option<u32>, with_bounds: bool) -> usize {
+    fn f32_accessor(
+        &mut self,
+        values: &[f32],
+        width: usize,
+        ty: &str,
+        target: Option<u32>,
+        with_bounds: bool,
+    ) -> usize {
         let count = values.len() / width;
         let mut extra = json!({});
         if with_bounds {
@@ -397,7 +478,14 @@ impl GlbWriter {
         }
         if let Some(colors) = &mesh.colors {
             let bytes: Vec<u8> = colors.iter().flatten().copied().collect();
-            let a = self.accessor(&bytes, Some(ARRAY_BUFFER), UNSIGNED_BYTE, "VEC4", colors.len(), json!({"normalized": true}));
+            let a = self.accessor(
+                &bytes,
+                Some(ARRAY_BUFFER),
+                UNSIGNED_BYTE,
+                "VEC4",
+                colors.len(),
+                json!({"normalized": true}),
+            );
             attrs.insert("COLOR_0".into(), json!(a));
         }
         if let Some(uvs) = &mesh.uvs {
@@ -408,7 +496,9 @@ impl GlbWriter {
         for (key, values) in [("_LABEL", &mesh.labels), ("_INSTANCE", &mesh.instances)] {
             if let Some(v) = values {
                 if let Some(big) = v.iter().find(|&&x| x > 1 << 24) {
-                    return Err(gltf_err(format!("{key} value {big} is above 2^24 and cannot be stored exactly in glTF")));
+                    return Err(gltf_err(format!(
+                        "{key} value {big} is above 2^24 and cannot be stored exactly in glTF"
+                    )));
                 }
                 let flat: Vec<f32> = v.iter().map(|&x| x as f32).collect();
                 attrs.insert(key.into(), json!(self.f32_accessor(&flat, 1, "SCALAR", Some(ARRAY_BUFFER), false)));
@@ -433,11 +523,24 @@ impl GlbWriter {
         self.push_mesh_with_material(name, mesh, extra_attrs, material)
     }
 
-    fn push_mesh_with_material(&mut self, name: &str, mesh: &Mesh, extra_attrs: serde_json::Map<String, Value>, material: Option<usize>) -> Result<MeshId> {
+    fn push_mesh_with_material(
+        &mut self,
+        name: &str,
+        mesh: &Mesh,
+        extra_attrs: serde_json::Map<String, Value>,
+        material: Option<usize>,
+    ) -> Result<MeshId> {
         let mut attrs = self.primitive_attributes(mesh)?;
         attrs.extend(extra_attrs);
         let idx: Vec<u8> = mesh.triangles.iter().flatten().flat_map(|i| i.to_le_bytes()).collect();
-        let indices = self.accessor(&idx, Some(ELEMENT_ARRAY_BUFFER), UNSIGNED_INT, "SCALAR", mesh.triangles.len() * 3, json!({}));
+        let indices = self.accessor(
+            &idx,
+            Some(ELEMENT_ARRAY_BUFFER),
+            UNSIGNED_INT,
+            "SCALAR",
+            mesh.triangles.len() * 3,
+            json!({}),
+        );
         let mut prim = json!({"attributes": attrs, "indices": indices, "mode": 4});
         if let Some(m) = material {
             prim["material"] = json!(m);
@@ -528,12 +631,20 @@ impl GlbWriter {
         for (k, p) in body.parents.iter().enumerate() {
             if let Some(p) = *p {
                 if p >= k {
-                    return Err(gltf_err(format!("body `{}`: joint {k} has parent {p}; parents must come first", body.name)));
+                    return Err(gltf_err(format!(
+                        "body `{}`: joint {k} has parent {p}; parents must come first",
+                        body.name
+                    )));
                 }
             }
         }
         if body.skin_joints.len() != n || body.skin_weights.len() != n {
-            return Err(gltf_err(format!("body `{}`: {n} vertices but {} joint and {} weight rows", body.name, body.skin_joints.len(), body.skin_weights.len())));
+            return Err(gltf_err(format!(
+                "body `{}`: {n} vertices but {} joint and {} weight rows",
+                body.name,
+                body.skin_joints.len(),
+                body.skin_weights.len()
+            )));
         }
         if let Some((v, _)) = body.skin_joints.iter().enumerate().find(|(_, r)| r.iter().any(|&x| x as usize >= j)) {
             return Err(gltf_err(format!("body `{}`: vertex {v} is bound to a joint >= {j}", body.name)));
@@ -579,11 +690,8 @@ impl GlbWriter {
             node.translation = local;
             joint_nodes.push(self.add_node(node)?);
         }
-        let ibm: Vec<f32> = body
-            .joint_positions
-            .iter()
-            .flat_map(|p| Mat4::from_translation(-Vec3::from(*p)).to_cols_array())
-            .collect();
+        let ibm: Vec<f32> =
+            body.joint_positions.iter().flat_map(|p| Mat4::from_translation(-Vec3::from(*p)).to_cols_array()).collect();
         let ibm_acc = self.f32_accessor(&ibm, 16, "MAT4", None, false);
         let root = body.parents.iter().position(Option::is_none).unwrap_or(0);
         self.skins.push(json!({
@@ -604,7 +712,13 @@ impl GlbWriter {
         Ok(mesh_node)
     }
 
-    fn add_animation(&mut self, body: &SkinnedBody, anim: &BodyAnimation, joint_nodes: &[NodeId], root: usize) -> Result<()> {
+    fn add_animation(
+        &mut self,
+        body: &SkinnedBody,
+        anim: &BodyAnimation,
+        joint_nodes: &[NodeId],
+        root: usize,
+    ) -> Result<()> {
         let f = anim.times.len();
         let j = joint_nodes.len();
         if f == 0 || anim.rotations.len() != f * j || anim.root_translations.len() != f {
@@ -617,7 +731,10 @@ impl GlbWriter {
             )));
         }
         if anim.times.windows(2).any(|w| !(w[1] > w[0])) || anim.times.iter().any(|t| !t.is_finite() || *t < 0.0) {
-            return Err(gltf_err(format!("animation `{}`: times must be finite, non-negative and strictly increasing", anim.name)));
+            return Err(gltf_err(format!(
+                "animation `{}`: times must be finite, non-negative and strictly increasing",
+                anim.name
+            )));
         }
         let input = self.f32_accessor(anim.times, 1, "SCALAR", None, true);
         let mut samplers = Vec::new();
@@ -627,13 +744,17 @@ impl GlbWriter {
             for frame in 0..f {
                 let q = Quat::from_array(anim.rotations[frame * j + k]);
                 if !q.is_finite() || q.length() < 1e-6 {
-                    return Err(gltf_err(format!("animation `{}`: frame {frame} joint {k} has an invalid quaternion", anim.name)));
+                    return Err(gltf_err(format!(
+                        "animation `{}`: frame {frame} joint {k} has an invalid quaternion",
+                        anim.name
+                    )));
                 }
                 rot.extend_from_slice(&q.normalize().to_array());
             }
             let out = self.f32_accessor(&rot, 4, "VEC4", None, false);
             samplers.push(json!({"input": input, "output": out, "interpolation": "LINEAR"}));
-            channels.push(json!({"sampler": samplers.len() - 1, "target": {"node": joint_nodes[k].0, "path": "rotation"}}));
+            channels
+                .push(json!({"sampler": samplers.len() - 1, "target": {"node": joint_nodes[k].0, "path": "rotation"}}));
         }
         let tr: Vec<f32> = anim.root_translations.iter().flatten().copied().collect();
         if tr.iter().any(|v| !v.is_finite()) {
@@ -641,7 +762,9 @@ impl GlbWriter {
         }
         let out = self.f32_accessor(&tr, 3, "VEC3", None, false);
         samplers.push(json!({"input": input, "output": out, "interpolation": "LINEAR"}));
-        channels.push(json!({"sampler": samplers.len() - 1, "target": {"node": joint_nodes[root].0, "path": "translation"}}));
+        channels.push(
+            json!({"sampler": samplers.len() - 1, "target": {"node": joint_nodes[root].0, "path": "translation"}}),
+        );
         self.animations.push(json!({"name": anim.name, "samplers": samplers, "channels": channels}));
         let _ = body;
         Ok(())
@@ -759,7 +882,13 @@ pub(crate) mod tests {
         assert_eq!(back.colors, m.colors);
         assert_eq!(back.labels, m.labels);
         assert_eq!(back.instances, m.instances);
-        let uv_err = back.uvs.unwrap().iter().zip(m.uvs.unwrap()).map(|(a, b)| (a[0] - b[0]).abs().max((a[1] - b[1]).abs())).fold(0.0, f32::max);
+        let uv_err = back
+            .uvs
+            .unwrap()
+            .iter()
+            .zip(m.uvs.unwrap())
+            .map(|(a, b)| (a[0] - b[0]).abs().max((a[1] - b[1]).abs()))
+            .fold(0.0, f32::max);
         assert!(uv_err < 1e-6);
     }
 
@@ -799,7 +928,9 @@ pub(crate) mod tests {
         let (skin_joints, skin_weights) = top4_skin(&dense, 3);
         let names = vec!["pelvis".to_string(), "spine1".to_string(), "spine2".to_string()];
         let times: Vec<f32> = (0..10).map(|i| i as f32 / 30.0).collect();
-        let rotations: Vec<[f32; 4]> = (0..10).flat_map(|i| (0..3).map(move |k| Quat::from_rotation_x(0.05 * i as f32 * k as f32).to_array())).collect();
+        let rotations: Vec<[f32; 4]> = (0..10)
+            .flat_map(|i| (0..3).map(move |k| Quat::from_rotation_x(0.05 * i as f32 * k as f32).to_array()))
+            .collect();
         let root_translations: Vec<[f32; 3]> = (0..10).map(|i| [0.1, 0.0, 0.01 * i as f32]).collect();
         let body = SkinnedBody {
             name: "body",
@@ -809,7 +940,12 @@ pub(crate) mod tests {
             joint_positions: &joint_positions,
             skin_joints: &skin_joints,
             skin_weights: &skin_weights,
-            animation: Some(BodyAnimation { name: "walk", times: &times, rotations: &rotations, root_translations: &root_translations }),
+            animation: Some(BodyAnimation {
+                name: "walk",
+                times: &times,
+                rotations: &rotations,
+                root_translations: &root_translations,
+            }),
         };
         let mut w = GlbWriter::new();
         w.add_skinned_body(&body).unwrap();
@@ -825,7 +961,8 @@ pub(crate) mod tests {
         assert_eq!(skin.joints().count(), 3);
         let anim = doc.animations().next().expect("an animation");
         assert_eq!(anim.channels().count(), 4);
-        let rotation_channels = anim.channels().filter(|c| c.target().property() == gltf::animation::Property::Rotation).count();
+        let rotation_channels =
+            anim.channels().filter(|c| c.target().property() == gltf::animation::Property::Rotation).count();
         assert_eq!(rotation_channels, 3);
         let ch = anim.channels().find(|c| c.target().property() == gltf::animation::Property::Translation).unwrap();
         let reader = ch.reader(|b| buffers.get(b.index()).map(|d| &d.0[..]));
@@ -879,10 +1016,22 @@ pub(crate) mod tests {
             (&b"glTF\x02\0\0\0"[..], "short header"),
             (&b"not a gltf"[..], "garbage"),
             (&b"glTF\x02\0\0\0\x04\0\0\0JSON"[..], "length below the header"),
-            (&include_bytes!("../testdata/gltf_missing_accessors.glb")[..], "POSITION without accessors (found by fuzzing)"),
-            (&include_bytes!("../testdata/gltf_color_wrong_type.glb")[..], "COLOR_0 of a type the spec forbids (found by fuzzing)"),
-            (&include_bytes!("../testdata/gltf_zero_count_accessor.glb")[..], "an accessor without elements (found by fuzzing)"),
-            (&include_bytes!("../testdata/gltf_invalid_utf8_key.glb")[..], "a key that is not UTF-8 (found by fuzzing)"),
+            (
+                &include_bytes!("../testdata/gltf_missing_accessors.glb")[..],
+                "POSITION without accessors (found by fuzzing)",
+            ),
+            (
+                &include_bytes!("../testdata/gltf_color_wrong_type.glb")[..],
+                "COLOR_0 of a type the spec forbids (found by fuzzing)",
+            ),
+            (
+                &include_bytes!("../testdata/gltf_zero_count_accessor.glb")[..],
+                "an accessor without elements (found by fuzzing)",
+            ),
+            (
+                &include_bytes!("../testdata/gltf_invalid_utf8_key.glb")[..],
+                "a key that is not UTF-8 (found by fuzzing)",
+            ),
         ] {
             let err = read_gltf_bytes(cut, "bad.glb").unwrap_err().to_string();
             assert!(err.starts_with("bad.glb: "), "{what}: {err}");

@@ -79,9 +79,7 @@ impl Mesh {
             }
         }
         let check_len = |attribute, len: Option<usize>| match len {
-            Some(len) if len != n => {
-                Err(MeshError::AttributeLength { attribute, len, vertex_count: n })
-            }
+            Some(len) if len != n => Err(MeshError::AttributeLength { attribute, len, vertex_count: n }),
             _ => Ok(()),
         };
         check_len("normals", self.normals.as_ref().map(Vec::len))?;
@@ -208,8 +206,7 @@ pub(crate) fn bounds_of(points: &[[f32; 3]]) -> Option<([f32; 3], [f32; 3])> {
 }
 
 pub(crate) fn weld_map(positions: &[[f32; 3]]) -> Vec<u32> {
-    let mut first: std::collections::HashMap<[u32; 3], u32> =
-        std::collections::HashMap::with_capacity(positions.len());
+    let mut first: std::collections::HashMap<[u32; 3], u32> = std::collections::HashMap::with_capacity(positions.len());
     positions
         .iter()
         .enumerate()
@@ -226,10 +223,7 @@ mod tests {
     use super::*;
 
     fn quad() -> Mesh {
-        Mesh::new(
-            vec![[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 1.0, 0.0], [0.0, 1.0, 0.0]],
-            vec![[0, 1, 2], [0, 2, 3]],
-        )
+        Mesh::new(vec![[0.0, 0.0, 0.0], [1.0, 0.0, 0.0], [1.0, 1.0, 0.0], [0.0, 1.0, 0.0]], vec![[0, 1, 2], [0, 2, 3]])
     }
 
     #[test]
@@ -250,10 +244,7 @@ mod tests {
     fn out_of_range_index_is_refused() {
         let mut m = quad();
         m.triangles[1][2] = 4;
-        assert_eq!(
-            m.validate(),
-            Err(MeshError::IndexOutOfRange { triangle: 1, index: 4, vertex_count: 4 })
-        );
+        assert_eq!(m.validate(), Err(MeshError::IndexOutOfRange { triangle: 1, index: 4, vertex_count: 4 }));
     }
 
     #[test]

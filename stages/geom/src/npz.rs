@@ -58,7 +58,8 @@ pub enum Dim {
 impl<'a> NpzArchive<'a> {
     /// Opens the archive; `name` is used in error messages.
     pub fn new(bytes: &'a [u8], name: &str) -> Result<Self> {
-        let zip = zip::ZipArchive::new(Cursor::new(bytes)).map_err(|e| Error::format(name, format!("not a readable npz (zip) archive: {e}")))?;
+        let zip = zip::ZipArchive::new(Cursor::new(bytes))
+            .map_err(|e| Error::format(name, format!("not a readable npz (zip) archive: {e}")))?;
         Ok(NpzArchive { zip, name: name.to_string() })
     }
 
@@ -79,11 +80,15 @@ impl<'a> NpzArchive<'a> {
             None => return Ok(None),
         };
         let name = self.name.clone();
-        let mut file = self.zip.by_index(idx).map_err(|e| Error::format(&name, format!("key `{key}`: cannot open member: {e}")))?;
+        let mut file = self
+            .zip
+            .by_index(idx)
+            .map_err(|e| Error::format(&name, format!("key `{key}`: cannot open member: {e}")))?;
         // The declared size only sizes the first allocation (capped, since the header may
         // lie); the buffer grows with what actually decompresses.
         let mut bytes = Vec::with_capacity((file.size() as usize).min(64 << 20));
-        file.read_to_end(&mut bytes).map_err(|e| Error::format(&name, format!("key `{key}`: cannot decompress member: {e}")))?;
+        file.read_to_end(&mut bytes)
+            .map_err(|e| Error::format(&name, format!("key `{key}`: cannot decompress member: {e}")))?;
         let header = parse_npy_header(&bytes).map_err(|p| Error::format(&name, format!("key `{key}`: {p}")))?;
         Ok(Some((header, bytes)))
     }
@@ -95,7 +100,12 @@ impl<'a> NpzArchive<'a> {
 
     /// A floating-point (f4/f8) or integer array as `f32`, with its shape checked against
     /// `expected` (named sizes are bound in `dims`).
-    pub fn f32_array(&mut self, key: &str, expected: &[Dim], dims: &mut Vec<(&'static str, usize)>) -> Result<ArrayD<f32>> {
+    pub fn f32_array(
+        &mut self,
+        key: &str,
+        expected: &[Dim],
+        dims: &mut Vec<(&'static str, usize)>,
+    ) -> Result<ArrayD<f32>> {
         let want = expected_text(expected, dims, "float");
         let (h, bytes) = self.required(key, &want)?;
         check_shape(&self.name, key, &h, expected, dims, "float")?;
@@ -103,7 +113,12 @@ impl<'a> NpzArchive<'a> {
     }
 
     /// An integer array as `i64` (any signed or unsigned integer dtype).
-    pub fn i64_array(&mut self, key: &str, expected: &[Dim], dims: &mut Vec<(&'static str, usize)>) -> Result<ArrayD<i64>> {
+    pub fn i64_array(
+        &mut self,
+        key: &str,
+        expected: &[Dim],
+        dims: &mut Vec<(&'static str, usize)>,
+    ) -> Result<ArrayD<i64>> {
         let want = expected_text(expected, dims, "integer");
         let (h, bytes) = self.required(key, &want)?;
         check_shape(&self.name, key, &h, expected, dims, "integer")?;
@@ -123,7 +138,11 @@ impl<'a> NpzArchive<'a> {
                     .chunks_exact(4)
                     .map(|c| {
                         let a = [c[0], c[1], c[2], c[3]];
-                        if le { u32::from_le_bytes(a) } else { u32::from_be_bytes(a) }
+                        if le {
+                            u32::from_le_bytes(a)
+                        } else {
+                            u32::from_be_bytes(a)
+                        }
                     })
                     .take_while(|&c| c != 0)
                     .map(|c| char::from_u32(c).unwrap_or('\u{fffd}'))
@@ -169,7 +188,14 @@ fn expected_text(expected: &[Dim], dims: &[(&'static str, usize)], kind: &str) -
     format!("{kind} array of shape ({})", parts.join(", "))
 }
 
-fn check_shape(file: &str, key: &str, h: &NpyHeader, expected: &[Dim], dims: &mut Vec<(&'static str, usize)>, kind: &str) -> Result<()> {
+fn check_shape(
+    file: &str,
+    key: &str,
+    h: &NpyHeader,
+    expected: &[Dim],
+    dims: &mut Vec<(&'static str, usize)>,
+    kind: &str,
+) -> Result<()> {
     let want = expected_text(expected, dims, kind);
     let fail = || Error::key(file, key, want.clone(), h.describe());
     if h.shape.len() != expected.len() {
@@ -207,7 +233,9 @@ pub fn parse_npy_header(bytes: &[u8]) -> std::result::Result<NpyHeader, String> 
     }
     let (len, start) = match bytes.get(6) {
         Some(1) if bytes.len() >= 10 => (u16::from_le_bytes([bytes[8], bytes[9]]) as usize, 10),
-        Some(2 | 3) if bytes.len() >= 12 => (u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]) as usize, 12),
+        Some(2 | 3) if bytes.len() >= 12 => {
+            (u32::from_le_bytes([bytes[8], bytes[9], bytes[10], bytes[11]]) as usize, 12)
+        }
         _ => return Err("truncated or unknown .npy header version".into()),
     };
     let text = bytes.get(start..start + len).ok_or("truncated .npy header")?;
@@ -225,7 +253,10 @@ pub fn parse_npy_header(bytes: &[u8]) -> std::result::Result<NpyHeader, String> 
         })
         .ok_or(".npy header has no descr")?;
     let fortran_order = field("fortran_order").map(|r| r.starts_with("True")).unwrap_or(false);
-    let shape_text = field("shape").and_then(|r| r.strip_prefix('(')).and_then(|r| r.split(')').next()).ok_or(".npy header has no shape")?;
+    let shape_text = field("shape")
+        .and_then(|r| r.strip_prefix('('))
+        .and_then(|r| r.split(')').next())
+        .ok_or(".npy header has no shape")?;
     let shape = shape_text
         .split(',')
         .map(str::trim)
@@ -236,7 +267,8 @@ pub fn parse_npy_header(bytes: &[u8]) -> std::result::Result<NpyHeader, String> 
 }
 
 fn decode_f32(file: &str, key: &str, h: &NpyHeader, bytes: &[u8], want: &str) -> Result<ArrayD<f32>> {
-    let bad = |e: ndarray_npy::ReadNpyError| Error::format(file, format!("key `{key}`: cannot decode {}: {e}", h.describe()));
+    let bad =
+        |e: ndarray_npy::ReadNpyError| Error::format(file, format!("key `{key}`: cannot decode {}: {e}", h.describe()));
     macro_rules! conv {
         ($t:ty) => {
             ArrayD::<$t>::read_npy(bytes).map_err(bad)?.mapv(|v| v as f32)
@@ -262,7 +294,8 @@ fn decode_f32(file: &str, key: &str, h: &NpyHeader, bytes: &[u8], want: &str) ->
 }
 
 fn decode_i64(file: &str, key: &str, h: &NpyHeader, bytes: &[u8], want: &str) -> Result<ArrayD<i64>> {
-    let bad = |e: ndarray_npy::ReadNpyError| Error::format(file, format!("key `{key}`: cannot decode {}: {e}", h.describe()));
+    let bad =
+        |e: ndarray_npy::ReadNpyError| Error::format(file, format!("key `{key}`: cannot decode {}: {e}", h.describe()));
     macro_rules! conv {
         ($t:ty) => {
             ArrayD::<$t>::read_npy(bytes).map_err(bad)?.mapv(|v| v as i64)
@@ -329,13 +362,17 @@ pub fn read_smplx_model_bytes(bytes: &[u8], name: &str) -> Result<SmplxModel> {
         for k in 0..3 {
             let i = row[k];
             if i < 0 || i as usize >= v {
-                return Err(Error::format(name, format!("key `f`: triangle {t} refers to vertex {i}, but v_template has {v} vertices")));
+                return Err(Error::format(
+                    name,
+                    format!("key `f`: triangle {t} refers to vertex {i}, but v_template has {v} vertices"),
+                ));
             }
             tri[k] = i as u32;
         }
         faces.push(tri);
     }
-    let kintree = into_2d(z.i64_array("kintree_table", &[Dim::Is(2), Dim::Any("J")], &mut dims)?, name, "kintree_table")?;
+    let kintree =
+        into_2d(z.i64_array("kintree_table", &[Dim::Is(2), Dim::Any("J")], &mut dims)?, name, "kintree_table")?;
     let j = kintree.ncols();
     let mut parents = Vec::with_capacity(j);
     for (k, &p) in kintree.row(0).iter().enumerate() {
@@ -346,9 +383,11 @@ pub fn read_smplx_model_bytes(bytes: &[u8], name: &str) -> Result<SmplxModel> {
     if parents.iter().filter(|p| p.is_none()).count() != 1 {
         return Err(Error::format(name, "key `kintree_table`: expected exactly one root joint"));
     }
-    let shapedirs = into_3d(z.f32_array("shapedirs", &[Dim::Is(v), Dim::Is(3), Dim::Any("S")], &mut dims)?, name, "shapedirs")?;
+    let shapedirs =
+        into_3d(z.f32_array("shapedirs", &[Dim::Is(v), Dim::Is(3), Dim::Any("S")], &mut dims)?, name, "shapedirs")?;
     let posedirs_p = 9 * (j - 1);
-    let posedirs = into_3d(z.f32_array("posedirs", &[Dim::Is(v), Dim::Is(3), Dim::Is(posedirs_p)], &mut dims)?, name, "posedirs")?;
+    let posedirs =
+        into_3d(z.f32_array("posedirs", &[Dim::Is(v), Dim::Is(3), Dim::Is(posedirs_p)], &mut dims)?, name, "posedirs")?;
     let j_regressor = into_2d(z.f32_array("J_regressor", &[Dim::Is(j), Dim::Is(v)], &mut dims)?, name, "J_regressor")?;
     let weights = into_2d(z.f32_array("weights", &[Dim::Is(v), Dim::Is(j)], &mut dims)?, name, "weights")?;
     let optional_2d = |z: &mut NpzArchive, key: &str| -> Result<Option<Array2<f32>>> {
@@ -369,7 +408,19 @@ pub fn read_smplx_model_bytes(bytes: &[u8], name: &str) -> Result<SmplxModel> {
     };
     let hands_mean_l = optional_1d(&mut z, "hands_meanl")?;
     let hands_mean_r = optional_1d(&mut z, "hands_meanr")?;
-    Ok(SmplxModel { v_template, faces, shapedirs, posedirs, j_regressor, parents, weights, hands_components_l, hands_components_r, hands_mean_l, hands_mean_r })
+    Ok(SmplxModel {
+        v_template,
+        faces,
+        shapedirs,
+        posedirs,
+        j_regressor,
+        parents,
+        weights,
+        hands_components_l,
+        hands_components_r,
+        hands_mean_l,
+        hands_mean_r,
+    })
 }
 
 /// Reads an SMPL-X model file from disk.
@@ -437,7 +488,9 @@ pub fn read_amass_bytes(bytes: &[u8], name: &str) -> Result<AmassMotion> {
     let poses = into_2d(z.f32_array("poses", &[Dim::Any("N"), Dim::Is(165)], &mut dims)?, name, "poses")?;
     let trans = into_2d(z.f32_array("trans", &[Dim::Any("N"), Dim::Is(3)], &mut dims)?, name, "trans")?;
     let betas: Vec<f32> = z.f32_array("betas", &[Dim::Any("B")], &mut dims)?.iter().copied().collect();
-    let mocap_frame_rate = z.scalar("mocap_frame_rate")?.ok_or_else(|| Error::key(name, "mocap_frame_rate", "a scalar frame rate", "no such key"))?;
+    let mocap_frame_rate = z
+        .scalar("mocap_frame_rate")?
+        .ok_or_else(|| Error::key(name, "mocap_frame_rate", "a scalar frame rate", "no such key"))?;
     if !(mocap_frame_rate > 0.0) || !mocap_frame_rate.is_finite() {
         return Err(Error::key(name, "mocap_frame_rate", "a positive frame rate", mocap_frame_rate.to_string()));
     }
@@ -521,7 +574,8 @@ impl NpzBuilder {
 /// int64 with −1 for the root's parent).
 pub fn write_smplx_model_bytes(m: &SmplxModel) -> Result<Vec<u8>> {
     let mut b = NpzBuilder::new();
-    let f = Array2::from_shape_vec((m.faces.len(), 3), m.faces.iter().flatten().copied().collect()).map_err(|e| Error::format("<npz writer>", e.to_string()))?;
+    let f = Array2::from_shape_vec((m.faces.len(), 3), m.faces.iter().flatten().copied().collect())
+        .map_err(|e| Error::format("<npz writer>", e.to_string()))?;
     let j = m.parents.len();
     let mut kintree = Array2::<i64>::zeros((2, j));
     for (k, p) in m.parents.iter().enumerate() {
@@ -557,7 +611,11 @@ pub fn write_amass_bytes(m: &AmassMotion) -> Result<Vec<u8>> {
     let rate = ndarray::arr0(m.mocap_frame_rate);
     let betas = Array1::from(m.betas.clone());
     let length = ndarray::arr0(m.poses.nrows() as f64 / m.mocap_frame_rate);
-    b.array("poses", &m.poses)?.array("trans", &m.trans)?.array("betas", &betas)?.array("mocap_frame_rate", &rate)?.array("mocap_time_length", &length)?;
+    b.array("poses", &m.poses)?
+        .array("trans", &m.trans)?
+        .array("betas", &betas)?
+        .array("mocap_frame_rate", &rate)?
+        .array("mocap_time_length", &length)?;
     if let Some(g) = &m.gender {
         b.string("gender", g)?;
     }
@@ -653,7 +711,10 @@ mod tests {
         let wrong = Array2::<f32>::zeros((6, 4));
         let b = replace(&bytes, "v_template", |b| b.array("v_template", &wrong).map(|_| ()));
         let e = read_smplx_model_bytes(&b, "model.npz").unwrap_err().to_string();
-        assert!(e.contains("model.npz") && e.contains("`v_template`") && e.contains("(V, 3)") && e.contains("(6, 4)"), "{e}");
+        assert!(
+            e.contains("model.npz") && e.contains("`v_template`") && e.contains("(V, 3)") && e.contains("(6, 4)"),
+            "{e}"
+        );
         let wrong = Array3::<f32>::zeros((5, 3, 4));
         let b = replace(&bytes, "shapedirs", |b| b.array("shapedirs", &wrong).map(|_| ()));
         let e = read_smplx_model_bytes(&b, "model.npz").unwrap_err().to_string();
@@ -744,7 +805,10 @@ mod tests {
         let m = read_smplx_model_bytes(&read("model_compressed.npz"), "model_compressed.npz").unwrap();
         assert_eq!(m.parents, vec![None]);
         let a = read_amass_bytes(&read("amass_stageii.npz"), "amass_stageii.npz").unwrap();
-        assert_eq!((a.frame_count(), a.mocap_frame_rate, a.gender.as_deref(), a.surface_model_type.as_deref()), (4, 120.0, Some("neutral"), Some("smplx")));
+        assert_eq!(
+            (a.frame_count(), a.mocap_frame_rate, a.gender.as_deref(), a.surface_model_type.as_deref()),
+            (4, 120.0, Some("neutral"), Some("smplx"))
+        );
         let e = read_amass_bytes(&read("amass_smplh.npz"), "amass_smplh.npz").unwrap_err().to_string();
         assert!(e.contains("amass_smplh.npz") && e.contains("SMPL-H"), "{e}");
     }

@@ -20,8 +20,9 @@ pub fn read_obj_models_bytes(bytes: &[u8], name: &str) -> Result<Vec<(String, Me
         return Err(Error::format(name, format!("OBJ file is not valid UTF-8 (at byte {})", e.valid_up_to())));
     }
     let mut reader = std::io::BufReader::new(bytes);
-    let (models, _materials) = tobj::load_obj_buf(&mut reader, &load_options(), |_| Err(tobj::LoadError::OpenFileFailed))
-        .map_err(|e| Error::format(name, format!("OBJ: {e}")))?;
+    let (models, _materials) =
+        tobj::load_obj_buf(&mut reader, &load_options(), |_| Err(tobj::LoadError::OpenFileFailed))
+            .map_err(|e| Error::format(name, format!("OBJ: {e}")))?;
     let mut out = Vec::with_capacity(models.len());
     for model in models {
         let m = &model.mesh;
@@ -37,7 +38,8 @@ pub fn read_obj_models_bytes(bytes: &[u8], name: &str) -> Result<Vec<(String, Me
         }
         if m.vertex_color.len() == 3 * n && n > 0 {
             let to_u8 = |c: f32| (c * 255.0).round().clamp(0.0, 255.0) as u8;
-            mesh.colors = Some(m.vertex_color.chunks_exact(3).map(|c| [to_u8(c[0]), to_u8(c[1]), to_u8(c[2]), 255]).collect());
+            mesh.colors =
+                Some(m.vertex_color.chunks_exact(3).map(|c| [to_u8(c[0]), to_u8(c[1]), to_u8(c[2]), 255]).collect());
         }
         out.push((model.name, mesh));
     }
@@ -126,7 +128,9 @@ mod tests {
         // Vertices 2 and 3 appear with two UVs each: 6 + 2 split vertices.
         assert_eq!(m.vertex_count(), 8);
         let uvs = m.uvs.as_ref().unwrap();
-        let at = |p: [f32; 3]| -> Vec<[f32; 2]> { (0..m.vertex_count()).filter(|&i| m.positions[i] == p).map(|i| uvs[i]).collect() };
+        let at = |p: [f32; 3]| -> Vec<[f32; 2]> {
+            (0..m.vertex_count()).filter(|&i| m.positions[i] == p).map(|i| uvs[i]).collect()
+        };
         let mut seam = at([1.0, 0.0, 0.0]);
         seam.sort_by(|a, b| a[0].total_cmp(&b[0]));
         assert_eq!(seam, vec![[0.5, 0.0], [1.0, 0.0]]);
@@ -146,7 +150,13 @@ mod tests {
                 .flatten()
                 .map(|&i| {
                     let i = i as usize;
-                    format!("{:?} {:?} {:?} {:?}", m.positions[i], m.uvs.as_ref().unwrap()[i], m.normals.as_ref().unwrap()[i], m.colors.as_ref().unwrap()[i])
+                    format!(
+                        "{:?} {:?} {:?} {:?}",
+                        m.positions[i],
+                        m.uvs.as_ref().unwrap()[i],
+                        m.normals.as_ref().unwrap()[i],
+                        m.colors.as_ref().unwrap()[i]
+                    )
                 })
                 .collect()
         };

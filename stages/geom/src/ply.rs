@@ -92,10 +92,10 @@ fn parse_header(bytes: &[u8], file: &str) -> Result<Header> {
     if !bytes.starts_with(b"ply\n") && !bytes.starts_with(b"ply\r\n") {
         return Err(Error::format(file, "not a PLY file: it does not start with the magic line `ply`"));
     }
-    let (end, body_start) = find_end_header(bytes)
-        .ok_or_else(|| Error::format(file, "truncated PLY header: no `end_header` line"))?;
-    let text = std::str::from_utf8(&bytes[..end])
-        .map_err(|_| Error::format(file, "PLY header is not valid UTF-8/ASCII"))?;
+    let (end, body_start) =
+        find_end_header(bytes).ok_or_else(|| Error::format(file, "truncated PLY header: no `end_header` line"))?;
+    let text =
+        std::str::from_utf8(&bytes[..end]).map_err(|_| Error::format(file, "PLY header is not valid UTF-8/ASCII"))?;
     let mut encoding = None;
     let mut elements: Vec<Element> = Vec::new();
     for (line_no, line) in text.lines().enumerate().skip(1) {
@@ -208,7 +208,10 @@ struct Body<'a> {
 impl<'a> Body<'a> {
     #[inline]
     fn truncated(&self, element: &str, row: usize) -> Error {
-        Error::format(self.file, format!("truncated PLY body: {element} {row} is incomplete (file has {} bytes)", self.bytes.len()))
+        Error::format(
+            self.file,
+            format!("truncated PLY body: {element} {row} is incomplete (file has {} bytes)", self.bytes.len()),
+        )
     }
 
     #[inline]
@@ -240,7 +243,10 @@ impl<'a> Body<'a> {
         }
         let token = std::str::from_utf8(&b[start..self.pos]).unwrap_or("");
         let value: f64 = token.parse().map_err(|_| {
-            Error::format(self.file, format!("{element} {row}: `{}` is not a number", String::from_utf8_lossy(&b[start..self.pos])))
+            Error::format(
+                self.file,
+                format!("{element} {row}: `{}` is not a number", String::from_utf8_lossy(&b[start..self.pos])),
+            )
         })?;
         if !ty.is_float() && value.fract() != 0.0 {
             return Err(Error::format(self.file, format!("{element} {row}: `{token}` is not an integer")));
@@ -343,9 +349,13 @@ fn read_vertices(element: &Element, body: &mut Body, mesh: &mut Mesh) -> Result<
     let n = element.count;
     // A count larger than the body could hold is a corrupt header; refuse it before
     // allocating for it.
-    let min_row = if body.encoding == Encoding::Ascii { 2 } else { slots.iter().map(|s| s.1.size()).sum::<usize>().max(1) };
+    let min_row =
+        if body.encoding == Encoding::Ascii { 2 } else { slots.iter().map(|s| s.1.size()).sum::<usize>().max(1) };
     if n.saturating_mul(min_row) > body.bytes.len().saturating_sub(body.pos) {
-        return Err(Error::format(file, format!("truncated PLY body: header declares {n} vertices, the file is too short for them")));
+        return Err(Error::format(
+            file,
+            format!("truncated PLY body: header declares {n} vertices, the file is too short for them"),
+        ));
     }
     let has_normals = has(&|s| matches!(s, Slot::Normal(_)));
     let has_colors = has(&|s| matches!(s, Slot::Color(0..=2)));
@@ -382,7 +392,10 @@ fn read_vertices(element: &Element, body: &mut Body, mesh: &mut Mesh) -> Result<
                 Slot::Uv(k) => uv[k] = v as f32,
                 Slot::Label | Slot::Instance => {
                     if v < 0.0 || v > u32::MAX as f64 {
-                        return Err(Error::format(file, format!("vertex {row}: label/instance {v} is out of the 0..2^32 range")));
+                        return Err(Error::format(
+                            file,
+                            format!("vertex {row}: label/instance {v} is out of the 0..2^32 range"),
+                        ));
                     }
                     if slot == Slot::Label {
                         label = v as u32
@@ -424,12 +437,17 @@ fn read_faces(element: &Element, body: &mut Body, mesh: &mut Mesh) -> Result<()>
     let index_prop = element
         .properties
         .iter()
-        .position(|p| matches!(p.kind, PropKind::List { .. }) && (p.name == "vertex_indices" || p.name == "vertex_index"))
+        .position(|p| {
+            matches!(p.kind, PropKind::List { .. }) && (p.name == "vertex_indices" || p.name == "vertex_index")
+        })
         .ok_or_else(|| Error::format(file, "PLY face element has no `vertex_indices` list property"))?;
     let n = element.count;
     let min_row = if body.encoding == Encoding::Ascii { 2 } else { 1 };
     if n.saturating_mul(min_row) > body.bytes.len().saturating_sub(body.pos) {
-        return Err(Error::format(file, format!("truncated PLY body: header declares {n} faces, the file is too short for them")));
+        return Err(Error::format(
+            file,
+            format!("truncated PLY body: header declares {n} faces, the file is too short for them"),
+        ));
     }
     let mut triangles = Vec::with_capacity(n);
     let mut corners: Vec<u32> = Vec::with_capacity(8);
@@ -443,7 +461,10 @@ fn read_faces(element: &Element, body: &mut Body, mesh: &mut Mesh) -> Result<()>
                 PropKind::List { count, item } => {
                     let len = body.read_count(count, "face", row)?;
                     if len < 3 {
-                        return Err(Error::format(file, format!("face {row} has {len} vertices; a face needs at least 3")));
+                        return Err(Error::format(
+                            file,
+                            format!("face {row} has {len} vertices; a face needs at least 3"),
+                        ));
                     }
                     if item.is_float() {
                         return Err(Error::format(file, "PLY face vertex_indices must have an integer item type"));
@@ -452,7 +473,10 @@ fn read_faces(element: &Element, body: &mut Body, mesh: &mut Mesh) -> Result<()>
                     for _ in 0..len {
                         let v = body.read(item, "face", row)?;
                         if v < 0.0 || v > u32::MAX as f64 {
-                            return Err(Error::format(file, format!("face {row} has a negative or too large vertex index {v}")));
+                            return Err(Error::format(
+                                file,
+                                format!("face {row} has a negative or too large vertex index {v}"),
+                            ));
                         }
                         corners.push(v as u32);
                     }
@@ -524,7 +548,10 @@ pub fn write_ply_bytes_with(mesh: &Mesh, layout: PlyLayout) -> Result<Vec<u8>> {
             None => return Err(Error::format(file, "the ScanNet labels PLY layout needs vertex labels")),
             Some(l) => {
                 if let Some((v, &bad)) = l.iter().enumerate().find(|(_, &x)| x > u16::MAX as u32) {
-                    return Err(Error::format(file, format!("vertex {v} has label {bad}, which does not fit the ushort label of ScanNet")));
+                    return Err(Error::format(
+                        file,
+                        format!("vertex {v} has label {bad}, which does not fit the ushort label of ScanNet"),
+                    ));
                 }
             }
         }
@@ -562,7 +589,12 @@ fn encode(
         h += "property uint instance\n";
     }
     h += &format!("element face {}\nproperty list uchar int vertex_indices\nend_header\n", mesh.triangles.len());
-    let row = 12 + normals.map_or(0, |_| 12) + colors.map_or(0, |_| 4) + uvs.map_or(0, |_| 8) + labels.map_or(0, |_| 4) + instances.map_or(0, |_| 4);
+    let row = 12
+        + normals.map_or(0, |_| 12)
+        + colors.map_or(0, |_| 4)
+        + uvs.map_or(0, |_| 8)
+        + labels.map_or(0, |_| 4)
+        + instances.map_or(0, |_| 4);
     let mut out = Vec::with_capacity(h.len() + n * row + mesh.triangles.len() * 13);
     out.extend_from_slice(h.as_bytes());
     for i in 0..n {
@@ -659,7 +691,9 @@ mod tests {
         let text = String::from_utf8_lossy(&mesh_ply);
         assert!(text.contains("element vertex 4\nproperty float x\nproperty float y\nproperty float z\nproperty uchar red\nproperty uchar green\nproperty uchar blue\nproperty uchar alpha\nelement face 2\nproperty list uchar int vertex_indices\nend_header\n"));
         let labels_ply = write_ply_bytes_with(&m, PlyLayout::ScanNetLabels).unwrap();
-        assert!(String::from_utf8_lossy(&labels_ply).contains("property uchar alpha\nproperty ushort label\nelement face"));
+        assert!(
+            String::from_utf8_lossy(&labels_ply).contains("property uchar alpha\nproperty ushort label\nelement face")
+        );
         let back = read_ply_bytes(&labels_ply, "labels.ply").unwrap();
         assert_eq!(back.labels, m.labels);
         assert_eq!(back.colors, m.colors);
@@ -745,7 +779,8 @@ mod tests {
         assert!(err.contains("oor.ply") && err.contains("vertex 3"), "{err}");
         let neg = oor.replace("3 0 1 3", "3 0 -1 2");
         assert!(read_ply_bytes(neg.as_bytes(), "neg.ply").unwrap_err().to_string().contains("negative"));
-        let zero = format!("{head}element face 0\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n1 0 0\n0 1 0\n");
+        let zero =
+            format!("{head}element face 0\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n1 0 0\n0 1 0\n");
         let err = read_ply_bytes(zero.as_bytes(), "zero.ply").unwrap_err().to_string();
         assert!(err.contains("zero.ply") && err.contains("no triangles"), "{err}");
     }
@@ -793,7 +828,9 @@ mod tests {
             // Values every type holds exactly: small non-negative integers.
             let pos: Vec<[f32; 3]> = (0..n).map(|_| [0, 1, 2].map(|_| rng.random_range(0..100) as f32)).collect();
             let labels: Vec<u32> = (0..n).map(|_| rng.random_range(0..100)).collect();
-            let tris: Vec<Vec<u32>> = (0..rng.random_range(1..6)).map(|_| (0..rng.random_range(3..6)).map(|_| rng.random_range(0..n as u32)).collect()).collect();
+            let tris: Vec<Vec<u32>> = (0..rng.random_range(1..6))
+                .map(|_| (0..rng.random_range(3..6)).map(|_| rng.random_range(0..n as u32)).collect())
+                .collect();
             let mut props: Vec<(&str, &str)> = vec![("x", ""), ("y", ""), ("z", ""), ("label", ""), ("extra", "")];
             for p in props.iter_mut() {
                 p.1 = scalar_types[rng.random_range(0..scalar_types.len())];
@@ -862,7 +899,8 @@ mod tests {
                 }
                 meshes.push(read_ply_bytes(&out, name).unwrap_or_else(|e| panic!("case {case}: {e}")));
             }
-            let expected_tris: Vec<[u32; 3]> = tris.iter().flat_map(|t| (1..t.len() - 1).map(move |j| [t[0], t[j], t[j + 1]])).collect();
+            let expected_tris: Vec<[u32; 3]> =
+                tris.iter().flat_map(|t| (1..t.len() - 1).map(move |j| [t[0], t[j], t[j + 1]])).collect();
             for m in &meshes {
                 assert_eq!(m.positions, pos, "case {case}");
                 assert_eq!(m.labels.as_ref(), Some(&labels), "case {case}");

@@ -80,14 +80,17 @@ struct SegGroup {
 }
 
 fn parse_json<T: serde::de::DeserializeOwned>(bytes: &[u8], file: &str) -> Result<T> {
-    let text = std::str::from_utf8(bytes).map_err(|e| Error::format(file, format!("not valid UTF-8 (at byte {})", e.valid_up_to())))?;
+    let text = std::str::from_utf8(bytes)
+        .map_err(|e| Error::format(file, format!("not valid UTF-8 (at byte {})", e.valid_up_to())))?;
     let de = &mut serde_json::Deserializer::from_str(text);
-    serde_path_to_error::deserialize(de).map_err(|e| Error::format(file, format!("malformed JSON at `{}`: {}", e.path(), e.inner())))
+    serde_path_to_error::deserialize(de)
+        .map_err(|e| Error::format(file, format!("malformed JSON at `{}`: {}", e.path(), e.inner())))
 }
 
 /// Parses the `axisAlignment = m00 ... m33` line of a scene `.txt`; `None` when absent.
 pub fn parse_axis_alignment(bytes: &[u8], file: &str) -> Result<Option<[[f32; 4]; 4]>> {
-    let text = std::str::from_utf8(bytes).map_err(|e| Error::format(file, format!("not valid UTF-8 (at byte {})", e.valid_up_to())))?;
+    let text = std::str::from_utf8(bytes)
+        .map_err(|e| Error::format(file, format!("not valid UTF-8 (at byte {})", e.valid_up_to())))?;
     for line in text.lines() {
         let Some((key, value)) = line.split_once('=') else { continue };
         if key.trim() != "axisAlignment" {
@@ -111,10 +114,16 @@ pub fn parse_axis_alignment(bytes: &[u8], file: &str) -> Result<Option<[[f32; 4]
 
 /// Parses `scannetv2-labels.combined.tsv` into raw_category → nyu40id.
 pub fn parse_label_map(bytes: &[u8], file: &str) -> Result<HashMap<String, u32>> {
-    let text = std::str::from_utf8(bytes).map_err(|e| Error::format(file, format!("not valid UTF-8 (at byte {})", e.valid_up_to())))?;
+    let text = std::str::from_utf8(bytes)
+        .map_err(|e| Error::format(file, format!("not valid UTF-8 (at byte {})", e.valid_up_to())))?;
     let mut lines = text.lines();
     let header: Vec<&str> = lines.next().ok_or_else(|| Error::format(file, "empty label map"))?.split('\t').collect();
-    let col = |name: &str| header.iter().position(|h| h.trim() == name).ok_or_else(|| Error::format(file, format!("label map has no `{name}` column")));
+    let col = |name: &str| {
+        header
+            .iter()
+            .position(|h| h.trim() == name)
+            .ok_or_else(|| Error::format(file, format!("label map has no `{name}` column")))
+    };
     let (raw, nyu) = (col("raw_category")?, col("nyu40id")?);
     let mut map = HashMap::new();
     for (i, line) in lines.enumerate() {
@@ -128,7 +137,10 @@ pub fn parse_label_map(bytes: &[u8], file: &str) -> Result<HashMap<String, u32>>
         if n.trim().is_empty() {
             continue;
         }
-        let id = n.trim().parse::<u32>().map_err(|_| Error::format(file, format!("line {}: nyu40id `{n}` is not a number", i + 2)))?;
+        let id = n
+            .trim()
+            .parse::<u32>()
+            .map_err(|_| Error::format(file, format!("line {}: nyu40id `{n}` is not a number", i + 2)))?;
         map.insert(r.trim().to_string(), id);
     }
     Ok(map)
@@ -146,7 +158,10 @@ pub fn load_scannet_scene(files: &ScanNetFiles) -> Result<ScanNetScene> {
         let name = format!("{id}_vh_clean_2.labels.ply");
         let labelled = read_ply_bytes(bytes, &name)?;
         if labelled.vertex_count() != n {
-            return Err(Error::format(&name, format!("has {} vertices but {mesh_name} has {n}", labelled.vertex_count())));
+            return Err(Error::format(
+                &name,
+                format!("has {} vertices but {mesh_name} has {n}", labelled.vertex_count()),
+            ));
         }
         mesh.labels = Some(labelled.labels.ok_or_else(|| Error::format(&name, "no `label` vertex property"))?);
     }
@@ -166,14 +181,23 @@ pub fn load_scannet_scene(files: &ScanNetFiles) -> Result<ScanNetScene> {
     Ok(ScanNetScene { scene_id: id.to_string(), mesh, axis_alignment, instances })
 }
 
-fn aggregation_instances(mesh: &mut Mesh, agg: &[u8], segs: &[u8], label_map: Option<&HashMap<String, u32>>, id: &str) -> Result<Vec<ScanNetInstance>> {
+fn aggregation_instances(
+    mesh: &mut Mesh,
+    agg: &[u8],
+    segs: &[u8],
+    label_map: Option<&HashMap<String, u32>>,
+    id: &str,
+) -> Result<Vec<ScanNetInstance>> {
     let n = mesh.vertex_count();
     let agg_name = format!("{id}.aggregation.json");
     let segs_name = format!("{id}_vh_clean_2.0.010000.segs.json");
     let agg: Aggregation = parse_json(agg, &agg_name)?;
     let segs: Segs = parse_json(segs, &segs_name)?;
     if segs.seg_indices.len() != n {
-        return Err(Error::format(&segs_name, format!("segIndices has {} entries for {n} vertices", segs.seg_indices.len())));
+        return Err(Error::format(
+            &segs_name,
+            format!("segIndices has {} entries for {n} vertices", segs.seg_indices.len()),
+        ));
     }
     let mut seg_to_instance: HashMap<i64, u32> = HashMap::new();
     let mut instances = Vec::with_capacity(agg.seg_groups.len());
@@ -185,7 +209,13 @@ fn aggregation_instances(mesh: &mut Mesh, agg: &[u8], segs: &[u8], label_map: Op
             }
         }
         let nyu40 = label_map.and_then(|m| m.get(&g.label).copied()).unwrap_or(0);
-        instances.push(ScanNetInstance { id: inst, object_id: g.object_id.or(g.id), raw_label: g.label.clone(), nyu40, vertex_count: 0 });
+        instances.push(ScanNetInstance {
+            id: inst,
+            object_id: g.object_id.or(g.id),
+            raw_label: g.label.clone(),
+            nyu40,
+            vertex_count: 0,
+        });
     }
     let per_vertex: Vec<u32> = segs.seg_indices.iter().map(|s| seg_to_instance.get(s).copied().unwrap_or(0)).collect();
     for &i in &per_vertex {
@@ -207,7 +237,8 @@ fn aggregation_instances(mesh: &mut Mesh, agg: &[u8], segs: &[u8], label_map: Op
     }
     // Without a labels PLY, vertex labels come from their instance's mapped label.
     if mesh.labels.is_none() && label_map.is_some() {
-        mesh.labels = Some(per_vertex.iter().map(|&i| if i == 0 { 0 } else { instances[i as usize - 1].nyu40 }).collect());
+        mesh.labels =
+            Some(per_vertex.iter().map(|&i| if i == 0 { 0 } else { instances[i as usize - 1].nyu40 }).collect());
     }
     mesh.instances = Some(per_vertex);
     Ok(instances)
@@ -248,7 +279,13 @@ fn component_instances(mesh: &mut Mesh) -> Vec<ScanNetInstance> {
         let next = ids.len() as u32 + 1;
         let id = *ids.entry(root).or_insert(next);
         if id as usize > instances.len() {
-            instances.push(ScanNetInstance { id, object_id: None, raw_label: String::new(), nyu40: labels[v], vertex_count: 0 });
+            instances.push(ScanNetInstance {
+                id,
+                object_id: None,
+                raw_label: String::new(),
+                nyu40: labels[v],
+                vertex_count: 0,
+            });
         }
         instances[id as usize - 1].vertex_count += 1;
         per_vertex[v] = id;
@@ -291,7 +328,10 @@ mod tests {
         assert_eq!(s.mesh.labels, m.labels);
         assert_eq!(s.mesh.colors, m.colors);
         assert_eq!(s.mesh.instances, Some(vec![1, 1, 1, 1, 2, 2, 2, 2, 3, 3, 3, 3]));
-        assert_eq!(s.instances.iter().map(|i| (i.nyu40, i.vertex_count)).collect::<Vec<_>>(), vec![(7, 4), (5, 4), (2, 4)]);
+        assert_eq!(
+            s.instances.iter().map(|i| (i.nyu40, i.vertex_count)).collect::<Vec<_>>(),
+            vec![(7, 4), (5, 4), (2, 4)]
+        );
         assert!(s.axis_alignment.is_none());
         s.apply_axis_alignment();
         assert_eq!(s.mesh.positions, m.positions);
@@ -301,7 +341,8 @@ mod tests {
     fn aggregation_segments_label_map_and_axis_alignment() {
         let m = scene_mesh();
         let mesh_ply = write_ply_bytes_with(&m, PlyLayout::ScanNetMesh).unwrap();
-        let segs = br#"{"params": {}, "sceneId": "scene0000_00", "segIndices": [10,10,10,10, 20,20,20,20, 30,30,30,30]}"#;
+        let segs =
+            br#"{"params": {}, "sceneId": "scene0000_00", "segIndices": [10,10,10,10, 20,20,20,20, 30,30,30,30]}"#;
         let agg = br#"{"sceneId": "scene0000_00", "appId": "x", "segGroups": [
             {"id": 0, "objectId": 0, "segments": [20], "label": "office chair"},
             {"id": 1, "objectId": 1, "segments": [10], "label": "coffee table"}], "segmentsFile": "x"}"#;
@@ -319,7 +360,10 @@ mod tests {
         let mut s = load_scannet_scene(&f).unwrap();
         assert_eq!(s.mesh.instances, Some(vec![2, 2, 2, 2, 1, 1, 1, 1, 0, 0, 0, 0]));
         assert_eq!(s.mesh.labels, Some(vec![7, 7, 7, 7, 5, 5, 5, 5, 0, 0, 0, 0]));
-        assert_eq!((s.instances[0].raw_label.as_str(), s.instances[0].nyu40, s.instances[0].object_id), ("office chair", 5, Some(0)));
+        assert_eq!(
+            (s.instances[0].raw_label.as_str(), s.instances[0].nyu40, s.instances[0].object_id),
+            ("office chair", 5, Some(0))
+        );
         s.apply_axis_alignment();
         // p' = M p with M = rot90(z) + t(1, 2, 3): (1, 0, 0.7) -> (1, 3, 3.7).
         assert_eq!(s.mesh.positions[1], [1.0, 3.0, 3.7]);
@@ -330,15 +374,33 @@ mod tests {
         let m = scene_mesh();
         let mesh_ply = write_ply_bytes_with(&m, PlyLayout::ScanNetMesh).unwrap();
         let base = ScanNetFiles { scene_id: "scene0001_00", mesh_ply: &mesh_ply, ..Default::default() };
-        let e = load_scannet_scene(&ScanNetFiles { segs_json: Some(b"{\"segIndices\": [1, 2]}"), aggregation_json: Some(b"{\"segGroups\": []}"), ..base }).unwrap_err().to_string();
+        let e = load_scannet_scene(&ScanNetFiles {
+            segs_json: Some(b"{\"segIndices\": [1, 2]}"),
+            aggregation_json: Some(b"{\"segGroups\": []}"),
+            ..base
+        })
+        .unwrap_err()
+        .to_string();
         assert!(e.contains("scene0001_00_vh_clean_2.0.010000.segs.json") && e.contains("2 entries"), "{e}");
-        let e = load_scannet_scene(&ScanNetFiles { segs_json: Some(b"{}"), aggregation_json: Some(b"{\"segGroups\": [}"), ..base }).unwrap_err().to_string();
+        let e = load_scannet_scene(&ScanNetFiles {
+            segs_json: Some(b"{}"),
+            aggregation_json: Some(b"{\"segGroups\": [}"),
+            ..base
+        })
+        .unwrap_err()
+        .to_string();
         assert!(e.contains("scene0001_00.aggregation.json") && e.contains("malformed JSON"), "{e}");
-        let e = load_scannet_scene(&ScanNetFiles { scene_txt: Some(b"axisAlignment = 1 0 0"), ..base }).unwrap_err().to_string();
+        let e = load_scannet_scene(&ScanNetFiles { scene_txt: Some(b"axisAlignment = 1 0 0"), ..base })
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("scene0001_00.txt") && e.contains("16"), "{e}");
-        let e = load_scannet_scene(&ScanNetFiles { mesh_ply: &mesh_ply[..mesh_ply.len() - 5], ..base }).unwrap_err().to_string();
+        let e = load_scannet_scene(&ScanNetFiles { mesh_ply: &mesh_ply[..mesh_ply.len() - 5], ..base })
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("scene0001_00_vh_clean_2.ply") && e.contains("truncated"), "{e}");
-        let e = load_scannet_scene(&ScanNetFiles { label_map_tsv: Some(b"id\tcategory\n"), ..base }).unwrap_err().to_string();
+        let e = load_scannet_scene(&ScanNetFiles { label_map_tsv: Some(b"id\tcategory\n"), ..base })
+            .unwrap_err()
+            .to_string();
         assert!(e.contains("scannetv2-labels.combined.tsv") && e.contains("raw_category"), "{e}");
     }
 }

@@ -11,8 +11,15 @@ use grasp::approach::{ObjectGeom, SceneGeom};
 use grasp::synth::{evaluate, synthesize, GraspSettings, Outcome};
 
 fn item(run: &Path, stage: &str, key: &str) -> pipeline::ItemData {
-    let idx: serde_json::Value = serde_json::from_slice(&std::fs::read(run.join("index").join(format!("{stage}.json"))).expect("index")).expect("json");
-    let it = idx["items"].as_array().unwrap().iter().find(|i| i["item"] == key).unwrap_or_else(|| panic!("{stage}: no item {key}"));
+    let idx: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(run.join("index").join(format!("{stage}.json"))).expect("index"))
+            .expect("json");
+    let it = idx["items"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|i| i["item"] == key)
+        .unwrap_or_else(|| panic!("{stage}: no item {key}"));
     let parts = it["parts"]
         .as_object()
         .unwrap()
@@ -22,7 +29,12 @@ fn item(run: &Path, stage: &str, key: &str) -> pipeline::ItemData {
             (k.clone(), std::sync::Arc::new(std::fs::read(run.join("store").join(&d[..2]).join(d)).expect("blob")))
         })
         .collect();
-    pipeline::ItemData { key: key.into(), digest: it["result"].as_str().unwrap_or_default().into(), parts, metrics: BTreeMap::new() }
+    pipeline::ItemData {
+        key: key.into(),
+        digest: it["result"].as_str().unwrap_or_default().into(),
+        parts,
+        metrics: BTreeMap::new(),
+    }
 }
 
 fn main() -> anyhow::Result<()> {
@@ -31,7 +43,9 @@ fn main() -> anyhow::Result<()> {
     let (run, model_path, key) = (Path::new(&args[1]), Path::new(&args[2]), args[3].as_str());
     let parts_of_key: Vec<&str> = key.split('/').collect();
     let walk = items::Motion::from_parquet(item(run, "walks", key).part("motion.parquet")?)?;
-    let pl = items::PlacementRow::from_parquet(item(run, "placements", &parts_of_key[..3].join("/")).part("placement.parquet")?)?;
+    let pl = items::PlacementRow::from_parquet(
+        item(run, "placements", &parts_of_key[..3].join("/")).part("placement.parquet")?,
+    )?;
     let ps = items::PreparedScene::decode(&item(run, "floors", parts_of_key[0]))?;
     let mesh = geom::gltf_io::read_gltf_bytes(item(run, "objects", parts_of_key[1]).part("object.glb")?, "object")?;
     let object = ObjectGeom::placed(&mesh.positions, &mesh.triangles, pl.translation, pl.yaw)?;

@@ -20,11 +20,17 @@ pub struct ObjectGeom {
 
 impl ObjectGeom {
     /// From object-frame vertices and triangles and the placement (translation, yaw about z).
-    pub fn placed(positions: &[[f32; 3]], triangles: &[[u32; 3]], translation: [f32; 3], yaw: f32) -> anyhow::Result<ObjectGeom> {
+    pub fn placed(
+        positions: &[[f32; 3]],
+        triangles: &[[u32; 3]],
+        translation: [f32; 3],
+        yaw: f32,
+    ) -> anyhow::Result<ObjectGeom> {
         anyhow::ensure!(!triangles.is_empty(), "the object mesh has no triangles");
         let r = DMat3::from_rotation_z(yaw as f64);
         let t = DVec3::new(translation[0] as f64, translation[1] as f64, translation[2] as f64);
-        let world: Vec<DVec3> = positions.iter().map(|p| r * DVec3::new(p[0] as f64, p[1] as f64, p[2] as f64) + t).collect();
+        let world: Vec<DVec3> =
+            positions.iter().map(|p| r * DVec3::new(p[0] as f64, p[1] as f64, p[2] as f64) + t).collect();
         let (mut min, mut max) = (DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY));
         for p in &world {
             min = min.min(*p);
@@ -50,7 +56,12 @@ impl ObjectGeom {
     pub fn normal(&self, p: DVec3) -> DVec3 {
         let h = 1e-3;
         let d = |q: DVec3| self.sdf.distance(q.as_vec3().to_array()) as f64;
-        DVec3::new(d(p + DVec3::X * h) - d(p - DVec3::X * h), d(p + DVec3::Y * h) - d(p - DVec3::Y * h), d(p + DVec3::Z * h) - d(p - DVec3::Z * h)).normalize_or_zero()
+        DVec3::new(
+            d(p + DVec3::X * h) - d(p - DVec3::X * h),
+            d(p + DVec3::Y * h) - d(p - DVec3::Y * h),
+            d(p + DVec3::Z * h) - d(p - DVec3::Z * h),
+        )
+        .normalize_or_zero()
     }
 }
 
@@ -68,7 +79,9 @@ pub struct SceneGeom<'a> {
 impl SceneGeom<'_> {
     pub fn distance(&self, p: DVec3, bound: f64) -> f64 {
         match self.sdf {
-            Some(s) => s.query_within(p.as_vec3().to_array(), (bound * bound) as f32).map_or(bound, |q| q.distance as f64),
+            Some(s) => {
+                s.query_within(p.as_vec3().to_array(), (bound * bound) as f32).map_or(bound, |q| q.distance as f64)
+            }
             None => bound,
         }
     }
@@ -185,10 +198,20 @@ type Placement = (f64, DVec3, DVec3, DMat3, DVec3);
 /// centre fall into. Then for each azimuth the rim's lip (the highest surface point traced
 /// from above along the radius) gets the palm facing down on it, the hand turned either way
 /// along the rim, so that the fingers reach over the outer wall and the thumb into the cavity.
-fn rim_placements(hand: &HandModel, object: &ObjectGeom, shoulder: DVec3, to_body: DVec3, s: &ApproachSettings, placed: &mut Vec<Placement>, why: &mut Discarded) {
+fn rim_placements(
+    hand: &HandModel,
+    object: &ObjectGeom,
+    shoulder: DVec3,
+    to_body: DVec3,
+    s: &ApproachSettings,
+    placed: &mut Vec<Placement>,
+    why: &mut Discarded,
+) {
     let (c, height) = (object.center, object.max.z - object.min.z);
     let above = object.max.z + 0.05;
-    if height <= 0.0 || trace(object, DVec3::new(c.x, c.y, above), DVec3::new(c.x, c.y, object.max.z - 0.3 * height)).is_some() {
+    if height <= 0.0
+        || trace(object, DVec3::new(c.x, c.y, above), DVec3::new(c.x, c.y, object.max.z - 0.3 * height)).is_some()
+    {
         return;
     }
     let reach_r = 0.5 * (object.max.x - object.min.x).max(object.max.y - object.min.y);
@@ -209,7 +232,8 @@ fn rim_placements(hand: &HandModel, object: &ObjectGeom, shoulder: DVec3, to_bod
                 why.no_surface += 1;
                 continue;
             };
-            let (wrist_rot, wrist_pos) = hand.place(surface + DVec3::Z * s.palm_gap_m, DVec3::Z, DVec3::Z.cross(h) * sign);
+            let (wrist_rot, wrist_pos) =
+                hand.place(surface + DVec3::Z * s.palm_gap_m, DVec3::Z, DVec3::Z.cross(h) * sign);
             if wrist_pos.distance(shoulder) > s.max_reach_m {
                 why.out_of_reach += 1;
                 continue;
@@ -241,7 +265,15 @@ impl Examine<'_> {
     /// comes first; a hand that still penetrates, a thumb or palm edge on a flat face, backs
     /// off along the normal by its depth and closes again, twice at most), then checks reach,
     /// penetration and blocking, counting failures in `why`.
-    fn examine(&self, start: HandPose, surface: DVec3, normal: DVec3, pre: f64, close: bool, why: &mut Discarded) -> Option<Candidate> {
+    fn examine(
+        &self,
+        start: HandPose,
+        surface: DVec3,
+        normal: DVec3,
+        pre: f64,
+        close: bool,
+        why: &mut Discarded,
+    ) -> Option<Candidate> {
         let Examine { hand, object, scene, shoulder, s, .. } = *self;
         let all = 0..hand.len();
         // With the exact signed distance, only it decides: voxels a few centimetres wide
@@ -325,7 +357,8 @@ impl Examine<'_> {
         // Prefer many fingertips and the palm in contact, a short reach, facing the body, and
         // a hand clear of the occupied voxels (the filter's scene-penetration measure counts
         // vertices in voxels, which reach up to a voxel above a support surface).
-        let in_voxels = pts.iter().filter(|p| (scene.occupied)(p.as_vec3().to_array())).count() as f64 / pts.len().max(1) as f64;
+        let in_voxels =
+            pts.iter().filter(|p| (scene.occupied)(p.as_vec3().to_array())).count() as f64 / pts.len().max(1) as f64;
         let score = pre - 0.1 * fingertips as f64 - if palm { 0.1 } else { 0.0 } + 2.0 * in_voxels;
         Some(Candidate { hand: closed, surface, normal, contacts, fingertips, palm, score })
     }
@@ -335,7 +368,16 @@ impl Examine<'_> {
 /// goes through the same checks as an analytic placement; with `refine`, the proposed fingers
 /// are closed further onto the object (they open where they penetrate).
 #[allow(clippy::too_many_arguments)]
-pub fn candidates_from(hand: &HandModel, object: &ObjectGeom, scene: &SceneGeom<'_>, shoulder: DVec3, pelvis: DVec3, proposals: &[HandPose], refine: bool, s: &ApproachSettings) -> (Vec<Candidate>, Discarded) {
+pub fn candidates_from(
+    hand: &HandModel,
+    object: &ObjectGeom,
+    scene: &SceneGeom<'_>,
+    shoulder: DVec3,
+    pelvis: DVec3,
+    proposals: &[HandPose],
+    refine: bool,
+    s: &ApproachSettings,
+) -> (Vec<Candidate>, Discarded) {
     let to_body = DVec3::new(pelvis.x - object.center.x, pelvis.y - object.center.y, 0.0).normalize_or(DVec3::X);
     let ctx = Examine { hand, object, scene, shoulder, s };
     let mut why = Discarded::default();
@@ -367,7 +409,14 @@ pub fn candidates_from(hand: &HandModel, object: &ObjectGeom, scene: &SceneGeom<
 
 /// Candidates for grasping `object` with `hand` from a body whose grasping shoulder is at
 /// `shoulder` and whose pelvis is at `pelvis` (final walking pose), best first.
-pub fn candidates(hand: &HandModel, object: &ObjectGeom, scene: &SceneGeom<'_>, shoulder: DVec3, pelvis: DVec3, s: &ApproachSettings) -> (Vec<Candidate>, Discarded) {
+pub fn candidates(
+    hand: &HandModel,
+    object: &ObjectGeom,
+    scene: &SceneGeom<'_>,
+    shoulder: DVec3,
+    pelvis: DVec3,
+    s: &ApproachSettings,
+) -> (Vec<Candidate>, Discarded) {
     let mut out = Vec::new();
     let mut why = Discarded::default();
     let to_body = {

@@ -122,7 +122,9 @@ impl HandModel {
         let finger_dir = (a - palm_normal * a.dot(palm_normal)).normalize();
         let lateral = (b - palm_normal * b.dot(palm_normal) - finger_dir * b.dot(finger_dir)).normalize();
         let nv = model.num_vertices();
-        let v_rest: Vec<DVec3> = (0..nv).map(|v| DVec3::new(shaped.v_shaped[3 * v], shaped.v_shaped[3 * v + 1], shaped.v_shaped[3 * v + 2])).collect();
+        let v_rest: Vec<DVec3> = (0..nv)
+            .map(|v| DVec3::new(shaped.v_shaped[3 * v], shaped.v_shaped[3 * v + 1], shaped.v_shaped[3 * v + 2]))
+            .collect();
         let (hand_set, palm_set, tip_set) = match side {
             Side::Left => (&parts.left_hand, &parts.left_palm, &parts.left_fingertips),
             Side::Right => (&parts.right_hand, &parts.right_palm, &parts.right_fingertips),
@@ -149,9 +151,12 @@ impl HandModel {
             }
             verts.push(HandVertex { index: v, weights, segment: (best.0 > 0).then(|| best.0 - 1) });
         }
-        let pos_of = |list: &[u32]| -> Vec<usize> { list.iter().filter_map(|v| verts.iter().position(|h| h.index == *v)).collect() };
+        let pos_of = |list: &[u32]| -> Vec<usize> {
+            list.iter().filter_map(|v| verts.iter().position(|h| h.index == *v)).collect()
+        };
         let palm = pos_of(palm_set);
-        let palm_center = palm.iter().map(|&i| v_rest[verts[i].index as usize]).sum::<DVec3>() / palm.len().max(1) as f64;
+        let palm_center =
+            palm.iter().map(|&i| v_rest[verts[i].index as usize]).sum::<DVec3>() / palm.len().max(1) as f64;
         let mut tips: [Vec<usize>; 5] = Default::default();
         for i in pos_of(tip_set) {
             if let Some(seg) = verts[i].segment {
@@ -173,7 +178,20 @@ impl HandModel {
                 flex_axis[slot] = u.cross(toward).normalize_or_zero();
             }
         }
-        Ok(HandModel { side, joints, rest, palm_normal, finger_dir, lateral, palm_center, flex_axis, verts, v_rest, palm, tips })
+        Ok(HandModel {
+            side,
+            joints,
+            rest,
+            palm_normal,
+            finger_dir,
+            lateral,
+            palm_center,
+            flex_axis,
+            verts,
+            v_rest,
+            palm,
+            tips,
+        })
     }
 
     /// Number of hand vertices.
@@ -206,7 +224,11 @@ impl HandModel {
             let mut parent = 0usize;
             for k in 0..3 {
                 let slot = 1 + 3 * f + k;
-                let aa = DVec3::new(pose.fingers[3 * (slot - 1)], pose.fingers[3 * (slot - 1) + 1], pose.fingers[3 * (slot - 1) + 2]);
+                let aa = DVec3::new(
+                    pose.fingers[3 * (slot - 1)],
+                    pose.fingers[3 * (slot - 1) + 1],
+                    pose.fingers[3 * (slot - 1) + 2],
+                );
                 let local = body::rotation::axis_angle_to_matrix(aa);
                 let (pr, pp) = out[parent];
                 out[slot] = (pr * local, pp + pr * (self.rest[slot] - self.rest[parent]));
@@ -259,7 +281,10 @@ impl HandModel {
                 let start = DVec3::from_slice(&out.fingers[3 * slot..3 * slot + 3]).dot(axis);
                 // Every other vertex of the moving segments: the surface is sampled at about
                 // 3 mm, finer than the contact gap tolerance of the later checks.
-                let moving: Vec<usize> = (0..self.verts.len()).filter(|&i| self.verts[i].segment.is_some_and(|g| g / 3 == f && g >= slot)).step_by(2).collect();
+                let moving: Vec<usize> = (0..self.verts.len())
+                    .filter(|&i| self.verts[i].segment.is_some_and(|g| g / 3 == f && g >= slot))
+                    .step_by(2)
+                    .collect();
                 if moving.is_empty() {
                     continue;
                 }

@@ -46,15 +46,24 @@ impl OnnxGraspModel {
     /// Loads a model from its bytes (`name` for messages) and checks its input and outputs.
     pub fn from_bytes(bytes: &[u8], name: &str) -> anyhow::Result<OnnxGraspModel> {
         let env = onnxrt::runtime()?;
-        let describe = |what: &str| format!("{name}: the grasp-model contract (points [1,N,3] f32 -> wrist [1,K,4,4] f32, hand_pose [1,K,45] f32) is not met: {what}");
+        let describe = |what: &str| {
+            format!("{name}: the grasp-model contract (points [1,N,3] f32 -> wrist [1,K,4,4] f32, hand_pose [1,K,45] f32) is not met: {what}")
+        };
         // One thread per session: the engine already runs one task per core.
-        let mut builder = Session::builder(env).map_err(|e| anyhow!("{name}: {e}"))?.with_intra_threads(1).map_err(|e| anyhow!("{name}: {e}"))?;
-        let session = builder.commit_from_memory(bytes).map_err(|e| anyhow!("{name} is not a model ONNX Runtime can load: {e}"))?;
+        let mut builder = Session::builder(env)
+            .map_err(|e| anyhow!("{name}: {e}"))?
+            .with_intra_threads(1)
+            .map_err(|e| anyhow!("{name}: {e}"))?;
+        let session = builder
+            .commit_from_memory(bytes)
+            .map_err(|e| anyhow!("{name} is not a model ONNX Runtime can load: {e}"))?;
         let Some(input) = session.inputs().iter().find(|i| i.name() == "points") else {
             bail!(describe("no input `points`"));
         };
         let points = match input.dtype() {
-            ValueType::Tensor { ty: TensorElementType::Float32, shape, .. } if shape.len() == 3 && (shape[2] == 3 || shape[2] < 0) => {
+            ValueType::Tensor { ty: TensorElementType::Float32, shape, .. }
+                if shape.len() == 3 && (shape[2] == 3 || shape[2] < 0) =>
+            {
                 if shape[1] > 0 {
                     shape[1] as usize
                 } else {
@@ -80,22 +89,42 @@ impl OnnxGraspModel {
         ensure!(points.len() == self.points, "{name}: {} points given, the model takes {}", points.len(), self.points);
         let flat: Vec<f32> = points.iter().flatten().copied().collect();
         let input = Tensor::from_array(([1usize, points.len(), 3], flat)).map_err(|e| anyhow!("{name}: {e}"))?;
-        let outputs = self.session.run(ort::inputs!["points" => input]).map_err(|e| anyhow!("{name}: running the grasp model: {e}"))?;
-        let (ws, wrist) = outputs["wrist"].try_extract_tensor::<f32>().map_err(|e| anyhow!("{name}: output wrist: {e}"))?;
-        let (hs, hand) = outputs["hand_pose"].try_extract_tensor::<f32>().map_err(|e| anyhow!("{name}: output hand_pose: {e}"))?;
+        let outputs = self
+            .session
+            .run(ort::inputs!["points" => input])
+            .map_err(|e| anyhow!("{name}: running the grasp model: {e}"))?;
+        let (ws, wrist) =
+            outputs["wrist"].try_extract_tensor::<f32>().map_err(|e| anyhow!("{name}: output wrist: {e}"))?;
+        let (hs, hand) =
+            outputs["hand_pose"].try_extract_tensor::<f32>().map_err(|e| anyhow!("{name}: output hand_pose: {e}"))?;
         let (ws, hs): (Vec<i64>, Vec<i64>) = (ws.iter().copied().collect(), hs.iter().copied().collect());
-        ensure!(ws.len() == 4 && ws[0] == 1 && ws[2] == 4 && ws[3] == 4 && ws[1] >= 1, "{name}: output wrist has shape {ws:?}, expected [1, K, 4, 4]");
+        ensure!(
+            ws.len() == 4 && ws[0] == 1 && ws[2] == 4 && ws[3] == 4 && ws[1] >= 1,
+            "{name}: output wrist has shape {ws:?}, expected [1, K, 4, 4]"
+        );
         let k = ws[1] as usize;
         ensure!(hs == [1, k as i64, 45], "{name}: output hand_pose has shape {hs:?}, expected [1, {k}, 45]");
         let mut out = Vec::with_capacity(k);
         for i in 0..k {
             let m = &wrist[16 * i..16 * i + 16];
             let v = |r: usize, c: usize| m[4 * r + c] as f64;
-            ensure!(m.iter().all(|x| x.is_finite()) && hand[45 * i..45 * i + 45].iter().all(|x| x.is_finite()), "{name}: proposal {i} holds a non-finite value");
-            let rot = DMat3::from_cols(DVec3::new(v(0, 0), v(1, 0), v(2, 0)), DVec3::new(v(0, 1), v(1, 1), v(2, 1)), DVec3::new(v(0, 2), v(1, 2), v(2, 2)));
+            ensure!(
+                m.iter().all(|x| x.is_finite()) && hand[45 * i..45 * i + 45].iter().all(|x| x.is_finite()),
+                "{name}: proposal {i} holds a non-finite value"
+            );
+            let rot = DMat3::from_cols(
+                DVec3::new(v(0, 0), v(1, 0), v(2, 0)),
+                DVec3::new(v(0, 1), v(1, 1), v(2, 1)),
+                DVec3::new(v(0, 2), v(1, 2), v(2, 2)),
+            );
             // A rotation, to a tolerance a float32 export keeps.
-            let ortho = (rot.transpose() * rot - DMat3::IDENTITY).to_cols_array().iter().map(|x| x.abs()).fold(0.0, f64::max);
-            ensure!(ortho < 1e-3 && rot.determinant() > 0.0, "{name}: proposal {i}'s wrist rotation is not a rotation (|RᵀR - I| = {ortho:.2e}, det {:.3})", rot.determinant());
+            let ortho =
+                (rot.transpose() * rot - DMat3::IDENTITY).to_cols_array().iter().map(|x| x.abs()).fold(0.0, f64::max);
+            ensure!(
+                ortho < 1e-3 && rot.determinant() > 0.0,
+                "{name}: proposal {i}'s wrist rotation is not a rotation (|RᵀR - I| = {ortho:.2e}, det {:.3})",
+                rot.determinant()
+            );
             let mut fingers = [0.0; 45];
             for (f, x) in fingers.iter_mut().zip(&hand[45 * i..45 * i + 45]) {
                 *f = *x as f64;
@@ -108,7 +137,12 @@ impl OnnxGraspModel {
 
 /// `n` points on a triangle mesh, area-weighted, from a seeded generator (the same mesh and
 /// seed give the same points).
-pub fn surface_samples(positions: &[[f32; 3]], triangles: &[[u32; 3]], n: usize, seed: u64) -> anyhow::Result<Vec<[f32; 3]>> {
+pub fn surface_samples(
+    positions: &[[f32; 3]],
+    triangles: &[[u32; 3]],
+    n: usize,
+    seed: u64,
+) -> anyhow::Result<Vec<[f32; 3]>> {
     let p = |i: u32| DVec3::from(positions[i as usize].map(|x| x as f64));
     let mut cumulative = Vec::with_capacity(triangles.len());
     let mut total = 0.0;

@@ -80,7 +80,14 @@ pub struct SolveSettings {
 
 impl Default for SolveSettings {
     fn default() -> Self {
-        SolveSettings { iterations: 25, body_samples: 625, scene_margin_m: 0.005, object_margin_m: 0.001, contact_band_m: 0.004, weights: SolveWeights::default() }
+        SolveSettings {
+            iterations: 25,
+            body_samples: 625,
+            scene_margin_m: 0.005,
+            object_margin_m: 0.001,
+            contact_band_m: 0.004,
+            weights: SolveWeights::default(),
+        }
     }
 }
 
@@ -114,7 +121,12 @@ fn joint_prior(name: &str, grasp_side: &str) -> (f64, f64) {
 /// so that the rest arm points down (model frame, -y) and 10° out, elbow and wrist straight.
 /// A swinging arm frozen mid-swing would reach into furniture next to the object during the
 /// transition; a person reaching relaxes the other arm.
-pub fn relaxed_free_arm(model: &BodyModel, shaped: &ShapedBody, pose: &[f64; 165], grasping: crate::hand::Side) -> anyhow::Result<[f64; 165]> {
+pub fn relaxed_free_arm(
+    model: &BodyModel,
+    shaped: &ShapedBody,
+    pose: &[f64; 165],
+    grasping: crate::hand::Side,
+) -> anyhow::Result<[f64; 165]> {
     let free = match grasping {
         crate::hand::Side::Left => "right",
         crate::hand::Side::Right => "left",
@@ -298,7 +310,15 @@ impl<'a> Problem<'a> {
                 } else {
                     let h = 1e-4;
                     let f = |o: DVec3| sdf.distance((p + o).as_vec3().to_array()) as f64;
-                    (d, DVec3::new(f(DVec3::X * h) - f(-DVec3::X * h), f(DVec3::Y * h) - f(-DVec3::Y * h), f(DVec3::Z * h) - f(-DVec3::Z * h)).normalize_or_zero())
+                    (
+                        d,
+                        DVec3::new(
+                            f(DVec3::X * h) - f(-DVec3::X * h),
+                            f(DVec3::Y * h) - f(-DVec3::Y * h),
+                            f(DVec3::Z * h) - f(-DVec3::Z * h),
+                        )
+                        .normalize_or_zero(),
+                    )
                 }
             }
             None => (f64::INFINITY, DVec3::ZERO),
@@ -363,7 +383,14 @@ impl<'a> Problem<'a> {
         let (pose, transl) = self.full_pose(x);
         let s = self.settings;
         let w = &s.weights;
-        let mut rows = Rows { r: Vec::new(), j: Vec::new(), kinds: Vec::new(), kind: "", jac, cols: (0..NVAR).map(|k| self.column(k)).collect() };
+        let mut rows = Rows {
+            r: Vec::new(),
+            j: Vec::new(),
+            kinds: Vec::new(),
+            kind: "",
+            jac,
+            cols: (0..NVAR).map(|k| self.column(k)).collect(),
+        };
         // Every vertex used, once, in one Jacobian call.
         let mut used: Vec<u32> = self.hand_targets.iter().map(|t| t.0).collect();
         used.extend(&a.object);
@@ -374,7 +401,11 @@ impl<'a> Problem<'a> {
         used.dedup();
         let used_usize: Vec<usize> = used.iter().map(|&v| v as usize).collect();
         // Values alone at the point the sets were chosen at come from that forward pass.
-        let vj = if !jac && a.at.as_slice() == x && !a.verts.is_empty() { None } else { Some(self.model.vertex_jacobian(self.shaped, &pose, transl, &used_usize)?) };
+        let vj = if !jac && a.at.as_slice() == x && !a.verts.is_empty() {
+            None
+        } else {
+            Some(self.model.vertex_jacobian(self.shaped, &pose, transl, &used_usize)?)
+        };
         let points: Vec<DVec3> = match &vj {
             Some(vj) => vj.points.clone(),
             None => used.iter().map(|&v| v3(&a.verts[3 * v as usize..])).collect(),
@@ -392,7 +423,10 @@ impl<'a> Problem<'a> {
             }
         }
         // Contact (pull in) and object penetration (push out), along the distance gradient.
-        for (list, weight, target, kind) in [(&a.contact, w.contact, s.contact_band_m, "contact"), (&a.object, w.object_penetration, s.object_margin_m, "object")] {
+        for (list, weight, target, kind) in [
+            (&a.contact, w.contact, s.contact_band_m, "contact"),
+            (&a.object, w.object_penetration, s.object_margin_m, "object"),
+        ] {
             rows.kind = kind;
             for &v in list.iter() {
                 let (d, g) = Self::sdf_grad(&self.object.sdf, pt(v));
@@ -407,7 +441,12 @@ impl<'a> Problem<'a> {
             for &v in &a.scene {
                 let (d, g) = Self::sdf_grad(sdf, pt(v));
                 if d.is_finite() {
-                    rows.push(w.scene_penetration * (d - s.scene_margin_m), &[(row_of(v), g * w.scene_penetration)], vjm, &[]);
+                    rows.push(
+                        w.scene_penetration * (d - s.scene_margin_m),
+                        &[(row_of(v), g * w.scene_penetration)],
+                        vjm,
+                        &[],
+                    );
                 }
             }
         }
@@ -462,7 +501,12 @@ impl<'a> Problem<'a> {
             let lim = self.prior[j - 1].1;
             let u = th / n.max(1e-12);
             let k0 = 3 + 3 * j;
-            rows.push(w.limits * (n - lim), &[], None, &[(k0, w.limits * u.x), (k0 + 1, w.limits * u.y), (k0 + 2, w.limits * u.z)]);
+            rows.push(
+                w.limits * (n - lim),
+                &[],
+                None,
+                &[(k0, w.limits * u.x), (k0 + 1, w.limits * u.y), (k0 + 2, w.limits * u.z)],
+            );
         }
         for k in 0..45 {
             rows.push(w.hand_prior * (x[69 + k] - self.fingers[k]), &[], None, &[(69 + k, w.hand_prior)]);
@@ -545,7 +589,11 @@ impl<'a> Problem<'a> {
     pub fn reaching_guess(&self, wrist_target: DVec3, wrist_rot: DMat3) -> Vec<f64> {
         let mut x = self.initial();
         let s = self.hand.side.name();
-        let (Some(sh), Some(el), Some(wr)) = (joint_index(&format!("{s}_shoulder")), joint_index(&format!("{s}_elbow")), joint_index(&format!("{s}_wrist"))) else {
+        let (Some(sh), Some(el), Some(wr)) = (
+            joint_index(&format!("{s}_shoulder")),
+            joint_index(&format!("{s}_elbow")),
+            joint_index(&format!("{s}_wrist")),
+        ) else {
             return x;
         };
         let (pose, transl) = self.full_pose(&x);
@@ -591,13 +639,21 @@ struct Rows {
 impl Rows {
     /// A row whose Jacobian is a combination of point rows of `jm` (point index, coefficients
     /// of its x, y, z rows) plus direct entries (variable, value).
-    fn push(&mut self, value: f64, combo: &[(usize, DVec3)], jm: Option<&ndarray::Array2<f64>>, extra: &[(usize, f64)]) {
+    fn push(
+        &mut self,
+        value: f64,
+        combo: &[(usize, DVec3)],
+        jm: Option<&ndarray::Array2<f64>>,
+        extra: &[(usize, f64)],
+    ) {
         let cols = std::mem::take(&mut self.cols);
         if let Some(row) = self.raw(value) {
             if let Some(jm) = jm {
                 for (point, c) in combo {
                     for (k, &col) in cols.iter().enumerate() {
-                        row[k] += c.x * jm[[3 * point, col]] + c.y * jm[[3 * point + 1, col]] + c.z * jm[[3 * point + 2, col]];
+                        row[k] += c.x * jm[[3 * point, col]]
+                            + c.y * jm[[3 * point + 1, col]]
+                            + c.z * jm[[3 * point + 2, col]];
                     }
                 }
             }

@@ -14,12 +14,12 @@
 use std::collections::BTreeMap;
 
 use geom::spatial::SignedDistance;
-use pipeline::{Metric, MetricType, Outcome, PlanView, Registry, Shape, Slot, Stage, StageInfo, TaskCtx, TaskSpec};
-use items::Motion;
-use items::PreparedScene;
 use items::cache::{body_model, body_parts, prepared_scene, DigestCache};
 use items::contacts::write_contacts;
+use items::Motion;
+use items::PreparedScene;
 use items::{PlacementRow, SequenceKey};
+use pipeline::{Metric, MetricType, Outcome, PlanView, Registry, Shape, Slot, Stage, StageInfo, TaskCtx, TaskSpec};
 use serde::{Deserialize, Serialize};
 
 use crate::approach::{ObjectGeom, SceneGeom};
@@ -73,7 +73,6 @@ impl Default for GraspParams {
 
 pub struct GraspStage;
 
-
 static OBJECTS: DigestCache<geom::Mesh> = DigestCache::new(16);
 static LOCAL_SCENES: DigestCache<Option<SignedDistance>> = DigestCache::new(8);
 
@@ -103,15 +102,24 @@ pub fn local_scene(ps: &PreparedScene, centre: glam::DVec3, crop: f32) -> Option
 static GRASP_MODELS: DigestCache<std::sync::Mutex<crate::onnx::OnnxGraspModel>> = DigestCache::new(2);
 
 /// The ONNX model's proposals for the object, in the scene frame.
-fn proposals(task: &TaskCtx<'_>, seed: u64, p: &GraspParams, mesh: &geom::Mesh, translation: [f32; 3], yaw: f32) -> anyhow::Result<Vec<crate::hand::HandPose>> {
+fn proposals(
+    task: &TaskCtx<'_>,
+    seed: u64,
+    p: &GraspParams,
+    mesh: &geom::Mesh,
+    translation: [f32; 3],
+    yaw: f32,
+) -> anyhow::Result<Vec<crate::hand::HandPose>> {
     use glam::{DMat3, DVec3};
     let digest = task.file_digest(MODEL_INPUT, &p.model)?.to_string();
     let bytes = task.file(MODEL_INPUT, &p.model)?;
     let name = format!("{MODEL_INPUT}:{}", p.model);
-    let model = GRASP_MODELS.get_or_try(&digest, || crate::onnx::OnnxGraspModel::from_bytes(bytes, &name).map(std::sync::Mutex::new))?;
+    let model = GRASP_MODELS
+        .get_or_try(&digest, || crate::onnx::OnnxGraspModel::from_bytes(bytes, &name).map(std::sync::Mutex::new))?;
     let mut model = model.lock().map_err(|_| anyhow::anyhow!("{name} is unusable after a failed run"))?;
     let (lo, hi) = mesh.bounds().ok_or_else(|| anyhow::anyhow!("the object mesh has no vertices"))?;
-    let centre = DVec3::new(((lo[0] + hi[0]) / 2.0) as f64, ((lo[1] + hi[1]) / 2.0) as f64, ((lo[2] + hi[2]) / 2.0) as f64);
+    let centre =
+        DVec3::new(((lo[0] + hi[0]) / 2.0) as f64, ((lo[1] + hi[1]) / 2.0) as f64, ((lo[2] + hi[2]) / 2.0) as f64);
     let points: Vec<[f32; 3]> = crate::onnx::surface_samples(&mesh.positions, &mesh.triangles, model.points(), seed)?
         .into_iter()
         .map(|q| [q[0] - centre.x as f32, q[1] - centre.y as f32, q[2] - centre.z as f32])
@@ -121,7 +129,11 @@ fn proposals(task: &TaskCtx<'_>, seed: u64, p: &GraspParams, mesh: &geom::Mesh, 
     Ok(model
         .propose(&points)?
         .into_iter()
-        .map(|q| crate::hand::HandPose { wrist_rot: r * q.wrist_rot, wrist_pos: r * (q.wrist_pos + centre) + t, fingers: q.fingers })
+        .map(|q| crate::hand::HandPose {
+            wrist_rot: r * q.wrist_rot,
+            wrist_pos: r * (q.wrist_pos + centre) + t,
+            fingers: q.fingers,
+        })
         .collect())
 }
 
@@ -163,7 +175,10 @@ impl Stage for GraspStage {
             // Reported before anything runs: no runtime, or no model file.
             onnxrt::runtime()?;
             anyhow::ensure!(view.file_exists(MODEL_INPUT, &p.model), "backend = \"onnx\": no file `{}` in the dataset input `{MODEL_INPUT}` (add `{MODEL_INPUT} = \"FOLDER\"` under [inputs])", p.model);
-            anyhow::ensure!(p.settings.hand != crate::synth::HandChoice::Either, "backend = \"onnx\" proposes grasps for one hand: set `hand` to \"left\" or \"right\"");
+            anyhow::ensure!(
+                p.settings.hand != crate::synth::HandChoice::Either,
+                "backend = \"onnx\" proposes grasps for one hand: set `hand` to \"left\" or \"right\""
+            );
         }
         let mut tasks = Vec::new();
         for s in view.upstream("sequences")? {
@@ -193,8 +208,11 @@ impl Stage for GraspStage {
         let ps = prepared_scene(scene_item)?;
         let ps = &*ps;
         let obj_item = task.one("objects")?;
-        let mesh = OBJECTS.get_or_try(&obj_item.digest, || geom::gltf_io::read_gltf_bytes(obj_item.part("object.glb")?, &obj_item.key).map_err(anyhow::Error::from))?;
-        let object = ObjectGeom::placed(&mesh.positions, &mesh.triangles, pl.translation, pl.yaw).map_err(|e| anyhow::anyhow!("object `{}`: {e}", obj_item.key))?;
+        let mesh = OBJECTS.get_or_try(&obj_item.digest, || {
+            geom::gltf_io::read_gltf_bytes(obj_item.part("object.glb")?, &obj_item.key).map_err(anyhow::Error::from)
+        })?;
+        let object = ObjectGeom::placed(&mesh.positions, &mesh.triangles, pl.translation, pl.yaw)
+            .map_err(|e| anyhow::anyhow!("object `{}`: {e}", obj_item.key))?;
         let model = body_model(task, &p.model_file)?;
         let parts = body_parts(task, &p.model_file)?;
         let betas: Vec<f64> = walk.betas.iter().map(|&b| b as f64).collect();
@@ -209,7 +227,8 @@ impl Stage for GraspStage {
         // walk to the same placement.
         let pl_digest = &task.one("placements")?.digest;
         let local_key = format!("{}/{}/{}", scene_item.digest, pl_digest, p.scene_crop_m);
-        let local = LOCAL_SCENES.get_or_try(&local_key, || Ok::<_, anyhow::Error>(local_scene(ps, object.center, p.scene_crop_m)))?;
+        let local = LOCAL_SCENES
+            .get_or_try(&local_key, || Ok::<_, anyhow::Error>(local_scene(ps, object.center, p.scene_crop_m)))?;
         let occupied = |q: [f32; 3]| ps.occupied(q);
         let floor = |x: f32, y: f32| ps.floor.at(x, y);
         let scene = SceneGeom { occupied: &occupied, floor: &floor, sdf: local.as_ref().as_ref() };
@@ -218,15 +237,15 @@ impl Stage for GraspStage {
             CandidateBackend::Onnx => Some(proposals(task, sample_seed, p, &mesh, pl.translation, pl.yaw)?),
         };
         let props = proposed.as_ref().map(|poses| crate::synth::Proposals { poses, refine_fingers: p.refine_fingers });
-        let world = crate::world::World { model: &model, shaped: &shaped, parts: &parts, object: &object, scene: &scene };
+        let world =
+            crate::world::World { model: &model, shaped: &shaped, parts: &parts, object: &object, scene: &scene };
         let result = crate::synth::synthesize_with(&world, pose, transl, &p.settings, props)?;
         let gm = match &result {
             crate::synth::Outcome::Accepted(g) => g.metrics.clone(),
             crate::synth::Outcome::Rejected { metrics, .. } => metrics.clone(),
         };
-        let mut out = Outcome::ok()
-            .metric("candidates", gm.candidates)
-            .metric("candidates_solved", gm.candidates_solved);
+        let mut out =
+            Outcome::ok().metric("candidates", gm.candidates).metric("candidates_solved", gm.candidates_solved);
         if gm.candidates_solved > 0 {
             out = out
                 .metric("scene_penetration_pct", gm.scene_penetration_pct)
@@ -238,8 +257,12 @@ impl Stage for GraspStage {
                 .metric("restarts", gm.restarts)
                 .metric("hand_target_rms_m", gm.hand_target_rms_m);
         }
-        let passthrough: BTreeMap<String, pipeline::MetricValue> =
-            seq.metrics.iter().filter(|(k, _)| *k == "end_distance_m" || *k == "facing_deg").map(|(k, v)| (k.clone(), v.clone())).collect();
+        let passthrough: BTreeMap<String, pipeline::MetricValue> = seq
+            .metrics
+            .iter()
+            .filter(|(k, _)| *k == "end_distance_m" || *k == "facing_deg")
+            .map(|(k, v)| (k.clone(), v.clone()))
+            .collect();
         out.metrics.extend(passthrough);
         match result {
             crate::synth::Outcome::Accepted(g) => {
@@ -250,7 +273,12 @@ impl Stage for GraspStage {
                     betas: walk.betas,
                 };
                 if let Some((pp, pt)) = &g.pregrasp {
-                    let pre = Motion { fps: walk.fps, poses: vec![pp.map(|v| v as f32)], transl: vec![pt.map(|v| v as f32)], betas: walk.betas };
+                    let pre = Motion {
+                        fps: walk.fps,
+                        poses: vec![pp.map(|v| v as f32)],
+                        transl: vec![pt.map(|v| v as f32)],
+                        betas: walk.betas,
+                    };
                     out = out.part("pregrasp.parquet", pre.to_parquet()?);
                 }
                 Ok(out

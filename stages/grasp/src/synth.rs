@@ -125,7 +125,13 @@ impl Posed {
 }
 
 /// The grasp-frame metrics of a pose (module docs).
-pub fn evaluate(w: &World<'_>, hand: &HandModel, full_pose: &[f64; 165], transl: [f64; 3], s: &GraspSettings) -> anyhow::Result<GraspMetrics> {
+pub fn evaluate(
+    w: &World<'_>,
+    hand: &HandModel,
+    full_pose: &[f64; 165],
+    transl: [f64; 3],
+    s: &GraspSettings,
+) -> anyhow::Result<GraspMetrics> {
     let World { model, shaped, parts, object, scene } = *w;
     let (verts, _) = model.forward(shaped, full_pose, transl)?;
     let posed = Posed { verts };
@@ -182,7 +188,13 @@ fn failures(m: &GraspMetrics, s: &GraspSettings) -> Vec<String> {
 }
 
 /// The hand's world placement in a body pose (wrist frame from the kinematics).
-fn hand_pose_of(model: &BodyModel, shaped: &ShapedBody, hand: &HandModel, full_pose: &[f64; 165], transl: [f64; 3]) -> HandPose {
+fn hand_pose_of(
+    model: &BodyModel,
+    shaped: &ShapedBody,
+    hand: &HandModel,
+    full_pose: &[f64; 165],
+    transl: [f64; 3],
+) -> HandPose {
     let kin = model.kinematics(shaped, full_pose);
     let w = hand.joints[0];
     let o = hand.side.pose_offset();
@@ -225,7 +237,9 @@ fn post_process(w: &World<'_>, hand: &HandModel, pose: &mut [f64; 165], transl: 
     let centre = palm.iter().copied().sum::<DVec3>() / palm.len().max(1) as f64;
     let normal = hp.wrist_rot * hand.palm_normal;
     let mut aligned = None;
-    if let (false, true, Some(q)) = (palm_touches, s.wrist_align_max_deg > 0.0, object.sdf.query(centre.as_vec3().to_array())) {
+    if let (false, true, Some(q)) =
+        (palm_touches, s.wrist_align_max_deg > 0.0, object.sdf.query(centre.as_vec3().to_array()))
+    {
         let c = DVec3::new(q.closest.point[0] as f64, q.closest.point[1] as f64, q.closest.point[2] as f64);
         let want = (c - centre).normalize_or_zero();
         if want != DVec3::ZERO && q.distance > 0.0 {
@@ -253,7 +267,14 @@ fn post_process(w: &World<'_>, hand: &HandModel, pose: &mut [f64; 165], transl: 
 /// The closing above skins the hand without pose correctives; with them a finger can end a
 /// fraction of a millimetre inside the object. Opens the joint of every finger segment that
 /// penetrates in the full forward pass, in small steps, until none does.
-fn settle_fingers(model: &BodyModel, shaped: &ShapedBody, hand: &HandModel, object: &ObjectGeom, pose: &mut [f64; 165], transl: [f64; 3]) {
+fn settle_fingers(
+    model: &BodyModel,
+    shaped: &ShapedBody,
+    hand: &HandModel,
+    object: &ObjectGeom,
+    pose: &mut [f64; 165],
+    transl: [f64; 3],
+) {
     let o = hand.side.pose_offset();
     for _ in 0..15 {
         let Ok((verts, _)) = model.forward(shaped, pose, transl) else { return };
@@ -291,11 +312,20 @@ fn hand_targets(hand: &HandModel, pose: &HandPose, sample: &[usize]) -> Vec<(u32
 /// The pre-grasp pose: from the grasp solution, the hand brought to the candidate's placement
 /// moved back by `pregrasp_m` along the surface normal with the fingers half open, clear of
 /// the scene (the approach path of an accepted candidate is clear by construction).
-fn pregrasp_pose(w: &World<'_>, hand: &HandModel, s: &GraspSettings, walk: ([f64; 165], [f64; 3]), cand: &Candidate, sample: &[usize], grasp_x: &[f64]) -> anyhow::Result<([f64; 165], [f64; 3])> {
+fn pregrasp_pose(
+    w: &World<'_>,
+    hand: &HandModel,
+    s: &GraspSettings,
+    walk: ([f64; 165], [f64; 3]),
+    cand: &Candidate,
+    sample: &[usize],
+    grasp_x: &[f64],
+) -> anyhow::Result<([f64; 165], [f64; 3])> {
     let mut open = cand.hand.clone();
     open.wrist_pos += cand.normal * s.pregrasp_m;
     open.fingers.iter_mut().for_each(|f| *f *= 0.5);
-    let problem = Problem::new(w, hand, &s.solve, walk.0, walk.1, hand_targets(hand, &open, sample), Vec::new(), open.fingers)?;
+    let problem =
+        Problem::new(w, hand, &s.solve, walk.0, walk.1, hand_targets(hand, &open, sample), Vec::new(), open.fingers)?;
     let mut x0 = grasp_x.to_vec();
     x0[69..].copy_from_slice(&open.fingers);
     let sol = problem.solve_free(x0, s.solve.iterations / 2)?;
@@ -303,7 +333,12 @@ fn pregrasp_pose(w: &World<'_>, hand: &HandModel, s: &GraspSettings, walk: ([f64
 }
 
 /// Synthesises a grasp of `w.object` from the final walking pose, with analytic candidates.
-pub fn synthesize(w: &World<'_>, walk_pose: [f64; 165], walk_transl: [f64; 3], s: &GraspSettings) -> anyhow::Result<Outcome> {
+pub fn synthesize(
+    w: &World<'_>,
+    walk_pose: [f64; 165],
+    walk_transl: [f64; 3],
+    s: &GraspSettings,
+) -> anyhow::Result<Outcome> {
     synthesize_with(w, walk_pose, walk_transl, s, None)
 }
 
@@ -316,13 +351,21 @@ pub struct Proposals<'a> {
 
 /// [`synthesize`] with the candidates taken from `proposals` when given (for the one hand
 /// `s.hand` names) instead of the analytic generator.
-pub fn synthesize_with(w: &World<'_>, walk_pose: [f64; 165], walk_transl: [f64; 3], s: &GraspSettings, proposals: Option<Proposals<'_>>) -> anyhow::Result<Outcome> {
+pub fn synthesize_with(
+    w: &World<'_>,
+    walk_pose: [f64; 165],
+    walk_transl: [f64; 3],
+    s: &GraspSettings,
+    proposals: Option<Proposals<'_>>,
+) -> anyhow::Result<Outcome> {
     let World { model, shaped, parts, object, scene } = *w;
     let t0 = Instant::now();
     let sides: &[Side] = match s.hand {
         HandChoice::Right => &[Side::Right],
         HandChoice::Left => &[Side::Left],
-        HandChoice::Either if proposals.is_some() => anyhow::bail!("proposed grasps are for one hand: set `hand` to \"left\" or \"right\""),
+        HandChoice::Either if proposals.is_some() => {
+            anyhow::bail!("proposed grasps are for one hand: set `hand` to \"left\" or \"right\"")
+        }
         HandChoice::Either => &[Side::Right, Side::Left],
     };
     let kin = model.kinematics(shaped, &walk_pose);
@@ -336,7 +379,16 @@ pub fn synthesize_with(w: &World<'_>, walk_pose: [f64; 165], walk_transl: [f64; 
         let shoulder_j = body::joint_index(&format!("{}_shoulder", side.name())).expect("SMPL-X joint");
         let shoulder = kin.world_pos[shoulder_j] + t;
         let (c, why) = match &proposals {
-            Some(p) => crate::approach::candidates_from(&hand, object, scene, shoulder, pelvis, p.poses, p.refine_fingers, &s.approach),
+            Some(p) => crate::approach::candidates_from(
+                &hand,
+                object,
+                scene,
+                shoulder,
+                pelvis,
+                p.poses,
+                p.refine_fingers,
+                &s.approach,
+            ),
             None => candidates(&hand, object, scene, shoulder, pelvis, &s.approach),
         };
         discarded.push(why);
@@ -386,10 +438,21 @@ pub fn synthesize_with(w: &World<'_>, walk_pose: [f64; 165], walk_transl: [f64; 
         m.hand_target_rms_m = rms;
         let fail = failures(&m, s);
         if fail.is_empty() {
-            let pregrasp = if s.pregrasp_m > 0.0 { Some(pregrasp_pose(w, hand, s, (walk_pose, walk_transl), cand, &sample, &sol.x)?) } else { None };
+            let pregrasp = if s.pregrasp_m > 0.0 {
+                Some(pregrasp_pose(w, hand, s, (walk_pose, walk_transl), cand, &sample, &sol.x)?)
+            } else {
+                None
+            };
             m.wall_ms = t0.elapsed().as_secs_f64() * 1e3;
             let intended = cand.contacts.iter().map(|&i| hand.vertex(i)).collect();
-            return Ok(Outcome::Accepted(Box::new(Grasp { side: hand.side, full_pose: pose, transl, intended_contacts: intended, pregrasp, metrics: m })));
+            return Ok(Outcome::Accepted(Box::new(Grasp {
+                side: hand.side,
+                full_pose: pose,
+                transl,
+                intended_contacts: intended,
+                pregrasp,
+                metrics: m,
+            })));
         }
         if best_rejected.as_ref().is_none_or(|b| fail.len() < b.0.len()) {
             best_rejected = Some((fail, m));
@@ -397,5 +460,8 @@ pub fn synthesize_with(w: &World<'_>, walk_pose: [f64; 165], walk_transl: [f64; 
     }
     let (fail, mut m) = best_rejected.expect("a candidate was solved");
     m.wall_ms = t0.elapsed().as_secs_f64() * 1e3;
-    Ok(Outcome::Rejected { reason: format!("every grasp candidate failed its checks; the best: {}", fail.join(", ")), metrics: m })
+    Ok(Outcome::Rejected {
+        reason: format!("every grasp candidate failed its checks; the best: {}", fail.join(", ")),
+        metrics: m,
+    })
 }

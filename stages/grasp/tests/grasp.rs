@@ -70,7 +70,13 @@ fn free_space_grasp_reaches_contact_without_penetration() {
     for (name, at) in [("can", [0.15f32, -0.42, 0.85]), ("bottle", [0.2, -0.4, 0.75]), ("box", [0.1, -0.45, 0.9])] {
         let obj = object(name, at);
         let t = std::time::Instant::now();
-        let out = synthesize(&World { model: &b.model, shaped: &b.shaped, parts: &b.parts, object: &obj, scene: &scene }, pose, transl, &s).unwrap();
+        let out = synthesize(
+            &World { model: &b.model, shaped: &b.shaped, parts: &b.parts, object: &obj, scene: &scene },
+            pose,
+            transl,
+            &s,
+        )
+        .unwrap();
         times.push(t.elapsed().as_secs_f64());
         let g = match out {
             Outcome::Accepted(g) => g,
@@ -79,7 +85,12 @@ fn free_space_grasp_reaches_contact_without_penetration() {
         let m = &g.metrics;
         eprintln!("{name}: {m:?}");
         assert_eq!(m.object_penetration_pct, 0.0, "{name}: no body vertex inside the object");
-        assert!(m.fingertip_contacts >= 3 && m.palm_contact, "{name}: {} fingertips in contact, palm {}", m.fingertip_contacts, m.palm_contact);
+        assert!(
+            m.fingertip_contacts >= 3 && m.palm_contact,
+            "{name}: {} fingertips in contact, palm {}",
+            m.fingertip_contacts,
+            m.palm_contact
+        );
         assert_eq!(m.floor_penetration_pct, 0.0, "{name}");
         assert!(m.hand_target_rms_m < 0.02, "{name}: hand {} m from its candidate", m.hand_target_rms_m);
         assert!(!g.intended_contacts.is_empty());
@@ -107,22 +118,29 @@ fn a_grasp_whose_only_approach_is_blocked_by_a_shelf_is_rejected() {
     // person, open only on the far side, which the forearm cannot reach through the panel.
     let (cx, cy, z0) = (0.15f32, -0.45f32, 0.8f32);
     let panels = [
-        ([cx - 0.15, cy - 0.15, z0 - 0.03], [cx + 0.15, cy + 0.15, z0])      , // bottom
+        ([cx - 0.15, cy - 0.15, z0 - 0.03], [cx + 0.15, cy + 0.15, z0]), // bottom
         ([cx - 0.15, cy - 0.15, z0 + 0.3], [cx + 0.15, cy + 0.15, z0 + 0.33]), // top
-        ([cx - 0.15, cy - 0.15, z0], [cx - 0.12, cy + 0.15, z0 + 0.3]),          // left
-        ([cx + 0.12, cy - 0.15, z0], [cx + 0.15, cy + 0.15, z0 + 0.3]),          // right
-        ([cx - 0.15, cy + 0.12, z0], [cx + 0.15, cy + 0.15, z0 + 0.3]),          // toward the person
+        ([cx - 0.15, cy - 0.15, z0], [cx - 0.12, cy + 0.15, z0 + 0.3]),  // left
+        ([cx + 0.12, cy - 0.15, z0], [cx + 0.15, cy + 0.15, z0 + 0.3]),  // right
+        ([cx - 0.15, cy + 0.12, z0], [cx + 0.15, cy + 0.15, z0 + 0.3]),  // toward the person
     ];
     let shelf = boxes(&panels);
     let sdf = SignedDistance::new(&shelf.positions, &shelf.triangles);
     let inside = move |p: [f32; 3]| panels.iter().any(|(lo, hi)| (0..3).all(|k| p[k] >= lo[k] && p[k] <= hi[k]));
     let scene = SceneGeom { occupied: &inside, floor: &no_floor_below, sdf: Some(&sdf) };
     let obj = object("can", [cx, cy, z0]);
-    let out = synthesize(&World { model: &b.model, shaped: &b.shaped, parts: &b.parts, object: &obj, scene: &scene }, pose, transl, &GraspSettings::default()).unwrap();
+    let out = synthesize(
+        &World { model: &b.model, shaped: &b.shaped, parts: &b.parts, object: &obj, scene: &scene },
+        pose,
+        transl,
+        &GraspSettings::default(),
+    )
+    .unwrap();
     match out {
         Outcome::Rejected { reason, .. } => {
             assert!(reason.contains("blocked by the scene"), "{reason}");
-            let blocked: usize = reason.split(" blocked by the scene").next().and_then(|p| p.rsplit(' ').next()?.parse().ok()).unwrap();
+            let blocked: usize =
+                reason.split(" blocked by the scene").next().and_then(|p| p.rsplit(' ').next()?.parse().ok()).unwrap();
             assert!(blocked > 0, "{reason}");
         }
         Outcome::Accepted(g) => panic!("a grasp through the shelf was accepted: {:?}", g.metrics),
@@ -132,7 +150,14 @@ fn a_grasp_whose_only_approach_is_blocked_by_a_shelf_is_rejected() {
     let sdf = SignedDistance::new(&open.positions, &open.triangles);
     let inside = move |p: [f32; 3]| panels[..4].iter().any(|(lo, hi)| (0..3).all(|k| p[k] >= lo[k] && p[k] <= hi[k]));
     let scene = SceneGeom { occupied: &inside, floor: &no_floor_below, sdf: Some(&sdf) };
-    match synthesize(&World { model: &b.model, shaped: &b.shaped, parts: &b.parts, object: &obj, scene: &scene }, pose, transl, &GraspSettings::default()).unwrap() {
+    match synthesize(
+        &World { model: &b.model, shaped: &b.shaped, parts: &b.parts, object: &obj, scene: &scene },
+        pose,
+        transl,
+        &GraspSettings::default(),
+    )
+    .unwrap()
+    {
         Outcome::Accepted(g) => assert!(g.metrics.scene_penetration_pct <= 3.0, "{:?}", g.metrics),
         Outcome::Rejected { reason, .. } => panic!("the open shelf was rejected: {reason}"),
     }
@@ -154,9 +179,24 @@ fn solver_jacobian_matches_finite_differences() {
     let (rot, pos) = hand.place(DVec3::new(0.15, -0.36, 0.9), DVec3::Y, DVec3::Z);
     let hp = grasp::hand::HandPose { wrist_rot: rot, wrist_pos: pos, fingers: [0.1; 45] };
     let sample: Vec<usize> = (0..hand.len()).step_by(20).collect();
-    let targets = sample.iter().copied().zip(hand.positions(&hp, sample.iter().copied())).map(|(i, p)| (hand.vertex(i), p)).collect();
+    let targets = sample
+        .iter()
+        .copied()
+        .zip(hand.positions(&hp, sample.iter().copied()))
+        .map(|(i, p)| (hand.vertex(i), p))
+        .collect();
     let contacts: Vec<u32> = hand.tips(1).iter().map(|&i| hand.vertex(i)).collect();
-    let problem = Problem::new(&World { model: &b.model, shaped: &b.shaped, parts: &b.parts, object: &obj, scene: &scene }, &hand, &settings, pose, transl, targets, contacts, [0.1; 45]).unwrap();
+    let problem = Problem::new(
+        &World { model: &b.model, shaped: &b.shaped, parts: &b.parts, object: &obj, scene: &scene },
+        &hand,
+        &settings,
+        pose,
+        transl,
+        targets,
+        contacts,
+        [0.1; 45],
+    )
+    .unwrap();
     let mut x = problem.reaching_guess(pos, rot);
     for (k, v) in x.iter_mut().enumerate() {
         *v += 0.02 * ((k * 7919 % 13) as f64 / 13.0 - 0.5);
@@ -198,7 +238,9 @@ fn solver_jacobian_matches_finite_differences() {
 
 #[test]
 fn onnx_grasp_proposals_follow_the_contract_and_reach_contact() {
-    let (Some(python), Some(_)) = (tool("MOGRAS_PYTHON", "the ONNX grasp-model test"), tool("ORT_DYLIB_PATH", "the ONNX grasp-model test")) else {
+    let (Some(python), Some(_)) =
+        (tool("MOGRAS_PYTHON", "the ONNX grasp-model test"), tool("ORT_DYLIB_PATH", "the ONNX grasp-model test"))
+    else {
         return;
     };
     let b = body();
@@ -206,15 +248,24 @@ fn onnx_grasp_proposals_follow_the_contract_and_reach_contact() {
     let mesh = synth::objects::object_mesh("can").unwrap();
     let (lo, hi) = mesh.bounds().unwrap();
     let c = DVec3::new(((lo[0] + hi[0]) / 2.0) as f64, ((lo[1] + hi[1]) / 2.0) as f64, ((lo[2] + hi[2]) / 2.0) as f64);
-    let centred: Vec<[f32; 3]> = mesh.positions.iter().map(|p| [p[0] - c.x as f32, p[1] - c.y as f32, p[2] - c.z as f32]).collect();
+    let centred: Vec<[f32; 3]> =
+        mesh.positions.iter().map(|p| [p[0] - c.x as f32, p[1] - c.y as f32, p[2] - c.z as f32]).collect();
     // Two proposals in the centred frame: palm on the side facing the person (+y), and on +x,
     // placed as the analytic generator would place them on the can's extremes.
-    let ext = |v: &[[f32; 3]], k: usize, max: bool| v.iter().map(|p| p[k] as f64).fold(if max { f64::NEG_INFINITY } else { f64::INFINITY }, if max { f64::max } else { f64::min });
+    let ext = |v: &[[f32; 3]], k: usize, max: bool| {
+        v.iter()
+            .map(|p| p[k] as f64)
+            .fold(if max { f64::NEG_INFINITY } else { f64::INFINITY }, if max { f64::max } else { f64::min })
+    };
     let mean = |v: &[[f32; 3]], k: usize| v.iter().map(|p| p[k] as f64).sum::<f64>() / v.len() as f64;
     let mut spec = Vec::new();
     let mut expected = Vec::new();
     for (anchor, normal) in [(["mean", "max", "mean"], DVec3::Y), (["max", "mean", "mean"], DVec3::X)] {
-        let surface = DVec3::new(if normal == DVec3::X { ext(&centred, 0, true) } else { 0.0 }, if normal == DVec3::Y { ext(&centred, 1, true) } else { 0.0 }, 0.0);
+        let surface = DVec3::new(
+            if normal == DVec3::X { ext(&centred, 0, true) } else { 0.0 },
+            if normal == DVec3::Y { ext(&centred, 1, true) } else { 0.0 },
+            0.0,
+        );
         let (rot, wrist) = hand.place(surface + normal * 0.003, normal, DVec3::Z);
         let m = rot.transpose().to_cols_array(); // row-major
         spec.push(serde_json::json!({"anchor": anchor, "offset": (wrist - surface).to_array(), "rotation": m, "hand_pose": vec![0.0; 45]}));
@@ -225,12 +276,22 @@ fn onnx_grasp_proposals_follow_the_contract_and_reach_contact() {
     std::fs::write(dir.join("spec.json"), serde_json::to_string(&spec).unwrap()).unwrap();
     let script = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../../tools/onnx/tiny_grasp.py");
     let out = dir.join("grasp.onnx");
-    let st = std::process::Command::new(&python).arg(&script).arg(&out).arg(dir.join("spec.json")).args(["--points", "300"]).status().unwrap();
+    let st = std::process::Command::new(&python)
+        .arg(&script)
+        .arg(&out)
+        .arg(dir.join("spec.json"))
+        .args(["--points", "300"])
+        .status()
+        .unwrap();
     assert!(st.success(), "{} failed", script.display());
     let mut model = grasp::onnx::OnnxGraspModel::from_bytes(&std::fs::read(&out).unwrap(), "grasp.onnx").unwrap();
     assert_eq!(model.points(), 300);
     let samples = grasp::onnx::surface_samples(&centred, &mesh.triangles, 300, 7).unwrap();
-    assert_eq!(samples, grasp::onnx::surface_samples(&centred, &mesh.triangles, 300, 7).unwrap(), "seeded samples repeat");
+    assert_eq!(
+        samples,
+        grasp::onnx::surface_samples(&centred, &mesh.triangles, 300, 7).unwrap(),
+        "seeded samples repeat"
+    );
     let proposals = model.propose(&samples).unwrap();
     assert_eq!(proposals.len(), 2);
     for (p, (anchor, offset, rot)) in proposals.iter().zip(&expected) {
@@ -246,12 +307,23 @@ fn onnx_grasp_proposals_follow_the_contract_and_reach_contact() {
     // Into the scene frame (object at `at`, no yaw) and through the stage's checks and solve.
     let at = DVec3::new(0.15, -0.42, 0.85);
     let obj = ObjectGeom::placed(&mesh.positions, &mesh.triangles, at.as_vec3().to_array(), 0.0).unwrap();
-    let poses: Vec<grasp::hand::HandPose> = proposals.iter().map(|p| grasp::hand::HandPose { wrist_rot: p.wrist_rot, wrist_pos: p.wrist_pos + c + at, fingers: p.fingers }).collect();
+    let poses: Vec<grasp::hand::HandPose> = proposals
+        .iter()
+        .map(|p| grasp::hand::HandPose { wrist_rot: p.wrist_rot, wrist_pos: p.wrist_pos + c + at, fingers: p.fingers })
+        .collect();
     let (pose, transl) = standing(b);
     let free = |_: [f32; 3]| false;
     let scene = SceneGeom { occupied: &free, floor: &no_floor_below, sdf: None };
     let props = grasp::Proposals { poses: &poses, refine_fingers: true };
-    match grasp::synthesize_with(&World { model: &b.model, shaped: &b.shaped, parts: &b.parts, object: &obj, scene: &scene }, pose, transl, &GraspSettings::default(), Some(props)).unwrap() {
+    match grasp::synthesize_with(
+        &World { model: &b.model, shaped: &b.shaped, parts: &b.parts, object: &obj, scene: &scene },
+        pose,
+        transl,
+        &GraspSettings::default(),
+        Some(props),
+    )
+    .unwrap()
+    {
         Outcome::Accepted(g) => {
             assert!(g.metrics.fingertip_contacts >= 3 && g.metrics.object_penetration_pct == 0.0, "{:?}", g.metrics);
             assert!(g.metrics.candidates >= 1, "{:?}", g.metrics);
@@ -263,7 +335,16 @@ fn onnx_grasp_proposals_follow_the_contract_and_reach_contact() {
     assert!(e.contains("junk.onnx") && e.contains("not a model"), "{e}");
     let either = GraspSettings { hand: grasp::HandChoice::Either, ..Default::default() };
     let props = grasp::Proposals { poses: &poses, refine_fingers: true };
-    let e = grasp::synthesize_with(&World { model: &b.model, shaped: &b.shaped, parts: &b.parts, object: &obj, scene: &scene }, pose, transl, &either, Some(props)).err().unwrap().to_string();
+    let e = grasp::synthesize_with(
+        &World { model: &b.model, shaped: &b.shaped, parts: &b.parts, object: &obj, scene: &scene },
+        pose,
+        transl,
+        &either,
+        Some(props),
+    )
+    .err()
+    .unwrap()
+    .to_string();
     assert!(e.contains("one hand"), "{e}");
     let _ = std::fs::remove_dir_all(&dir);
 }
@@ -282,7 +363,14 @@ fn a_bowl_on_a_table_is_grasped_by_its_rim() {
     let sdf = SignedDistance::new(&mesh.positions, &mesh.triangles);
     let inside = move |p: [f32; 3]| table.iter().any(|(lo, hi)| (0..3).all(|k| p[k] >= lo[k] && p[k] <= hi[k]));
     let scene = SceneGeom { occupied: &inside, floor: &no_floor_below, sdf: Some(&sdf) };
-    let g = match synthesize(&World { model: &b.model, shaped: &b.shaped, parts: &b.parts, object: &obj, scene: &scene }, pose, transl, &GraspSettings::default()).unwrap() {
+    let g = match synthesize(
+        &World { model: &b.model, shaped: &b.shaped, parts: &b.parts, object: &obj, scene: &scene },
+        pose,
+        transl,
+        &GraspSettings::default(),
+    )
+    .unwrap()
+    {
         Outcome::Accepted(g) => g,
         Outcome::Rejected { reason, metrics } => panic!("the bowl was rejected: {reason} ({metrics:?})"),
     };
@@ -295,4 +383,3 @@ fn a_bowl_on_a_table_is_grasped_by_its_rim() {
     let wrist = kin.world_pos[body::joint_index("right_wrist").unwrap()] + DVec3::from(g.transl);
     assert!(wrist.z > obj.max.z, "wrist at {:.3} m, rim at {:.3} m", wrist.z, obj.max.z);
 }
-

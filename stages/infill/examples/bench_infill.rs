@@ -30,9 +30,23 @@ fn grasp_for(model: &BodyModel, walk: &Motion) -> anyhow::Result<Motion> {
     let t = walk.transl[last];
     let pelvis = glam::DVec3::new(t[0] as f64, t[1] as f64, t[2] as f64) + shaped.pelvis();
     let start = [pelvis.x + 0.15 * heading.cos(), pelvis.y + 0.15 * heading.sin()];
-    let c = generate(model, &MotionSpec { kind: MotionKind::Reach, duration: 2.0, start, heading, betas: betas.iter().take(10).copied().collect() })?;
+    let c = generate(
+        model,
+        &MotionSpec {
+            kind: MotionKind::Reach,
+            duration: 2.0,
+            start,
+            heading,
+            betas: betas.iter().take(10).copied().collect(),
+        },
+    )?;
     let mid = c.poses.len() / 2;
-    Ok(Motion { fps: walk.fps, poses: vec![std::array::from_fn(|k| c.poses[mid][k] as f32)], transl: vec![c.trans[mid].map(|x| x as f32)], betas: walk.betas })
+    Ok(Motion {
+        fps: walk.fps,
+        poses: vec![std::array::from_fn(|k| c.poses[mid][k] as f32)],
+        transl: vec![c.trans[mid].map(|x| x as f32)],
+        betas: walk.betas,
+    })
 }
 
 fn median(mut v: Vec<f64>) -> f64 {
@@ -76,18 +90,26 @@ fn main() -> anyhow::Result<()> {
         let (seq, known) = assemble(&walk, &grasp, None, None, 30, 10)?;
         let betas: Vec<f64> = walk.betas.iter().map(|&b| b as f64).collect();
         let shaped = model.shape(&betas, &[])?;
-        let ctx = BodyContext { model: &model, shaped: &shaped, soles: [&parts.left_sole, &parts.right_sole], floor: &floor };
+        let ctx =
+            BodyContext { model: &model, shaped: &shaped, soles: [&parts.left_sole, &parts.right_sole], floor: &floor };
         let feet = [&parts.left_foot[..], &parts.right_foot[..]];
         let t0 = Instant::now();
         let (out, report) = infill_classical(&seq, &known, Some(&ctx), &ClassicalSettings::default())?;
         t_infill.push(t0.elapsed().as_secs_f64() * 1e3);
         let n = walk.frames();
         let t1 = Instant::now();
-        let tr = quality(&out, &Spans::transition(n - 1, n + 30, out.frames()), &model, &shaped, feet, &floor, None, rule)?;
+        let tr =
+            quality(&out, &Spans::transition(n - 1, n + 30, out.frames()), &model, &shaped, feet, &floor, None, rule)?;
         t_metrics.push(t1.elapsed().as_secs_f64() * 1e3);
         if let Some(den) = denoiser.as_mut() {
             let t2 = Instant::now();
-            let predicted = infill::diffusion::infill_diffusion(&seq, &known, den, &infill::diffusion::SamplerSettings::default(), &mut rng)?;
+            let predicted = infill::diffusion::infill_diffusion(
+                &seq,
+                &known,
+                den,
+                &infill::diffusion::SamplerSettings::default(),
+                &mut rng,
+            )?;
             t_onnx.push(t2.elapsed().as_secs_f64() * 1e3);
             // What the stage does after the prediction: the classical foot locking.
             let t3 = Instant::now();
@@ -99,28 +121,56 @@ fn main() -> anyhow::Result<()> {
                 quality(&predicted, &spans, &model, &shaped, feet, &floor, None, rule)?.foot_skate_cm,
             ));
         }
-        let (free, _) = infill_classical(&seq, &known, Some(&ctx), &ClassicalSettings { foot_lock: false, ..Default::default() })?;
-        let fr = quality(&free, &Spans::transition(n - 1, n + 30, out.frames()), &model, &shaped, feet, &floor, None, rule)?;
+        let (free, _) =
+            infill_classical(&seq, &known, Some(&ctx), &ClassicalSettings { foot_lock: false, ..Default::default() })?;
+        let fr =
+            quality(&free, &Spans::transition(n - 1, n + 30, out.frames()), &model, &shaped, feet, &floor, None, rule)?;
         let wq = quality(&walk, &Spans::whole(n), &model, &shaped, feet, &floor, None, rule)?;
         rows.push((tr, fr, wq, report));
     }
     let k = rows.len();
     println!("{k} walking segments of {}, transition 30 frames, hold 10, 30 fps", world.display());
-    println!("classical infill per sequence: median {:.1} ms (metrics {:.1} ms), RAYON_NUM_THREADS={}", median(t_infill), median(t_metrics), std::env::var("RAYON_NUM_THREADS").unwrap_or_else(|_| "unset".into()));
+    println!(
+        "classical infill per sequence: median {:.1} ms (metrics {:.1} ms), RAYON_NUM_THREADS={}",
+        median(t_infill),
+        median(t_metrics),
+        std::env::var("RAYON_NUM_THREADS").unwrap_or_else(|_| "unset".into())
+    );
     if !t_onnx.is_empty() {
-        println!("onnx backend per sequence (50 steps): median {:.1} ms, then foot locking {:.1} ms", median(t_onnx), median(t_onnx_lock));
+        println!(
+            "onnx backend per sequence (50 steps): median {:.1} ms, then foot locking {:.1} ms",
+            median(t_onnx),
+            median(t_onnx_lock)
+        );
         println!(
             "onnx backend foot skate, cm per frame in contact (median): {:.3} with the feet locked after the prediction, {:.3} as predicted",
             median(onnx_skate.iter().map(|s| s.0).collect()),
             median(onnx_skate.iter().map(|s| s.1).collect())
         );
     }
-    let col = |f: &dyn Fn(&(infill::metrics::Quality, infill::metrics::Quality, infill::metrics::Quality, infill::classical::ClassicalReport)) -> f64| median(rows.iter().map(f).collect());
+    let col = |f: &dyn Fn(
+        &(
+            infill::metrics::Quality,
+            infill::metrics::Quality,
+            infill::metrics::Quality,
+            infill::classical::ClassicalReport,
+        ),
+    ) -> f64| median(rows.iter().map(f).collect());
     println!("| measure (median over segments) | transition, feet locked | transition, no locking | the walk itself |");
     println!("|---|---|---|---|");
-    println!("| foot skate, cm per frame in contact | {:.3} | {:.3} | {:.3} |", col(&|r| r.0.foot_skate_cm), col(&|r| r.1.foot_skate_cm), col(&|r| r.2.foot_skate_cm));
+    println!(
+        "| foot skate, cm per frame in contact | {:.3} | {:.3} | {:.3} |",
+        col(&|r| r.0.foot_skate_cm),
+        col(&|r| r.1.foot_skate_cm),
+        col(&|r| r.2.foot_skate_cm)
+    );
     println!("| jerk, m/s^3 | {:.1} | {:.1} | {:.1} |", col(&|r| r.0.jerk), col(&|r| r.1.jerk), col(&|r| r.2.jerk));
-    println!("| max root speed, m/s | {:.2} | {:.2} | {:.2} |", col(&|r| r.0.max_root_speed_mps), col(&|r| r.1.max_root_speed_mps), col(&|r| r.2.max_root_speed_mps));
+    println!(
+        "| max root speed, m/s | {:.2} | {:.2} | {:.2} |",
+        col(&|r| r.0.max_root_speed_mps),
+        col(&|r| r.1.max_root_speed_mps),
+        col(&|r| r.2.max_root_speed_mps)
+    );
     let locked: usize = rows.iter().map(|r| r.3.locked.iter().filter(|&&x| x).count()).sum();
     let steps: usize = rows.iter().map(|r| r.3.steps).sum();
     let lifts: usize = rows.iter().map(|r| r.3.floor_lifts).sum();

@@ -108,7 +108,11 @@ pub struct BodyContext<'a> {
 impl BodyContext<'_> {
     /// What the body-aware parts rely on: the SMPL-X joint layout and sole vertices.
     fn check(&self) -> anyhow::Result<()> {
-        ensure!(self.model.num_joints() == body::SMPLX_NUM_JOINTS, "the infill needs the SMPL-X joint layout (55 joints), the model has {}", self.model.num_joints());
+        ensure!(
+            self.model.num_joints() == body::SMPLX_NUM_JOINTS,
+            "the infill needs the SMPL-X joint layout (55 joints), the model has {}",
+            self.model.num_joints()
+        );
         ensure!(self.soles.iter().all(|s| !s.is_empty()), "the body model has no sole vertices");
         Ok(())
     }
@@ -133,7 +137,13 @@ pub struct ClassicalReport {
 
 /// Checks a motion and its mask: lengths, at least one known frame, finite known frames.
 pub fn check_input(motion: &Motion, known: &[bool]) -> anyhow::Result<()> {
-    ensure!(known.len() == motion.frames() && motion.transl.len() == motion.frames(), "the known-frame mask has {} entries for {} frames ({} translations)", known.len(), motion.frames(), motion.transl.len());
+    ensure!(
+        known.len() == motion.frames() && motion.transl.len() == motion.frames(),
+        "the known-frame mask has {} entries for {} frames ({} translations)",
+        known.len(),
+        motion.frames(),
+        motion.transl.len()
+    );
     ensure!(known.iter().any(|&k| k), "no known frame: there is nothing to infill from");
     for (i, &k) in known.iter().enumerate() {
         if k && !(motion.poses[i].iter().chain(&motion.transl[i]).all(|x| x.is_finite())) {
@@ -159,7 +169,12 @@ fn hermite(u: f64) -> (f64, f64, f64, f64) {
 
 /// Root translation and joint rotations of every gap frame, in f64 (no body model needed).
 /// Returns the full poses and translations of the gap frames of each gap, and the root share.
-fn interpolate_gap(motion: &Motion, known: &[bool], g: &Gap, s: &ClassicalSettings) -> (Vec<[f64; 165]>, Vec<DVec3>, f64) {
+fn interpolate_gap(
+    motion: &Motion,
+    known: &[bool],
+    g: &Gap,
+    s: &ClassicalSettings,
+) -> (Vec<[f64; 165]>, Vec<DVec3>, f64) {
     let len = g.end - g.start;
     let (a, b) = match (g.before, g.after) {
         (Some(a), Some(b)) => (a, b),
@@ -190,8 +205,12 @@ fn interpolate_gap(motion: &Motion, known: &[bool], g: &Gap, s: &ClassicalSettin
     let q0: Vec<DQuat> = (0..nj).map(|j| joint_quat(&motion.poses[a], j)).collect();
     let q1: Vec<DQuat> = (0..nj).map(|j| joint_quat(&motion.poses[b], j)).collect();
     // Angular velocities per frame in the joint's own frame (right-multiplied).
-    let w0: Vec<DVec3> = (0..nj).map(|j| if has_prev { log(joint_quat(&motion.poses[a - 1], j).inverse() * q0[j]) } else { DVec3::ZERO }).collect();
-    let w1: Vec<DVec3> = (0..nj).map(|j| if has_next { log(q1[j].inverse() * joint_quat(&motion.poses[b + 1], j)) } else { DVec3::ZERO }).collect();
+    let w0: Vec<DVec3> = (0..nj)
+        .map(|j| if has_prev { log(joint_quat(&motion.poses[a - 1], j).inverse() * q0[j]) } else { DVec3::ZERO })
+        .collect();
+    let w1: Vec<DVec3> = (0..nj)
+        .map(|j| if has_next { log(q1[j].inverse() * joint_quat(&motion.poses[b + 1], j)) } else { DVec3::ZERO })
+        .collect();
     let mut poses = Vec::with_capacity(len);
     let mut transl = Vec::with_capacity(len);
     for i in g.start..g.end {
@@ -228,7 +247,14 @@ struct Ends {
 }
 
 /// Contacts and ankle transforms at known frame `k`, speed from the neighbour `other`.
-fn ends(body: &BodyContext, motion: &Motion, known: &[bool], k: usize, other: Option<usize>, s: &ClassicalSettings) -> anyhow::Result<Ends> {
+fn ends(
+    body: &BodyContext,
+    motion: &Motion,
+    known: &[bool],
+    k: usize,
+    other: Option<usize>,
+    s: &ClassicalSettings,
+) -> anyhow::Result<Ends> {
     let pose = |f: usize| -> Vec<f64> { motion.poses[f].iter().map(|&x| x as f64).collect() };
     let (verts, _) = body.model.forward(body.shaped, &pose(k), v3(motion.transl[k]).to_array())?;
     let other = other.filter(|&o| o < known.len() && known[o]);
@@ -260,7 +286,12 @@ fn ends(body: &BodyContext, motion: &Motion, known: &[bool], k: usize, other: Op
 
 /// Fills every gap of `motion` (frames where `known` is false). With `body`, feet are locked
 /// and the floor guard runs (see the module documentation); without, only the interpolation.
-pub fn infill_classical(motion: &Motion, known: &[bool], body: Option<&BodyContext>, s: &ClassicalSettings) -> anyhow::Result<(Motion, ClassicalReport)> {
+pub fn infill_classical(
+    motion: &Motion,
+    known: &[bool],
+    body: Option<&BodyContext>,
+    s: &ClassicalSettings,
+) -> anyhow::Result<(Motion, ClassicalReport)> {
     check_input(motion, known)?;
     if let Some(b) = body {
         b.check()?;
@@ -276,7 +307,10 @@ pub fn infill_classical(motion: &Motion, known: &[bool], body: Option<&BodyConte
         write_gap(&mut out, g, &poses, &transl);
     }
     // Known frames are the input's own values (the loop above only writes gap frames).
-    debug_assert!(known.iter().enumerate().all(|(i, &k)| !k || (out.poses[i] == motion.poses[i] && out.transl[i] == motion.transl[i])));
+    debug_assert!(known
+        .iter()
+        .enumerate()
+        .all(|(i, &k)| !k || (out.poses[i] == motion.poses[i] && out.transl[i] == motion.transl[i])));
     Ok((out, report))
 }
 
@@ -284,15 +318,26 @@ pub fn infill_classical(motion: &Motion, known: &[bool], body: Option<&BodyConte
 /// already filled (an ONNX model's prediction, which knows nothing of the floor): each gap's
 /// frames are treated as the classical backend treats its interpolation. The root path and
 /// every joint but the legs' stay as given; known frames are untouched.
-pub fn lock_feet(filled: &Motion, known: &[bool], body: &BodyContext, s: &ClassicalSettings) -> anyhow::Result<(Motion, ClassicalReport)> {
+pub fn lock_feet(
+    filled: &Motion,
+    known: &[bool],
+    body: &BodyContext,
+    s: &ClassicalSettings,
+) -> anyhow::Result<(Motion, ClassicalReport)> {
     check_input(filled, known)?;
-    ensure!(filled.poses.iter().flatten().chain(filled.transl.iter().flatten()).all(|x| x.is_finite()), "the filled motion has non-finite values");
+    ensure!(
+        filled.poses.iter().flatten().chain(filled.transl.iter().flatten()).all(|x| x.is_finite()),
+        "the filled motion has non-finite values"
+    );
     body.check()?;
     let mut out = filled.clone();
     let mut report = ClassicalReport { root_share: 1.0, ..Default::default() };
     for (gi, g) in gaps(known).iter().enumerate() {
-        let mut poses: Vec<[f64; 165]> = (g.start..g.end).map(|i| std::array::from_fn(|k| filled.poses[i][k] as f64)).collect();
-        let transl: Vec<DVec3> = (g.start..g.end).map(|i| DVec3::new(filled.transl[i][0] as f64, filled.transl[i][1] as f64, filled.transl[i][2] as f64)).collect();
+        let mut poses: Vec<[f64; 165]> =
+            (g.start..g.end).map(|i| std::array::from_fn(|k| filled.poses[i][k] as f64)).collect();
+        let transl: Vec<DVec3> = (g.start..g.end)
+            .map(|i| DVec3::new(filled.transl[i][0] as f64, filled.transl[i][1] as f64, filled.transl[i][2] as f64))
+            .collect();
         lock_gap(body, filled, known, g, gi, &mut poses, &transl, s, &mut report)?;
         write_gap(&mut out, g, &poses, &transl);
     }
@@ -301,7 +346,17 @@ pub fn lock_feet(filled: &Motion, known: &[bool], body: &BodyContext, s: &Classi
 
 /// Locks the feet over one gap (`poses`/`transl`: its frames) and lifts soles below the floor.
 #[allow(clippy::too_many_arguments)]
-fn lock_gap(body: &BodyContext, motion: &Motion, known: &[bool], g: &Gap, gi: usize, poses: &mut [[f64; 165]], transl: &[DVec3], s: &ClassicalSettings, report: &mut ClassicalReport) -> anyhow::Result<()> {
+fn lock_gap(
+    body: &BodyContext,
+    motion: &Motion,
+    known: &[bool],
+    g: &Gap,
+    gi: usize,
+    poses: &mut [[f64; 165]],
+    transl: &[DVec3],
+    s: &ClassicalSettings,
+    report: &mut ClassicalReport,
+) -> anyhow::Result<()> {
     if let (Some(a), Some(b), true) = (g.before, g.after, s.foot_lock) {
         let start = ends(body, motion, known, a, a.checked_sub(1), s).context("foot contacts at the gap start")?;
         let end = ends(body, motion, known, b, Some(b + 1), s).context("foot contacts at the gap end")?;
@@ -334,10 +389,20 @@ fn write_gap(out: &mut Motion, g: &Gap, poses: &[[f64; 165]], transl: &[DVec3]) 
 
 /// Plans both feet over one gap: locked targets, steps, end locks.
 #[allow(clippy::too_many_arguments)]
-fn plan_feet(body: &BodyContext, poses: &[[f64; 165]], transl: &[DVec3], start: &Ends, end: &Ends, s: &ClassicalSettings, report: &mut ClassicalReport) -> [FootPlan; 2] {
+fn plan_feet(
+    body: &BodyContext,
+    poses: &[[f64; 165]],
+    transl: &[DVec3],
+    start: &Ends,
+    end: &Ends,
+    s: &ClassicalSettings,
+    report: &mut ClassicalReport,
+) -> [FootPlan; 2] {
     let len = poses.len();
     let kins: Vec<_> = poses.iter().map(|p| body.model.kinematics(body.shaped, p)).collect();
-    let interp = |side: usize, k: usize| (joint_world(&kins[k], transl[k], LEGS[side].ankle), kins[k].world_rot[LEGS[side].ankle]);
+    let interp = |side: usize, k: usize| {
+        (joint_world(&kins[k], transl[k], LEGS[side].ankle), kins[k].world_rot[LEGS[side].ankle])
+    };
     let rest = &body.shaped.joints_rest;
     let leg_len = |side: usize| {
         let l = LEGS[side];
@@ -352,7 +417,8 @@ fn plan_feet(body: &BodyContext, poses: &[[f64; 165]], transl: &[DVec3], start: 
         }
         let (lock_pos, lock_rot) = start.ankle[side];
         let (end_pos, end_rot) = end.ankle[side];
-        let still = (end_pos - lock_pos).length() < 0.01 && (lock_rot.transpose() * end_rot - DMat3::IDENTITY).to_cols_array().iter().all(|x| x.abs() < 0.05);
+        let still = (end_pos - lock_pos).length() < 0.01
+            && (lock_rot.transpose() * end_rot - DMat3::IDENTITY).to_cols_array().iter().all(|x| x.abs() < 0.05);
         if still && end.contact[side] {
             continue; // planted in both poses: no step at all
         }
@@ -360,7 +426,8 @@ fn plan_feet(body: &BodyContext, poses: &[[f64; 165]], transl: &[DVec3], start: 
         let strained = (0..len).find(|&k| {
             let (p, _) = interp(side, k);
             let hip = joint_world(&kins[k], transl[k], LEGS[side].hip);
-            (p - lock_pos).truncate().length() > s.release_distance_m || (hip - lock_pos).length() > s.max_leg_extension * leg_len(side)
+            (p - lock_pos).truncate().length() > s.release_distance_m
+                || (hip - lock_pos).length() > s.max_leg_extension * leg_len(side)
         });
         release[side] = Some(strained.unwrap_or(len));
     }
@@ -396,7 +463,8 @@ fn plan_feet(body: &BodyContext, poses: &[[f64; 165]], transl: &[DVec3], start: 
             let (end_pos, end_rot) = end.ankle[side];
             for (k, plan) in plans[side].iter_mut().enumerate() {
                 let e = smoothstep((k + 1) as f64 / (len + 1) as f64);
-                *plan = Some((lock_pos.lerp(end_pos, e), DMat3::from_quat(slerp(lock_q, DQuat::from_mat3(&end_rot), e))));
+                *plan =
+                    Some((lock_pos.lerp(end_pos, e), DMat3::from_quat(slerp(lock_q, DQuat::from_mat3(&end_rot), e))));
             }
             continue;
         };
@@ -450,7 +518,12 @@ fn land(start: &Ends, end: &Ends, side: usize, len: usize, step: usize, s: &Clas
 const FLOOR_TOLERANCE_M: f64 = 1e-3;
 
 /// Lifts any foot whose lowest sole vertex is below the floor back onto it (IK, rotation kept).
-fn floor_guard(body: &BodyContext, poses: &mut [[f64; 165]], transl: &[DVec3], report: &mut ClassicalReport) -> anyhow::Result<()> {
+fn floor_guard(
+    body: &BodyContext,
+    poses: &mut [[f64; 165]],
+    transl: &[DVec3],
+    report: &mut ClassicalReport,
+) -> anyhow::Result<()> {
     for (k, pose) in poses.iter_mut().enumerate() {
         let (verts, _) = body.model.forward(body.shaped, pose, transl[k].to_array())?;
         let kin = body.model.kinematics(body.shaped, pose);
@@ -483,7 +556,13 @@ mod tests {
     #[test]
     fn gaps_of_a_mask() {
         let k = [true, false, false, true, true, false];
-        assert_eq!(gaps(&k), vec![Gap { start: 1, end: 3, before: Some(0), after: Some(3) }, Gap { start: 5, end: 6, before: Some(4), after: None }]);
+        assert_eq!(
+            gaps(&k),
+            vec![
+                Gap { start: 1, end: 3, before: Some(0), after: Some(3) },
+                Gap { start: 5, end: 6, before: Some(4), after: None }
+            ]
+        );
         assert_eq!(gaps(&[false, true]), vec![Gap { start: 0, end: 1, before: None, after: Some(1) }]);
         assert!(gaps(&[true, true]).is_empty());
     }

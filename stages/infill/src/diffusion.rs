@@ -21,8 +21,8 @@
 
 use anyhow::{bail, ensure};
 use glam::{DMat3, DQuat};
-use rand::Rng;
 use items::Motion;
+use rand::Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::classical::{check_input, gaps};
@@ -38,7 +38,14 @@ pub trait Denoiser {
     /// x0 prediction for `x_t` (frames x [`FEATURES`], row-major) at timestep `t` of the
     /// training schedule; `known` holds the known frames' features (zeros elsewhere) and
     /// `mask` is 1 on known frames, 0 elsewhere (one value per frame).
-    fn predict_x0(&mut self, x_t: &[f32], t: usize, known: &[f32], mask: &[f32], frames: usize) -> anyhow::Result<Vec<f32>>;
+    fn predict_x0(
+        &mut self,
+        x_t: &[f32],
+        t: usize,
+        known: &[f32],
+        mask: &[f32],
+        frames: usize,
+    ) -> anyhow::Result<Vec<f32>>;
 }
 
 /// The sampler's settings.
@@ -79,7 +86,9 @@ pub fn timesteps(train_steps: usize, steps: usize) -> Vec<usize> {
     if steps <= 1 {
         return vec![train_steps - 1];
     }
-    let mut ts: Vec<usize> = (0..steps).map(|k| ((train_steps - 1) as f64 * (1.0 - k as f64 / (steps - 1) as f64)).round() as usize).collect();
+    let mut ts: Vec<usize> = (0..steps)
+        .map(|k| ((train_steps - 1) as f64 * (1.0 - k as f64 / (steps - 1) as f64)).round() as usize)
+        .collect();
     ts.dedup();
     ts
 }
@@ -93,11 +102,22 @@ fn normal<R: Rng>(rng: &mut R) -> f64 {
 
 /// The inpainting loop in feature space: `known` is frames x [`FEATURES`] (values on unknown
 /// frames are ignored), `mask` per frame. Returns the final x0 (known frames equal to `known`).
-pub fn inpaint<R: Rng>(known: &[f32], mask: &[bool], denoiser: &mut dyn Denoiser, s: &SamplerSettings, rng: &mut R) -> anyhow::Result<Vec<f32>> {
+pub fn inpaint<R: Rng>(
+    known: &[f32],
+    mask: &[bool],
+    denoiser: &mut dyn Denoiser,
+    s: &SamplerSettings,
+    rng: &mut R,
+) -> anyhow::Result<Vec<f32>> {
     let frames = mask.len();
     let d = FEATURES;
     ensure!(known.len() == frames * d, "{} feature values for {frames} frames of {d}", known.len());
-    ensure!(s.train_steps >= 1 && s.steps >= 1 && s.steps <= s.train_steps, "steps = {} must be between 1 and train_steps = {}", s.steps, s.train_steps);
+    ensure!(
+        s.train_steps >= 1 && s.steps >= 1 && s.steps <= s.train_steps,
+        "steps = {} must be between 1 and train_steps = {}",
+        s.steps,
+        s.train_steps
+    );
     ensure!((0.0..=1.0).contains(&s.eta), "eta = {} is not in [0, 1]", s.eta);
     let ab = cosine_alpha_bar(s.train_steps);
     let ts = timesteps(s.train_steps, s.steps);
@@ -105,7 +125,8 @@ pub fn inpaint<R: Rng>(known: &[f32], mask: &[bool], denoiser: &mut dyn Denoiser
     let cond: Vec<f32> = (0..frames * d).map(|i| if mask[i / d] { known[i] } else { 0.0 }).collect();
     let is_known = |i: usize| mask[i / d];
     // x_T: noise on unknown frames, the (scaled) known features on known frames.
-    let mut x: Vec<f64> = (0..frames * d).map(|i| if is_known(i) { ab[ts[0]].sqrt() * cond[i] as f64 } else { normal(rng) }).collect();
+    let mut x: Vec<f64> =
+        (0..frames * d).map(|i| if is_known(i) { ab[ts[0]].sqrt() * cond[i] as f64 } else { normal(rng) }).collect();
     let mut x0 = vec![0f32; frames * d];
     for (k, &t) in ts.iter().enumerate() {
         let xt: Vec<f32> = x.iter().map(|&v| v as f32).collect();
@@ -166,7 +187,13 @@ pub fn decode_frame(f: &[f32], anchor: [f32; 2], motion: &mut Motion, i: usize) 
 /// frames sees, per gap, the W frames centred on the gap (clamped to the motion; a motion
 /// shorter than W is padded at the end with copies of its last frame, marked known); one
 /// without sees the whole motion. Known frames are copied bit-exactly.
-pub fn infill_diffusion<R: Rng>(motion: &Motion, known: &[bool], denoiser: &mut dyn Denoiser, s: &SamplerSettings, rng: &mut R) -> anyhow::Result<Motion> {
+pub fn infill_diffusion<R: Rng>(
+    motion: &Motion,
+    known: &[bool],
+    denoiser: &mut dyn Denoiser,
+    s: &SamplerSettings,
+    rng: &mut R,
+) -> anyhow::Result<Motion> {
     check_input(motion, known)?;
     let n = motion.frames();
     let gs = gaps(known);
@@ -180,7 +207,11 @@ pub fn infill_diffusion<R: Rng>(motion: &Motion, known: &[bool], denoiser: &mut 
         let w = denoiser.window().unwrap_or(n);
         ensure!(w >= 1, "the denoiser's window is empty");
         let need = g.end - g.start + g.before.is_some() as usize + g.after.is_some() as usize;
-        ensure!(need <= w, "the denoiser's window of {w} frames cannot hold a gap of {} frames and its known neighbours", g.end - g.start);
+        ensure!(
+            need <= w,
+            "the denoiser's window of {w} frames cannot hold a gap of {} frames and its known neighbours",
+            g.end - g.start
+        );
         let centre = (g.start + g.end) / 2;
         let lo = centre.saturating_sub(w / 2).min(n.saturating_sub(w));
         let rows: Vec<usize> = (0..w).map(|k| (lo + k).min(n - 1)).collect();
@@ -228,7 +259,14 @@ mod tests {
         fn window(&self) -> Option<usize> {
             None
         }
-        fn predict_x0(&mut self, x_t: &[f32], t: usize, known: &[f32], mask: &[f32], frames: usize) -> anyhow::Result<Vec<f32>> {
+        fn predict_x0(
+            &mut self,
+            x_t: &[f32],
+            t: usize,
+            known: &[f32],
+            mask: &[f32],
+            frames: usize,
+        ) -> anyhow::Result<Vec<f32>> {
             for f in 0..frames {
                 if mask[f] == 1.0 {
                     for c in 0..FEATURES {
@@ -243,8 +281,15 @@ mod tests {
     }
 
     fn walk(n: usize) -> Motion {
-        let poses = (0..n).map(|i| std::array::from_fn(|k| if k % 3 == 1 { 0.2 + 0.01 * i as f32 } else { 0.05 * (k % 5) as f32 })).collect();
-        Motion { fps: 30.0, poses, transl: (0..n).map(|i| [2.0 + 0.04 * i as f32, -1.0, 0.9]).collect(), betas: [0.0; items::motion::BETAS] }
+        let poses = (0..n)
+            .map(|i| std::array::from_fn(|k| if k % 3 == 1 { 0.2 + 0.01 * i as f32 } else { 0.05 * (k % 5) as f32 }))
+            .collect();
+        Motion {
+            fps: 30.0,
+            poses,
+            transl: (0..n).map(|i| [2.0 + 0.04 * i as f32, -1.0, 0.9]).collect(),
+            betas: [0.0; items::motion::BETAS],
+        }
     }
 
     #[test]
@@ -305,7 +350,14 @@ mod tests {
         fn window(&self) -> Option<usize> {
             Some(self.0)
         }
-        fn predict_x0(&mut self, x_t: &[f32], _t: usize, _k: &[f32], _m: &[f32], frames: usize) -> anyhow::Result<Vec<f32>> {
+        fn predict_x0(
+            &mut self,
+            x_t: &[f32],
+            _t: usize,
+            _k: &[f32],
+            _m: &[f32],
+            frames: usize,
+        ) -> anyhow::Result<Vec<f32>> {
             assert_eq!(frames, self.0);
             // Identity on x_t: the output is whatever the chain leaves, but 6D stays decodable.
             Ok(x_t.iter().map(|v| v + 1.0).collect())

@@ -50,8 +50,17 @@ fn angle_between(a: DVec3, b: DVec3) -> f64 {
 /// keeps the hip->ankle direction; a last rotation at the hip turns that direction onto the
 /// target. A leg that is straight has no bend plane: the normal then comes from the thigh's
 /// rest lateral axis (SMPL-X knees flex about the model x axis).
-pub fn solve_leg(model: &BodyModel, kin: &Kinematics, transl: DVec3, leg: Leg, target: DVec3, target_rot: DMat3, pose: &mut [f64]) -> f64 {
-    let (a, b, c) = (joint_world(kin, transl, leg.hip), joint_world(kin, transl, leg.knee), joint_world(kin, transl, leg.ankle));
+pub fn solve_leg(
+    model: &BodyModel,
+    kin: &Kinematics,
+    transl: DVec3,
+    leg: Leg,
+    target: DVec3,
+    target_rot: DMat3,
+    pose: &mut [f64],
+) -> f64 {
+    let (a, b, c) =
+        (joint_world(kin, transl, leg.hip), joint_world(kin, transl, leg.knee), joint_world(kin, transl, leg.ankle));
     let lab = (b - a).length();
     let lcb = (c - b).length();
     let lat_raw = (target - a).length();
@@ -121,7 +130,10 @@ mod tests {
                 let after = model.kinematics(&shaped, &pose);
                 let reached = joint_world(&after, transl, leg.ankle);
                 assert!((reached - target).length() < 1e-9, "{reached} vs {target}");
-                let rot_err = (after.world_rot[leg.ankle] - target_rot).to_cols_array().iter().fold(0.0f64, |m, x| m.max(x.abs()));
+                let rot_err = (after.world_rot[leg.ankle] - target_rot)
+                    .to_cols_array()
+                    .iter()
+                    .fold(0.0f64, |m, x| m.max(x.abs()));
                 assert!(rot_err < 1e-9, "ankle rotation off by {rot_err}");
                 // Only this leg's chain changed.
                 for j in 0..55 {

@@ -12,11 +12,11 @@
 //! - [`stage`]: the `infill` stage kind.
 
 pub mod classical;
+pub mod diffusion;
 pub mod legs;
 pub mod metrics;
-pub mod rot;
-pub mod diffusion;
 pub mod onnx;
+pub mod rot;
 pub mod stage;
 
 pub use stage::{register, Backend, Infill, InfillParams};

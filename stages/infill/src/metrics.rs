@@ -65,8 +65,14 @@ pub fn quality(
     rule: ContactRule,
 ) -> anyhow::Result<Quality> {
     let n = motion.frames();
-    anyhow::ensure!(spans.frames.end <= n && spans.steps.end <= n && spans.jerk.end <= n, "spans past the motion's {n} frames");
-    let first = [spans.frames.start, spans.steps.start.saturating_sub(1), spans.jerk.start.saturating_sub(3)].into_iter().min().unwrap_or(0);
+    anyhow::ensure!(
+        spans.frames.end <= n && spans.steps.end <= n && spans.jerk.end <= n,
+        "spans past the motion's {n} frames"
+    );
+    let first = [spans.frames.start, spans.steps.start.saturating_sub(1), spans.jerk.start.saturating_sub(3)]
+        .into_iter()
+        .min()
+        .unwrap_or(0);
     let last = [spans.frames.end, spans.steps.end, spans.jerk.end].into_iter().max().unwrap_or(0);
     // One frame past the spans for the speed of the last frame's contact.
     let last = (last + 1).min(n);
@@ -120,7 +126,10 @@ pub fn quality(
     for f in spans.jerk.clone() {
         let l = f - first;
         for j in 0..22 {
-            let d = [0, 1, 2].map(|c| posed.joints[[l, j, c]] - 3.0 * posed.joints[[l - 1, j, c]] + 3.0 * posed.joints[[l - 2, j, c]] - posed.joints[[l - 3, j, c]]);
+            let d = [0, 1, 2].map(|c| {
+                posed.joints[[l, j, c]] - 3.0 * posed.joints[[l - 1, j, c]] + 3.0 * posed.joints[[l - 2, j, c]]
+                    - posed.joints[[l - 3, j, c]]
+            });
             jerk += (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt() * fps.powi(3);
             jerk_n += 1;
         }

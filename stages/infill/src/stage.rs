@@ -18,10 +18,10 @@
 use std::sync::Mutex;
 
 use anyhow::{bail, ensure, Context};
-use pipeline::{Metric, MetricType, Outcome, PlanView, Registry, Shape, Slot, Stage, StageInfo, TaskCtx, TaskSpec};
 use items::cache::{body_model, body_parts, prepared_scene, DigestCache};
-use items::SequenceKey;
 use items::Motion;
+use items::SequenceKey;
+use pipeline::{Metric, MetricType, Outcome, PlanView, Registry, Shape, Slot, Stage, StageInfo, TaskCtx, TaskSpec};
 use serde::{Deserialize, Serialize};
 
 use crate::classical::{infill_classical, lock_feet, BodyContext, ClassicalSettings};
@@ -85,14 +85,28 @@ impl InfillParams {
         let c = &self.classical;
         ensure!(self.transition_frames >= 1, "transition_frames must be at least 1");
         ensure!(self.hold_frames >= 1, "hold_frames must be at least 1 (the sequence ends holding the grasp)");
-        ensure!(c.contact_height_m > 0.0 && c.contact_speed_mps > 0.0, "contact_height_m and contact_speed_mps must be positive");
-        ensure!(c.release_distance_m > 0.0 && c.max_leg_extension > 0.0 && c.step_height_m >= 0.0, "release_distance_m and max_leg_extension must be positive, step_height_m not negative");
+        ensure!(
+            c.contact_height_m > 0.0 && c.contact_speed_mps > 0.0,
+            "contact_height_m and contact_speed_mps must be positive"
+        );
+        ensure!(
+            c.release_distance_m > 0.0 && c.max_leg_extension > 0.0 && c.step_height_m >= 0.0,
+            "release_distance_m and max_leg_extension must be positive, step_height_m not negative"
+        );
         ensure!(c.min_root_share > 0.0 && c.min_root_share <= 1.0, "min_root_share must be in (0, 1]");
         if self.backend == Backend::Onnx {
             let s = &self.sampler;
-            ensure!(s.train_steps >= 1 && (1..=s.train_steps).contains(&s.steps), "steps = {} must be between 1 and train_steps = {}", s.steps, s.train_steps);
+            ensure!(
+                s.train_steps >= 1 && (1..=s.train_steps).contains(&s.steps),
+                "steps = {} must be between 1 and train_steps = {}",
+                s.steps,
+                s.train_steps
+            );
             ensure!((0.0..=1.0).contains(&s.eta), "eta = {} must be in [0, 1]", s.eta);
-            ensure!(!self.model.is_empty(), "backend = \"onnx\" needs `model`, the denoiser's path inside the `{MODEL_INPUT}` input");
+            ensure!(
+                !self.model.is_empty(),
+                "backend = \"onnx\" needs `model`, the denoiser's path inside the `{MODEL_INPUT}` input"
+            );
         }
         Ok(())
     }
@@ -104,18 +118,42 @@ pub struct Infill {
     passed: Vec<Metric>,
 }
 
-
 /// The infill's own metrics.
 fn own_metrics() -> Vec<Metric> {
     vec![
         Metric::new("walk_frames", MetricType::I64, "", "frames of the aligned walk"),
         Metric::new("transition_frames", MetricType::I64, "", "infilled frames"),
         Metric::new("hold_frames", MetricType::I64, "", "frames holding the grasp pose"),
-        Metric::new("foot_skate_cm", MetricType::F64, "cm", "horizontal foot travel per frame while in contact, over the transition"),
-        Metric::new("jerk", MetricType::F64, "m/s^3", "mean norm of the third difference of the body joints, over the transition"),
-        Metric::new("max_root_speed_mps", MetricType::F64, "m/s", "largest root speed between frames, over the transition"),
-        Metric::new("scene_penetration_pct", MetricType::F64, "%", "body vertices in occupied voxels, mean over the transition frames"),
-        Metric::new("waypoint_frame", MetricType::I64, "", "frame of the pre-grasp waypoint within the transition (null: none used)"),
+        Metric::new(
+            "foot_skate_cm",
+            MetricType::F64,
+            "cm",
+            "horizontal foot travel per frame while in contact, over the transition",
+        ),
+        Metric::new(
+            "jerk",
+            MetricType::F64,
+            "m/s^3",
+            "mean norm of the third difference of the body joints, over the transition",
+        ),
+        Metric::new(
+            "max_root_speed_mps",
+            MetricType::F64,
+            "m/s",
+            "largest root speed between frames, over the transition",
+        ),
+        Metric::new(
+            "scene_penetration_pct",
+            MetricType::F64,
+            "%",
+            "body vertices in occupied voxels, mean over the transition frames",
+        ),
+        Metric::new(
+            "waypoint_frame",
+            MetricType::I64,
+            "",
+            "frame of the pre-grasp waypoint within the transition (null: none used)",
+        ),
     ]
 }
 
@@ -150,11 +188,21 @@ static DENOISERS: DigestCache<Mutex<OnnxDenoiser>> = DigestCache::new(2);
 /// With `pregrasp`, the waypoint goes `waypoint` frames into the transition
 /// ([`pregrasp_frame`] when `None`); it is left out when the transition has no room for a gap
 /// on both sides of it.
-pub fn assemble(walk: &Motion, grasp: &Motion, pregrasp: Option<&Motion>, waypoint: Option<usize>, transition: usize, hold: usize) -> anyhow::Result<(Motion, Vec<bool>)> {
+pub fn assemble(
+    walk: &Motion,
+    grasp: &Motion,
+    pregrasp: Option<&Motion>,
+    waypoint: Option<usize>,
+    transition: usize,
+    hold: usize,
+) -> anyhow::Result<(Motion, Vec<bool>)> {
     ensure!(walk.frames() >= 1, "the walk has no frames");
     ensure!(grasp.frames() == 1, "grasp.parquet holds {} rows, expected exactly 1 (the grasp pose)", grasp.frames());
     let same_shape = |m: &Motion| m.betas.iter().zip(&walk.betas).all(|(a, b)| a.to_bits() == b.to_bits());
-    ensure!(same_shape(grasp), "the grasp pose's betas differ from the walk's (the grasp must keep the walk's body shape)");
+    ensure!(
+        same_shape(grasp),
+        "the grasp pose's betas differ from the walk's (the grasp must keep the walk's body shape)"
+    );
     let mut seq = walk.clone();
     seq.poses.extend(std::iter::repeat_n([0f32; 165], transition));
     seq.transl.extend(std::iter::repeat_n([0f32; 3], transition));
@@ -227,7 +275,10 @@ impl Stage for Infill {
         let mut tasks = Vec::new();
         for s in view.upstream("sequences")? {
             let k = SequenceKey::parse(&s.key)?;
-            let mut t = TaskSpec::new(s.key.clone()).item("sequences", &s.key).item("scenes", &k.scene).file("body", &p.model_file);
+            let mut t = TaskSpec::new(s.key.clone())
+                .item("sequences", &s.key)
+                .item("scenes", &k.scene)
+                .file("body", &p.model_file);
             if p.backend == Backend::Onnx {
                 t = t.file(MODEL_INPUT, &p.model);
             }
@@ -266,17 +317,29 @@ impl Stage for Infill {
             (None, _) => vec![None],
         };
         let mut best: Option<(Motion, crate::metrics::Quality, Option<usize>)> = None;
-        let soles = [sole_or_foot(&parts.left_sole, &parts.left_foot), sole_or_foot(&parts.right_sole, &parts.right_foot)];
+        let soles =
+            [sole_or_foot(&parts.left_sole, &parts.left_foot), sole_or_foot(&parts.right_sole, &parts.right_foot)];
         let ctx = BodyContext { model: &model, shaped: &shaped, soles, floor: &floor };
         for at in options {
-            let (seq, known) = assemble(&walk, &grasp, pregrasp.as_ref().filter(|_| at.is_some()), at, p.transition_frames, p.hold_frames)?;
+            let (seq, known) = assemble(
+                &walk,
+                &grasp,
+                pregrasp.as_ref().filter(|_| at.is_some()),
+                at,
+                p.transition_frames,
+                p.hold_frames,
+            )?;
             let out = match p.backend {
                 Backend::Classical => infill_classical(&seq, &known, Some(&ctx), &p.classical)?.0,
                 Backend::Onnx => {
                     let digest = task.file_digest(MODEL_INPUT, &p.model)?.to_string();
                     let bytes = task.file(MODEL_INPUT, &p.model)?;
-                    let den = DENOISERS.get_or_try(&digest, || OnnxDenoiser::from_bytes(bytes, &format!("{MODEL_INPUT}:{}", p.model)).map(Mutex::new))?;
-                    let mut den = den.lock().map_err(|_| anyhow::anyhow!("the denoiser of `{}` is unusable after a failed run", p.model))?;
+                    let den = DENOISERS.get_or_try(&digest, || {
+                        OnnxDenoiser::from_bytes(bytes, &format!("{MODEL_INPUT}:{}", p.model)).map(Mutex::new)
+                    })?;
+                    let mut den = den
+                        .lock()
+                        .map_err(|_| anyhow::anyhow!("the denoiser of `{}` is unusable after a failed run", p.model))?;
                     let filled = infill_diffusion(&seq, &known, &mut *den, &p.sampler, &mut task.rng)?;
                     drop(den);
                     // The model's prediction knows nothing of the floor: its feet are locked and
@@ -289,7 +352,16 @@ impl Stage for Infill {
                     }
                 }
             };
-            let q = quality(&out, &spans, &model, &shaped, [&parts.left_foot, &parts.right_foot], &floor, Some(&occupied), rule)?;
+            let q = quality(
+                &out,
+                &spans,
+                &model,
+                &shaped,
+                [&parts.left_foot, &parts.right_foot],
+                &floor,
+                Some(&occupied),
+                rule,
+            )?;
             if best.as_ref().is_none_or(|b| q.scene_penetration_pct < b.1.scene_penetration_pct - 1e-9) {
                 // The waypoint, where assemble placed one (it leaves it out without room).
                 let used = at.filter(|&a| known.get(n + a) == Some(&true));

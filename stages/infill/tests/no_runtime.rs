@@ -7,7 +7,10 @@ fn an_unloadable_runtime_is_an_error_that_says_how_to_install_one() {
     std::env::set_var("ORT_DYLIB_PATH", concat!(env!("CARGO_MANIFEST_DIR"), "/Cargo.toml"));
     let e = onnxrt::runtime().err().expect("Cargo.toml is not ONNX Runtime");
     let msg = e.to_string();
-    assert!(msg.contains("ORT_DYLIB_PATH") && msg.contains("pip install onnxruntime") && msg.contains("did not load"), "{msg}");
+    assert!(
+        msg.contains("ORT_DYLIB_PATH") && msg.contains("pip install onnxruntime") && msg.contains("did not load"),
+        "{msg}"
+    );
     // Asking again gives the same answer (the first attempt is remembered, not retried).
     assert_eq!(onnxrt::runtime().err().unwrap().to_string(), msg);
     let e = infill::onnx::OnnxDenoiser::from_bytes(b"", "model.onnx").err().unwrap();

@@ -13,9 +13,9 @@ use std::process::Command;
 
 use infill::diffusion::{infill_diffusion, SamplerSettings};
 use infill::onnx::OnnxDenoiser;
+use items::motion::{Motion, BETAS};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
-use items::motion::{Motion, BETAS};
 
 fn build_model(python: &str, dir: &Path, name: &str, args: &[&str]) -> Vec<u8> {
     let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../tools/onnx/tiny_denoiser.py");
@@ -76,18 +76,25 @@ fn onnx_inpainting_keeps_known_frames_and_fills_the_gap() {
         }
     }
     let gap = 40..70;
-    assert!(out.poses[gap.clone()].iter().flatten().chain(out.transl[gap.clone()].iter().flatten()).all(|v| v.is_finite()));
+    assert!(out.poses[gap.clone()]
+        .iter()
+        .flatten()
+        .chain(out.transl[gap.clone()].iter().flatten())
+        .all(|v| v.is_finite()));
     // The gap bridges the walk and the grasp: the root stays within the known frames' range
     // (plus the walk's own step), moves smoothly (the initial noise is N(0, 1) per feature),
     // and the hand closes part of the way.
     let xs: Vec<f32> = known.iter().enumerate().filter(|(_, k)| **k).map(|(i, _)| m.transl[i][0]).collect();
-    let (lo, hi) = (xs.iter().cloned().fold(f32::INFINITY, f32::min), xs.iter().cloned().fold(f32::NEG_INFINITY, f32::max));
+    let (lo, hi) =
+        (xs.iter().cloned().fold(f32::INFINITY, f32::min), xs.iter().cloned().fold(f32::NEG_INFINITY, f32::max));
     for i in gap.clone() {
         let x = out.transl[i][0];
         assert!(x >= lo - 0.05 && x <= hi + 0.1, "frame {i}: root x {x} outside [{lo}, {hi}]");
         assert!((out.transl[i][2] - 0.89).abs() < 0.05, "frame {i}: root height {}", out.transl[i][2]);
     }
-    let worst_step = (39..70).map(|i| (0..3).map(|c| (out.transl[i + 1][c] - out.transl[i][c]).powi(2)).sum::<f32>().sqrt()).fold(0f32, f32::max);
+    let worst_step = (39..70)
+        .map(|i| (0..3).map(|c| (out.transl[i + 1][c] - out.transl[i][c]).powi(2)).sum::<f32>().sqrt())
+        .fold(0f32, f32::max);
     assert!(worst_step < 0.1, "root steps up to {worst_step} m per frame");
     let hand = |i: usize| out.poses[i][120..165].iter().sum::<f32>() / 45.0;
     assert!(hand(41) < 0.15 && hand(68) > 0.15 && hand(68) < 0.35, "hand closing: {} .. {}", hand(41), hand(68));

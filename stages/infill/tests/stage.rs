@@ -4,9 +4,9 @@ mod fixture;
 
 use fixture::{grasp, model, run, scene_item, sequence_item, walk, KEY};
 use infill::{Backend, Infill, InfillParams};
+use items::Motion;
 use pipeline::stage::UpstreamItem;
 use pipeline::{Metric, MetricType, MetricValue, PlanView, Stage};
-use items::Motion;
 
 fn f64_metric(o: &pipeline::Outcome, name: &str) -> f64 {
     match o.metrics.get(name) {
@@ -53,7 +53,10 @@ fn the_sequence_is_walk_transition_held_grasp_with_known_frames_bit_exact() {
     let declared: Vec<&str> = Infill::default().info().metrics.iter().map(|m| m.name).collect();
     assert!(out.metrics.keys().all(|k| declared.contains(&k.as_str())), "{:?}", out.metrics.keys());
     // Declared at registration, it is passed.
-    let passing = Infill::passing(vec![Metric { name: "grasp_loss", ty: MetricType::F64, unit: "", description: "from grasp" }, Metric { name: "jerk", ty: MetricType::F64, unit: "", description: "grasp's own jerk, shadowed" }]);
+    let passing = Infill::passing(vec![
+        Metric { name: "grasp_loss", ty: MetricType::F64, unit: "", description: "from grasp" },
+        Metric { name: "jerk", ty: MetricType::F64, unit: "", description: "grasp's own jerk, shadowed" },
+    ]);
     assert_eq!(passing.info().metrics.iter().filter(|m| m.name == "jerk").count(), 1);
     let out2 = run(&passing, &p, sequence_item(&w, &g, "a"), vec![]).unwrap();
     assert_eq!(out2.metrics["grasp_loss"], MetricValue::F64(1.5));
@@ -65,9 +68,22 @@ fn locking_the_feet_reduces_skating_and_keeps_them_above_the_floor() {
     let model = model();
     let (w, g) = (walk(&model), grasp(&model, &walk(&model)));
     let locked = run(&Infill::default(), &InfillParams::default(), sequence_item(&w, &g, "a"), vec![]).unwrap();
-    let free = run(&Infill::default(), &InfillParams { classical: infill::classical::ClassicalSettings { foot_lock: false, ..Default::default() }, ..Default::default() }, sequence_item(&w, &g, "a"), vec![]).unwrap();
+    let free = run(
+        &Infill::default(),
+        &InfillParams {
+            classical: infill::classical::ClassicalSettings { foot_lock: false, ..Default::default() },
+            ..Default::default()
+        },
+        sequence_item(&w, &g, "a"),
+        vec![],
+    )
+    .unwrap();
     let (a, b) = (f64_metric(&locked, "foot_skate_cm"), f64_metric(&free, "foot_skate_cm"));
-    eprintln!("foot skate over the transition: {a:.3} cm locked, {b:.3} cm free; jerk {:.1} / {:.1}", f64_metric(&locked, "jerk"), f64_metric(&free, "jerk"));
+    eprintln!(
+        "foot skate over the transition: {a:.3} cm locked, {b:.3} cm free; jerk {:.1} / {:.1}",
+        f64_metric(&locked, "jerk"),
+        f64_metric(&free, "jerk")
+    );
     assert!(a < b, "locking did not reduce skating: {a} vs {b}");
     assert!(a < 1.0, "{a} cm per frame");
     // The floor guard: no sole vertex of a transition frame below the floor (z = 0).
@@ -77,7 +93,11 @@ fn locking_the_feet_reduces_skating_and_keeps_them_above_the_floor() {
     let n = w.frames();
     for f in n..n + 30 {
         for &v in parts.left_sole.iter().chain(&parts.right_sole) {
-            assert!(posed.vertices[[f, v as usize, 2]] > -1e-3, "frame {f}: sole vertex {v} at {}", posed.vertices[[f, v as usize, 2]]);
+            assert!(
+                posed.vertices[[f, v as usize, 2]] > -1e-3,
+                "frame {f}: sole vertex {v} at {}",
+                posed.vertices[[f, v as usize, 2]]
+            );
         }
     }
 }
@@ -96,9 +116,25 @@ fn bad_input_and_params_are_errors() {
     g.betas[0] = 0.5;
     let e = run(&Infill::default(), &p, sequence_item(&w, &g, "c"), vec![]).unwrap_err();
     assert!(e.to_string().contains("betas"), "{e}");
-    let e = run(&Infill::default(), &InfillParams { hold_frames: 0, ..Default::default() }, sequence_item(&w, &grasp(&model, &w), "d"), vec![]).unwrap_err();
+    let e = run(
+        &Infill::default(),
+        &InfillParams { hold_frames: 0, ..Default::default() },
+        sequence_item(&w, &grasp(&model, &w), "d"),
+        vec![],
+    )
+    .unwrap_err();
     assert!(e.to_string().contains("hold_frames"), "{e}");
-    let e = run(&Infill::default(), &InfillParams { backend: Backend::Onnx, sampler: infill::diffusion::SamplerSettings { steps: 2000, ..Default::default() }, ..Default::default() }, sequence_item(&w, &grasp(&model, &w), "d"), vec![]).unwrap_err();
+    let e = run(
+        &Infill::default(),
+        &InfillParams {
+            backend: Backend::Onnx,
+            sampler: infill::diffusion::SamplerSettings { steps: 2000, ..Default::default() },
+            ..Default::default()
+        },
+        sequence_item(&w, &grasp(&model, &w), "d"),
+        vec![],
+    )
+    .unwrap_err();
     assert!(e.to_string().contains("steps"), "{e}");
 }
 
@@ -138,7 +174,10 @@ fn planning_one_task_per_sequence_and_refusing_an_onnx_backend_it_cannot_run() {
     assert_eq!(tasks[0].deps.len(), 3, "sequence, scene, body model");
     // Without the runtime the message says how to install it; with it, that the model is
     // missing from the `infill_model` input (the view has no files).
-    let e = Infill::default().plan(&InfillParams { backend: Backend::Onnx, ..Default::default() }, &view).unwrap_err().to_string();
+    let e = Infill::default()
+        .plan(&InfillParams { backend: Backend::Onnx, ..Default::default() }, &view)
+        .unwrap_err()
+        .to_string();
     assert!(e.contains("pip install onnxruntime") || e.contains("infill_model"), "{e}");
     let bad = View(vec![UpstreamItem { key: "scene/object".into(), metrics: Default::default() }]);
     assert!(Infill::default().plan(&InfillParams::default(), &bad).is_err());
@@ -195,7 +234,8 @@ fn foot_locking_applies_to_a_motion_another_backend_filled() {
     let shaped = model.shape(&betas, &[]).unwrap();
     let parts = model.part_sets(&body::PartOptions::default()).unwrap();
     let floor = |_: f64, _: f64| 0.0;
-    let ctx = BodyContext { model: &model, shaped: &shaped, soles: [&parts.left_sole, &parts.right_sole], floor: &floor };
+    let ctx =
+        BodyContext { model: &model, shaped: &shaped, soles: [&parts.left_sole, &parts.right_sole], floor: &floor };
     let (locked, report) = lock_feet(&free, &known, &ctx, &s).unwrap();
     assert!(report.locked.iter().any(|&l| l), "a foot is planted at the walk's end: {report:?}");
     for i in 0..known.len() {
@@ -217,7 +257,13 @@ fn foot_locking_applies_to_a_motion_another_backend_filled() {
     // The same as the classical backend with its own locking over the same interpolation,
     // up to the f32 rounding of the fill it starts from.
     let (classical, _) = infill_classical(&seq, &known, Some(&ctx), &s).unwrap();
-    let worst = locked.poses.iter().flatten().zip(classical.poses.iter().flatten()).map(|(a, b)| (a - b).abs()).fold(0f32, f32::max);
+    let worst = locked
+        .poses
+        .iter()
+        .flatten()
+        .zip(classical.poses.iter().flatten())
+        .map(|(a, b)| (a - b).abs())
+        .fold(0f32, f32::max);
     assert!(worst < 1e-3, "joint angles differ by up to {worst} rad");
     // Non-finite values in the fill are an error, not a panic.
     let mut bad = free.clone();

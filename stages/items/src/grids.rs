@@ -159,7 +159,12 @@ pub fn floor_points(mesh: &Mesh, floor_labels: &[u32]) -> Vec<[f32; 3]> {
 /// all triangles when the mesh has no labels.
 pub fn occupying_triangles(mesh: &Mesh, free_labels: &[u32]) -> Vec<[u32; 3]> {
     match &mesh.labels {
-        Some(labels) => mesh.triangles.iter().filter(|t| t.iter().all(|&i| !free_labels.contains(&labels[i as usize]))).copied().collect(),
+        Some(labels) => mesh
+            .triangles
+            .iter()
+            .filter(|t| t.iter().all(|&i| !free_labels.contains(&labels[i as usize])))
+            .copied()
+            .collect(),
         None => mesh.triangles.clone(),
     }
 }
@@ -184,7 +189,8 @@ pub fn derive(mesh: &Mesh, s: &GridSettings) -> Result<Derived, PrepError> {
     let mut receptacles = Vec::new();
     let mut sdf = Vec::new();
     if let Some(inst) = &mesh.instances {
-        let mut boxes: std::collections::BTreeMap<u32, ([f32; 3], [f32; 3], std::collections::BTreeMap<u32, usize>)> = Default::default();
+        let mut boxes: std::collections::BTreeMap<u32, ([f32; 3], [f32; 3], std::collections::BTreeMap<u32, usize>)> =
+            Default::default();
         for ((p, &i), &l) in mesh.positions.iter().zip(inst).zip(labels) {
             if i == 0 {
                 continue;
@@ -206,7 +212,14 @@ pub fn derive(mesh: &Mesh, s: &GridSettings) -> Result<Derived, PrepError> {
             let gmin = [bmin[0] - m, bmin[1] - m, bmin[2].max(0.0)];
             let gmax = [bmax[0] + m, bmax[1] + m, bmax[2] + m];
             sdf.push(SdfGrid::new(&occupying_sdf, gmin, gmax, s.sdf_spacing_m));
-            receptacles.push(Receptacle { instance, label, name: nyu40::name(label).to_string(), min: bmin, max: bmax, sdf: sdf.len() - 1 });
+            receptacles.push(Receptacle {
+                instance,
+                label,
+                name: nyu40::name(label).to_string(),
+                min: bmin,
+                max: bmax,
+                sdf: sdf.len() - 1,
+            });
         }
     }
     Ok(Derived { occupancy: occ, floor, receptacles, sdf })
@@ -229,7 +242,8 @@ fn floor_height(mesh: &Mesh, s: &GridSettings) -> Result<FloorHeight, PrepError>
             let q = [lo[0] + (i as f32 + 0.5) * cell, lo[1] + (j as f32 + 0.5) * cell, 0.0];
             let near = index.nearest_n(q, s.floor_neighbours.max(1));
             if near.first().is_some_and(|n| n.dist_sq <= gap_sq) {
-                heights[j * dims[0] + i] = near.iter().map(|n| pts[n.index as usize][2]).sum::<f32>() / near.len() as f32;
+                heights[j * dims[0] + i] =
+                    near.iter().map(|n| pts[n.index as usize][2]).sum::<f32>() / near.len() as f32;
             }
         }
     }

@@ -98,10 +98,18 @@ impl Motion {
         let n = t.rows();
         let times = t.f64s("time_s")?;
         let fps = if n > 1 && times[1] > times[0] { 1.0 / (times[1] - times[0]) } else { 30.0 };
-        let cols: Vec<(Vec<f32>, usize, usize)> = [("global_orient", 0, 3), ("body_pose", 3, 63), ("jaw_pose", 66, 3), ("leye_pose", 69, 3), ("reye_pose", 72, 3), ("left_hand_pose", 75, 45), ("right_hand_pose", 120, 45)]
-            .iter()
-            .map(|(name, off, w)| Ok((t.f32_vecs(name)?, *off, *w)))
-            .collect::<anyhow::Result<_>>()?;
+        let cols: Vec<(Vec<f32>, usize, usize)> = [
+            ("global_orient", 0, 3),
+            ("body_pose", 3, 63),
+            ("jaw_pose", 66, 3),
+            ("leye_pose", 69, 3),
+            ("reye_pose", 72, 3),
+            ("left_hand_pose", 75, 45),
+            ("right_hand_pose", 120, 45),
+        ]
+        .iter()
+        .map(|(name, off, w)| Ok((t.f32_vecs(name)?, *off, *w)))
+        .collect::<anyhow::Result<_>>()?;
         let tr = t.f32_vecs("transl")?;
         let be = t.f32_vecs("betas")?;
         let mut poses = vec![[0f32; 165]; n];
@@ -132,7 +140,8 @@ mod tests {
                 *v = (i * 165 + k) as f32 * 1e-3;
             }
         }
-        let m = Motion { fps: 30.0, poses, transl: (0..5).map(|i| [i as f32, 0.5, 0.9]).collect(), betas: [0.1; BETAS] };
+        let m =
+            Motion { fps: 30.0, poses, transl: (0..5).map(|i| [i as f32, 0.5, 0.9]).collect(), betas: [0.1; BETAS] };
         let back = Motion::from_parquet(&m.to_parquet().unwrap()).unwrap();
         assert_eq!(back, m);
     }

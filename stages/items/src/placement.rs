@@ -19,7 +19,8 @@ pub fn placement_schema() -> TableSchema {
                 .frame("prepared scene, z up"),
             Field::new("yaw", ColumnType::Float32, "object rotation about +z").unit("rad"),
             Field::new("surface_height_m", ColumnType::Float32, "support height above the floor").unit("m"),
-            Field::new("clearance_m", ColumnType::Float32, "distance to scene geometry other than the support").unit("m"),
+            Field::new("clearance_m", ColumnType::Float32, "distance to scene geometry other than the support")
+                .unit("m"),
             Field::new("edge_margin_m", ColumnType::Float32, "free surface around the footprint").unit("m"),
             Field::new("stand_xy", ColumnType::F32Vec(2), "a free standing spot next to the receptacle")
                 .unit("m")

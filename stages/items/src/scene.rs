@@ -55,7 +55,15 @@ pub struct PreparedScene {
 }
 
 impl PreparedScene {
-    pub fn new(scene: &str, transform: [[f32; 4]; 4], floor_offset: f32, mesh: Mesh, collision: Option<Mesh>, d: Derived, refined: bool) -> Self {
+    pub fn new(
+        scene: &str,
+        transform: [[f32; 4]; 4],
+        floor_offset: f32,
+        mesh: Mesh,
+        collision: Option<Mesh>,
+        d: Derived,
+        refined: bool,
+    ) -> Self {
         let o = &d.occupancy;
         let mut dense = vec![0u8; o.dims[0] * o.dims[1] * o.dims[2]];
         for k in 0..o.dims[2] {
@@ -74,7 +82,11 @@ impl PreparedScene {
             vertices: mesh.positions.len(),
             triangles: mesh.triangles.len(),
             occupancy: GridMeta { min: o.min, spacing: o.voxel, dims: o.dims },
-            floor: GridMeta { min: [d.floor.min[0], d.floor.min[1], 0.0], spacing: d.floor.cell, dims: [d.floor.dims[0], d.floor.dims[1], 1] },
+            floor: GridMeta {
+                min: [d.floor.min[0], d.floor.min[1], 0.0],
+                spacing: d.floor.cell,
+                dims: [d.floor.dims[0], d.floor.dims[1], 1],
+            },
             receptacles: d.receptacles,
             sdf: d.sdf.iter().map(|g| GridMeta { min: g.min, spacing: g.spacing, dims: g.dims }).collect(),
             refined,
@@ -131,7 +143,13 @@ impl PreparedScene {
         };
         let occ = Array3::<u8>::read_npy(Cursor::new(item.part("occupancy.npy")?))?;
         let g = &meta.occupancy;
-        anyhow::ensure!(occ.shape() == [g.dims[2], g.dims[1], g.dims[0]], "scene `{}`: occupancy.npy has shape {:?}, scene.json says {:?}", item.key, occ.shape(), g.dims);
+        anyhow::ensure!(
+            occ.shape() == [g.dims[2], g.dims[1], g.dims[0]],
+            "scene `{}`: occupancy.npy has shape {:?}, scene.json says {:?}",
+            item.key,
+            occ.shape(),
+            g.dims
+        );
         let fh = Array2::<f32>::read_npy(Cursor::new(item.part("floor_height.npy")?))?;
         let floor = FloorHeight {
             min: [meta.floor.min[0], meta.floor.min[1]],

@@ -56,12 +56,20 @@ mod tests {
     #[test]
     fn the_library_path_is_checked_with_a_message_that_says_how_to_install() {
         let e = dylib_path(None).unwrap_err();
-        assert!(e.contains("ORT_DYLIB_PATH is not set") && e.contains("pip install onnxruntime") && e.contains("make tools"), "{e}");
+        assert!(
+            e.contains("ORT_DYLIB_PATH is not set")
+                && e.contains("pip install onnxruntime")
+                && e.contains("make tools"),
+            "{e}"
+        );
         let e = dylib_path(Some("")).unwrap_err();
         assert!(e.contains("not set"), "{e}");
         let e = dylib_path(Some("/nonexistent/libonnxruntime.so.1.20.0")).unwrap_err();
         assert!(e.contains("is not a file") && e.contains("libonnxruntime.so"), "{e}");
         let here = env!("CARGO_MANIFEST_DIR");
-        assert!(dylib_path(Some(&format!("{here}/Cargo.toml"))).is_ok(), "an existing file passes the check (loading it is the loader's job)");
+        assert!(
+            dylib_path(Some(&format!("{here}/Cargo.toml"))).is_ok(),
+            "an existing file passes the check (loading it is the loader's job)"
+        );
     }
 }

@@ -67,7 +67,11 @@ impl Stage for ObjectPrep {
         let file = task.args["file"].as_str().unwrap_or_default().to_string();
         let bytes = task.file("objects", &file)?;
         let name = format!("objects/{file}");
-        let mut mesh = if file.ends_with(".obj") { geom::obj::read_obj_bytes(bytes, &name)? } else { geom::ply::read_ply_bytes(bytes, &name)? };
+        let mut mesh = if file.ends_with(".obj") {
+            geom::obj::read_obj_bytes(bytes, &name)?
+        } else {
+            geom::ply::read_ply_bytes(bytes, &name)?
+        };
         mesh.validate().map_err(|e| anyhow::anyhow!("{name}: {e}"))?;
         let (lo, hi) = mesh.bounds().ok_or_else(|| anyhow::anyhow!("{name}: no vertices"))?;
         let c = [(lo[0] + hi[0]) / 2.0, (lo[1] + hi[1]) / 2.0, lo[2]];
@@ -85,4 +89,3 @@ impl Stage for ObjectPrep {
             .part("object.glb", geom::gltf_io::write_glb_bytes(&mesh)?))
     }
 }
-

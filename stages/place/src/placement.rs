@@ -5,10 +5,10 @@
 
 use geom::spatial::SignedDistance;
 use geom::Mesh;
+use items::cache::DigestCache;
 use items::grids::{occupying_triangles, GridSettings};
 use items::split::read_split;
 use items::{PlacementRow, PreparedScene};
-use items::cache::DigestCache;
 use pipeline::{Metric, MetricType, Outcome, PlanView, Shape, Slot, Stage, StageInfo, TaskCtx, TaskSpec};
 use rand::seq::SliceRandom;
 use serde::{Deserialize, Serialize};
@@ -95,7 +95,8 @@ impl Stage for PlacementStage {
         let scene_id = scene_item.key.clone();
         let scene_digest = scene_item.digest.clone();
         let obj_item = task.one("objects")?;
-        let object = geom::gltf_io::read_gltf_bytes(obj_item.part("object.glb")?, &format!("{}/object.glb", obj_item.key))?;
+        let object =
+            geom::gltf_io::read_gltf_bytes(obj_item.part("object.glb")?, &format!("{}/object.glb", obj_item.key))?;
         let object_id = obj_item.key.clone();
         let shape = PlacedObjectShape::new(&object);
         let use_copy = p.use_collision_copy && ps.collision.is_some();
@@ -107,18 +108,34 @@ impl Stage for PlacementStage {
         })?;
         let (collision, tris, sdf) = (&geo.0, &geo.1, &geo.2);
         let occupied = |q: [f32; 3]| ps.occupied(q);
-        let queries = SceneQueries { scene: collision, sdf, occupied: &occupied, voxel: ps.meta.occupancy.spacing, floor: &ps.floor };
+        let queries = SceneQueries {
+            scene: collision,
+            sdf,
+            occupied: &occupied,
+            voxel: ps.meta.occupancy.spacing,
+            floor: &ps.floor,
+        };
         // Receptacles in random order (seeded), each tried in turn.
-        let mut tops: Vec<_> = ps.meta.receptacles.iter().filter_map(|r| top_surface(&ps.mesh, r.instance, &p.settings).map(|t| (r, t))).collect();
+        let mut tops: Vec<_> = ps
+            .meta
+            .receptacles
+            .iter()
+            .filter_map(|r| top_surface(&ps.mesh, r.instance, &p.settings).map(|t| (r, t)))
+            .collect();
         if tops.is_empty() {
-            return Ok(Outcome::rejected("no receptacle with an upward-facing top in the reach band").metric("split", split));
+            return Ok(
+                Outcome::rejected("no receptacle with an upward-facing top in the reach band").metric("split", split)
+            );
         }
         tops.shuffle(&mut task.rng);
         let mut reasons = Vec::new();
         let mut attempts = 0;
         for (rec, top) in &tops {
             // The collision mesh may be decimated: support is checked on the full scene's top.
-            let others = PLACEMENT_OTHERS.get_or_try(&format!("{scene_digest}/{use_copy}/{}", rec.instance), || -> anyhow::Result<_> { Ok(others_bvh(collision, tris, rec.instance)) })?;
+            let others = PLACEMENT_OTHERS
+                .get_or_try(&format!("{scene_digest}/{use_copy}/{}", rec.instance), || -> anyhow::Result<_> {
+                    Ok(others_bvh(collision, tris, rec.instance))
+                })?;
             match place(&queries, top, &others, &shape, &p.settings, &mut task.rng) {
                 Ok(pl) => {
                     attempts += pl.attempts;
@@ -153,4 +170,3 @@ impl Stage for PlacementStage {
         Ok(Outcome::rejected(reasons.join("; ")).metric("attempts", attempts).metric("split", split))
     }
 }
-

@@ -47,7 +47,9 @@ fn split_counts(n: usize, ratios: [f64; 3]) -> [usize; 3] {
         c[k] -= 1;
     }
     while c.iter().sum::<usize>() < n {
-        let k = (0..3).max_by(|&a, &b| (exact[a] - c[a] as f64).total_cmp(&(exact[b] - c[b] as f64))).expect("three splits");
+        let k = (0..3)
+            .max_by(|&a, &b| (exact[a] - c[a] as f64).total_cmp(&(exact[b] - c[b] as f64)))
+            .expect("three splits");
         c[k] += 1;
     }
     c
@@ -89,7 +91,12 @@ impl Stage for Split {
         Ok(vec![TaskSpec::new("all").args(serde_json::json!({ "scenes": scenes, "objects": objects }))])
     }
     fn run(&self, p: &SplitParams, task: &mut TaskCtx<'_>) -> anyhow::Result<Outcome> {
-        let list = |k: &str| -> Vec<String> { task.args[k].as_array().map(|a| a.iter().filter_map(|v| v.as_str().map(String::from)).collect()).unwrap_or_default() };
+        let list = |k: &str| -> Vec<String> {
+            task.args[k]
+                .as_array()
+                .map(|a| a.iter().filter_map(|v| v.as_str().map(String::from)).collect())
+                .unwrap_or_default()
+        };
         let (mut scenes, mut objects) = (list("scenes"), list("objects"));
         scenes.shuffle(&mut task.rng);
         objects.shuffle(&mut task.rng);
@@ -131,7 +138,11 @@ mod tests {
         assert_eq!(a.len(), 29, "each scene and object exactly once");
         let count = |kind: &str, split: &str| a.iter().filter(|((k, _), s)| k == kind && s.as_str() == split).count();
         assert_eq!(count("scene", "train") + count("scene", "val") + count("scene", "test"), 20);
-        assert!(count("scene", "train") > count("scene", "test") && count("scene", "test") >= 1 && count("scene", "val") >= 1);
+        assert!(
+            count("scene", "train") > count("scene", "test")
+                && count("scene", "test") >= 1
+                && count("scene", "val") >= 1
+        );
         assert!(count("object", "val") >= 1 && count("object", "test") >= 1);
     }
 

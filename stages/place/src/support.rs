@@ -117,7 +117,9 @@ impl TopSurface {
     /// The highest surface point within `radius` (xy) of (x, y), if any.
     pub fn support_under(&self, x: f32, y: f32, radius: f32) -> Option<f32> {
         let near = self.index.within([x, y, 0.0], radius);
-        near.iter().map(|n| self.points[n.index as usize][2]).fold(None, |m: Option<f32>, z| Some(m.map_or(z, |m| m.max(z))))
+        near.iter()
+            .map(|n| self.points[n.index as usize][2])
+            .fold(None, |m: Option<f32>, z| Some(m.map_or(z, |m| m.max(z))))
     }
 
     /// Whether the surface continues at (x, y) at height `z` (within a tolerance).
@@ -186,7 +188,11 @@ impl Placement {
     /// The object's vertices placed in the scene.
     pub fn transform(&self, p: [f32; 3]) -> [f32; 3] {
         let (s, c) = self.yaw.sin_cos();
-        [c * p[0] - s * p[1] + self.translation[0], s * p[0] + c * p[1] + self.translation[1], p[2] + self.translation[2]]
+        [
+            c * p[0] - s * p[1] + self.translation[0],
+            s * p[0] + c * p[1] + self.translation[1],
+            p[2] + self.translation[2],
+        ]
     }
 }
 
@@ -210,10 +216,7 @@ impl Rejections {
             (self.no_support, "no surface under the object"),
         ];
         v.sort_by(|a, b| b.0.cmp(&a.0));
-        format!(
-            "no valid placement: {} ({} candidates), then {} ({})",
-            v[0].1, v[0].0, v[1].1, v[1].0
-        )
+        format!("no valid placement: {} ({} candidates), then {} ({})", v[0].1, v[0].0, v[1].1, v[1].0)
     }
 }
 
@@ -310,12 +313,7 @@ pub fn place(
             rej.no_stand += 1;
             continue;
         }
-        return Ok(Placement {
-            clearance_m: min_other,
-            stand_spots: spots.len(),
-            stand_xy: spots[0],
-            ..p
-        });
+        return Ok(Placement { clearance_m: min_other, stand_spots: spots.len(), stand_xy: spots[0], ..p });
     }
     Err(rej)
 }
@@ -388,7 +386,9 @@ mod tests {
                 let w = p.transform(v);
                 assert!(q.sdf.distance(w) >= -s.max_penetration_m, "vertex {w:?} penetrates");
             }
-            assert!(p.translation[0] > 0.6 && p.translation[0] < 1.4 && p.translation[1] > 0.6 && p.translation[1] < 1.2);
+            assert!(
+                p.translation[0] > 0.6 && p.translation[0] < 1.4 && p.translation[1] > 0.6 && p.translation[1] < 1.2
+            );
             assert!(p.stand_spots > 0);
             assert!(standable(q, p.stand_xy[0], p.stand_xy[1], &s));
         });

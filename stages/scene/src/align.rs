@@ -6,7 +6,11 @@ use items::grids::PrepError;
 
 /// Applies the axis alignment (row-major, p' = M·p) and moves the floor's mean height to
 /// z = 0. Returns the z offset applied.
-pub fn align_and_floor(mesh: &mut Mesh, alignment: Option<[[f32; 4]; 4]>, floor_labels: &[u32]) -> Result<f32, PrepError> {
+pub fn align_and_floor(
+    mesh: &mut Mesh,
+    alignment: Option<[[f32; 4]; 4]>,
+    floor_labels: &[u32],
+) -> Result<f32, PrepError> {
     mesh.validate()?;
     if let Some(m) = alignment {
         mesh.transform(&m);

@@ -40,8 +40,18 @@ impl Stage for DecimateStage {
             metrics: vec![
                 Metric::new("input_faces", MetricType::I64, "", "faces of the scene"),
                 Metric::new("output_faces", MetricType::I64, "", "faces of the collision copy"),
-                Metric::new("max_error", MetricType::F64, "", "largest collapse error, relative to the bounding-box diagonal"),
-                Metric::new("stop", MetricType::Str, "", "why decimation stopped: target, max_error or constraint_limit"),
+                Metric::new(
+                    "max_error",
+                    MetricType::F64,
+                    "",
+                    "largest collapse error, relative to the bounding-box diagonal",
+                ),
+                Metric::new(
+                    "stop",
+                    MetricType::Str,
+                    "",
+                    "why decimation stopped: target, max_error or constraint_limit",
+                ),
             ],
             datasets: vec![],
         }
@@ -55,7 +65,9 @@ impl Stage for DecimateStage {
         let meta: items::scene::SceneMeta = serde_json::from_slice(item.part("scene.json")?)?;
         let receptacles: std::collections::BTreeSet<u32> = meta.receptacles.iter().map(|r| r.instance).collect();
         let importance: Vec<f32> = match &mesh.instances {
-            Some(inst) => inst.iter().map(|i| if receptacles.contains(i) { p.receptacle_importance } else { 1.0 }).collect(),
+            Some(inst) => {
+                inst.iter().map(|i| if receptacles.contains(i) { p.receptacle_importance } else { 1.0 }).collect()
+            }
             None => vec![1.0; mesh.positions.len()],
         };
         let mut view = decimate::MeshView::new(&mesh.positions, &mesh.triangles);

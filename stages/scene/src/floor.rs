@@ -104,11 +104,7 @@ impl WindowPlane {
         let z = DVec3::Z;
         let axis = n.cross(z);
         let s = axis.length();
-        let r = if s < 1e-12 {
-            DMat3::IDENTITY
-        } else {
-            DMat3::from_axis_angle(axis / s, s.atan2(n.dot(z)))
-        };
+        let r = if s < 1e-12 { DMat3::IDENTITY } else { DMat3::from_axis_angle(axis / s, s.atan2(n.dot(z))) };
         let q = DVec3::new(self.centre[0], self.centre[1], self.h);
         let q_target = DVec3::new(self.centre[0], self.centre[1], 0.0);
         Rigid { r, t: q_target - r * q }
@@ -187,7 +183,11 @@ pub fn fit_floor(floor: &[[f32; 3]], s: &FloorRefineSettings) -> Result<FloorFie
                     }
                 }
             }
-            planes.push(if pts.len() >= s.min_points.max(3) { fit_plane(&pts, s).map(|(h, a, b)| WindowPlane { centre: c, h, a, b, points: pts.len() }) } else { None });
+            planes.push(if pts.len() >= s.min_points.max(3) {
+                fit_plane(&pts, s).map(|(h, a, b)| WindowPlane { centre: c, h, a, b, points: pts.len() })
+            } else {
+                None
+            });
         }
     }
     let fitted = planes.iter().filter(|p| p.is_some()).count();
@@ -306,7 +306,12 @@ impl FloorField {
 
 /// Median relative change of edge length over the edges of the triangles whose three
 /// vertices satisfy `keep` (non-floor geometry), between two vertex sets.
-pub fn median_edge_change(before: &[[f32; 3]], after: &[[f32; 3]], triangles: &[[u32; 3]], keep: impl Fn(usize) -> bool) -> Option<f64> {
+pub fn median_edge_change(
+    before: &[[f32; 3]],
+    after: &[[f32; 3]],
+    triangles: &[[u32; 3]],
+    keep: impl Fn(usize) -> bool,
+) -> Option<f64> {
     let mut changes = Vec::new();
     for t in triangles {
         if !t.iter().all(|&i| keep(i as usize)) {
@@ -357,7 +362,8 @@ mod tests {
 
     /// A known warp: a tilt plus two bumps (metres).
     fn warp(x: f64, y: f64) -> f64 {
-        let bump = |cx: f64, cy: f64, amp: f64, s: f64| amp * (-((x - cx).powi(2) + (y - cy).powi(2)) / (2.0 * s * s)).exp();
+        let bump =
+            |cx: f64, cy: f64, amp: f64, s: f64| amp * (-((x - cx).powi(2) + (y - cy).powi(2)) / (2.0 * s * s)).exp();
         0.004 * x - 0.003 * y + bump(1.5, 1.2, 0.035, 0.6) + bump(3.2, 2.5, -0.025, 0.5)
     }
 
@@ -381,7 +387,8 @@ mod tests {
                 truth.push(field.apply([x as f32, y as f32, warp(x, y) as f32]));
             }
         }
-        let before: Vec<[f32; 3]> = (0..100 * 80).map(|k| [0.0, 0.0, warp((k / 80) as f64 * 0.05, (k % 80) as f64 * 0.05) as f32]).collect();
+        let before: Vec<[f32; 3]> =
+            (0..100 * 80).map(|k| [0.0, 0.0, warp((k / 80) as f64 * 0.05, (k % 80) as f64 * 0.05) as f32]).collect();
         let (rms0, max0) = height_residual(&before);
         let (rms, max) = height_residual(&truth);
         assert!(rms0 > 0.008 && max0 > 0.03, "the warp is real: {rms0} {max0}");

@@ -28,7 +28,11 @@ pub struct FloorRefineParams {
 
 impl Default for FloorRefineParams {
     fn default() -> Self {
-        FloorRefineParams { refine: FloorRefineSettings::default(), grids: GridSettings::default(), truth_file: "scans/{scene}/floor_truth.json".into() }
+        FloorRefineParams {
+            refine: FloorRefineSettings::default(),
+            grids: GridSettings::default(),
+            truth_file: "scans/{scene}/floor_truth.json".into(),
+        }
     }
 }
 
@@ -73,11 +77,26 @@ impl Stage for FloorRefine {
     fn info(&self) -> StageInfo {
         let mut metrics = scene_metrics();
         metrics.extend([
-            Metric::new("residual_rms_m", MetricType::F64, "m", "RMS floor height after refinement, on the known floor truth"),
-            Metric::new("residual_max_m", MetricType::F64, "m", "largest |floor height| after refinement, on the known floor truth"),
+            Metric::new(
+                "residual_rms_m",
+                MetricType::F64,
+                "m",
+                "RMS floor height after refinement, on the known floor truth",
+            ),
+            Metric::new(
+                "residual_max_m",
+                MetricType::F64,
+                "m",
+                "largest |floor height| after refinement, on the known floor truth",
+            ),
             Metric::new("residual_rms_before_m", MetricType::F64, "m", "the same before refinement"),
             Metric::new("residual_max_before_m", MetricType::F64, "m", "the same before refinement"),
-            Metric::new("nonfloor_edge_change_median", MetricType::F64, "", "median relative edge-length change of non-floor triangles"),
+            Metric::new(
+                "nonfloor_edge_change_median",
+                MetricType::F64,
+                "",
+                "median relative edge-length change of non-floor triangles",
+            ),
             Metric::new("windows", MetricType::I64, "", "refinement windows"),
             Metric::new("windows_fitted", MetricType::I64, "", "windows with enough floor to fit their own plane"),
         ]);
@@ -126,7 +145,8 @@ impl Stage for FloorRefine {
             c
         });
         let derived = derive(&mesh, &p.grids)?;
-        let refined = PreparedScene::new(task.key, ps.meta.transform, ps.meta.floor_offset, mesh, collision, derived, true);
+        let refined =
+            PreparedScene::new(task.key, ps.meta.transform, ps.meta.floor_offset, mesh, collision, derived, true);
         let mut out = scene_outcome(&refined)?
             .metric("windows", field.planes.len())
             .metric("windows_fitted", field.fitted)
@@ -137,7 +157,11 @@ impl Stage for FloorRefine {
             let after: Vec<[f32; 3]> = before.iter().map(|&q| field.apply(q)).collect();
             let (r0, m0) = height_residual(&before);
             let (r1, m1) = height_residual(&after);
-            out = out.metric("residual_rms_before_m", r0).metric("residual_max_before_m", m0).metric("residual_rms_m", r1).metric("residual_max_m", m1);
+            out = out
+                .metric("residual_rms_before_m", r0)
+                .metric("residual_max_before_m", m0)
+                .metric("residual_rms_m", r1)
+                .metric("residual_max_m", m1);
         }
         Ok(out)
     }
@@ -145,11 +169,25 @@ impl Stage for FloorRefine {
 
 fn truth_points(task: &TaskCtx<'_>, _p: &FloorRefineParams) -> anyhow::Result<Option<Vec<[f32; 3]>>> {
     let Some(path) = task.args["truth"].as_str() else { return Ok(None) };
-    let t: FloorTruth = serde_json::from_slice(task.file("scannet", path)?).map_err(|e| anyhow::anyhow!("scannet/{path}: {e}"))?;
-    anyhow::ensure!(t.format.starts_with("mogras synthetic floor truth v1"), "scannet/{path}: unknown format `{}`", t.format);
-    anyhow::ensure!(t.frame.starts_with("aligned"), "scannet/{path}: the truth must be in the aligned frame, found `{}`", t.frame);
+    let t: FloorTruth =
+        serde_json::from_slice(task.file("scannet", path)?).map_err(|e| anyhow::anyhow!("scannet/{path}: {e}"))?;
+    anyhow::ensure!(
+        t.format.starts_with("mogras synthetic floor truth v1"),
+        "scannet/{path}: unknown format `{}`",
+        t.format
+    );
+    anyhow::ensure!(
+        t.frame.starts_with("aligned"),
+        "scannet/{path}: the truth must be in the aligned frame, found `{}`",
+        t.frame
+    );
     let g = &t.grid;
-    anyhow::ensure!(g.heights.len() == g.ny && g.heights.iter().all(|r| r.len() == g.nx), "scannet/{path}: heights are not {} x {}", g.ny, g.nx);
+    anyhow::ensure!(
+        g.heights.len() == g.ny && g.heights.iter().all(|r| r.len() == g.nx),
+        "scannet/{path}: heights are not {} x {}",
+        g.ny,
+        g.nx
+    );
     let mut pts = Vec::with_capacity(g.nx * g.ny);
     for (j, row) in g.heights.iter().enumerate() {
         for (i, &h) in row.iter().enumerate() {

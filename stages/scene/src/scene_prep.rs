@@ -31,7 +31,13 @@ pub struct ScenePrepParams {
 
 impl Default for ScenePrepParams {
     fn default() -> Self {
-        ScenePrepParams { scans_dir: "scans".into(), scenes: vec![], max_scenes: 0, collision_ratio: None, grids: GridSettings::default() }
+        ScenePrepParams {
+            scans_dir: "scans".into(),
+            scenes: vec![],
+            max_scenes: 0,
+            collision_ratio: None,
+            grids: GridSettings::default(),
+        }
     }
 }
 
@@ -58,8 +64,18 @@ impl Stage for ScenePrep {
     type Params = ScenePrepParams;
     fn info(&self) -> StageInfo {
         let mut metrics = scene_metrics();
-        metrics.push(Metric::new("floor_offset_m", MetricType::F64, "m", "z translation that put the floor's mean at z = 0"));
-        metrics.push(Metric::new("collision_triangles", MetricType::I64, "", "triangles of the decimated collision copy"));
+        metrics.push(Metric::new(
+            "floor_offset_m",
+            MetricType::F64,
+            "m",
+            "z translation that put the floor's mean at z = 0",
+        ));
+        metrics.push(Metric::new(
+            "collision_triangles",
+            MetricType::I64,
+            "",
+            "triangles of the decimated collision copy",
+        ));
         StageInfo {
             kind: "scene_prep",
             code_version: "1",
@@ -118,7 +134,12 @@ impl Stage for ScenePrep {
         let mut mesh = scene.mesh;
         let alignment = scene.axis_alignment;
         let dz = align_and_floor(&mut mesh, alignment, &p.grids.floor_labels)?;
-        let mut transform = alignment.unwrap_or([[1.0, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]]);
+        let mut transform = alignment.unwrap_or([
+            [1.0, 0.0, 0.0, 0.0],
+            [0.0, 1.0, 0.0, 0.0],
+            [0.0, 0.0, 1.0, 0.0],
+            [0.0, 0.0, 0.0, 1.0],
+        ]);
         for c in 0..4 {
             transform[2][c] += dz * transform[3][c];
         }
@@ -147,4 +168,3 @@ pub(crate) fn scene_outcome(ps: &PreparedScene) -> anyhow::Result<Outcome> {
     }
     Ok(out)
 }
-

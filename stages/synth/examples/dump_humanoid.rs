@@ -32,13 +32,27 @@ fn main() {
 #[allow(dead_code)]
 pub fn dump_walk(model: &BodyModel, out: &std::path::Path) {
     use synth::motion::{generate, MotionKind, MotionSpec, PathShape};
-    let spec = MotionSpec { kind: MotionKind::Walk { path: PathShape::Turn { after: 0.8, angle: 1.6, radius: 0.6 }, speed: 0.9, speed_change: 0.0 }, duration: 2.5, start: [0.0, 0.0], heading: 0.0, betas: vec![] };
+    let spec = MotionSpec {
+        kind: MotionKind::Walk {
+            path: PathShape::Turn { after: 0.8, angle: 1.6, radius: 0.6 },
+            speed: 0.9,
+            speed_change: 0.0,
+        },
+        duration: 2.5,
+        start: [0.0, 0.0],
+        heading: 0.0,
+        betas: vec![],
+    };
     let m = generate(model, &spec).expect("walk");
     let shaped = model.shape(&[], &[]).expect("shape");
     for (k, f) in (0..m.poses.len()).step_by(15).enumerate() {
         let (v, _) = model.forward(&shaped, &m.poses[f], m.trans[f]).expect("forward");
         let positions = v.chunks(3).map(|c| [c[0] as f32, c[1] as f32, c[2] as f32]).collect();
         let tris = model.faces().outer_iter().map(|r| [r[0], r[1], r[2]]).collect();
-        std::fs::write(out.join(format!("walk_{k:02}.ply")), geom::ply::write_ply_bytes(&geom::Mesh::new(positions, tris))).expect("write");
+        std::fs::write(
+            out.join(format!("walk_{k:02}.ply")),
+            geom::ply::write_ply_bytes(&geom::Mesh::new(positions, tris)),
+        )
+        .expect("write");
     }
 }

@@ -9,5 +9,13 @@ fn main() {
     let t = std::time::Instant::now();
     let m = generate(&o, &out).expect("generate");
     let bytes: u64 = m.files.iter().map(|f| f.bytes).sum();
-    println!("demo preset (scenes {}, clips {}, objects {}, seed {seed}): {} files, {:.1} MB in {:.2} s", o.scenes, o.clips, o.objects, m.files.len(), bytes as f64 / 1e6, t.elapsed().as_secs_f64());
+    println!(
+        "demo preset (scenes {}, clips {}, objects {}, seed {seed}): {} files, {:.1} MB in {:.2} s",
+        o.scenes,
+        o.clips,
+        o.objects,
+        m.files.len(),
+        bytes as f64 / 1e6,
+        t.elapsed().as_secs_f64()
+    );
 }

@@ -76,7 +76,16 @@ impl Cage {
     /// Extrudes face `f` to a rectangle centred at `center`, perpendicular to `dir`, with
     /// half-sizes `hw` along `width_hint` (made perpendicular to `dir`) and `hd` across.
     /// Returns the side faces; `f` becomes the new end face.
-    pub fn extrude(&mut self, f: usize, center: DVec3, dir: DVec3, width_hint: DVec3, hw: f64, hd: f64, w: Weights) -> Vec<usize> {
+    pub fn extrude(
+        &mut self,
+        f: usize,
+        center: DVec3,
+        dir: DVec3,
+        width_hint: DVec3,
+        hw: f64,
+        hd: f64,
+        w: Weights,
+    ) -> Vec<usize> {
         let old = self.faces[f].clone();
         let c0 = self.center(f);
         let dir = dir.normalize();
@@ -216,12 +225,18 @@ impl Cage {
             let n = vert_edges[v].len() as f64;
             let fs = &vert_faces[v];
             let fp = fs.iter().map(|&f| face_pts[f].0).sum::<DVec3>() / fs.len() as f64;
-            let ep = vert_edges[v].iter().map(|&(a, b)| (self.pos[a as usize] + self.pos[b as usize]) * 0.5).sum::<DVec3>() / n;
+            let ep =
+                vert_edges[v].iter().map(|&(a, b)| (self.pos[a as usize] + self.pos[b as usize]) * 0.5).sum::<DVec3>()
+                    / n;
             out.pos.push((fp + 2.0 * ep + (n - 3.0) * self.pos[v]) / n);
             let mut w = [0.0; NJ];
             for j in 0..NJ {
                 let fw = fs.iter().map(|&f| face_pts[f].1[j]).sum::<f64>() / fs.len() as f64;
-                let ew = vert_edges[v].iter().map(|&(a, b)| (self.weights[a as usize][j] + self.weights[b as usize][j]) * 0.5).sum::<f64>() / n;
+                let ew = vert_edges[v]
+                    .iter()
+                    .map(|&(a, b)| (self.weights[a as usize][j] + self.weights[b as usize][j]) * 0.5)
+                    .sum::<f64>()
+                    / n;
                 w[j] = (fw + 2.0 * ew + (n - 3.0) * self.weights[v][j]) / n;
             }
             out.weights.push(w);
@@ -233,7 +248,11 @@ impl Cage {
             let p = (self.pos[a as usize] + self.pos[b as usize] + face_pts[fs[0]].0 + face_pts[fs[1]].0) * 0.25;
             let mut w = [0.0; NJ];
             for j in 0..NJ {
-                w[j] = (self.weights[a as usize][j] + self.weights[b as usize][j] + face_pts[fs[0]].1[j] + face_pts[fs[1]].1[j]) * 0.25;
+                w[j] = (self.weights[a as usize][j]
+                    + self.weights[b as usize][j]
+                    + face_pts[fs[0]].1[j]
+                    + face_pts[fs[1]].1[j])
+                    * 0.25;
             }
             edge_index.insert((a, b), out.add_vertex(p, w));
         }
@@ -287,23 +306,53 @@ impl Cage {
         for j in 0..ny {
             for i in 0..nx {
                 // z = min (back, normal -z) and z = max (front, +z)
-                let f = [vid(&mut c, i, j, 0), vid(&mut c, i, j + 1, 0), vid(&mut c, i + 1, j + 1, 0), vid(&mut c, i + 1, j, 0)];
+                let f = [
+                    vid(&mut c, i, j, 0),
+                    vid(&mut c, i, j + 1, 0),
+                    vid(&mut c, i + 1, j + 1, 0),
+                    vid(&mut c, i + 1, j, 0),
+                ];
                 c.faces.push(f.to_vec());
-                let f = [vid(&mut c, i, j, nz), vid(&mut c, i + 1, j, nz), vid(&mut c, i + 1, j + 1, nz), vid(&mut c, i, j + 1, nz)];
+                let f = [
+                    vid(&mut c, i, j, nz),
+                    vid(&mut c, i + 1, j, nz),
+                    vid(&mut c, i + 1, j + 1, nz),
+                    vid(&mut c, i, j + 1, nz),
+                ];
                 c.faces.push(f.to_vec());
             }
         }
         for k in 0..nz {
             for i in 0..nx {
-                let f = [vid(&mut c, i, 0, k), vid(&mut c, i + 1, 0, k), vid(&mut c, i + 1, 0, k + 1), vid(&mut c, i, 0, k + 1)];
+                let f = [
+                    vid(&mut c, i, 0, k),
+                    vid(&mut c, i + 1, 0, k),
+                    vid(&mut c, i + 1, 0, k + 1),
+                    vid(&mut c, i, 0, k + 1),
+                ];
                 c.faces.push(f.to_vec());
-                let f = [vid(&mut c, i, ny, k), vid(&mut c, i, ny, k + 1), vid(&mut c, i + 1, ny, k + 1), vid(&mut c, i + 1, ny, k)];
+                let f = [
+                    vid(&mut c, i, ny, k),
+                    vid(&mut c, i, ny, k + 1),
+                    vid(&mut c, i + 1, ny, k + 1),
+                    vid(&mut c, i + 1, ny, k),
+                ];
                 c.faces.push(f.to_vec());
             }
             for j in 0..ny {
-                let f = [vid(&mut c, 0, j, k), vid(&mut c, 0, j, k + 1), vid(&mut c, 0, j + 1, k + 1), vid(&mut c, 0, j + 1, k)];
+                let f = [
+                    vid(&mut c, 0, j, k),
+                    vid(&mut c, 0, j, k + 1),
+                    vid(&mut c, 0, j + 1, k + 1),
+                    vid(&mut c, 0, j + 1, k),
+                ];
                 c.faces.push(f.to_vec());
-                let f = [vid(&mut c, nx, j, k), vid(&mut c, nx, j + 1, k), vid(&mut c, nx, j + 1, k + 1), vid(&mut c, nx, j, k + 1)];
+                let f = [
+                    vid(&mut c, nx, j, k),
+                    vid(&mut c, nx, j + 1, k),
+                    vid(&mut c, nx, j + 1, k + 1),
+                    vid(&mut c, nx, j, k + 1),
+                ];
                 c.faces.push(f.to_vec());
             }
         }

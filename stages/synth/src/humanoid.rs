@@ -78,9 +78,16 @@ pub fn design_joints() -> Vec<DVec3> {
 
 fn build_cage() -> Cage {
     let pelvis = j("pelvis");
-    let mut c = Cage::grid_box(DVec3::new(-0.17, 0.80, -0.12), DVec3::new(0.17, 1.46, 0.12), [3, 4, 1], one_hot(pelvis));
+    let mut c =
+        Cage::grid_box(DVec3::new(-0.17, 0.80, -0.12), DVec3::new(0.17, 1.46, 0.12), [3, 4, 1], one_hot(pelvis));
     // torso rows: height, half width, inner column x, half depth, z centre
-    let rows = [(0.80, 0.16, 0.03, 0.11, 0.0), (0.93, 0.18, 0.05, 0.12, 0.0), (1.10, 0.155, 0.05, 0.11, -0.005), (1.30, 0.18, 0.055, 0.13, -0.01), (1.46, 0.17, 0.06, 0.10, -0.02)];
+    let rows = [
+        (0.80, 0.16, 0.03, 0.11, 0.0),
+        (0.93, 0.18, 0.05, 0.12, 0.0),
+        (1.10, 0.155, 0.05, 0.11, -0.005),
+        (1.30, 0.18, 0.055, 0.13, -0.01),
+        (1.46, 0.17, 0.06, 0.10, -0.02),
+    ];
     for (i, p) in c.pos.iter_mut().enumerate() {
         let row = ((p.y - 0.80) / 0.165).round() as usize;
         let col = ((p.x + 0.17) / (0.34 / 3.0)).round() as i64;
@@ -127,7 +134,10 @@ fn build_cage() -> Cage {
     for s in [1.0, -1.0] {
         let n = |part: &str| j(&side_name(s, part));
         // leg from the bottom face on this side
-        let leg = all(&c).into_iter().find(|&f| c.normal(f).y < -0.9 && c.center(f).x * s > 0.02).expect("torso has bottom faces on both sides");
+        let leg = all(&c)
+            .into_iter()
+            .find(|&f| c.normal(f).y < -0.9 && c.center(f).x * s > 0.02)
+            .expect("torso has bottom faces on both sides");
         for (y, x, z, hw, hd, w) in [
             (0.70, 0.095, 0.0, 0.085, 0.085, one_hot(n("hip"))),
             (0.49, 0.095, 0.015, 0.062, 0.065, blend(n("hip"), n("knee"), 0.5)),
@@ -136,7 +146,8 @@ fn build_cage() -> Cage {
         ] {
             c.extrude(leg, DVec3::new(x * s, y, z), -DVec3::Y, DVec3::X, hw, hd, w);
         }
-        let heel_sides = c.extrude(leg, DVec3::new(0.10 * s, 0.02, -0.035), -DVec3::Y, DVec3::X, 0.045, 0.05, one_hot(n("ankle")));
+        let heel_sides =
+            c.extrude(leg, DVec3::new(0.10 * s, 0.02, -0.035), -DVec3::Y, DVec3::X, 0.045, 0.05, one_hot(n("ankle")));
         let foot = c.facing(&heel_sides, DVec3::Z);
         for (z, y, hw, hh, w) in [
             (0.04, 0.045, 0.045, 0.03, one_hot(n("ankle"))),
@@ -147,7 +158,10 @@ fn build_cage() -> Cage {
             c.extrude(foot, DVec3::new(0.10 * s, y, z), DVec3::Z, DVec3::X, hw, hh, w);
         }
         // arm from the upper side face
-        let arm = all(&c).into_iter().find(|&f| c.normal(f).x * s > 0.9 && c.center(f).y > 1.3).expect("torso has upper side faces");
+        let arm = all(&c)
+            .into_iter()
+            .find(|&f| c.normal(f).x * s > 0.9 && c.center(f).y > 1.3)
+            .expect("torso has upper side faces");
         for (x, z, hw, hh, w) in [
             (0.22, -0.02, 0.06, 0.06, blend(n("collar"), n("shoulder"), 0.7)),
             (0.32, -0.025, 0.055, 0.055, one_hot(n("shoulder"))),
@@ -157,9 +171,25 @@ fn build_cage() -> Cage {
         ] {
             c.extrude(arm, DVec3::new(x * s, ARM_Y, z), DVec3::X * s, DVec3::Z, hw, hh, w);
         }
-        let palm_sides = c.extrude(arm, DVec3::new((WRIST_X + 0.03) * s, ARM_Y, WRIST_Z), DVec3::X * s, DVec3::Z, 0.045, 0.02, one_hot(n("wrist")));
+        let palm_sides = c.extrude(
+            arm,
+            DVec3::new((WRIST_X + 0.03) * s, ARM_Y, WRIST_Z),
+            DVec3::X * s,
+            DVec3::Z,
+            0.045,
+            0.02,
+            one_hot(n("wrist")),
+        );
         let thumb_face = c.facing(&palm_sides, DVec3::Z);
-        c.extrude(arm, DVec3::new((WRIST_X + 0.085) * s, ARM_Y, WRIST_Z), DVec3::X * s, DVec3::Z, 0.048, 0.017, one_hot(n("wrist")));
+        c.extrude(
+            arm,
+            DVec3::new((WRIST_X + 0.085) * s, ARM_Y, WRIST_Z),
+            DVec3::X * s,
+            DVec3::Z,
+            0.048,
+            0.017,
+            one_hot(n("wrist")),
+        );
         // fingers: the knuckle face cut into four strips, pinky to index along +z
         let strips = c.split_strips(arm, DVec3::Z, 4);
         let order = ["pinky", "ring", "middle", "index"];
@@ -285,7 +315,11 @@ fn hand_pca() -> HandArrays {
     let mut basis: Vec<Vec<f64>> = Vec::new();
     let mut candidates: Vec<Vec<f64>> = vec![curl.clone(), spread, oppose];
     while basis.len() < 45 {
-        let mut v = if candidates.is_empty() { (0..45).map(|_| rng.random_range(-1.0..1.0)).collect() } else { candidates.remove(0) };
+        let mut v = if candidates.is_empty() {
+            (0..45).map(|_| rng.random_range(-1.0..1.0)).collect()
+        } else {
+            candidates.remove(0)
+        };
         for b in &basis {
             let d: f64 = v.iter().zip(b).map(|(x, y)| x * y).sum();
             v.iter_mut().zip(b).for_each(|(x, y)| *x -= d * y);
@@ -310,7 +344,8 @@ fn hand_pca() -> HandArrays {
 pub fn synthetic_model_arrays() -> ModelArrays {
     let h = build_humanoid();
     let nv = h.vertices.len();
-    let dominant: Vec<usize> = h.weights.iter().map(|w| (0..NJ).fold(0, |b, k| if w[k] > w[b] { k } else { b })).collect();
+    let dominant: Vec<usize> =
+        h.weights.iter().map(|w| (0..NJ).fold(0, |b, k| if w[k] > w[b] { k } else { b })).collect();
     let children = |p: usize| (0..NJ).filter(move |&c| SMPLX_PARENTS[c] == p as i64);
     let mut j_regressor = Array2::zeros((NJ, nv));
     for jj in 0..NJ {
@@ -329,10 +364,18 @@ pub fn synthetic_model_arrays() -> ModelArrays {
     }
     let weights = Array2::from_shape_fn((nv, NJ), |(v, k)| h.weights[v][k]);
     let wsum = |v: usize, names: &[&str]| names.iter().map(|n| h.weights[v][j(n)]).sum::<f64>();
-    let chain_weight = |v: usize, side: &str, parts: &[&str]| -> f64 { parts.iter().map(|p| h.weights[v][j(&format!("{side}_{p}"))]).sum() };
+    let chain_weight = |v: usize, side: &str, parts: &[&str]| -> f64 {
+        parts.iter().map(|p| h.weights[v][j(&format!("{side}_{p}"))]).sum()
+    };
     let floor = DVec3::new(0.0, FLOOR_Y, 0.0);
     let mut shapedirs = Array3::zeros((nv, 3, 20));
-    let hand_parts: Vec<String> = ["wrist"].iter().map(|s| s.to_string()).chain(["index", "middle", "pinky", "ring", "thumb"].iter().flat_map(|f| (1..4).map(move |k| format!("{f}{k}")))).collect();
+    let hand_parts: Vec<String> = ["wrist"]
+        .iter()
+        .map(|s| s.to_string())
+        .chain(
+            ["index", "middle", "pinky", "ring", "thumb"].iter().flat_map(|f| (1..4).map(move |k| format!("{f}{k}"))),
+        )
+        .collect();
     let hand_refs: Vec<&str> = hand_parts.iter().map(|s| s.as_str()).collect();
     for v in 0..nv {
         let p = h.vertices[v];
@@ -345,7 +388,8 @@ pub fn synthetic_model_arrays() -> ModelArrays {
         let axis = if d <= 9 { DVec3::Y } else { axis };
         let r = p - h.joints[d];
         let radial = r - r.dot(axis) * axis;
-        let hands_or_head = wsum(v, &["head", "jaw"]) + chain_weight(v, "left", &hand_refs) + chain_weight(v, "right", &hand_refs);
+        let hands_or_head =
+            wsum(v, &["head", "jaw"]) + chain_weight(v, "left", &hand_refs) + chain_weight(v, "right", &hand_refs);
         dirs[1] = 0.15 * (1.0 - hands_or_head) * radial;
         // 2 leg length: shins and thighs 6% longer, the body above lifted so the soles stay down
         // 3 arm length: upper and lower arms 6% longer
@@ -356,7 +400,8 @@ pub fn synthetic_model_arrays() -> ModelArrays {
             let dk = 0.06 * (knee - hip);
             let da = dk + 0.06 * (ankle - knee);
             let lift = -da.y;
-            dirs[2] += chain_weight(v, side, &["knee"]) * (dk + DVec3::Y * lift) + chain_weight(v, side, &["ankle", "foot"]) * (da + DVec3::Y * lift);
+            dirs[2] += chain_weight(v, side, &["knee"]) * (dk + DVec3::Y * lift)
+                + chain_weight(v, side, &["ankle", "foot"]) * (da + DVec3::Y * lift);
             let sh = h.joints[j(&format!("{side}_shoulder"))];
             let el = h.joints[j(&format!("{side}_elbow"))];
             let wr = h.joints[j(&format!("{side}_wrist"))];
@@ -365,21 +410,26 @@ pub fn synthetic_model_arrays() -> ModelArrays {
             dirs[3] += chain_weight(v, side, &["elbow"]) * de + chain_weight(v, side, &hand_refs) * dw;
             // 4 shoulder width
             let sx = if side == "left" { 1.0 } else { -1.0 };
-            dirs[4] += chain_weight(v, side, &["collar", "shoulder", "elbow"]).min(1.0) * DVec3::X * 0.025 * sx + chain_weight(v, side, &hand_refs) * DVec3::X * 0.025 * sx;
+            dirs[4] += chain_weight(v, side, &["collar", "shoulder", "elbow"]).min(1.0) * DVec3::X * 0.025 * sx
+                + chain_weight(v, side, &hand_refs) * DVec3::X * 0.025 * sx;
             // 7 hand size, 8 foot size
             dirs[7] += chain_weight(v, side, &hand_refs) * 0.08 * (p - wr);
             dirs[8] += chain_weight(v, side, &["ankle", "foot"]) * 0.08 * (p - DVec3::new(ankle.x, FLOOR_Y, ankle.z));
             // 9 hip width
             dirs[9] += chain_weight(v, side, &["hip", "knee", "ankle", "foot"]) * DVec3::X * 0.02 * sx;
         }
-        dirs[2] += (1.0 - wsum(v, &["left_knee", "left_ankle", "left_foot", "right_knee", "right_ankle", "right_foot"])) * DVec3::Y * {
-            let hip = h.joints[j("left_hip")];
-            let ankle = h.joints[j("left_ankle")];
-            let knee = h.joints[j("left_knee")];
-            -(0.06 * (knee - hip) + 0.06 * (ankle - knee)).y
-        };
+        dirs[2] += (1.0
+            - wsum(v, &["left_knee", "left_ankle", "left_foot", "right_knee", "right_ankle", "right_foot"]))
+            * DVec3::Y
+            * {
+                let hip = h.joints[j("left_hip")];
+                let ankle = h.joints[j("left_ankle")];
+                let knee = h.joints[j("left_knee")];
+                -(0.06 * (knee - hip) + 0.06 * (ankle - knee)).y
+            };
         // 5 belly: the front of the waist forward
-        let belly = wsum(v, &["spine1", "spine2", "pelvis"]) * (-(p - h.joints[j("spine1")]).length_squared() / (2.0 * 0.12f64.powi(2))).exp();
+        let belly = wsum(v, &["spine1", "spine2", "pelvis"])
+            * (-(p - h.joints[j("spine1")]).length_squared() / (2.0 * 0.12f64.powi(2))).exp();
         if p.z > 0.0 {
             dirs[5] = DVec3::Z * 0.04 * belly;
         }
@@ -420,7 +470,15 @@ pub fn synthetic_model_arrays() -> ModelArrays {
             }
         }
     }
-    let kintree_table = Array2::from_shape_fn((2, NJ), |(r, k)| if r == 1 { k as i64 } else if k == 0 { u32::MAX as i64 } else { SMPLX_PARENTS[k] });
+    let kintree_table = Array2::from_shape_fn((2, NJ), |(r, k)| {
+        if r == 1 {
+            k as i64
+        } else if k == 0 {
+            u32::MAX as i64
+        } else {
+            SMPLX_PARENTS[k]
+        }
+    });
     ModelArrays {
         v_template: Array2::from_shape_fn((nv, 3), |(v, c)| h.vertices[v][c]),
         f: Array2::from_shape_fn((h.triangles.len(), 3), |(t, c)| h.triangles[t][c]),
@@ -443,7 +501,9 @@ pub fn to_smplx_file(a: &ModelArrays) -> geom::npz::SmplxModel {
         shapedirs: a.shapedirs.map(f32s),
         posedirs: a.posedirs.map(f32s),
         j_regressor: a.j_regressor.map(f32s),
-        parents: (0..a.kintree_table.ncols()).map(|k| if k == 0 { None } else { Some(a.kintree_table[[0, k]] as usize) }).collect(),
+        parents: (0..a.kintree_table.ncols())
+            .map(|k| if k == 0 { None } else { Some(a.kintree_table[[0, k]] as usize) })
+            .collect(),
         weights: a.weights.map(f32s),
         hands_components_l: hands.map(|h| h.hands_componentsl.map(f32s)),
         hands_components_r: hands.map(|h| h.hands_componentsr.map(f32s)),

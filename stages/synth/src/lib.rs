@@ -4,7 +4,7 @@
 pub mod cage;
 pub mod humanoid;
 pub mod motion;
-pub mod scene;
 pub mod objects;
+pub mod scene;
 pub mod world;
 pub use world::{generate, Manifest, ManifestEntry, Preset, SynthError, SynthOptions};

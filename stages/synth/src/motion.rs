@@ -20,9 +20,15 @@ fn j(name: &str) -> usize {
 pub enum PathShape {
     Straight,
     /// Constant curvature (1/m, positive turns left).
-    Curved { curvature: f64 },
+    Curved {
+        curvature: f64,
+    },
     /// Straight, then a turn of `angle` (rad, positive left) at `radius` m starting at `after` m.
-    Turn { after: f64, angle: f64, radius: f64 },
+    Turn {
+        after: f64,
+        angle: f64,
+        radius: f64,
+    },
 }
 
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]
@@ -151,7 +157,12 @@ impl Rig {
     fn new(shaped: &ShapedBody) -> Rig {
         let rest = shaped.joints_rest.clone();
         let floor = shaped.v_shaped.chunks(3).map(|c| c[1]).fold(f64::INFINITY, f64::min);
-        Rig { ankle_to_ball: rest[j("left_foot")] - rest[j("left_ankle")], ankle_height: rest[j("left_ankle")].y - floor, pelvis_height: rest[j("pelvis")].y - floor, rest }
+        Rig {
+            ankle_to_ball: rest[j("left_foot")] - rest[j("left_ankle")],
+            ankle_height: rest[j("left_ankle")].y - floor,
+            pelvis_height: rest[j("pelvis")].y - floor,
+            rest,
+        }
     }
     fn leg_length(&self, side: &str) -> (f64, f64) {
         let h = self.rest[j(&format!("{side}_hip"))];
@@ -168,7 +179,16 @@ fn set(pose: &mut [f64], joint: usize, r: DMat3) {
 
 /// Two-bone IK for one leg: sets hip, knee and ankle so that the ankle reaches `target` and
 /// the foot has world rotation `foot_world`; knees bend toward `forward`. Returns the reach deficit.
-fn solve_leg(rig: &Rig, pose: &mut [f64], side: &str, pelvis_rot: DMat3, pelvis_pos: DVec3, target: DVec3, foot_world: DMat3, forward: DVec3) -> f64 {
+fn solve_leg(
+    rig: &Rig,
+    pose: &mut [f64],
+    side: &str,
+    pelvis_rot: DMat3,
+    pelvis_pos: DVec3,
+    target: DVec3,
+    foot_world: DMat3,
+    forward: DVec3,
+) -> f64 {
     let (hip, knee, ankle) = (j(&format!("{side}_hip")), j(&format!("{side}_knee")), j(&format!("{side}_ankle")));
     let (l1, l2) = rig.leg_length(side);
     let a_rest = rig.rest[knee] - rig.rest[hip];
@@ -192,7 +212,11 @@ fn solve_leg(rig: &Rig, pose: &mut [f64], side: &str, pelvis_rot: DMat3, pelvis_
         (DVec3::X - DVec3::X.dot(a) * a).normalize()
     };
     let n = q1.cross(q2);
-    let bend_axis = if n.length() > 1e-6 { n.normalize() } else { (pelvis_rot * DVec3::X - (pelvis_rot * DVec3::X).dot(q1) * q1).normalize() };
+    let bend_axis = if n.length() > 1e-6 {
+        n.normalize()
+    } else {
+        (pelvis_rot * DVec3::X - (pelvis_rot * DVec3::X).dot(q1) * q1).normalize()
+    };
     let frame = |a: DVec3, l: DVec3| DMat3::from_cols(l, a, l.cross(a));
     let w_hip = frame(q1, bend_axis) * frame(a_rest.normalize(), lateral_rest).transpose();
     set(pose, hip, pelvis_rot.transpose() * w_hip);
@@ -225,7 +249,10 @@ fn upper_body(pose: &mut [f64], arm_swing: f64, spine_twist: f64) {
 /// Generates one clip for the shaped body.
 pub fn generate(model: &BodyModel, spec: &MotionSpec) -> Result<Motion, body::BodyError> {
     if model.num_joints() != body::SMPLX_NUM_JOINTS {
-        return Err(body::BodyError::Params(format!("motions need the SMPL-X joint layout (55 joints), the model has {}", model.num_joints())));
+        return Err(body::BodyError::Params(format!(
+            "motions need the SMPL-X joint layout (55 joints), the model has {}",
+            model.num_joints()
+        )));
     }
     if !(spec.duration > 0.0 && spec.duration.is_finite()) {
         return Err(body::BodyError::Params(format!("clip duration {} s", spec.duration)));
@@ -265,7 +292,13 @@ pub fn generate(model: &BodyModel, spec: &MotionSpec) -> Result<Motion, body::Bo
     let (s_ref, p_ref) = (s[i0], phase[i0]);
     s.iter_mut().for_each(|x| *x -= s_ref);
     phase.iter_mut().for_each(|x| *x -= p_ref - 0.15);
-    let path = Path::new(walk.as_ref().map(|w| &w.0).unwrap_or(&PathShape::Straight), spec.start, spec.heading, s[0] - 1.0, s[m - 1] + 1.0);
+    let path = Path::new(
+        walk.as_ref().map(|w| &w.0).unwrap_or(&PathShape::Straight),
+        spec.start,
+        spec.heading,
+        s[0] - 1.0,
+        s[m - 1] + 1.0,
+    );
     let time_of_phase = |ph: f64| -> usize { phase.partition_point(|&x| x < ph).min(m - 1) };
     // The foot flat at ground point `g` (under the ankle) with yaw `h`, pitched by `pitch`
     // about its ball: the ankle target and the foot's world rotation.
@@ -307,7 +340,8 @@ pub fn generate(model: &BodyModel, spec: &MotionSpec) -> Result<Motion, body::Bo
             let (start, _) = placed(a, ha, HEEL_OFF_PITCH, side);
             let (end, _) = placed(b, hb, 0.0, side);
             // toes drop back after toe-off and rise a little before the heel lands
-            let pitch = HEEL_OFF_PITCH * (1.0 - smoothstep(u / 0.5)) - 0.12 * (PI * u).sin() * smoothstep((u - 0.4) / 0.3);
+            let pitch =
+                HEEL_OFF_PITCH * (1.0 - smoothstep(u / 0.5)) - 0.12 * (PI * u).sin() * smoothstep((u - 0.4) / 0.3);
             let yaw = ha + (hb - ha) * e;
             FootState {
                 ankle: start.lerp(end, e) + DVec3::Z * 0.06 * (PI * u).sin(),
@@ -317,7 +351,12 @@ pub fn generate(model: &BodyModel, spec: &MotionSpec) -> Result<Motion, body::Bo
             }
         }
     };
-    let mut out = Motion { poses: Vec::with_capacity(n), trans: Vec::with_capacity(n), stance: Vec::with_capacity(n), max_reach_deficit: 0.0 };
+    let mut out = Motion {
+        poses: Vec::with_capacity(n),
+        trans: Vec::with_capacity(n),
+        stance: Vec::with_capacity(n),
+        max_reach_deficit: 0.0,
+    };
     for f in 0..n {
         let i = i0 + f;
         let t = f as f64 * dt;
@@ -332,9 +371,21 @@ pub fn generate(model: &BodyModel, spec: &MotionSpec) -> Result<Motion, body::Bo
                 let bob = 0.012 * (TAU * 2.0 * (ph - 0.15 - 0.5 * STANCE)).cos();
                 let sway = 0.015 * (TAU * (ph - 0.15 - 0.5 * STANCE)).cos();
                 let swing = 0.3 * (TAU * (ph - 0.15)).cos();
-                (stand_height * 0.95 + bob, centre + left_dir * sway, heading + 0.06 * (TAU * (ph - 0.15)).cos(), swing, 0.06 * (TAU * (ph - 0.15)).cos())
+                (
+                    stand_height * 0.95 + bob,
+                    centre + left_dir * sway,
+                    heading + 0.06 * (TAU * (ph - 0.15)).cos(),
+                    swing,
+                    0.06 * (TAU * (ph - 0.15)).cos(),
+                )
             }
-            MotionKind::Stand => (stand_height * 0.985 + 0.004 * (TAU * 0.3 * t).sin(), centre + left_dir * 0.01 * (TAU * 0.2 * t).sin(), heading, 0.05 * (TAU * 0.25 * t).sin(), 0.0),
+            MotionKind::Stand => (
+                stand_height * 0.985 + 0.004 * (TAU * 0.3 * t).sin(),
+                centre + left_dir * 0.01 * (TAU * 0.2 * t).sin(),
+                heading,
+                0.05 * (TAU * 0.25 * t).sin(),
+                0.0,
+            ),
             MotionKind::Squat => {
                 let depth = 0.3 * (0.5 - 0.5 * (TAU * t / spec.duration).cos());
                 (stand_height * 0.985 - depth, centre - forward * depth * 0.4, heading, 0.0, 0.0)
@@ -368,7 +419,11 @@ pub fn generate(model: &BodyModel, spec: &MotionSpec) -> Result<Motion, body::Bo
             }
             MotionKind::Reach => {
                 let e = smoothstep(2.0 * t / spec.duration) * smoothstep(2.0 - 2.0 * t / spec.duration);
-                set(&mut pose, j("right_shoulder"), DMat3::from_rotation_y(1.3 * e) * DMat3::from_rotation_z(1.2 * (1.0 - e)));
+                set(
+                    &mut pose,
+                    j("right_shoulder"),
+                    DMat3::from_rotation_y(1.3 * e) * DMat3::from_rotation_z(1.2 * (1.0 - e)),
+                );
                 set(&mut pose, j("spine2"), DMat3::from_rotation_x(0.35 * e));
             }
             _ => {}
@@ -377,7 +432,16 @@ pub fn generate(model: &BodyModel, spec: &MotionSpec) -> Result<Motion, body::Bo
         for (k, side) in ["left", "right"].iter().enumerate() {
             let knee_dir = feet[k].foot_world * DVec3::Z;
             let knee_dir = DVec3::new(knee_dir.x, knee_dir.y, 0.0).normalize_or(forward);
-            let d = solve_leg(&rig, &mut pose, side, pelvis_rot, pelvis_pos, feet[k].ankle, feet[k].foot_world, knee_dir + forward);
+            let d = solve_leg(
+                &rig,
+                &mut pose,
+                side,
+                pelvis_rot,
+                pelvis_pos,
+                feet[k].ankle,
+                feet[k].foot_world,
+                knee_dir + forward,
+            );
             set(&mut pose, j(&format!("{side}_foot")), DMat3::from_rotation_x(-feet[k].toe_pitch));
             worst = worst.max(d);
         }

@@ -45,7 +45,10 @@ impl Parts {
             tris.push([end, last + i, last + (i + 1) % k]);
         }
         // orient outward: the part's signed volume must be positive
-        let vol: f64 = tris.iter().map(|t| self.pos[t[0] as usize].dot(self.pos[t[1] as usize].cross(self.pos[t[2] as usize]))).sum();
+        let vol: f64 = tris
+            .iter()
+            .map(|t| self.pos[t[0] as usize].dot(self.pos[t[1] as usize].cross(self.pos[t[2] as usize])))
+            .sum();
         if vol < 0.0 {
             tris.iter_mut().for_each(|t| t.swap(1, 2));
         }
@@ -57,7 +60,18 @@ impl Parts {
         let inner = &profile[1..profile.len() - 1];
         let rings: Vec<Vec<DVec3>> = inner
             .iter()
-            .map(|&(r, z)| (0..SEGMENTS).map(|i| center + DVec3::new(r * (TAU * i as f64 / SEGMENTS as f64).cos(), r * (TAU * i as f64 / SEGMENTS as f64).sin(), z)).collect())
+            .map(|&(r, z)| {
+                (0..SEGMENTS)
+                    .map(|i| {
+                        center
+                            + DVec3::new(
+                                r * (TAU * i as f64 / SEGMENTS as f64).cos(),
+                                r * (TAU * i as f64 / SEGMENTS as f64).sin(),
+                                z,
+                            )
+                    })
+                    .collect()
+            })
             .collect();
         let (r0, z0) = profile[0];
         let (r1, z1) = profile[profile.len() - 1];
@@ -74,10 +88,12 @@ impl Parts {
                 let a = (up - up.dot(t) * t).normalize();
                 let b = t.cross(a);
                 let (ra, rb) = radius(i as f64 / (n - 1) as f64);
-                (0..24).map(|k| {
-                    let ang = TAU * k as f64 / 24.0;
-                    path[i] + a * ra * ang.cos() + b * rb * ang.sin()
-                }).collect()
+                (0..24)
+                    .map(|k| {
+                        let ang = TAU * k as f64 / 24.0;
+                        path[i] + a * ra * ang.cos() + b * rb * ang.sin()
+                    })
+                    .collect()
             })
             .collect();
         self.tube(&rings, path[0], path[n - 1]);
@@ -98,12 +114,42 @@ impl Parts {
         let mut quads = Vec::new();
         for a in 0..n {
             for b in 0..n {
-                quads.push([vid(self, a, b, 0), vid(self, a, b + 1, 0), vid(self, a + 1, b + 1, 0), vid(self, a + 1, b, 0)]);
-                quads.push([vid(self, a, b, n), vid(self, a + 1, b, n), vid(self, a + 1, b + 1, n), vid(self, a, b + 1, n)]);
-                quads.push([vid(self, a, 0, b), vid(self, a + 1, 0, b), vid(self, a + 1, 0, b + 1), vid(self, a, 0, b + 1)]);
-                quads.push([vid(self, a, n, b), vid(self, a, n, b + 1), vid(self, a + 1, n, b + 1), vid(self, a + 1, n, b)]);
-                quads.push([vid(self, 0, a, b), vid(self, 0, a, b + 1), vid(self, 0, a + 1, b + 1), vid(self, 0, a + 1, b)]);
-                quads.push([vid(self, n, a, b), vid(self, n, a + 1, b), vid(self, n, a + 1, b + 1), vid(self, n, a, b + 1)]);
+                quads.push([
+                    vid(self, a, b, 0),
+                    vid(self, a, b + 1, 0),
+                    vid(self, a + 1, b + 1, 0),
+                    vid(self, a + 1, b, 0),
+                ]);
+                quads.push([
+                    vid(self, a, b, n),
+                    vid(self, a + 1, b, n),
+                    vid(self, a + 1, b + 1, n),
+                    vid(self, a, b + 1, n),
+                ]);
+                quads.push([
+                    vid(self, a, 0, b),
+                    vid(self, a + 1, 0, b),
+                    vid(self, a + 1, 0, b + 1),
+                    vid(self, a, 0, b + 1),
+                ]);
+                quads.push([
+                    vid(self, a, n, b),
+                    vid(self, a, n, b + 1),
+                    vid(self, a + 1, n, b + 1),
+                    vid(self, a + 1, n, b),
+                ]);
+                quads.push([
+                    vid(self, 0, a, b),
+                    vid(self, 0, a, b + 1),
+                    vid(self, 0, a + 1, b + 1),
+                    vid(self, 0, a + 1, b),
+                ]);
+                quads.push([
+                    vid(self, n, a, b),
+                    vid(self, n, a + 1, b),
+                    vid(self, n, a + 1, b + 1),
+                    vid(self, n, a, b + 1),
+                ]);
             }
         }
         let _ = base;
@@ -114,7 +160,10 @@ impl Parts {
     }
 
     fn into_mesh(self) -> Mesh {
-        let (lo, hi) = self.pos.iter().fold((DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY)), |(lo, hi), p| (lo.min(*p), hi.max(*p)));
+        let (lo, hi) =
+            self.pos.iter().fold((DVec3::splat(f64::INFINITY), DVec3::splat(f64::NEG_INFINITY)), |(lo, hi), p| {
+                (lo.min(*p), hi.max(*p))
+            });
         let c = (lo + hi) * 0.5;
         let positions = self.pos.iter().map(|p| (*p - c).as_vec3().to_array()).collect();
         Mesh::new(positions, self.tris)
@@ -122,14 +171,33 @@ impl Parts {
 }
 
 fn circle_profile(r: f64, z0: f64, steps: usize) -> Vec<(f64, f64)> {
-    (0..=steps).map(|i| {
-        let a = PI * i as f64 / steps as f64;
-        (r * a.sin(), z0 + r - r * a.cos())
-    }).collect()
+    (0..=steps)
+        .map(|i| {
+            let a = PI * i as f64 / steps as f64;
+            (r * a.sin(), z0 + r - r * a.cos())
+        })
+        .collect()
 }
 
 /// Names of the objects, GRAB-like.
-pub const OBJECT_NAMES: [&str; 16] = ["mug", "cup", "wineglass", "bottle", "bowl", "box", "phone", "ball", "banana", "camera", "binoculars", "apple", "toothpaste", "flute", "can", "hammer"];
+pub const OBJECT_NAMES: [&str; 16] = [
+    "mug",
+    "cup",
+    "wineglass",
+    "bottle",
+    "bowl",
+    "box",
+    "phone",
+    "ball",
+    "banana",
+    "camera",
+    "binoculars",
+    "apple",
+    "toothpaste",
+    "flute",
+    "can",
+    "hammer",
+];
 
 /// Builds the named object; `None` for an unknown name.
 pub fn object_mesh(name: &str) -> Option<Mesh> {
@@ -137,33 +205,81 @@ pub fn object_mesh(name: &str) -> Option<Mesh> {
     match name {
         "mug" => {
             let (r, h, t) = (0.04, 0.095, 0.005);
-            p.revolve(&[(0.0, 0.0), (r - 0.004, 0.0), (r, 0.004), (r, h), (r - t, h), (r - t, 0.008), (0.0, 0.008)], DVec3::ZERO);
-            let path: Vec<DVec3> = (0..=24).map(|i| {
-                let a = -PI * 0.5 + PI * i as f64 / 24.0;
-                DVec3::new(r - 0.003 + 0.03 * a.cos(), 0.0, h * 0.5 + 0.032 * a.sin())
-            }).collect();
+            p.revolve(
+                &[(0.0, 0.0), (r - 0.004, 0.0), (r, 0.004), (r, h), (r - t, h), (r - t, 0.008), (0.0, 0.008)],
+                DVec3::ZERO,
+            );
+            let path: Vec<DVec3> = (0..=24)
+                .map(|i| {
+                    let a = -PI * 0.5 + PI * i as f64 / 24.0;
+                    DVec3::new(r - 0.003 + 0.03 * a.cos(), 0.0, h * 0.5 + 0.032 * a.sin())
+                })
+                .collect();
             p.sweep(&path, &|_| (0.006, 0.008), DVec3::Y);
         }
-        "cup" => p.revolve(&[(0.0, 0.0), (0.027, 0.0), (0.036, 0.085), (0.033, 0.085), (0.024, 0.004), (0.0, 0.004)], DVec3::ZERO),
-        "wineglass" => p.revolve(
-            &[(0.0, 0.0), (0.035, 0.0), (0.035, 0.003), (0.005, 0.008), (0.004, 0.09), (0.03, 0.12), (0.04, 0.16), (0.036, 0.2), (0.034, 0.2), (0.037, 0.16), (0.027, 0.122), (0.0, 0.1)],
+        "cup" => p.revolve(
+            &[(0.0, 0.0), (0.027, 0.0), (0.036, 0.085), (0.033, 0.085), (0.024, 0.004), (0.0, 0.004)],
             DVec3::ZERO,
         ),
-        "bottle" => p.revolve(&[(0.0, 0.0), (0.033, 0.0), (0.035, 0.005), (0.035, 0.16), (0.014, 0.21), (0.013, 0.245), (0.0, 0.25)], DVec3::ZERO),
-        "bowl" => p.revolve(&[(0.0, 0.0), (0.04, 0.0), (0.075, 0.03), (0.085, 0.06), (0.081, 0.06), (0.07, 0.033), (0.035, 0.006), (0.0, 0.006)], DVec3::ZERO),
+        "wineglass" => p.revolve(
+            &[
+                (0.0, 0.0),
+                (0.035, 0.0),
+                (0.035, 0.003),
+                (0.005, 0.008),
+                (0.004, 0.09),
+                (0.03, 0.12),
+                (0.04, 0.16),
+                (0.036, 0.2),
+                (0.034, 0.2),
+                (0.037, 0.16),
+                (0.027, 0.122),
+                (0.0, 0.1),
+            ],
+            DVec3::ZERO,
+        ),
+        "bottle" => p.revolve(
+            &[(0.0, 0.0), (0.033, 0.0), (0.035, 0.005), (0.035, 0.16), (0.014, 0.21), (0.013, 0.245), (0.0, 0.25)],
+            DVec3::ZERO,
+        ),
+        "bowl" => p.revolve(
+            &[
+                (0.0, 0.0),
+                (0.04, 0.0),
+                (0.075, 0.03),
+                (0.085, 0.06),
+                (0.081, 0.06),
+                (0.07, 0.033),
+                (0.035, 0.006),
+                (0.0, 0.006),
+            ],
+            DVec3::ZERO,
+        ),
         "box" => p.cuboid(DVec3::ZERO, DVec3::new(0.12, 0.08, 0.06), 12),
         "phone" => p.cuboid(DVec3::ZERO, DVec3::new(0.072, 0.148, 0.008), 16),
         "ball" => p.revolve(&circle_profile(0.034, 0.0, 24), DVec3::ZERO),
-        "apple" => p.revolve(&circle_profile(0.04, 0.0, 24).into_iter().map(|(r, z)| (r * (1.0 + 0.1 * (z / 0.08 * PI).sin()), z - 0.006 * (-(r / 0.01).powi(2)).exp())).collect::<Vec<_>>(), DVec3::ZERO),
+        "apple" => p.revolve(
+            &circle_profile(0.04, 0.0, 24)
+                .into_iter()
+                .map(|(r, z)| (r * (1.0 + 0.1 * (z / 0.08 * PI).sin()), z - 0.006 * (-(r / 0.01).powi(2)).exp()))
+                .collect::<Vec<_>>(),
+            DVec3::ZERO,
+        ),
         "banana" => {
-            let path: Vec<DVec3> = (0..=30).map(|i| {
-                let a = -0.6 + 1.2 * i as f64 / 30.0;
-                DVec3::new(0.1 * a.sin(), 0.0, 0.1 * (1.0 - a.cos()))
-            }).collect();
-            p.sweep(&path, &|t| {
-                let r = 0.018 * (PI * t).sin().powf(0.6).max(0.15);
-                (r, r * 0.9)
-            }, DVec3::Y);
+            let path: Vec<DVec3> = (0..=30)
+                .map(|i| {
+                    let a = -0.6 + 1.2 * i as f64 / 30.0;
+                    DVec3::new(0.1 * a.sin(), 0.0, 0.1 * (1.0 - a.cos()))
+                })
+                .collect();
+            p.sweep(
+                &path,
+                &|t| {
+                    let r = 0.018 * (PI * t).sin().powf(0.6).max(0.15);
+                    (r, r * 0.9)
+                },
+                DVec3::Y,
+            );
         }
         "camera" => {
             p.cuboid(DVec3::new(-0.06, -0.03, 0.0), DVec3::new(0.06, 0.03, 0.07), 10);
@@ -182,7 +298,10 @@ pub fn object_mesh(name: &str) -> Option<Mesh> {
             p.sweep(&path, &|t| (0.02, 0.02 * (1.0 - 0.8 * t).max(0.15)), DVec3::X);
         }
         "flute" => p.revolve(&[(0.0, 0.0), (0.011, 0.0), (0.011, 0.6), (0.0, 0.6)], DVec3::ZERO),
-        "can" => p.revolve(&[(0.0, 0.0), (0.03, 0.0), (0.033, 0.008), (0.033, 0.112), (0.03, 0.12), (0.0, 0.12)], DVec3::ZERO),
+        "can" => p.revolve(
+            &[(0.0, 0.0), (0.03, 0.0), (0.033, 0.008), (0.033, 0.112), (0.03, 0.12), (0.0, 0.12)],
+            DVec3::ZERO,
+        ),
         "hammer" => {
             p.revolve(&[(0.0, 0.0), (0.014, 0.0), (0.012, 0.27), (0.0, 0.27)], DVec3::ZERO);
             p.cuboid(DVec3::new(-0.06, -0.015, 0.255), DVec3::new(0.06, 0.015, 0.29), 8);
@@ -211,10 +330,14 @@ mod tests {
                 }
             }
             assert!(edges.values().all(|&c| c == 0), "{name} is not closed and consistently oriented");
-            let vol: f64 = m.triangles.iter().map(|t| {
-                let [a, b, c] = t.map(|i| glam::Vec3::from(m.positions[i as usize]).as_dvec3());
-                a.dot(b.cross(c)) / 6.0
-            }).sum();
+            let vol: f64 = m
+                .triangles
+                .iter()
+                .map(|t| {
+                    let [a, b, c] = t.map(|i| glam::Vec3::from(m.positions[i as usize]).as_dvec3());
+                    a.dot(b.cross(c)) / 6.0
+                })
+                .sum();
             assert!(vol > 0.0, "{name} faces outward");
             let (lo, hi) = m.bounds().unwrap();
             let size = (0..3).map(|k| hi[k] - lo[k]).fold(0.0f32, f32::max);

@@ -76,7 +76,11 @@ fn nyu_of(raw: &str) -> u32 {
 pub fn labels_tsv() -> String {
     let mut s = String::from("id\traw_category\tcategory\tcount\tnyu40id\teigen13id\tnyuClass\tnyu40class\teigen13class\tModelNet40\tModelNet\tShapeNetCore55\tsynsetoffset\twnsynsetid\twnsynsetkey\tmpcat40\tmpcat40index\n");
     for (i, (raw, id, class)) in CATEGORIES.iter().enumerate() {
-        s += &format!("{}\t{raw}\t{raw}\t{}\t{id}\t\t{raw}\t{class}\t\t\t\t\t\t\t\t{class}\t{id}\n", i + 1, 1000 - 10 * i);
+        s += &format!(
+            "{}\t{raw}\t{raw}\t{}\t{id}\t\t{raw}\t{class}\t\t\t\t\t\t\t\t{class}\t{id}\n",
+            i + 1,
+            1000 - 10 * i
+        );
     }
     s
 }
@@ -171,7 +175,16 @@ impl Builder<'_> {
 
     /// A rectangular patch origin + a u + b v, (a, b) in [0,1]^2, facing u x v, with cells
     /// dropped where `keep(a_m, b_m)` (metres along u and v) is false.
-    fn patch(&mut self, origin: DVec3, u: DVec3, v: DVec3, step: f64, instance: u32, color: [u8; 3], keep: &dyn Fn(f64, f64) -> bool) {
+    fn patch(
+        &mut self,
+        origin: DVec3,
+        u: DVec3,
+        v: DVec3,
+        step: f64,
+        instance: u32,
+        color: [u8; 3],
+        keep: &dyn Fn(f64, f64) -> bool,
+    ) {
         let nu = ((u.length() / step).ceil() as usize).max(1);
         let nv = ((v.length() / step).ceil() as usize).max(1);
         let normal = u.cross(v).normalize_or_zero();
@@ -263,7 +276,9 @@ impl Rect {
         self.x0 < o.x1 + margin && o.x0 < self.x1 + margin && self.y0 < o.y1 + margin && o.y0 < self.y1 + margin
     }
     fn inside(&self, polygon: &[[f64; 2]]) -> bool {
-        [(self.x0, self.y0), (self.x1, self.y0), (self.x1, self.y1), (self.x0, self.y1)].iter().all(|&(x, y)| point_in_polygon(x, y, polygon))
+        [(self.x0, self.y0), (self.x1, self.y0), (self.x1, self.y1), (self.x0, self.y1)]
+            .iter()
+            .all(|&(x, y)| point_in_polygon(x, y, polygon))
     }
 }
 
@@ -312,7 +327,16 @@ impl Furniture {
         }
     }
     fn is_receptacle(self) -> bool {
-        matches!(self, Furniture::Table | Furniture::CoffeeTable | Furniture::Desk | Furniture::Counter | Furniture::Shelf | Furniture::Bookshelf | Furniture::Cabinet)
+        matches!(
+            self,
+            Furniture::Table
+                | Furniture::CoffeeTable
+                | Furniture::Desk
+                | Furniture::Counter
+                | Furniture::Shelf
+                | Furniture::Bookshelf
+                | Furniture::Cabinet
+        )
     }
     /// (width, depth) ranges and whether it stands against a wall.
     fn footprint(self, rng: &mut ChaCha8Rng) -> (f64, f64, bool) {
@@ -469,8 +493,19 @@ pub fn generate_scene(o: &SceneOptions) -> Scene {
     // floor
     let floor_id = new_id(&mut b, "floor");
     let poly = polygon.clone();
-    b.patch(DVec3::ZERO, DVec3::X * w, DVec3::Y * d, FINE, floor_id, [128, 118, 105], &move |x, y| point_in_polygon(x, y, &poly));
-    truth.push(InstanceTruth { object_id: floor_id, label: "floor".into(), nyu40id: nyu40::FLOOR, receptacle: false, top_height: None, footprint: [0.0, 0.0, w, d], clutter_on_top: vec![], height_range: None });
+    b.patch(DVec3::ZERO, DVec3::X * w, DVec3::Y * d, FINE, floor_id, [128, 118, 105], &move |x, y| {
+        point_in_polygon(x, y, &poly)
+    });
+    truth.push(InstanceTruth {
+        object_id: floor_id,
+        label: "floor".into(),
+        nyu40id: nyu40::FLOOR,
+        receptacle: false,
+        top_height: None,
+        footprint: [0.0, 0.0, w, d],
+        clutter_on_top: vec![],
+        height_range: None,
+    });
     // walls with one door and some windows
     let n = polygon.len();
     let longest = (0..n).max_by(|&a, &c| {
@@ -494,15 +529,32 @@ pub fn generate_scene(o: &SceneOptions) -> Scene {
             openings.push((s, s + 0.9, 0.0, 2.05, "door"));
         }
         if (Some(k) == longest || rng.random_bool(0.4)) && len > 2.5 {
-            let s = if openings.is_empty() { rng.random_range(0.4..len - 1.6) } else if openings[0].0 > 1.8 { 0.4 } else { openings[0].1 + 0.3 };
+            let s = if openings.is_empty() {
+                rng.random_range(0.4..len - 1.6)
+            } else if openings[0].0 > 1.8 {
+                0.4
+            } else {
+                openings[0].1 + 0.3
+            };
             if s + 1.2 < len - 0.2 {
                 openings.push((s, s + 1.2, 0.9, 2.1, "window"));
             }
         }
         let ops = openings.clone();
         // the wall sheet faces into the room (the polygon is counter-clockwise)
-        b.patch(origin, DVec3::Z * wall_h, dir * len, WALL_STEP, wall_id, [215, 210, 200], &move |z, s| !ops.iter().any(|o| s > o.0 && s < o.1 && z > o.2 && z < o.3));
-        truth.push(InstanceTruth { object_id: wall_id, label: "wall".into(), nyu40id: nyu40::WALL, receptacle: false, top_height: None, footprint: bbox2(a, c), clutter_on_top: vec![], height_range: None });
+        b.patch(origin, DVec3::Z * wall_h, dir * len, WALL_STEP, wall_id, [215, 210, 200], &move |z, s| {
+            !ops.iter().any(|o| s > o.0 && s < o.1 && z > o.2 && z < o.3)
+        });
+        truth.push(InstanceTruth {
+            object_id: wall_id,
+            label: "wall".into(),
+            nyu40id: nyu40::WALL,
+            receptacle: false,
+            top_height: None,
+            footprint: bbox2(a, c),
+            clutter_on_top: vec![],
+            height_range: None,
+        });
         let inward = DVec3::new(-dir.y, dir.x, 0.0);
         for (s0, s1, z0, z1, kind) in openings {
             let id = new_id(&mut b, kind);
@@ -513,9 +565,23 @@ pub fn generate_scene(o: &SceneOptions) -> Scene {
             let p1 = origin + dir * s1;
             if kind == "door" {
                 // keep the doorway free of furniture
-                openings_xy.push(Rect { x0: p0.x.min(p1.x) - 0.9, y0: p0.y.min(p1.y) - 0.9, x1: p0.x.max(p1.x) + 0.9, y1: p0.y.max(p1.y) + 0.9 });
+                openings_xy.push(Rect {
+                    x0: p0.x.min(p1.x) - 0.9,
+                    y0: p0.y.min(p1.y) - 0.9,
+                    x1: p0.x.max(p1.x) + 0.9,
+                    y1: p0.y.max(p1.y) + 0.9,
+                });
             }
-            truth.push(InstanceTruth { object_id: id, label: kind.into(), nyu40id: nyu_of(kind), receptacle: false, top_height: None, footprint: bbox2([p0.x, p0.y], [p1.x, p1.y]), clutter_on_top: vec![], height_range: None });
+            truth.push(InstanceTruth {
+                object_id: id,
+                label: kind.into(),
+                nyu40id: nyu_of(kind),
+                receptacle: false,
+                top_height: None,
+                footprint: bbox2([p0.x, p0.y], [p1.x, p1.y]),
+                clutter_on_top: vec![],
+                height_range: None,
+            });
         }
     }
     // furniture: against walls where they belong, else free-standing, never overlapping
@@ -609,7 +675,16 @@ pub fn generate_scene(o: &SceneOptions) -> Scene {
             if let Some(t) = truth.iter_mut().find(|t| t.object_id == rid) {
                 t.clutter_on_top.push(id);
             }
-            truth.push(InstanceTruth { object_id: id, label: raw.into(), nyu40id: nyu_of(raw), receptacle: false, top_height: None, footprint: [x, y, x + cw, y + cd], clutter_on_top: vec![], height_range: Some([top, top + ch]) });
+            truth.push(InstanceTruth {
+                object_id: id,
+                label: raw.into(),
+                nyu40id: nyu_of(raw),
+                receptacle: false,
+                top_height: None,
+                footprint: [x, y, x + cw, y + cd],
+                clutter_on_top: vec![],
+                height_range: Some([top, top + ch]),
+            });
         }
     }
     // warp (tilt and bumps), noise along normals, then the unaligned storage frame
@@ -617,7 +692,11 @@ pub fn generate_scene(o: &SceneOptions) -> Scene {
         z0: rng.random_range(-0.3..0.3),
         tilt: [rng.random_range(-0.006..0.006), rng.random_range(-0.006..0.006)],
         bumps: (0..rng.random_range(2..5))
-            .map(|_| Bump { center: [rng.random_range(0.0..w), rng.random_range(0.0..d)], amplitude: rng.random_range(-0.04..0.04), sigma: rng.random_range(0.4..1.2) })
+            .map(|_| Bump {
+                center: [rng.random_range(0.0..w), rng.random_range(0.0..d)],
+                amplitude: rng.random_range(-0.04..0.04),
+                sigma: rng.random_range(0.4..1.2),
+            })
             .collect(),
     };
     let noise_sigma = 0.003;

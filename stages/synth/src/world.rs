@@ -83,7 +83,11 @@ impl Writer {
             std::fs::create_dir_all(parent).map_err(|source| SynthError::Io { path: parent.to_path_buf(), source })?;
         }
         std::fs::write(&path, bytes).map_err(|source| SynthError::Io { path: path.clone(), source })?;
-        self.files.push(ManifestEntry { path: rel.to_string(), bytes: bytes.len() as u64, blake3: blake3::hash(bytes).to_hex().to_string() });
+        self.files.push(ManifestEntry {
+            path: rel.to_string(),
+            bytes: bytes.len() as u64,
+            blake3: blake3::hash(bytes).to_hex().to_string(),
+        });
         Ok(())
     }
     fn json(&mut self, rel: &str, v: &impl Serialize) -> Result<(), SynthError> {
@@ -178,7 +182,10 @@ fn clip_names(subset: &str, k: usize) -> (String, String) {
         "BMLrub" => (format!("rub{:03}", 20 + k), format!("0{:03}_walking{}", 10 + k, 1 + k % 3)),
         "CMU" => (format!("{}", 100 + k), format!("{}_{:02}", 100 + k, 1 + k % 9)),
         "EyesJapanDataset" => (format!("hamada{}", k), format!("walk-{:02}-normal-hamada", k)),
-        "MPIHDM05" => (["bk", "dg", "mm", "tr"][k % 4].to_string(), format!("HDM_{}_01-0{}_01_120", ["bk", "dg", "mm", "tr"][k % 4], k % 9)),
+        "MPIHDM05" => (
+            ["bk", "dg", "mm", "tr"][k % 4].to_string(),
+            format!("HDM_{}_01-0{}_01_120", ["bk", "dg", "mm", "tr"][k % 4], k % 9),
+        ),
         "KIT" => (format!("{}", 3 + k), format!("walking_medium{:02}", k)),
         _ => (format!("{:04}", k), format!("{:04}_Walking00{}", k, k % 4)),
     }
@@ -204,14 +211,25 @@ fn plan_clips(n: usize, seed: u64) -> Vec<ClipPlan> {
         let walk = |rng: &mut ChaCha8Rng| -> MotionKind {
             let path = match rng.random_range(0..3) {
                 0 => PathShape::Straight,
-                1 => PathShape::Curved { curvature: rng.random_range(0.2..0.6) * if rng.random_bool(0.5) { 1.0 } else { -1.0 } },
-                _ => PathShape::Turn { after: rng.random_range(0.4..1.2), angle: rng.random_range(1.0..2.5) * if rng.random_bool(0.5) { 1.0 } else { -1.0 }, radius: rng.random_range(0.5..1.0) },
+                1 => PathShape::Curved {
+                    curvature: rng.random_range(0.2..0.6) * if rng.random_bool(0.5) { 1.0 } else { -1.0 },
+                },
+                _ => PathShape::Turn {
+                    after: rng.random_range(0.4..1.2),
+                    angle: rng.random_range(1.0..2.5) * if rng.random_bool(0.5) { 1.0 } else { -1.0 },
+                    radius: rng.random_range(0.5..1.0),
+                },
             };
             let speed_change = if rng.random_bool(0.4) { rng.random_range(-0.3..0.4) } else { 0.0 };
             MotionKind::Walk { path, speed: rng.random_range(0.6..1.1), speed_change }
         };
         let r = |rng: &mut ChaCha8Rng, a: f64, b: f64| round3(rng.random_range(a..b));
-        let (kind, dur, frame_segments, seq_cat): (MotionKind, f64, Option<Vec<(f64, f64, Vec<&str>, &str)>>, Vec<&str>) = match category {
+        let (kind, dur, frame_segments, seq_cat): (
+            MotionKind,
+            f64,
+            Option<Vec<(f64, f64, Vec<&str>, &str)>>,
+            Vec<&str>,
+        ) = match category {
             0 | 5 => {
                 let d = r(&mut rng, 1.5, 3.8);
                 let cats = if category == 5 { vec!["walk", "turn"] } else { vec!["walk"] };
@@ -220,7 +238,16 @@ fn plan_clips(n: usize, seed: u64) -> Vec<ClipPlan> {
             1 => {
                 let d = r(&mut rng, 5.0, 6.0);
                 let a = r(&mut rng, 1.5, 3.5);
-                (walk(&mut rng), d, Some(vec![(0.0, a, vec!["walk"], "walk"), (a, round3(a + 0.5), vec!["walk"], "walk"), (round3(a + 0.5), d, vec!["turn"], "turn around")]), vec!["walk", "turn"])
+                (
+                    walk(&mut rng),
+                    d,
+                    Some(vec![
+                        (0.0, a, vec!["walk"], "walk"),
+                        (a, round3(a + 0.5), vec!["walk"], "walk"),
+                        (round3(a + 0.5), d, vec!["turn"], "turn around"),
+                    ]),
+                    vec!["walk", "turn"],
+                )
             }
             2 => {
                 let d = r(&mut rng, 4.4, 5.5);
@@ -238,7 +265,8 @@ fn plan_clips(n: usize, seed: u64) -> Vec<ClipPlan> {
             }
         };
         // non-walking clips carry one frame label over the whole clip
-        let frame_segments = frame_segments.map(|s| if s.is_empty() { vec![(0.0, dur, seq_cat.clone(), seq_cat[0])] } else { s });
+        let frame_segments =
+            frame_segments.map(|s| if s.is_empty() { vec![(0.0, dur, seq_cat.clone(), seq_cat[0])] } else { s });
         let kept_subset = subset != "SFU";
         let verdict = |start: f64, end: f64, cats: &[&str]| -> (bool, String) {
             let len = end - start;
@@ -258,7 +286,15 @@ fn plan_clips(n: usize, seed: u64) -> Vec<ClipPlan> {
         let frame_ann = match &frame_segments {
             None => {
                 let (keep, reason) = verdict(0.0, dur, &seq_cat);
-                segments.push(SegmentTruth { seg_id: format!("{sid}-seq"), start_t: 0.0, end_t: dur, act_cat: seq_cat.iter().map(|s| s.to_string()).collect(), from_sequence_label: true, keep, reason: format!("{reason} (no frame labels: the sequence label over the whole clip)") });
+                segments.push(SegmentTruth {
+                    seg_id: format!("{sid}-seq"),
+                    start_t: 0.0,
+                    end_t: dur,
+                    act_cat: seq_cat.iter().map(|s| s.to_string()).collect(),
+                    from_sequence_label: true,
+                    keep,
+                    reason: format!("{reason} (no frame labels: the sequence label over the whole clip)"),
+                });
                 Value::Null
             }
             Some(segs) => {
@@ -268,7 +304,15 @@ fn plan_clips(n: usize, seed: u64) -> Vec<ClipPlan> {
                     .map(|(k, (a, b, cats, raw))| {
                         let seg_id = format!("{sid}-{k}");
                         let (keep, reason) = verdict(*a, *b, cats);
-                        segments.push(SegmentTruth { seg_id: seg_id.clone(), start_t: *a, end_t: *b, act_cat: cats.iter().map(|s| s.to_string()).collect(), from_sequence_label: false, keep, reason });
+                        segments.push(SegmentTruth {
+                            seg_id: seg_id.clone(),
+                            start_t: *a,
+                            end_t: *b,
+                            act_cat: cats.iter().map(|s| s.to_string()).collect(),
+                            from_sequence_label: false,
+                            keep,
+                            reason,
+                        });
                         label(cats, raw, &seg_id, Some((*a, *b)))
                     })
                     .collect();
@@ -285,11 +329,24 @@ fn plan_clips(n: usize, seed: u64) -> Vec<ClipPlan> {
             heading: round3(rng.random_range(-std::f64::consts::PI..std::f64::consts::PI)),
             betas: (0..10).map(|k| if k < 4 { round3(rng.random_range(-1.5..1.5)) } else { 0.0 }).collect(),
         };
-        out.push(ClipPlan { truth: ClipTruth { sid, split: split.into(), feat_p, smplx_path, duration: dur, motion: kind, max_reach_deficit_m: 0.0, foot_contact: FootContact::default(), segments }, babel, spec });
+        out.push(ClipPlan {
+            truth: ClipTruth {
+                sid,
+                split: split.into(),
+                feat_p,
+                smplx_path,
+                duration: dur,
+                motion: kind,
+                max_reach_deficit_m: 0.0,
+                foot_contact: FootContact::default(),
+                segments,
+            },
+            babel,
+            spec,
+        });
     }
     out
 }
-
 
 fn write_scene(w: &mut Writer, s: &Scene) -> Result<usize, SynthError> {
     let dir = format!("scannet/scans/{}", s.name);
@@ -301,22 +358,38 @@ fn write_scene(w: &mut Writer, s: &Scene) -> Result<usize, SynthError> {
     let ply = geom::ply::write_ply_bytes_with(&mesh, geom::ply::PlyLayout::ScanNetLabels).map_err(geom_err(&s.name))?;
     w.put(&format!("{dir}/{}_vh_clean_2.labels.ply", s.name), &ply)?;
     let segs = json!({"params": {"kThresh": "0.0001", "segMinVerts": "20", "minPoints": "750", "maxPoints": "30000", "thinThresh": "0.05", "flatThresh": "0.001", "minLength": "0.02", "maxLength": "1"}, "sceneId": s.name, "segIndices": s.segments});
-    w.put(&format!("{dir}/{}_vh_clean_2.0.010000.segs.json", s.name), serde_json::to_string(&segs).map_err(json_err("segs.json"))?.as_bytes())?;
-    let groups: Vec<Value> = s.groups.iter().map(|(id, raw, segs)| json!({"id": id - 1, "objectId": id - 1, "segments": segs, "label": raw})).collect();
+    w.put(
+        &format!("{dir}/{}_vh_clean_2.0.010000.segs.json", s.name),
+        serde_json::to_string(&segs).map_err(json_err("segs.json"))?.as_bytes(),
+    )?;
+    let groups: Vec<Value> = s
+        .groups
+        .iter()
+        .map(|(id, raw, segs)| json!({"id": id - 1, "objectId": id - 1, "segments": segs, "label": raw}))
+        .collect();
     let agg = json!({"sceneId": format!("scannet.{}", s.name), "appId": "synth", "segGroups": groups, "segmentsFile": format!("scannet.{}_vh_clean_2.0.010000.segs.json", s.name)});
-    w.put(&format!("{dir}/{}.aggregation.json", s.name), serde_json::to_string(&agg).map_err(json_err("aggregation.json"))?.as_bytes())?;
+    w.put(
+        &format!("{dir}/{}.aggregation.json", s.name),
+        serde_json::to_string(&agg).map_err(json_err("aggregation.json"))?.as_bytes(),
+    )?;
     let mut txt = format!("sceneType = {}\nnumColorFrames = 0\nnumDepthFrames = 0\n", s.room_kind);
     if let Some(m) = s.axis_alignment {
-        txt = format!("axisAlignment = {}\n{txt}", m.iter().flatten().map(|x| format!("{x:.9}")).collect::<Vec<_>>().join(" "));
+        txt = format!(
+            "axisAlignment = {}\n{txt}",
+            m.iter().flatten().map(|x| format!("{x:.9}")).collect::<Vec<_>>().join(" ")
+        );
     }
     w.put(&format!("{dir}/{}.txt", s.name), txt.as_bytes())?;
     // ground truth beside the scene
     let (x0, y0) = s.floor_polygon.iter().fold((f64::INFINITY, f64::INFINITY), |a, p| (a.0.min(p[0]), a.1.min(p[1])));
-    let (x1, y1) = s.floor_polygon.iter().fold((f64::NEG_INFINITY, f64::NEG_INFINITY), |a, p| (a.0.max(p[0]), a.1.max(p[1])));
+    let (x1, y1) =
+        s.floor_polygon.iter().fold((f64::NEG_INFINITY, f64::NEG_INFINITY), |a, p| (a.0.max(p[0]), a.1.max(p[1])));
     let spacing = 0.1;
     let nx = ((x1 - x0) / spacing).floor() as usize + 1;
     let ny = ((y1 - y0) / spacing).floor() as usize + 1;
-    let heights: Vec<Vec<f64>> = (0..ny).map(|iy| (0..nx).map(|ix| round6(s.warp.height(x0 + ix as f64 * spacing, y0 + iy as f64 * spacing))).collect()).collect();
+    let heights: Vec<Vec<f64>> = (0..ny)
+        .map(|iy| (0..nx).map(|ix| round6(s.warp.height(x0 + ix as f64 * spacing, y0 + iy as f64 * spacing))).collect())
+        .collect();
     let floor = json!({
         "format": "mogras synthetic floor truth v1",
         "frame": "aligned: the stored mesh after its axisAlignment (identity when the .txt has none); z up, metres",
@@ -375,7 +448,11 @@ fn remove_previous_world(out_dir: &Path) -> Result<(), SynthError> {
 /// Files of an earlier world listed in an existing `manifest.json` there are removed first.
 pub fn generate(opts: &SynthOptions, out_dir: &Path) -> Result<Manifest, SynthError> {
     if opts.objects > OBJECT_NAMES.len() {
-        return Err(SynthError::Options(format!("--objects {} is more than the {} object kinds", opts.objects, OBJECT_NAMES.len())));
+        return Err(SynthError::Options(format!(
+            "--objects {} is more than the {} object kinds",
+            opts.objects,
+            OBJECT_NAMES.len()
+        )));
     }
     remove_previous_world(out_dir)?;
     let mut w = Writer { root: out_dir.to_path_buf(), files: Vec::new() };
@@ -391,9 +468,13 @@ pub fn generate(opts: &SynthOptions, out_dir: &Path) -> Result<Manifest, SynthEr
     for p in plans.iter_mut() {
         let motion = generate_motion(&model, &p.spec)?;
         p.truth.max_reach_deficit_m = (motion.max_reach_deficit * 1e6).round() / 1e6;
-        p.truth.foot_contact = FootContact { left: runs(motion.stance.iter().map(|s| s[0])), right: runs(motion.stance.iter().map(|s| s[1])) };
+        p.truth.foot_contact = FootContact {
+            left: runs(motion.stance.iter().map(|s| s[0])),
+            right: runs(motion.stance.iter().map(|s| s[1])),
+        };
         total_frames += motion.poses.len();
-        let bytes = geom::npz::write_amass_bytes(&to_amass(&motion, &p.spec.betas)).map_err(geom_err(&p.truth.smplx_path))?;
+        let bytes =
+            geom::npz::write_amass_bytes(&to_amass(&motion, &p.spec.betas)).map_err(geom_err(&p.truth.smplx_path))?;
         w.put(&format!("amass/{}", p.truth.smplx_path), &bytes)?;
         let map = if p.truth.split == "val" { &mut val } else { &mut train };
         map.insert(p.truth.sid.clone(), p.babel.clone());
@@ -408,7 +489,12 @@ pub fn generate(opts: &SynthOptions, out_dir: &Path) -> Result<Manifest, SynthEr
     let mut triangles = Vec::new();
     for k in 0..opts.scenes {
         let name = format!("scene{k:04}_00");
-        let scene = generate_scene(&SceneOptions { name: name.clone(), seed: opts.seed.wrapping_mul(1_000_003).wrapping_add(k as u64), kind: k, with_alignment: k % 4 != 3 });
+        let scene = generate_scene(&SceneOptions {
+            name: name.clone(),
+            seed: opts.seed.wrapping_mul(1_000_003).wrapping_add(k as u64),
+            kind: k,
+            with_alignment: k % 4 != 3,
+        });
         triangles.push(write_scene(&mut w, &scene)?);
         scene_names.push(name);
     }

@@ -35,7 +35,11 @@ fn synthetic_model_is_a_closed_humanoid_in_the_official_layout() {
     let t = m.v_template();
     let min_y = t.column(1).iter().copied().fold(f64::INFINITY, f64::min);
     let max_y = t.column(1).iter().copied().fold(f64::NEG_INFINITY, f64::max);
-    assert!((min_y - FLOOR_Y).abs() < 1e-6 && (max_y - min_y - BODY_HEIGHT).abs() < 1e-6, "float32 file: soles {min_y}, height {}", max_y - min_y);
+    assert!(
+        (min_y - FLOOR_Y).abs() < 1e-6 && (max_y - min_y - BODY_HEIGHT).abs() < 1e-6,
+        "float32 file: soles {min_y}, height {}",
+        max_y - min_y
+    );
     // joints where a body has them
     let shaped = m.shape(&[], &[]).unwrap();
     let jr = &shaped.joints_rest;

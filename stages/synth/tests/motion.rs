@@ -33,14 +33,18 @@ fn measure(model: &BodyModel, spec: &MotionSpec) -> Stats {
                 // horizontal speed of the sole vertices touching the floor in both frames
                 // (the heel leaves the floor in late stance; the ball and toes stay)
                 let z = |k: usize, v: u32| out.vertices[[k, v as usize, 2]];
-                let touching: Vec<u32> = sole.iter().copied().filter(|&v| z(f, v) < 0.012 && z(f - 1, v) < 0.012).collect();
+                let touching: Vec<u32> =
+                    sole.iter().copied().filter(|&v| z(f, v) < 0.012 && z(f - 1, v) < 0.012).collect();
                 if touching.is_empty() {
                     continue;
                 }
                 let speed = touching
                     .iter()
                     .map(|&v| {
-                        let (a, b) = ((out.vertices[[f, v as usize, 0]], out.vertices[[f, v as usize, 1]]), (out.vertices[[f - 1, v as usize, 0]], out.vertices[[f - 1, v as usize, 1]]));
+                        let (a, b) = (
+                            (out.vertices[[f, v as usize, 0]], out.vertices[[f, v as usize, 1]]),
+                            (out.vertices[[f - 1, v as usize, 0]], out.vertices[[f - 1, v as usize, 1]]),
+                        );
                         (a.0 - b.0).hypot(a.1 - b.1) * FPS
                     })
                     .sum::<f64>()
@@ -51,7 +55,8 @@ fn measure(model: &BodyModel, spec: &MotionSpec) -> Stats {
     }
     let p = joint_index("pelvis").unwrap();
     let h = joint_index("head").unwrap();
-    let dist = (out.joints[[n - 1, p, 0]] - out.joints[[0, p, 0]]).hypot(out.joints[[n - 1, p, 1]] - out.joints[[0, p, 1]]);
+    let dist =
+        (out.joints[[n - 1, p, 0]] - out.joints[[0, p, 0]]).hypot(out.joints[[n - 1, p, 1]] - out.joints[[0, p, 1]]);
     let mut knee_range = (f64::INFINITY, f64::NEG_INFINITY);
     let mut knee_axis_min_cos: f64 = 1.0;
     for pose in &m.poses {
@@ -86,7 +91,13 @@ fn walks_keep_stance_feet_planted_and_move_at_their_speed() {
         ("speeding up", PathShape::Straight, 0.6, 0.5),
     ];
     for (name, path, speed, change) in cases {
-        let spec = MotionSpec { kind: MotionKind::Walk { path, speed, speed_change: change }, duration: 3.0, start: [0.5, -1.0], heading: 0.7, betas: vec![0.5, -0.3, 0.2] };
+        let spec = MotionSpec {
+            kind: MotionKind::Walk { path, speed, speed_change: change },
+            duration: 3.0,
+            start: [0.5, -1.0],
+            heading: 0.7,
+            betas: vec![0.5, -0.3, 0.2],
+        };
         let s = measure(&model, &spec);
         eprintln!(
             "{name}: stance sole sliding max {:.4} m/s mean {:.5} m/s, lowest sole z {:.4} m, pelvis speed {:.2} m/s",
@@ -95,8 +106,16 @@ fn walks_keep_stance_feet_planted_and_move_at_their_speed() {
         assert!(s.stance_slide_max < 0.03, "{name}: planted feet slide at up to {} m/s", s.stance_slide_max);
         assert!(s.min_sole_z > -0.01 && s.min_sole_z < 0.02, "{name}: soles reach z = {}", s.min_sole_z);
         assert!(s.head_above_pelvis, "{name}: the body stays upright");
-        eprintln!("{name}: knee flexion {:.2} to {:.2} rad, knee axis within {:.1} deg of the model x axis", s.knee_range.0, s.knee_range.1, s.knee_axis_min_cos.acos().to_degrees());
-        assert!(s.knee_range.0 > -0.05 && s.knee_range.1 < 1.4 && s.knee_range.1 > 0.2, "{name}: knees bend forward only, within a walking range");
+        eprintln!(
+            "{name}: knee flexion {:.2} to {:.2} rad, knee axis within {:.1} deg of the model x axis",
+            s.knee_range.0,
+            s.knee_range.1,
+            s.knee_axis_min_cos.acos().to_degrees()
+        );
+        assert!(
+            s.knee_range.0 > -0.05 && s.knee_range.1 < 1.4 && s.knee_range.1 > 0.2,
+            "{name}: knees bend forward only, within a walking range"
+        );
         assert!(s.knee_axis_min_cos > 0.9, "{name}: knees hinge about their lateral axis");
         let expect = speed + 0.5 * change;
         if matches!(spec.kind, MotionKind::Walk { path: PathShape::Straight, .. }) {
@@ -128,7 +147,8 @@ fn waving_raises_the_right_hand_and_reaching_extends_it_forward() {
         let shaped = model.shape(&[], &[]).unwrap();
         model.forward_batch(&shaped, poses.view(), trans.view()).unwrap().joints
     };
-    let (wrist, shoulder, pelvis) = (joint_index("right_wrist").unwrap(), joint_index("right_shoulder").unwrap(), joint_index("pelvis").unwrap());
+    let (wrist, shoulder, pelvis) =
+        (joint_index("right_wrist").unwrap(), joint_index("right_shoulder").unwrap(), joint_index("pelvis").unwrap());
     let j = joints_of(MotionKind::Wave);
     for f in 0..j.shape()[0] {
         assert!(j[[f, wrist, 2]] > j[[f, shoulder, 2]] + 0.1, "frame {f}: the waving hand is above the shoulder");
@@ -136,6 +156,8 @@ fn waving_raises_the_right_hand_and_reaching_extends_it_forward() {
     let j = joints_of(MotionKind::Reach);
     let mid = j.shape()[0] / 2;
     let forward = glam::DVec2::new(0.5f64.cos(), 0.5f64.sin());
-    let reach = |f: usize| glam::DVec2::new(j[[f, wrist, 0]] - j[[f, pelvis, 0]], j[[f, wrist, 1]] - j[[f, pelvis, 1]]).dot(forward);
+    let reach = |f: usize| {
+        glam::DVec2::new(j[[f, wrist, 0]] - j[[f, pelvis, 0]], j[[f, wrist, 1]] - j[[f, pelvis, 1]]).dot(forward)
+    };
     assert!(reach(mid) > reach(0) + 0.2, "reaching moves the hand forward: {} -> {}", reach(0), reach(mid));
 }

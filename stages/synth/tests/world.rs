@@ -65,7 +65,11 @@ fn the_world_reads_back_with_the_expected_statistics() {
         }
         for s in clip["segments"].as_array().unwrap() {
             if s["keep"].as_bool().unwrap() {
-                expect.push((clip["sid"].as_str().unwrap().to_string(), s["start_t"].as_f64().unwrap(), s["end_t"].as_f64().unwrap()));
+                expect.push((
+                    clip["sid"].as_str().unwrap().to_string(),
+                    s["start_t"].as_f64().unwrap(),
+                    s["end_t"].as_f64().unwrap(),
+                ));
             } else {
                 rejected += 1;
             }
@@ -87,7 +91,13 @@ fn the_world_reads_back_with_the_expected_statistics() {
         let id = format!("scene{k:04}_00");
         let sd = dir.join("scannet/scans").join(&id);
         let f = |suffix: &str| read(&sd.join(format!("{id}{suffix}")));
-        let (mesh, labels, segs, agg, txt) = (f("_vh_clean_2.ply"), f("_vh_clean_2.labels.ply"), f("_vh_clean_2.0.010000.segs.json"), f(".aggregation.json"), f(".txt"));
+        let (mesh, labels, segs, agg, txt) = (
+            f("_vh_clean_2.ply"),
+            f("_vh_clean_2.labels.ply"),
+            f("_vh_clean_2.0.010000.segs.json"),
+            f(".aggregation.json"),
+            f(".txt"),
+        );
         let mut scene = load_scannet_scene(&ScanNetFiles {
             scene_id: &id,
             mesh_ply: &mesh,
@@ -109,7 +119,11 @@ fn the_world_reads_back_with_the_expected_statistics() {
         let z0 = floor["z0"].as_f64().unwrap();
         // floor vertices lie on the described warp, within the noise
         let grid = &floor["grid"];
-        let (ox, oy, sp) = (grid["origin"][0].as_f64().unwrap(), grid["origin"][1].as_f64().unwrap(), grid["spacing"].as_f64().unwrap());
+        let (ox, oy, sp) = (
+            grid["origin"][0].as_f64().unwrap(),
+            grid["origin"][1].as_f64().unwrap(),
+            grid["spacing"].as_f64().unwrap(),
+        );
         let heights = grid["heights"].as_array().unwrap();
         let floor_at = |x: f64, y: f64| {
             let ix = (((x - ox) / sp).round().max(0.0) as usize).min(heights[0].as_array().unwrap().len() - 1);
@@ -148,25 +162,37 @@ fn the_world_reads_back_with_the_expected_statistics() {
         assert!(tops.len() >= 3, "{id}: {} receptacles", tops.len());
         assert!(tops.iter().all(|t| (0.38..1.82).contains(t)), "{id}: receptacle tops {tops:?}");
         let truth: Value = serde_json::from_slice(&read(&sd.join("scene_truth.json"))).unwrap();
-        let clutter: usize = truth["instances"].as_array().unwrap().iter().map(|i| i["clutter_on_top"].as_array().unwrap().len()).sum();
+        let clutter: usize =
+            truth["instances"].as_array().unwrap().iter().map(|i| i["clutter_on_top"].as_array().unwrap().len()).sum();
         assert!(scene.instances.len() >= 10, "{id}: {} instances", scene.instances.len());
         // clutter pieces on one top do not overlap each other
         let inst = truth["instances"].as_array().unwrap();
         let fp = |oid: u64| -> Vec<f64> {
             let i = inst.iter().find(|i| i["object_id"].as_u64() == Some(oid)).unwrap();
-            i["footprint"].as_array().unwrap().iter().chain(i["height_range"].as_array().unwrap()).map(|x| x.as_f64().unwrap()).collect()
+            i["footprint"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .chain(i["height_range"].as_array().unwrap())
+                .map(|x| x.as_f64().unwrap())
+                .collect()
         };
         for r in inst {
             let c: Vec<u64> = r["clutter_on_top"].as_array().unwrap().iter().map(|x| x.as_u64().unwrap()).collect();
             for a in 0..c.len() {
                 for b in a + 1..c.len() {
                     let (p, q) = (fp(c[a]), fp(c[b]));
-                    let apart = p[2] <= q[0] || q[2] <= p[0] || p[3] <= q[1] || q[3] <= p[1] || p[5] <= q[4] || q[5] <= p[4];
+                    let apart =
+                        p[2] <= q[0] || q[2] <= p[0] || p[3] <= q[1] || q[3] <= p[1] || p[5] <= q[4] || q[5] <= p[4];
                     assert!(apart, "{id}: clutter {} and {} overlap", c[a], c[b]);
                 }
             }
         }
-        eprintln!("{id}: {tris} triangles, {} instances, receptacle tops {:?} m, clutter {clutter}", scene.instances.len(), tops.iter().map(|t| (t * 100.0).round() / 100.0).collect::<Vec<_>>());
+        eprintln!(
+            "{id}: {tris} triangles, {} instances, receptacle tops {:?} m, clutter {clutter}",
+            scene.instances.len(),
+            tops.iter().map(|t| (t * 100.0).round() / 100.0).collect::<Vec<_>>()
+        );
     }
 
     // objects: closed meshes in metres
@@ -176,7 +202,12 @@ fn the_world_reads_back_with_the_expected_statistics() {
         assert!((0..3).all(|k| hi[k] - lo[k] < 0.4), "{name} in metres");
     }
     let splits: Value = serde_json::from_slice(&read(&dir.join("splits.json"))).unwrap();
-    assert_eq!(splits["objects"]["train"].as_array().unwrap().len() + splits["objects"]["val"].as_array().unwrap().len() + splits["objects"]["test"].as_array().unwrap().len(), 5);
+    assert_eq!(
+        splits["objects"]["train"].as_array().unwrap().len()
+            + splits["objects"]["val"].as_array().unwrap().len()
+            + splits["objects"]["test"].as_array().unwrap().len(),
+        5
+    );
     std::fs::remove_dir_all(&dir).ok();
 }
 

@@ -160,7 +160,11 @@ impl Stage for ToyMap {
         if p.io_error_first {
             let mut seen = IO_FAILED_ONCE.lock().expect("lock");
             if seen.get_or_insert_with(Default::default).insert(task.key.to_string()) {
-                return Err(std::io::Error::new(std::io::ErrorKind::Interrupted, "simulated I/O error on the first attempt").into());
+                return Err(std::io::Error::new(
+                    std::io::ErrorKind::Interrupted,
+                    "simulated I/O error on the first attempt",
+                )
+                .into());
             }
         }
         let vals = decode(task.one("values")?.part("values.parquet")?)?;
@@ -172,7 +176,9 @@ impl Stage for ToyMap {
         }
         if let Some(n) = p.reject_every {
             if n > 0 && v > 0 && v % n == 0 {
-                return Ok(Outcome::rejected(format!("value {v} is divisible by reject_every = {n}")).metric("value", v));
+                return Ok(
+                    Outcome::rejected(format!("value {v} is divisible by reject_every = {n}")).metric("value", v)
+                );
             }
         }
         let noise: f64 = task.rng.random();
@@ -212,7 +218,11 @@ impl Stage for ToyFanOut {
         let mut out = Vec::new();
         for u in view.upstream("parents")? {
             for j in 0..p.children {
-                out.push(TaskSpec::new(format!("{}/c{j}", u.key)).item("parents", &u.key).args(serde_json::json!({ "j": j })));
+                out.push(
+                    TaskSpec::new(format!("{}/c{j}", u.key))
+                        .item("parents", &u.key)
+                        .args(serde_json::json!({ "j": j })),
+                );
             }
         }
         Ok(out)

@@ -88,7 +88,10 @@ impl ClipGeometry {
     /// Body heading (radians, about +z) at a frame, from hips and shoulders.
     pub fn heading(&self, frame: usize) -> f32 {
         let j = &self.joints[frame];
-        let across = [0, 1].map(|k| j[joints::LEFT_HIP][k] - j[joints::RIGHT_HIP][k] + j[joints::LEFT_SHOULDER][k] - j[joints::RIGHT_SHOULDER][k]);
+        let across = [0, 1].map(|k| {
+            j[joints::LEFT_HIP][k] - j[joints::RIGHT_HIP][k] + j[joints::LEFT_SHOULDER][k]
+                - j[joints::RIGHT_SHOULDER][k]
+        });
         // forward = across × up, in xy: (across.y, −across.x).
         (-across[0]).atan2(across[1])
     }
@@ -109,9 +112,17 @@ impl WallDistance {
         let (lo, hi) = scene.bounds().unwrap_or(([0.0; 3], [0.0; 3]));
         let pad = 0.5;
         let min = [lo[0] - pad, lo[1] - pad];
-        let dims = [((hi[0] - lo[0] + 2.0 * pad) / cell).ceil() as usize + 1, ((hi[1] - lo[1] + 2.0 * pad) / cell).ceil() as usize + 1];
+        let dims = [
+            ((hi[0] - lo[0] + 2.0 * pad) / cell).ceil() as usize + 1,
+            ((hi[1] - lo[1] + 2.0 * pad) / cell).ceil() as usize + 1,
+        ];
         let walls: Vec<[u32; 3]> = match &scene.labels {
-            Some(l) => scene.triangles.iter().filter(|t| t.iter().all(|&i| wall_labels.contains(&l[i as usize]))).copied().collect(),
+            Some(l) => scene
+                .triangles
+                .iter()
+                .filter(|t| t.iter().all(|&i| wall_labels.contains(&l[i as usize])))
+                .copied()
+                .collect(),
             None => Vec::new(),
         };
         let mut dist = vec![f32::INFINITY; dims[0] * dims[1]];
@@ -188,7 +199,14 @@ impl Reject {
             Reject::BodyPenetration => "body penetrates the scene",
         }
     }
-    const ALL: [Reject; 6] = [Reject::Facing, Reject::Reach, Reject::PelvisOffFloor, Reject::WallTooClose, Reject::FootInFurniture, Reject::BodyPenetration];
+    const ALL: [Reject; 6] = [
+        Reject::Facing,
+        Reject::Reach,
+        Reject::PelvisOffFloor,
+        Reject::WallTooClose,
+        Reject::FootInFurniture,
+        Reject::BodyPenetration,
+    ];
 }
 
 /// A valid candidate with its figures.
@@ -213,7 +231,13 @@ fn wrap(a: f32) -> f32 {
 }
 
 /// Checks one candidate; `Ok` carries its score.
-pub fn check(clip: &ClipGeometry, scene: &SceneView, object: [f32; 3], c: &Candidate, s: &WalkAlignSettings) -> Result<Scored, Reject> {
+pub fn check(
+    clip: &ClipGeometry,
+    scene: &SceneView,
+    object: [f32; 3],
+    c: &Candidate,
+    s: &WalkAlignSettings,
+) -> Result<Scored, Reject> {
     let last = clip.frames() - 1;
     let to_obj = [object[0] - c.end[0], object[1] - c.end[1]];
     let end_distance = to_obj[0].hypot(to_obj[1]);
@@ -281,7 +305,8 @@ pub struct Alignment {
 
 impl Alignment {
     pub fn reason(&self) -> String {
-        let mut parts: Vec<(usize, &str)> = Reject::ALL.iter().zip(self.rejections).map(|(r, n)| (n, r.name())).filter(|(n, _)| *n > 0).collect();
+        let mut parts: Vec<(usize, &str)> =
+            Reject::ALL.iter().zip(self.rejections).map(|(r, n)| (n, r.name())).filter(|(n, _)| *n > 0).collect();
         parts.sort_by(|a, b| b.0.cmp(&a.0));
         let list: Vec<String> = parts.iter().map(|(n, r)| format!("{r} ({n})")).collect();
         format!("no valid candidate among {}: {}", self.candidates, list.join(", "))
@@ -290,7 +315,13 @@ impl Alignment {
 
 /// Samples the HUMANISE candidates around `object` and keeps the best of the first valid ones
 /// met in a seeded random order.
-pub fn align(clip: &ClipGeometry, scene: &SceneView, object: [f32; 3], s: &WalkAlignSettings, rng: &mut impl Rng) -> Alignment {
+pub fn align(
+    clip: &ClipGeometry,
+    scene: &SceneView,
+    object: [f32; 3],
+    s: &WalkAlignSettings,
+    rng: &mut impl Rng,
+) -> Alignment {
     let last = clip.frames() - 1;
     let anchor = [clip.joints[last][joints::PELVIS][0], clip.joints[last][joints::PELVIS][1]];
     let heading = clip.heading(last);
@@ -326,7 +357,9 @@ pub fn align(clip: &ClipGeometry, scene: &SceneView, object: [f32; 3], s: &WalkA
     }
     let mid = (s.min_reach_m + s.max_reach_m) / 2.0;
     out.best = scored.into_iter().min_by(|a, b| {
-        (a.scene_penetration_pct, (a.end_distance_m - mid).abs()).partial_cmp(&(b.scene_penetration_pct, (b.end_distance_m - mid).abs())).unwrap_or(std::cmp::Ordering::Equal)
+        (a.scene_penetration_pct, (a.end_distance_m - mid).abs())
+            .partial_cmp(&(b.scene_penetration_pct, (b.end_distance_m - mid).abs()))
+            .unwrap_or(std::cmp::Ordering::Equal)
     });
     out
 }
@@ -348,7 +381,12 @@ pub(crate) mod tests {
             j[joints::RIGHT_HIP] = [x, -0.1, 0.9];
             j[joints::LEFT_SHOULDER] = [x, 0.18, 1.4];
             j[joints::RIGHT_SHOULDER] = [x, -0.18, 1.4];
-            for (k, y) in [(joints::LEFT_ANKLE, 0.1), (joints::LEFT_FOOT, 0.1), (joints::RIGHT_ANKLE, -0.1), (joints::RIGHT_FOOT, -0.1)] {
+            for (k, y) in [
+                (joints::LEFT_ANKLE, 0.1),
+                (joints::LEFT_FOOT, 0.1),
+                (joints::RIGHT_ANKLE, -0.1),
+                (joints::RIGHT_FOOT, -0.1),
+            ] {
                 j[k] = [x, y, 0.08];
             }
             joints.push(j);

@@ -29,7 +29,12 @@ pub struct WalkAlignParams {
 
 impl Default for WalkAlignParams {
     fn default() -> Self {
-        WalkAlignParams { clips_per_placement: 4, model_file: "SMPLX_NEUTRAL.npz".into(), body_samples: 400, settings: Default::default() }
+        WalkAlignParams {
+            clips_per_placement: 4,
+            model_file: "SMPLX_NEUTRAL.npz".into(),
+            body_samples: 400,
+            settings: Default::default(),
+        }
     }
 }
 
@@ -52,10 +57,25 @@ impl Stage for WalkAlign {
             output: "aligned_walk",
             metrics: vec![
                 Metric::new("candidates", MetricType::I64, "", "candidates sampled"),
-                Metric::new("valid_candidates", MetricType::I64, "", "candidates that passed every check (the search stops after `scored_candidates`)"),
+                Metric::new(
+                    "valid_candidates",
+                    MetricType::I64,
+                    "",
+                    "candidates that passed every check (the search stops after `scored_candidates`)",
+                ),
                 Metric::new("end_distance_m", MetricType::F64, "m", "last-frame pelvis to object, xy"),
-                Metric::new("facing_deg", MetricType::F64, "deg", "angle between the last-frame heading and the direction to the object"),
-                Metric::new("scene_penetration_pct", MetricType::F64, "%", "body vertices in occupied voxels, worst frame"),
+                Metric::new(
+                    "facing_deg",
+                    MetricType::F64,
+                    "deg",
+                    "angle between the last-frame heading and the direction to the object",
+                ),
+                Metric::new(
+                    "scene_penetration_pct",
+                    MetricType::F64,
+                    "%",
+                    "body vertices in occupied voxels, worst frame",
+                ),
                 Metric::new("frames", MetricType::I64, "", "frames of the aligned walk"),
             ],
             datasets: vec!["body"],
@@ -89,7 +109,9 @@ impl Stage for WalkAlign {
         let settings = &p.settings;
         let ps = prepared_scene(scene_item)?;
         // The wall distance depends on the wall labels too.
-        let walls = WALLS.get_or_try(&format!("{}/{:?}", scene_item.digest, settings.wall_labels), || Ok::<_, anyhow::Error>(WallDistance::new(&ps.mesh, &settings.wall_labels, 0.05)))?;
+        let walls = WALLS.get_or_try(&format!("{}/{:?}", scene_item.digest, settings.wall_labels), || {
+            Ok::<_, anyhow::Error>(WallDistance::new(&ps.mesh, &settings.wall_labels, 0.05))
+        })?;
         let model = body_model(task, &p.model_file)?;
         let (ps, walls) = (&*ps, &*walls);
         // The clip's joints and a body subsample, per frame.
@@ -110,14 +132,16 @@ impl Stage for WalkAlign {
         let view = SceneView { floor: &ps.floor, walls, occupied: &occupied };
         let object = [placement.translation[0], placement.translation[1], placement.translation[2]];
         let a = align(&geo, &view, object, settings, &mut task.rng);
-        let base = Outcome::ok().metric("candidates", a.candidates).metric("valid_candidates", a.valid).metric("frames", n);
+        let base =
+            Outcome::ok().metric("candidates", a.candidates).metric("valid_candidates", a.valid).metric("frames", n);
         let Some(best) = a.best else {
             return Ok(Outcome { rejected: Some(a.reason()), ..base });
         };
         // Apply the candidate to the SMPL-X parameters: the root rotates about the pelvis.
         let c = best.candidate;
         let r = glam::DMat3::from_rotation_z(c.yaw as f64);
-        let t = glam::DVec3::new(c.end[0] as f64, c.end[1] as f64, 0.0) - r * glam::DVec3::new(c.anchor[0] as f64, c.anchor[1] as f64, 0.0);
+        let t = glam::DVec3::new(c.end[0] as f64, c.end[1] as f64, 0.0)
+            - r * glam::DVec3::new(c.anchor[0] as f64, c.anchor[1] as f64, 0.0);
         let mut out_motion = clip.clone();
         for f in 0..n {
             let go = glam::DVec3::new(clip.poses[f][0] as f64, clip.poses[f][1] as f64, clip.poses[f][2] as f64);
@@ -133,4 +157,3 @@ impl Stage for WalkAlign {
             .part("motion.parquet", out_motion.to_parquet()?))
     }
 }
-

@@ -70,7 +70,12 @@ impl Stage for WalkClips {
         }
     }
     fn plan(&self, p: &WalkClipsParams, view: &dyn PlanView) -> anyhow::Result<Vec<TaskSpec>> {
-        let rules = geom::babel::WalkRules { min_s: p.min_seconds, max_s: p.max_seconds, subsets: p.subsets.clone(), ..Default::default() };
+        let rules = geom::babel::WalkRules {
+            min_s: p.min_seconds,
+            max_s: p.max_seconds,
+            subsets: p.subsets.clone(),
+            ..Default::default()
+        };
         let mut tasks = Vec::new();
         for file in &p.label_files {
             if !view.file_exists("babel", file) {
@@ -107,7 +112,8 @@ impl Stage for WalkClips {
             // The reader refuses non-finite arrays (a format error); for clip selection that
             // is a rejection with its reason (METHOD.md 1), not a failure of the run.
             Err(geom::Error::Format { problem, .. }) if problem.contains("not finite") => {
-                return Ok(Outcome::rejected(format!("NaN or inf in the motion: {problem}")).metric("babel_sid", a["sid"].as_str().unwrap_or_default()));
+                return Ok(Outcome::rejected(format!("NaN or inf in the motion: {problem}"))
+                    .metric("babel_sid", a["sid"].as_str().unwrap_or_default()));
             }
             Err(e) => return Err(e.into()),
         };
@@ -126,7 +132,11 @@ impl Stage for WalkClips {
         let res = geom::babel::resample(&amass, start, end, p.fps);
         let motion = Motion::from_amass(&res);
         if (motion.frames() as f64) < p.min_seconds * p.fps - 1.0 {
-            return Ok(reject(format!("too short: {} frames after resampling (the motion file ends at {:.2} s)", motion.frames(), amass.frame_count() as f64 / amass.mocap_frame_rate)));
+            return Ok(reject(format!(
+                "too short: {} frames after resampling (the motion file ends at {:.2} s)",
+                motion.frames(),
+                amass.frame_count() as f64 / amass.mocap_frame_rate
+            )));
         }
         let mut max_step = 0f32;
         for w in motion.transl.windows(2) {
@@ -135,12 +145,24 @@ impl Stage for WalkClips {
         }
         let (f, l) = (motion.transl[0], motion.transl[motion.frames() - 1]);
         let travel = (l[0] - f[0]).hypot(l[1] - f[1]);
-        let out = base.metric("frames", motion.frames()).metric("travel_m", travel as f64).metric("max_root_step_m", max_step as f64);
+        let out = base
+            .metric("frames", motion.frames())
+            .metric("travel_m", travel as f64)
+            .metric("max_root_step_m", max_step as f64);
         if max_step > p.max_root_step_m {
-            return Ok(Outcome { rejected: Some(format!("teleporting root: a {max_step:.2} m step between frames (> {} m)", p.max_root_step_m)), ..out });
+            return Ok(Outcome {
+                rejected: Some(format!(
+                    "teleporting root: a {max_step:.2} m step between frames (> {} m)",
+                    p.max_root_step_m
+                )),
+                ..out
+            });
         }
         if travel < p.min_travel_m {
-            return Ok(Outcome { rejected: Some(format!("not walking: the root travels {travel:.2} m (< {} m)", p.min_travel_m)), ..out });
+            return Ok(Outcome {
+                rejected: Some(format!("not walking: the root travels {travel:.2} m (< {} m)", p.min_travel_m)),
+                ..out
+            });
         }
         Ok(out.part("motion.parquet", motion.to_parquet()?))
     }
@@ -155,15 +177,38 @@ mod tests {
     fn amass(seconds: f64, fps: f64, speed: f32) -> geom::npz::AmassMotion {
         let n = (seconds * fps) as usize + 1;
         let poses = ndarray::Array2::<f32>::zeros((n, 165));
-        let trans = ndarray::Array2::from_shape_fn((n, 3), |(i, k)| if k == 0 { speed * i as f32 / fps as f32 } else if k == 2 { 0.9 } else { 0.0 });
-        geom::npz::AmassMotion { poses, trans, betas: vec![0.0; 16], mocap_frame_rate: fps, gender: Some("neutral".into()), surface_model_type: Some("smplx".into()) }
+        let trans = ndarray::Array2::from_shape_fn((n, 3), |(i, k)| {
+            if k == 0 {
+                speed * i as f32 / fps as f32
+            } else if k == 2 {
+                0.9
+            } else {
+                0.0
+            }
+        });
+        geom::npz::AmassMotion {
+            poses,
+            trans,
+            betas: vec![0.0; 16],
+            mocap_frame_rate: fps,
+            gender: Some("neutral".into()),
+            surface_model_type: Some("smplx".into()),
+        }
     }
 
     fn run_clip(m: &geom::npz::AmassMotion, start: f64, end: f64) -> Outcome {
         let bytes = geom::npz::write_amass_bytes(m).unwrap();
         let args = serde_json::json!({ "sid": "1", "path": "S/a_stageii.npz", "start_t": start, "end_t": end, "label": "walk" });
         let deps = vec![Dep::File { input: "amass".into(), path: "S/a_stageii.npz".into() }];
-        let mut ctx = TaskCtx::detached("clips", "walk_1_00000", &args, &deps, vec![], vec![("amass".into(), "S/a_stageii.npz".into(), bytes)], 0);
+        let mut ctx = TaskCtx::detached(
+            "clips",
+            "walk_1_00000",
+            &args,
+            &deps,
+            vec![],
+            vec![("amass".into(), "S/a_stageii.npz".into(), bytes)],
+            0,
+        );
         WalkClips.run(&WalkClipsParams::default(), &mut ctx).unwrap()
     }
 

@@ -72,7 +72,17 @@ pub fn random_model_arrays(o: &RandomModelOptions) -> ModelArrays {
             j_regressor[[j, v]] = 1.0 / members.len() as f64;
         }
     }
-    let kintree_table = Array2::from_shape_fn((2, nj), |(r, j)| if r == 0 { if j == 0 { u32::MAX as i64 } else { SMPLX_PARENTS[j] } } else { j as i64 });
+    let kintree_table = Array2::from_shape_fn((2, nj), |(r, j)| {
+        if r == 0 {
+            if j == 0 {
+                u32::MAX as i64
+            } else {
+                SMPLX_PARENTS[j]
+            }
+        } else {
+            j as i64
+        }
+    });
     let hands = HandArrays {
         hands_componentsl: Array2::from_shape_fn((45, 45), |_| rng.random_range(-0.3..0.3)),
         hands_componentsr: Array2::from_shape_fn((45, 45), |_| rng.random_range(-0.3..0.3)),

@@ -196,7 +196,8 @@ fn bench_occupancy() {
     // Lookups on the 100k-triangle mesh the issue names.
     let m = bumpy_sphere(1.0, 100_000);
     let (lo, hi) = m.bounds().expect("non-empty");
-    let g = occupancy(&m.positions, &m.triangles, &OccupancySettings { min: lo, max: hi, voxel: 0.02, fill_below: false });
+    let g =
+        occupancy(&m.positions, &m.triangles, &OccupancySettings { min: lo, max: hi, voxel: 0.02, fill_below: false });
     let mut rng = SplitMix(7);
     let queries: Vec<[f32; 3]> = (0..1_000_000).map(|_| rng.point_in(lo, hi)).collect();
     let t = Instant::now();
@@ -243,7 +244,9 @@ fn bench_public_mesh() {
         })
         .collect();
     let uniform: Vec<[f32; 3]> = (0..n).map(|_| rng.point_in(lo, hi)).collect();
-    for (name, queries) in [("within 1 % of the diagonal of a vertex, file order", &near), ("uniform in the bbox", &uniform)] {
+    for (name, queries) in
+        [("within 1 % of the diagonal of a vertex, file order", &near), ("uniform in the bbox", &uniform)]
+    {
         let cpu = thread_cpu_seconds();
         let mut acc = 0.0f32;
         for &q in queries.iter() {

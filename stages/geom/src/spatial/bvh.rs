@@ -71,9 +71,8 @@ impl TriangleBvh {
     /// validate meshes first; skipping keeps this function total).
     pub fn new(positions: &[[f32; 3]], triangles: &[[u32; 3]]) -> TriangleBvh {
         let n = positions.len();
-        let mut ids: Vec<u32> = (0..triangles.len() as u32)
-            .filter(|&t| triangles[t as usize].iter().all(|&i| (i as usize) < n))
-            .collect();
+        let mut ids: Vec<u32> =
+            (0..triangles.len() as u32).filter(|&t| triangles[t as usize].iter().all(|&i| (i as usize) < n)).collect();
         let tri = |t: u32| triangles[t as usize].map(|i| Vec3A::from(positions[i as usize]));
         let mut centroids = vec![Vec3A::ZERO; triangles.len()];
         let mut boxes = vec![(Vec3A::ZERO, Vec3A::ZERO); triangles.len()];
@@ -87,10 +86,11 @@ impl TriangleBvh {
         // (node index, start, end) ranges of `ids` still to split.
         let mut todo = vec![(0usize, 0usize, ids.len())];
         while let Some((node, start, end)) = todo.pop() {
-            let (lo, hi) = ids[start..end].iter().fold(
-                (Vec3A::splat(f32::INFINITY), Vec3A::splat(f32::NEG_INFINITY)),
-                |(lo, hi), &t| (lo.min(boxes[t as usize].0), hi.max(boxes[t as usize].1)),
-            );
+            let (lo, hi) = ids[start..end]
+                .iter()
+                .fold((Vec3A::splat(f32::INFINITY), Vec3A::splat(f32::NEG_INFINITY)), |(lo, hi), &t| {
+                    (lo.min(boxes[t as usize].0), hi.max(boxes[t as usize].1))
+                });
             nodes[node].min = lo.to_array();
             nodes[node].max = hi.to_array();
             let count = end - start;
@@ -270,9 +270,14 @@ fn collapse_to_4_wide(bin: &[Node]) -> (Vec<Node4>, usize) {
     let mut todo = vec![(0usize, 0usize, 1usize)];
     while let Some((b, slot, level)) = todo.pop() {
         depth = depth.max(level);
-        let mut kids: Vec<usize> = if bin[b].count > 0 { vec![b] } else { vec![bin[b].start as usize, bin[b].start as usize + 1] };
+        let mut kids: Vec<usize> =
+            if bin[b].count > 0 { vec![b] } else { vec![bin[b].start as usize, bin[b].start as usize + 1] };
         while kids.len() < 4 {
-            let open = kids.iter().enumerate().filter(|(_, &k)| bin[k].count == 0).max_by(|a, b| half_area(&bin[*a.1]).total_cmp(&half_area(&bin[*b.1])));
+            let open = kids
+                .iter()
+                .enumerate()
+                .filter(|(_, &k)| bin[k].count == 0)
+                .max_by(|a, b| half_area(&bin[*a.1]).total_cmp(&half_area(&bin[*b.1])));
             let Some((pos, &k)) = open else { break };
             kids.swap_remove(pos);
             kids.push(bin[k].start as usize);
@@ -310,10 +315,9 @@ fn collapse_to_4_wide(bin: &[Node]) -> (Vec<Node4>, usize) {
 /// Partitions `ids` by the best binned-SAH plane; returns the split position, or `None`
 /// when no plane separates the centroids.
 fn sah_split(ids: &mut [u32], centroids: &[Vec3A], boxes: &[(Vec3A, Vec3A)]) -> Option<usize> {
-    let (clo, chi) = ids.iter().fold(
-        (Vec3A::splat(f32::INFINITY), Vec3A::splat(f32::NEG_INFINITY)),
-        |(lo, hi), &t| (lo.min(centroids[t as usize]), hi.max(centroids[t as usize])),
-    );
+    let (clo, chi) = ids.iter().fold((Vec3A::splat(f32::INFINITY), Vec3A::splat(f32::NEG_INFINITY)), |(lo, hi), &t| {
+        (lo.min(centroids[t as usize]), hi.max(centroids[t as usize]))
+    });
     let extent = chi - clo;
     let mut best: Option<(f32, usize, f32)> = None; // (cost, axis, plane)
     for axis in 0..3 {
@@ -438,11 +442,7 @@ fn closest_on_degenerate(p: Vec3A, a: Vec3A, b: Vec3A, c: Vec3A) -> (Vec3A, [f32
     let (p_ab, t_ab) = seg(a, b);
     let (p_bc, t_bc) = seg(b, c);
     let (p_ca, t_ca) = seg(c, a);
-    let cands = [
-        (p_ab, [1.0 - t_ab, t_ab, 0.0]),
-        (p_bc, [0.0, 1.0 - t_bc, t_bc]),
-        (p_ca, [t_ca, 0.0, 1.0 - t_ca]),
-    ];
+    let cands = [(p_ab, [1.0 - t_ab, t_ab, 0.0]), (p_bc, [0.0, 1.0 - t_bc, t_bc]), (p_ca, [t_ca, 0.0, 1.0 - t_ca])];
     let mut best = cands[0];
     for c in &cands[1..] {
         if (c.0 - p).length_squared() < (best.0 - p).length_squared() {
@@ -467,7 +467,11 @@ pub(crate) mod tests {
             let c: [f32; 3] = [rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0), rng.random_range(-1.0..1.0)];
             let base = pos.len() as u32;
             for _ in 0..3 {
-                pos.push([c[0] + rng.random_range(-0.2..0.2), c[1] + rng.random_range(-0.2..0.2), c[2] + rng.random_range(-0.2..0.2)]);
+                pos.push([
+                    c[0] + rng.random_range(-0.2..0.2),
+                    c[1] + rng.random_range(-0.2..0.2),
+                    c[2] + rng.random_range(-0.2..0.2),
+                ]);
             }
             tris.push([base, base + 1, base + 2]);
         }

@@ -106,7 +106,8 @@ mod tests {
     fn flat_and_repeated_points_are_indexed() {
         // A table top (all z equal) plus many copies of one point, as receptacle surfaces
         // and welded scans give.
-        let mut pts: Vec<[f32; 3]> = (0..100).flat_map(|i| (0..100).map(move |j| [i as f32 * 0.01, j as f32 * 0.01, 0.75])).collect();
+        let mut pts: Vec<[f32; 3]> =
+            (0..100).flat_map(|i| (0..100).map(move |j| [i as f32 * 0.01, j as f32 * 0.01, 0.75])).collect();
         pts.extend(std::iter::repeat_n([0.5, 0.5, 0.75], 500));
         let index = PointIndex::new(&pts).unwrap();
         let n = index.nearest([0.503, 0.502, 0.9]).unwrap();

@@ -239,7 +239,8 @@ mod tests {
         let half = Vec3A::splat(0.5);
         let mut agree_hits = 0;
         for _ in 0..3000 {
-            let mut r = || Vec3A::new(rng.random_range(-1.5..1.5), rng.random_range(-1.5..1.5), rng.random_range(-1.5..1.5));
+            let mut r =
+                || Vec3A::new(rng.random_range(-1.5..1.5), rng.random_range(-1.5..1.5), rng.random_range(-1.5..1.5));
             let (a, b, c) = (r(), r(), r());
             let exact = triangle_box_overlap(Vec3A::ZERO, half, a, b, c);
             if sampled_overlap(Vec3A::ZERO, half, a, b, c, 60) {
@@ -259,7 +260,8 @@ mod tests {
     fn occupancy_matches_brute_force_on_random_meshes() {
         for seed in 0..3 {
             let (pos, tris) = random_mesh(seed, 150);
-            let settings = OccupancySettings { min: [-1.1, -1.2, -1.05], max: [1.0, 1.1, 1.2], voxel: 0.13, fill_below: false };
+            let settings =
+                OccupancySettings { min: [-1.1, -1.2, -1.05], max: [1.0, 1.1, 1.2], voxel: 0.13, fill_below: false };
             let grid = occupancy(&pos, &tris, &settings);
             let half = Vec3A::splat(grid.voxel * 0.5);
             let mut count = 0;
