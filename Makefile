@@ -11,13 +11,14 @@ VENV    := .venv
 PY      := $(VENV)/bin/python
 SHARED_MESHES ?= $(abspath ../shared/data/meshes)
 
-.PHONY: all build test demo engine-demo bench-engine bench-decimate bench-geom bench-body bench-scene bench-pipeline schemas tools clean help
+.PHONY: all build lint test demo engine-demo bench-engine bench-decimate bench-geom bench-body bench-scene bench-pipeline schemas tools clean help
 
 all: build
 
 help:
 	@echo "make demo            run the pipeline on the synthetic world into out/demo"
-	@echo "make test            install the test tools (local venv, local npm folder) and run every test"
+	@echo "make test            install the test tools (local venv, local npm folder), check format and lints, run every test"
+	@echo "make lint            cargo fmt --check and clippy -D warnings"
 	@echo "make bench-engine    engine overhead, no-op re-run share, --jobs speed-up"
 	@echo "make bench-decimate  FA-QEM vs plain QEM vs meshoptimizer (writes docs/decimation.*)"
 	@echo "make bench-geom      PLY loading, occupancy, distance queries"
@@ -47,7 +48,13 @@ tools: $(VENV)/.installed $(GLTF_DEPS)
 # stage's onnx backend loads it at run time).
 ORT_DYLIB = $(shell $(PY) -c 'import glob, os, onnxruntime; print(sorted(glob.glob(os.path.join(os.path.dirname(onnxruntime.__file__), "capi", "libonnxruntime.so*")))[-1])' 2>/dev/null)
 
-test: tools
+# Format and lints first: `cargo fmt --check` (rustfmt.toml) and clippy with warnings as errors
+# (the allowed lints are listed, with their reasons, under [workspace.lints] in Cargo.toml).
+lint:
+	$(CARGO) fmt --all --check
+	$(CARGO) clippy --profile $(PROFILE) --workspace --all-targets -- -D warnings
+
+test: tools lint
 	ORT_DYLIB_PATH=$(ORT_DYLIB) \
 	MOGRAS_PYTHON=$(abspath $(PY)) \
 	MOGRAS_GLTF_VALIDATOR=$(abspath tools/gltf/validate.mjs) \

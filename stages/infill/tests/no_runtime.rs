@@ -5,7 +5,7 @@
 fn an_unloadable_runtime_is_an_error_that_says_how_to_install_one() {
     // A file that exists but is no shared library.
     std::env::set_var("ORT_DYLIB_PATH", concat!(env!("CARGO_MANIFEST_DIR"), "/Cargo.toml"));
-    let e = onnxrt::runtime().err().expect("Cargo.toml is not ONNX Runtime");
+    let e = onnxrt::runtime().expect_err("Cargo.toml is not ONNX Runtime");
     let msg = e.to_string();
     assert!(
         msg.contains("ORT_DYLIB_PATH") && msg.contains("pip install onnxruntime") && msg.contains("did not load"),

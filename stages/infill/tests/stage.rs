@@ -197,7 +197,7 @@ fn params_are_flat_keys_with_defaults_and_unknown_keys_are_refused() {
     assert_eq!(json["transition_frames"], 45);
     assert_eq!(json["hold_frames"], 10);
     assert_eq!(json["backend"], "onnx");
-    let e = parse("stepz = 20").err().expect("an unknown key is refused");
+    let e = parse("stepz = 20").expect_err("an unknown key is refused");
     assert!(e.message.contains("stepz"), "{}", e.message);
     assert!(parse("backend = \"gan\"").is_err());
 }

@@ -101,6 +101,8 @@ impl PreparedScene {
         let mut ix = [0usize; 3];
         for k in 0..3 {
             let f = (p[k] - g.min[k]) / g.spacing;
+            // `!(f >= 0.0)` is also true for NaN: a non-finite point is never occupied.
+            #[allow(clippy::neg_cmp_op_on_partial_ord)]
             if !(f >= 0.0) || f >= g.dims[k] as f32 {
                 return false;
             }

@@ -37,5 +37,5 @@ pub fn write_split(assignment: &Assignment) -> anyhow::Result<Vec<u8>> {
 pub fn read_split(bytes: &[u8]) -> anyhow::Result<Assignment> {
     let t = Table::from_parquet(bytes, &split_schema())?;
     let (k, i, s) = (t.strings("kind")?, t.strings("id")?, t.strings("split")?);
-    Ok(k.into_iter().zip(i).zip(s).map(|((k, i), s)| ((k, i), s)).collect())
+    Ok(k.into_iter().zip(i).zip(s).collect())
 }

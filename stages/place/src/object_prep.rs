@@ -9,19 +9,13 @@ use crate::support::PlacedObjectShape;
 /// `object_prep` (source): object meshes, resting frame (xy centred, lowest point at z = 0).
 pub struct ObjectPrep;
 
-#[derive(Clone, Debug, Serialize, Deserialize)]
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct ObjectPrepParams {
     /// Folder inside the `objects` input.
     pub dir: String,
     /// Only these objects (empty: all).
     pub objects: Vec<String>,
-}
-
-impl Default for ObjectPrepParams {
-    fn default() -> Self {
-        ObjectPrepParams { dir: String::new(), objects: vec![] }
-    }
 }
 
 impl Stage for ObjectPrep {

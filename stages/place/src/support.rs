@@ -215,7 +215,7 @@ impl Rejections {
             (self.no_stand, "no free floor to stand on"),
             (self.no_support, "no surface under the object"),
         ];
-        v.sort_by(|a, b| b.0.cmp(&a.0));
+        v.sort_by_key(|r| std::cmp::Reverse(r.0));
         format!("no valid placement: {} ({} candidates), then {} ({})", v[0].1, v[0].0, v[1].1, v[1].0)
     }
 }

@@ -99,7 +99,7 @@ struct Rigid {
 impl WindowPlane {
     /// The rigid transform taking this plane to z = 0: rotate the plane's normal onto +z
     /// about the plane point above the window centre, then drop that point to z = 0.
-    fn to_rigid(&self) -> Rigid {
+    fn to_rigid(self) -> Rigid {
         let n = DVec3::new(-self.a, -self.b, 1.0).normalize();
         let z = DVec3::Z;
         let axis = n.cross(z);

@@ -307,7 +307,7 @@ impl Alignment {
     pub fn reason(&self) -> String {
         let mut parts: Vec<(usize, &str)> =
             Reject::ALL.iter().zip(self.rejections).map(|(r, n)| (n, r.name())).filter(|(n, _)| *n > 0).collect();
-        parts.sort_by(|a, b| b.0.cmp(&a.0));
+        parts.sort_by_key(|p| std::cmp::Reverse(p.0));
         let list: Vec<String> = parts.iter().map(|(n, r)| format!("{r} ({n})")).collect();
         format!("no valid candidate among {}: {}", self.candidates, list.join(", "))
     }
