@@ -43,13 +43,29 @@ impl ObjectGeom {
         Ok(ObjectGeom { sdf: SignedDistance::new(&pos32, triangles), center, radius, min, max })
     }
 
-    /// Signed distance (negative inside); points outside the box grown by `bound` report
-    /// `bound` without a query.
+    /// Signed distance (negative inside), right at any depth. Within `bound` of the surface it
+    /// is the exact signed distance; a point farther than `bound` from the surface is outside
+    /// (`bound`) or inside (the exact negative distance of an unbounded query, so at least
+    /// `bound` deep and with a gradient for the solver). Points outside the box grown by
+    /// `bound` are outside without a query. The sign is that of the angle-weighted
+    /// pseudo-normal at the closest point: exact for a watertight mesh; for an open scan, the
+    /// side of the nearest surface.
     pub fn distance(&self, p: DVec3, bound: f64) -> f64 {
         if (p - self.max).max_element() > bound || (self.min - p).max_element() > bound {
             return bound;
         }
-        self.sdf.query_within(p.as_vec3().to_array(), (bound * bound) as f32).map_or(bound, |q| q.distance as f64)
+        let q = p.as_vec3().to_array();
+        match self.sdf.query_within(q, (bound * bound) as f32) {
+            Some(c) => c.distance as f64,
+            None => {
+                let d = self.sdf.distance(q) as f64;
+                if d < 0.0 {
+                    d
+                } else {
+                    bound
+                }
+            }
+        }
     }
 
     /// Outward normal by central differences of the signed distance.
@@ -77,13 +93,22 @@ pub struct SceneGeom<'a> {
 }
 
 impl SceneGeom<'_> {
+    /// Signed distance to the occupying scene geometry, right at any depth. Within `bound` of
+    /// a surface of the local scene it is that surface's exact signed distance (sign from its
+    /// pseudo-normal); farther than `bound` from every surface, the inside test is the
+    /// occupancy grid with its fill below (the filter's definition of being in the scene): an
+    /// occupied point reads as inside, at least `bound` deep (the exact distance to the nearest
+    /// surface when there is a local scene, `bound` otherwise), any other point as `bound`.
     pub fn distance(&self, p: DVec3, bound: f64) -> f64 {
-        match self.sdf {
-            Some(s) => {
-                s.query_within(p.as_vec3().to_array(), (bound * bound) as f32).map_or(bound, |q| q.distance as f64)
-            }
-            None => bound,
+        let q = p.as_vec3().to_array();
+        if let Some(c) = self.sdf.and_then(|s| s.query_within(q, (bound * bound) as f32)) {
+            return c.distance as f64;
         }
+        if !(self.occupied)(q) {
+            return bound;
+        }
+        let depth = self.sdf.and_then(|s| s.query(q)).map_or(bound, |c| (c.distance.abs() as f64).max(bound));
+        -depth
     }
 }
 

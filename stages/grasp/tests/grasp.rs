@@ -383,3 +383,105 @@ fn a_bowl_on_a_table_is_grasped_by_its_rim() {
     let wrist = kin.world_pos[body::joint_index("right_wrist").unwrap()] + DVec3::from(g.transl);
     assert!(wrist.z > obj.max.z, "wrist at {:.3} m, rim at {:.3} m", wrist.z, obj.max.z);
 }
+
+/// A closed box 30 cm across: points 2, 5 and 10 cm inside it read as inside whatever the
+/// query's bound, as an object and as scene furniture (with and without a local scene SDF).
+#[test]
+fn points_deep_inside_an_object_or_thick_furniture_are_inside() {
+    let (lo, hi) = ([0.0f32, 0.0, 0.5], [0.3f32, 0.3, 0.8]);
+    let cube = boxes(&[(lo, hi)]);
+    let obj = ObjectGeom::placed(&cube.positions, &cube.triangles, [0.0; 3], 0.0).unwrap();
+    let sdf = SignedDistance::new(&cube.positions, &cube.triangles);
+    let occupied = move |p: [f32; 3]| (0..3).all(|k| p[k] >= lo[k] && p[k] <= hi[k]);
+    let with_sdf = SceneGeom { occupied: &occupied, floor: &no_floor_below, sdf: Some(&sdf) };
+    let voxels_only = SceneGeom { occupied: &occupied, floor: &no_floor_below, sdf: None };
+    for depth in [0.02, 0.05, 0.10] {
+        // In from the +x face at mid height, and the same distance outside it.
+        let inside = DVec3::new(0.3 - depth, 0.15, 0.65);
+        let outside = DVec3::new(0.3 + depth, 0.15, 0.65);
+        for bound in [0.006, 0.015, 0.05] {
+            let d = obj.distance(inside, bound);
+            assert!(d < 0.0, "object, {depth} m deep, bound {bound}: {d}");
+            assert!(d <= -depth.min(bound) + 1e-4, "object, {depth} m deep: at least the bound or the depth ({d})");
+            assert!(obj.distance(outside, bound) > 0.0, "object, {depth} m outside, bound {bound}");
+            let d = with_sdf.distance(inside, bound);
+            assert!(d < 0.0 && d <= -depth.min(bound) + 1e-4, "furniture, {depth} m deep, bound {bound}: {d}");
+            assert!(with_sdf.distance(outside, bound) > 0.0, "furniture, {depth} m outside");
+            assert!(voxels_only.distance(inside, bound) <= -bound, "furniture by occupancy, {depth} m deep");
+            assert_eq!(voxels_only.distance(outside, bound), bound, "free space by occupancy");
+        }
+        // Deeper than the bound, the depth is exact (the solver's terms need its gradient).
+        assert!((obj.distance(inside, 0.006) + depth).abs() < 1e-4, "{depth}");
+    }
+}
+
+/// A can at the centre of a solid cabinet 90 cm across: every approach passes through more
+/// than 30 cm of cabinet, so every candidate is blocked (points deeper than the blocking
+/// check's bound used to read as free space).
+#[test]
+fn an_approach_through_a_thick_cabinet_is_blocked() {
+    let b = body();
+    let (pose, transl) = standing(b);
+    let c = [0.15f32, -0.6, 0.85];
+    let (lo, hi) = ([c[0] - 0.45, c[1] - 0.45, c[2] - 0.45], [c[0] + 0.45, c[1] + 0.45, c[2] + 0.45]);
+    let cabinet = boxes(&[(lo, hi)]);
+    let sdf = SignedDistance::new(&cabinet.positions, &cabinet.triangles);
+    let occupied = move |p: [f32; 3]| (0..3).all(|k| p[k] >= lo[k] && p[k] <= hi[k]);
+    let scene = SceneGeom { occupied: &occupied, floor: &no_floor_below, sdf: Some(&sdf) };
+    let obj = object("can", c);
+    let out = synthesize(
+        &World { model: &b.model, shaped: &b.shaped, parts: &b.parts, object: &obj, scene: &scene },
+        pose,
+        transl,
+        &GraspSettings::default(),
+    )
+    .unwrap();
+    match out {
+        Outcome::Rejected { reason, .. } => assert!(reason.contains("blocked by the scene"), "{reason}"),
+        Outcome::Accepted(g) => panic!("a grasp inside a solid cabinet was accepted: {:?}", g.metrics),
+    }
+}
+
+/// The whole-body solve, started with the hand 3 cm inside the object and its targets there
+/// too, pushes the hand out: the object's penetration term is active at any depth.
+#[test]
+fn the_solver_pushes_a_hand_that_starts_deep_inside_out() {
+    let b = body();
+    let (pose, transl) = standing(b);
+    let obj = object("box", [0.1, -0.45, 0.9]);
+    let free = |_: [f32; 3]| false;
+    let scene = SceneGeom { occupied: &free, floor: &no_floor_below, sdf: None };
+    let hand = HandModel::new(&b.model, &b.shaped, &b.parts, Side::Right).unwrap();
+    let settings = SolveSettings::default();
+    // The palm 3 cm inside the box's face toward the person (+y), fingers straight.
+    let face = (0..200)
+        .map(|k| obj.center + DVec3::Y * (0.001 * k as f64))
+        .find(|p| obj.distance(*p, 0.2) >= 0.0)
+        .expect("the box's face along +y");
+    let (rot, pos) = hand.place(face - DVec3::Y * 0.03, DVec3::Y, DVec3::Z);
+    let hp = grasp::hand::HandPose { wrist_rot: rot, wrist_pos: pos, fingers: [0.0; 45] };
+    let sample: Vec<usize> = (0..hand.len()).step_by(10).collect();
+    let targets =
+        sample.iter().copied().zip(hand.positions(&hp, sample.iter().copied())).map(|(i, p)| (hand.vertex(i), p));
+    let world = World { model: &b.model, shaped: &b.shaped, parts: &b.parts, object: &obj, scene: &scene };
+    let problem =
+        Problem::new(&world, &hand, &settings, pose, transl, targets.collect(), Vec::new(), [0.0; 45]).unwrap();
+    let deepest = |x: &[f64]| {
+        let (p, t) = problem.full_pose(x);
+        let (verts, _) = b.model.forward(&b.shaped, &p, t).unwrap();
+        (0..hand.len())
+            .map(|i| {
+                let v = hand.vertex(i) as usize;
+                obj.distance(DVec3::new(verts[3 * v], verts[3 * v + 1], verts[3 * v + 2]), 0.001)
+            })
+            .fold(f64::INFINITY, f64::min)
+    };
+    // Without the object's terms the solve brings the hand to its targets, deep in the box.
+    let x0 = problem.solve_free(problem.reaching_guess(pos, rot), settings.iterations).unwrap().x;
+    let start = deepest(&x0);
+    assert!(start < -0.02, "the start puts the hand deep inside: {start}");
+    let sol = problem.solve(x0).unwrap();
+    let end = deepest(&sol.x);
+    eprintln!("deepest hand vertex: {start:.4} m at the start, {end:.4} m after the solve");
+    assert!(end > -0.01, "the solve leaves the hand {end} m deep (started {start} m)");
+}
