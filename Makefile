@@ -66,7 +66,7 @@ test: tools lint
 demo: build
 	@test -f data/synth/manifest.json || $(BIN) synth --out data/synth
 	$(BIN) run configs/demo.toml --out out/demo
-	@sed -n '/^## Table 4.1/,/^## Stages/p' out/demo/dataset/README.md | sed '$$d'
+	@sed -n '/^## Size/,/^## Stages/p' out/demo/dataset/README.md | sed '$$d'
 	@echo "dataset: out/demo/dataset (card: out/demo/dataset/README.md)"
 
 # The engine's test-stage pipeline.

@@ -290,17 +290,14 @@ fn synthetic_world_runs_end_to_end_within_targets() {
 
     // The published dataset: byte-identical between the two runs, GLBs valid.
     let ds = out.join("dataset");
-    for split in ["train", "val", "test"] {
-        for t in ["sequences.parquet", "frames.parquet"] {
-            let (a, b) = (
-                std::fs::read(ds.join(split).join(t)).unwrap(),
-                std::fs::read(out1.join("dataset").join(split).join(t)).unwrap(),
-            );
-            assert_eq!(a, b, "{split}/{t} differs between runs");
-        }
+    let (a, b) = (files_under(&ds), files_under(&out1.join("dataset")));
+    assert!(a.keys().any(|p| p.ends_with("sequences.parquet")), "the run exported a dataset: {:?}", a.keys());
+    assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>(), "the same files with --jobs 1 and 2");
+    for (path, bytes) in &a {
+        assert!(bytes == &b[path], "{} differs between --jobs 2 and --jobs 1", path.display());
     }
     let card = std::fs::read_to_string(ds.join("README.md")).unwrap();
-    assert!(card.contains("## Table 4.1") && card.contains("| train |"), "{card}");
+    assert!(card.contains("## Splits (as thesis table 4.2)") && card.contains("| train |"), "{card}");
     let glbs: Vec<PathBuf> = ["train", "val", "test"]
         .iter()
         .flat_map(|s| ["scenes", "objects"].map(|k| ds.join(s).join(k)))
@@ -388,6 +385,15 @@ fn synthetic_world_runs_end_to_end_within_targets() {
             "{}",
             String::from_utf8_lossy(&o.stdout)
         );
+        // The worst-frame columns recomputed by an independent path (numpy SMPL-X, winding
+        // numbers, an occupancy rebuilt from the exported scene) agree with the audit's.
+        let check = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/python/check_quality.py");
+        let o = Command::new(&py).arg(check).arg(&ds).arg(&model).args(["--voxel", "0.02"]).output().unwrap();
+        assert!(o.status.success(), "{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+        eprintln!(
+            "{}",
+            String::from_utf8_lossy(&o.stdout).lines().filter(|l| !l.starts_with('{')).collect::<Vec<_>>().join("\n")
+        );
         // A sequence GLB's skin, evaluated as a viewer would, matches the published parameters.
         let glb = &seq_glbs[0];
         let split = glb.parent().unwrap().parent().unwrap();
@@ -420,18 +426,4 @@ fn files_under(dir: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
         }
     }
     out
-}
-
-#[test]
-fn the_dataset_is_byte_identical_across_runs_and_jobs() {
-    let (d, cfg) = world();
-    let (one, two) = (d.join("det-jobs1"), d.join("det-jobs2"));
-    run(&cfg, &one, "1");
-    run(&cfg, &two, "2");
-    let (a, b) = (files_under(&one.join("dataset")), files_under(&two.join("dataset")));
-    assert!(a.keys().any(|p| p.ends_with("sequences.parquet")), "the run exported a dataset: {:?}", a.keys());
-    assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>(), "the same files");
-    for (path, bytes) in &a {
-        assert!(bytes == &b[path], "{} differs between --jobs 1 and --jobs 2", path.display());
-    }
 }

@@ -17,6 +17,6 @@ pub use config::{Config, ConfigError, ConfigErrors};
 pub use dag::Pipeline;
 pub use run::{run, Progress, RunOptions, RunReport, Shard, StageStatus};
 pub use stage::{
-    Dep, ItemData, Metric, MetricType, MetricValue, Outcome, PlanView, Registry, Shape, Slot, Stage, StageInfo,
-    TaskCtx, TaskSpec,
+    Dep, ItemData, Metric, MetricType, MetricValue, Outcome, PlanView, Registry, RejectedItem, Shape, Slot, Stage,
+    StageInfo, TaskCtx, TaskSpec,
 };

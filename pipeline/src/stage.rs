@@ -243,10 +243,22 @@ pub struct UpstreamItem {
     pub metrics: BTreeMap<String, MetricValue>,
 }
 
+/// An upstream item its stage rejected.
+#[derive(Clone, Debug, PartialEq)]
+pub struct RejectedItem {
+    pub key: String,
+    pub reason: String,
+    pub metrics: BTreeMap<String, MetricValue>,
+}
+
 /// What a stage can see while planning its tasks.
 pub trait PlanView {
     /// The ok (not rejected) items of the upstream stage bound to `slot`, sorted by key.
     fn upstream(&self, slot: &str) -> anyhow::Result<&[UpstreamItem]>;
+    /// The items the upstream stage bound to `slot` rejected, with their reasons and metrics,
+    /// sorted by key: for stages that report on what was left out (a dataset card). What a
+    /// task derives from them belongs in its args, so that its action key follows them.
+    fn rejected(&self, slot: &str) -> anyhow::Result<Vec<RejectedItem>>;
     /// Loads an upstream item's output (verified); planning that depends on content must
     /// also list that item as a dependency of the tasks it derives from it.
     fn load(&self, slot: &str, key: &str) -> anyhow::Result<ItemData>;

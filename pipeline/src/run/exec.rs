@@ -14,7 +14,9 @@ use crate::config::is_safe_relative;
 use crate::dag::{Node, Pipeline};
 use crate::files::DatasetFiles;
 use crate::hash::{stable_hash64, task_rng};
-use crate::stage::{Dep, ItemData, MetricType, MetricValue, PlanView, Shape, TaskCtx, TaskSpec, UpstreamItem};
+use crate::stage::{
+    Dep, ItemData, MetricType, MetricValue, PlanView, RejectedItem, Shape, TaskCtx, TaskSpec, UpstreamItem,
+};
 use crate::store::{result_digest, Manifest, Store, StoreError, MANIFEST_FORMAT};
 
 use super::explain::{explain, read_index};
@@ -521,6 +523,21 @@ impl<'e, 'a> PlanView for View<'e, 'a> {
     fn upstream(&self, slot: &str) -> anyhow::Result<&[UpstreamItem]> {
         self.slot(slot)?;
         Ok(self.lists.get(slot).map(|v| v.as_slice()).unwrap_or(&[]))
+    }
+    fn rejected(&self, slot: &str) -> anyhow::Result<Vec<RejectedItem>> {
+        let u = self.slot(slot)?;
+        let mut out: Vec<RejectedItem> = self.prev[u]
+            .items
+            .iter()
+            .filter(|i| i.status == Status::Rejected)
+            .map(|i| RejectedItem {
+                key: i.task.key.clone(),
+                reason: i.reason.clone().unwrap_or_default(),
+                metrics: i.manifest.as_ref().map(|m| m.metrics.clone()).unwrap_or_default(),
+            })
+            .collect();
+        out.sort_by(|a, b| a.key.cmp(&b.key));
+        Ok(out)
     }
     fn load(&self, slot: &str, key: &str) -> anyhow::Result<ItemData> {
         let u = self.slot(slot)?;

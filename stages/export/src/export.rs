@@ -52,6 +52,10 @@ pub fn sequences_schema() -> TableSchema {
             Field::new("object", ColumnType::Utf8, "object name (objects/<object>.glb)"),
             Field::new("clip", ColumnType::Utf8, "walking clip id (BABEL sequence and segment start)"),
             Field::new("frames", ColumnType::Int64, "frames of the sequence"),
+            Field::new("walk_frames", ColumnType::Int64, "frames of the walk segment (first)").nullable(),
+            Field::new("transition_frames", ColumnType::Int64, "frames of the transition segment (next)").nullable(),
+            Field::new("hold_frames", ColumnType::Int64, "frames of the held grasp segment (last)").nullable(),
+            Field::new("hand", ColumnType::Utf8, "the grasping hand, left or right").nullable(),
             Field::new("fps", ColumnType::Float64, "frame rate").unit("Hz"),
             Field::new("receptacle", ColumnType::Utf8, "NYU40 name of the object's support"),
             Field::new("object_translation", ColumnType::F32Vec(3), "object origin (resting frame)")
@@ -85,9 +89,23 @@ pub fn sequences_schema() -> TableSchema {
                 "hand contacts against the grasp's (pen_filter, with a grasp stage)",
             )
             .nullable(),
+            Field::new("floor_contact_precision", ColumnType::Float64, "foot contacts against the source clip's (pen_filter)").nullable(),
+            Field::new("floor_contact_recall", ColumnType::Float64, "foot contacts against the source clip's (pen_filter)").nullable(),
+            Field::new("object_contact_precision", ColumnType::Float64, "hand contacts against the grasp's (pen_filter)").nullable(),
+            Field::new("object_contact_recall", ColumnType::Float64, "hand contacts against the grasp's (pen_filter)").nullable(),
             Field::new("foot_skate_cm", ColumnType::Float64, "foot travel per frame in contact (pen_filter)")
                 .unit("cm")
                 .nullable(),
+            Field::new("walk_scene_penetration_max_pct", ColumnType::Float64, "walk: body vertices in occupied voxels, worst frame (pen_filter)").unit("%").nullable(),
+            Field::new("transition_scene_penetration_max_pct", ColumnType::Float64, "transition: body vertices in occupied voxels, worst frame (pen_filter)").unit("%").nullable(),
+            Field::new("held_scene_penetration_max_pct", ColumnType::Float64, "held grasp: body vertices in occupied voxels, worst frame (pen_filter)").unit("%").nullable(),
+            Field::new("transition_object_penetration_hand_max_pct", ColumnType::Float64, "transition: grasping hand's vertices inside the object, worst frame (pen_filter)").unit("%").nullable(),
+            Field::new("held_object_penetration_hand_max_pct", ColumnType::Float64, "held grasp: grasping hand's vertices inside the object, worst frame (pen_filter)").unit("%").nullable(),
+            Field::new("object_penetration_depth_max_cm", ColumnType::Float64, "deepest body vertex inside the object (pen_filter)").unit("cm").nullable(),
+            Field::new("scene_penetration_depth_max_cm", ColumnType::Float64, "largest distance from a body vertex in an occupied voxel to the nearest occupying surface (pen_filter)").unit("cm").nullable(),
+            Field::new("floor_penetration_max_cm", ColumnType::Float64, "deepest foot vertex below the floor (pen_filter)").unit("cm").nullable(),
+            Field::new("foot_skate_max_cm", ColumnType::Float64, "largest foot travel between two frames in contact by height (pen_filter)").unit("cm").nullable(),
+            Field::new("root_step_max_m", ColumnType::Float64, "largest root step between frames (pen_filter)").unit("m").nullable(),
         ],
     )
 }
@@ -129,15 +147,70 @@ fn opt(x: f64) -> Cell {
     }
 }
 
-/// The metric columns of thesis table 4.3, as the card reports their means.
-const TABLE_43: [&str; 6] = [
-    "scene_penetration_pct",
-    "object_penetration_pct",
-    "floor_penetration_pct",
-    "object_contact_f1",
-    "floor_contact_f1",
-    "foot_skate_cm",
+/// The columns of thesis table 4.3 (its definitions), with the card's headers.
+const TABLE_43: [(&str, &str); 10] = [
+    ("scene_penetration_pct", "scene pen. %"),
+    ("object_penetration_pct", "object pen. %"),
+    ("floor_penetration_pct", "floor pen. %"),
+    ("object_contact_precision", "object contact P"),
+    ("object_contact_recall", "R"),
+    ("object_contact_f1", "F1"),
+    ("floor_contact_precision", "floor contact P"),
+    ("floor_contact_recall", "R"),
+    ("floor_contact_f1", "F1"),
+    ("foot_skate_cm", "foot skate cm"),
 ];
+
+/// The worst-frame measures: column, what it is, and the `pen_filter` param that bounds it.
+const WORST: [(&str, &str, Option<&str>); 10] = [
+    (
+        "walk_scene_penetration_max_pct",
+        "walk: body vertices in occupied voxels, worst frame, %",
+        Some("max_scene_frame_pct"),
+    ),
+    ("transition_scene_penetration_max_pct", "transition: the same, %", Some("max_scene_frame_pct")),
+    ("held_scene_penetration_max_pct", "held grasp: the same, %", Some("max_scene_frame_pct")),
+    (
+        "transition_object_penetration_hand_max_pct",
+        "transition: grasping hand's vertices inside the object, worst frame, %",
+        Some("max_hand_in_object_pct"),
+    ),
+    ("held_object_penetration_hand_max_pct", "held grasp: the same, %", Some("max_hand_in_object_pct")),
+    ("object_penetration_depth_max_cm", "deepest body vertex inside the object, cm", Some("max_object_depth_cm")),
+    (
+        "scene_penetration_depth_max_cm",
+        "largest distance of a body vertex in an occupied voxel to the nearest occupying surface, cm",
+        None,
+    ),
+    ("floor_penetration_max_cm", "deepest foot vertex below the floor, cm", Some("max_floor_depth_cm")),
+    (
+        "foot_skate_max_cm",
+        "transition and held grasp: largest travel between two frames of the foot vertices within 3 cm of the floor, cm",
+        Some("max_foot_skate_frame_cm"),
+    ),
+    ("root_step_max_m", "largest root step between frames, m (threshold per frame at 30 fps)", Some("max_root_step_m")),
+];
+
+/// The checks of `pen_filter`'s rejections (`column = value > threshold, ...`) and how many
+/// rejected sequences failed each.
+fn rejections_by_check(rejected: &[pipeline::RejectedItem]) -> BTreeMap<String, usize> {
+    let mut by: BTreeMap<String, usize> = BTreeMap::new();
+    for r in rejected {
+        for part in r.reason.split(", ") {
+            if let Some((name, _)) = part.split_once(" = ") {
+                *by.entry(name.to_string()).or_default() += 1;
+            }
+        }
+    }
+    by
+}
+
+fn metric_i64(m: &BTreeMap<String, MetricValue>, k: &str) -> Cell {
+    match m.get(k) {
+        Some(MetricValue::I64(x)) => Cell::I64(*x),
+        _ => Cell::Null,
+    }
+}
 
 fn metric_f64(m: &BTreeMap<String, MetricValue>, k: &str) -> f64 {
     match m.get(k) {
@@ -168,7 +241,7 @@ impl Stage for Export {
     fn info(&self) -> StageInfo {
         StageInfo {
             kind: "export",
-            code_version: "6",
+            code_version: "7",
             shape: Shape::Global,
             description: "the dataset folder: per split sequences, frames, scenes and objects, and the dataset card",
             inputs: vec![
@@ -186,7 +259,20 @@ impl Stage for Export {
         }
     }
     fn plan(&self, p: &ExportParams, view: &dyn PlanView) -> anyhow::Result<Vec<TaskSpec>> {
-        let mut t = TaskSpec::new("dataset").args(view.run_info());
+        // What the filter left out, for the card (in the args: the card follows it).
+        let rejected = view.rejected("sequences")?;
+        let mut info = view.run_info();
+        if let Some(o) = info.as_object_mut() {
+            o.insert(
+                "filter".into(),
+                serde_json::json!({
+                    "accepted": view.upstream("sequences")?.len(),
+                    "rejected": rejected.len(),
+                    "by_check": rejections_by_check(&rejected),
+                }),
+            );
+        }
+        let mut t = TaskSpec::new("dataset").args(info);
         if p.glb_per_sequence {
             t = t.file("body", &p.model_file);
         }
@@ -217,7 +303,7 @@ impl Stage for Export {
         // In SPLITS order (train, val, test) for the card.
         let mut per_split: Vec<(
             &str,
-            (TableBuilder, TableBuilder, BTreeSet<String>, BTreeSet<String>, usize, Vec<[f64; 6]>),
+            (TableBuilder, TableBuilder, BTreeSet<String>, BTreeSet<String>, usize, Vec<Vec<f64>>),
         )> = SPLITS
             .iter()
             .map(|s| {
@@ -256,6 +342,13 @@ impl Stage for Export {
                 Cell::Str(pl.object.clone()),
                 Cell::Str(parts[3..].join("/")),
                 Cell::I64(motion.frames() as i64),
+                metric_i64(&seq.metrics, "walk_frames"),
+                metric_i64(&seq.metrics, "transition_frames"),
+                metric_i64(&seq.metrics, "hold_frames"),
+                match seq.metrics.get("hand") {
+                    Some(MetricValue::Str(h)) => Cell::Str(h.clone()),
+                    _ => Cell::Null,
+                },
                 Cell::F64(motion.fps),
                 Cell::Str(pl.receptacle.clone()),
                 Cell::F32Vec(pl.translation.to_vec()),
@@ -267,7 +360,21 @@ impl Stage for Export {
                 opt(metric_f64(&seq.metrics, "floor_penetration_pct")),
                 opt(metric_f64(&seq.metrics, "floor_contact_f1")),
                 opt(metric_f64(&seq.metrics, "object_contact_f1")),
+                opt(metric_f64(&seq.metrics, "floor_contact_precision")),
+                opt(metric_f64(&seq.metrics, "floor_contact_recall")),
+                opt(metric_f64(&seq.metrics, "object_contact_precision")),
+                opt(metric_f64(&seq.metrics, "object_contact_recall")),
                 opt(metric_f64(&seq.metrics, "foot_skate_cm")),
+                opt(metric_f64(&seq.metrics, "walk_scene_penetration_max_pct")),
+                opt(metric_f64(&seq.metrics, "transition_scene_penetration_max_pct")),
+                opt(metric_f64(&seq.metrics, "held_scene_penetration_max_pct")),
+                opt(metric_f64(&seq.metrics, "transition_object_penetration_hand_max_pct")),
+                opt(metric_f64(&seq.metrics, "held_object_penetration_hand_max_pct")),
+                opt(metric_f64(&seq.metrics, "object_penetration_depth_max_cm")),
+                opt(metric_f64(&seq.metrics, "scene_penetration_depth_max_cm")),
+                opt(metric_f64(&seq.metrics, "floor_penetration_max_cm")),
+                opt(metric_f64(&seq.metrics, "foot_skate_max_cm")),
+                opt(metric_f64(&seq.metrics, "root_step_max_m")),
             ])?;
             for (f, (pose, t)) in motion.poses.iter().zip(&motion.transl).enumerate() {
                 e.1.push(vec![
@@ -294,7 +401,14 @@ impl Stage for Export {
             e.2.insert(pl.scene.clone());
             e.3.insert(pl.object.clone());
             e.4 += motion.frames();
-            e.5.push(TABLE_43.map(|k| metric_f64(&seq.metrics, k)));
+            e.5.push(
+                TABLE_43
+                    .iter()
+                    .map(|c| c.0)
+                    .chain(WORST.iter().map(|c| c.0))
+                    .map(|k| metric_f64(&seq.metrics, k))
+                    .collect(),
+            );
             total_frames += motion.frames();
         }
         let mut out = Outcome::ok().metric("sequences", sequences.len()).metric("frames", total_frames);
@@ -314,15 +428,14 @@ impl Stage for Export {
                 let item = task.item("objects", o)?;
                 out = out.part(&format!("{split}/objects/{o}.glb"), y_up_glb(item.part("object.glb")?, o)?);
             }
-            let means = [0, 1, 2, 3, 4, 5].map(|k| {
-                let v: Vec<f64> = pens.iter().map(|r| r[k]).filter(|x| x.is_finite()).collect();
-                if v.is_empty() {
-                    f64::NAN
-                } else {
-                    v.iter().sum::<f64>() / v.len() as f64
-                }
+            card_rows.push(CardRow {
+                split,
+                sequences: n,
+                frames: nframes,
+                scenes: scenes.len(),
+                objects: objects.len(),
+                values: pens,
             });
-            card_rows.push((split, n, nframes, scenes.len(), objects.len(), means));
         }
         out = out.part("README.md", card(p, task, &card_rows).into_bytes());
         Ok(out)
@@ -417,7 +530,26 @@ fn sequence_glb(
     Ok(w.to_bytes())
 }
 
-fn card(p: &ExportParams, task: &TaskCtx<'_>, rows: &[(&str, usize, usize, usize, usize, [f64; 6])]) -> String {
+/// One split's row of the card: its counts and, per sequence, the values of [`TABLE_43`]'s
+/// then [`WORST`]'s columns.
+struct CardRow<'a> {
+    split: &'a str,
+    sequences: usize,
+    frames: usize,
+    scenes: usize,
+    objects: usize,
+    values: Vec<Vec<f64>>,
+}
+
+impl CardRow<'_> {
+    /// Mean and largest value of column `k` over the sequences that have it.
+    fn mean_max(&self, k: usize) -> Option<(f64, f64)> {
+        let v: Vec<f64> = self.values.iter().map(|r| r[k]).filter(|x| x.is_finite()).collect();
+        (!v.is_empty()).then(|| (v.iter().sum::<f64>() / v.len() as f64, v.iter().copied().fold(f64::MIN, f64::max)))
+    }
+}
+
+fn card(p: &ExportParams, task: &TaskCtx<'_>, rows: &[CardRow<'_>]) -> String {
     let info = task.args;
     let title = if p.title.is_empty() { "MOGRAS-style dataset" } else { p.title.as_str() };
     let mut s = String::new();
@@ -428,29 +560,78 @@ fn card(p: &ExportParams, task: &TaskCtx<'_>, rows: &[(&str, usize, usize, usize
         info["config_file"].as_str().unwrap_or("?"),
         info["seed"]
     );
-    let _ = writeln!(s, "Sequences are walks that end facing a placed object within arm's reach; scenes and objects are disjoint across splits.\n");
-    let _ =
-        writeln!(s, "## Table 4.1: size\n\n| split | samples | frames | scenes | objects |\n|---|---:|---:|---:|---:|");
-    let (mut ts, mut tf, mut tsc, mut to) = (0, 0, 0, 0);
-    for (split, n, f, sc, o, _) in rows {
-        let _ = writeln!(s, "| {split} | {n} | {f} | {sc} | {o} |");
-        ts += n;
-        tf += f;
-        tsc += sc;
-        to += o;
+    let _ = writeln!(s, "Sequences are walks that end facing a placed object within arm's reach, a transition and the grasp held; scenes and objects are disjoint across splits.\n");
+    let (ts, tf): (usize, usize) = (rows.iter().map(|r| r.sequences).sum(), rows.iter().map(|r| r.frames).sum());
+    let (tsc, to): (usize, usize) = (rows.iter().map(|r| r.scenes).sum(), rows.iter().map(|r| r.objects).sum());
+    let _ = writeln!(s, "## Size (the columns of thesis table 4.1)\n\n| samples | frames | scenes | objects |\n|---:|---:|---:|---:|\n| {ts} | {tf} | {tsc} | {to} |\n");
+    let _ = writeln!(s, "## Splits (as thesis table 4.2)\n\n| split | motion samples | frames | scenes | objects |\n|---|---:|---:|---:|---:|");
+    for r in rows {
+        let _ = writeln!(s, "| {} | {} | {} | {} | {} |", r.split, r.sequences, r.frames, r.scenes, r.objects);
     }
-    let _ = writeln!(s, "| total | {ts} | {tf} | {tsc} | {to} |\n");
-    let _ =
-        writeln!(s, "## Table 4.2: split shares\n\n| split | samples % | scenes % | objects % |\n|---|---:|---:|---:|");
     let pct = |a: usize, b: usize| if b == 0 { 0.0 } else { 100.0 * a as f64 / b as f64 };
-    for (split, n, _, sc, o, _) in rows {
-        let _ = writeln!(s, "| {split} | {:.1} | {:.1} | {:.1} |", pct(*n, ts), pct(*sc, tsc), pct(*o, to));
+    let shares: Vec<String> = rows
+        .iter()
+        .map(|r| {
+            format!(
+                "{} {:.1} % of the samples, {:.1} % of the scenes, {:.1} % of the objects",
+                r.split,
+                pct(r.sequences, ts),
+                pct(r.scenes, tsc),
+                pct(r.objects, to)
+            )
+        })
+        .collect();
+    let _ = writeln!(s, "\nShares: {}.\n", shares.join("; "));
+    let cell = |x: Option<f64>| x.map_or("-".to_string(), |x| format!("{x:.3}"));
+    let _ = writeln!(s, "## Quality as in thesis table 4.3 (means over sequences)\n\nThe thesis's definitions (the `pen_filter` stage, over every frame, walk included): scene penetration = share of body vertices inside occupied voxels of the prepared scene (every voxel under an occupied one occupied), mean over frames; object penetration = share of all body vertices with a negative signed distance to the object, mean over frames; floor penetration = share of foot vertices more than 1 cm below the floor; object contact: body vertices within 5 mm of the object over the frames holding the grasp against the grasp candidate's intended contacts; floor contact: against the source clip's own contacts (lowest foot vertex within 3 cm of the floor and foot speed below 0.25 m/s; over the walk the sequence is that clip moved rigidly, so only the transition and the held frames can differ: no threshold); foot skate = horizontal foot travel per frame while in contact. These means dilute: a sequence can pass through furniture at a few frames and stay near zero here. `-`: no value in the split.\n");
+    let heads: Vec<&str> = TABLE_43.iter().map(|c| c.1).collect();
+    let _ = writeln!(s, "| split | {} |\n|---|{}", heads.join(" | "), "---:|".repeat(heads.len()));
+    for r in rows {
+        let cells: Vec<String> = (0..TABLE_43.len()).map(|k| cell(r.mean_max(k).map(|m| m.0))).collect();
+        let _ = writeln!(s, "| {} | {} |", r.split, cells.join(" | "));
     }
-    let _ = writeln!(s, "\n## Table 4.3: metric means over sequences\n\nDefinitions (the `pen_filter` stage, over every frame): scene penetration = share of body vertices inside occupied voxels of the prepared scene (every voxel under an occupied one occupied), mean over frames; object penetration = share of body vertices with a negative signed distance to the object; floor penetration = share of foot vertices more than 1 cm below the floor; floor-contact F1 against the source clip's contacts (lowest foot vertex within 3 cm of the floor and foot speed below 0.25 m/s); object-contact F1 over the frames holding the grasp, body vertices within 5 mm of the object against the grasp candidate's intended contacts; foot skate = horizontal foot travel per frame while in contact. `-`: no sequence in the split.\n\n| split | scene pen. % | object pen. % | floor pen. % | object-contact F1 | floor-contact F1 | foot skate cm |\n|---|---:|---:|---:|---:|---:|---:|");
-    for (split, _, _, _, _, means) in rows {
-        let cells: Vec<String> =
-            means.iter().map(|x| if x.is_finite() { format!("{x:.3}") } else { "-".into() }).collect();
-        let _ = writeln!(s, "| {split} | {} |", cells.join(" | "));
+    // Thresholds from the filter stage's params as this run used them.
+    let filter_params = info["stages"]
+        .as_array()
+        .and_then(|st| st.iter().find(|x| x["kind"] == "pen_filter"))
+        .map(|x| x["params"].clone())
+        .unwrap_or(serde_json::Value::Null);
+    let threshold = |param: Option<&str>| match param.and_then(|p| filter_params[p].as_f64()) {
+        Some(t) => format!("≤ {t}"),
+        None => "none".to_string(),
+    };
+    let _ = writeln!(s, "\n## Worst frames per segment, and the thresholds the filter applies\n\nEvery sequence has three segments: the walk (the aligned clip), the transition (the infilled frames) and the held grasp. The filter rejects a sequence when any of these exceeds its threshold at any frame; the table gives, over the accepted sequences of each split, the mean and the largest value.\n");
+    let split_heads: Vec<String> = rows.iter().map(|r| format!("{0} mean | {0} max", r.split)).collect();
+    let _ = writeln!(
+        s,
+        "| measure | threshold | {} |\n|---|---|{}",
+        split_heads.join(" | "),
+        "---:|".repeat(2 * rows.len())
+    );
+    for (k, (col, what, param)) in WORST.iter().enumerate() {
+        let cells: Vec<String> = rows
+            .iter()
+            .map(|r| match r.mean_max(TABLE_43.len() + k) {
+                Some((m, x)) => format!("{m:.3} | {x:.3}"),
+                None => "- | -".to_string(),
+            })
+            .collect();
+        let _ = writeln!(s, "| `{col}`: {what} | {} | {} |", threshold(*param), cells.join(" | "));
+    }
+    let f = &info["filter"];
+    if let (Some(acc), Some(rej)) = (f["accepted"].as_u64(), f["rejected"].as_u64()) {
+        let seen = acc + rej;
+        let share = |n: u64| if seen == 0 { 0.0 } else { 100.0 * n as f64 / seen as f64 };
+        let _ = writeln!(s, "\n## What the filter rejected\n\nOf {seen} sequences filtered, {acc} accepted and {rej} rejected ({:.1} %). Per check, the sequences that failed it (a sequence failing several counts under each):\n\n| check | threshold | rejected | % of filtered |\n|---|---|---:|---:|", share(rej));
+        let params: BTreeMap<&str, Option<&str>> =
+            WORST.iter().map(|w| (w.0, w.2)).chain([("jerk", Some("max_jerk"))]).collect();
+        if let Some(by) = f["by_check"].as_object() {
+            for (check, n) in by {
+                let n = n.as_u64().unwrap_or(0);
+                let t = threshold(params.get(check.as_str()).copied().flatten());
+                let _ = writeln!(s, "| `{check}` | {t} | {n} | {:.1} |", share(n));
+            }
+        }
     }
     let _ = writeln!(s, "\n## Stages\n\n| stage | kind | code version |\n|---|---|---|");
     if let Some(stages) = info["stages"].as_array() {

@@ -26,21 +26,37 @@ use pipeline::{Metric, MetricType, Outcome, PlanView, Shape, Slot, Stage, StageI
 use serde::{Deserialize, Serialize};
 
 use items::cache::{body_model, body_parts, prepared_scene, DigestCache};
-use items::contacts::read_contacts;
+use items::contacts::{read_contact_hand, read_contacts};
+use items::grids::{occupying_triangles, GridSettings};
+
+use crate::measures::{measure, Measures, Posed, Segments, Thresholds, World};
 use items::{Motion, PlacementRow, SequenceKey};
 
 #[derive(Clone, Debug, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct PenFilterParams {
     pub model_file: String,
-    pub max_scene_penetration_pct: f64,
-    pub max_object_penetration_pct: f64,
-    pub max_floor_penetration_pct: f64,
-    pub max_foot_skate_cm: f64,
+    /// Largest share of body vertices in occupied voxels at any frame of any segment, %.
+    pub max_scene_frame_pct: f64,
+    /// Largest share of the grasping hand's vertices inside the object at any frame of the
+    /// transition or the held grasp, %.
+    pub max_hand_in_object_pct: f64,
+    /// Deepest body vertex inside the object, cm.
+    pub max_object_depth_cm: f64,
+    /// Deepest foot vertex below the floor, cm.
+    pub max_floor_depth_cm: f64,
+    /// Largest horizontal travel of a foot in contact between two frames, cm.
+    pub max_foot_skate_frame_cm: f64,
+    /// Largest root step between frames at 30 fps, m (scaled to the sequence's frame rate).
     pub max_root_step_m: f64,
+    /// Mean jerk of the body joints, m/s³.
     pub max_jerk: f64,
+    /// Largest foot skate over the walk, cm: the source clip's own (none: reported only).
+    pub max_walk_foot_skate_frame_cm: Option<f64>,
+    /// The thesis's floor penetration counts foot vertices more than this below the floor.
     pub floor_tolerance_m: f64,
     pub contact_height_m: f64,
+    /// The thesis's contact rule also asks for a foot slower than this.
     pub contact_speed_mps: f64,
     pub object_contact_m: f64,
 }
@@ -49,16 +65,33 @@ impl Default for PenFilterParams {
     fn default() -> Self {
         PenFilterParams {
             model_file: "SMPLX_NEUTRAL.npz".into(),
-            max_scene_penetration_pct: 3.0,
-            max_object_penetration_pct: 1.5,
-            max_floor_penetration_pct: 1.0,
-            max_foot_skate_cm: 2.0,
-            max_root_step_m: 0.5,
+            max_scene_frame_pct: 2.0,
+            max_hand_in_object_pct: 2.0,
+            max_object_depth_cm: 0.5,
+            max_floor_depth_cm: 1.0,
+            max_foot_skate_frame_cm: 1.0,
+            max_root_step_m: 0.1,
             max_jerk: 500.0,
+            max_walk_foot_skate_frame_cm: None,
             floor_tolerance_m: 0.01,
             contact_height_m: 0.03,
             contact_speed_mps: 0.25,
             object_contact_m: 0.005,
+        }
+    }
+}
+
+impl PenFilterParams {
+    fn thresholds(&self) -> Thresholds {
+        Thresholds {
+            max_scene_frame_pct: self.max_scene_frame_pct,
+            max_hand_in_object_pct: self.max_hand_in_object_pct,
+            max_object_depth_cm: self.max_object_depth_cm,
+            max_floor_depth_cm: self.max_floor_depth_cm,
+            max_foot_skate_frame_cm: self.max_foot_skate_frame_cm,
+            max_root_step_m: self.max_root_step_m,
+            max_jerk: self.max_jerk,
+            max_walk_foot_skate_frame_cm: self.max_walk_foot_skate_frame_cm,
         }
     }
 }
@@ -126,7 +159,7 @@ impl Stage for PenFilter {
     fn info(&self) -> StageInfo {
         StageInfo {
             kind: "pen_filter",
-            code_version: "2",
+            code_version: "3",
             shape: Shape::Map,
             description: "penetration, contact and motion-quality metrics over every frame; rejects sequences over the thresholds",
             inputs: vec![
@@ -138,24 +171,45 @@ impl Stage for PenFilter {
             ],
             output: "sequence",
             metrics: vec![
-                Metric::new("scene_penetration_pct", MetricType::F64, "%", "body vertices in occupied voxels, mean over frames"),
-                Metric::new("scene_penetration_max_pct", MetricType::F64, "%", "the same, worst frame"),
-                Metric::new("object_penetration_pct", MetricType::F64, "%", "body vertices inside the object, mean over frames"),
-                Metric::new("floor_penetration_pct", MetricType::F64, "%", "foot vertices below the floor by more than the tolerance, all frames"),
-                Metric::new("floor_contact_precision", MetricType::F64, "", "foot contacts against the source clip's"),
-                Metric::new("floor_contact_recall", MetricType::F64, "", "foot contacts against the source clip's"),
-                Metric::new("floor_contact_f1", MetricType::F64, "", "foot contacts against the source clip's"),
+                Metric::new("walk_scene_penetration_mean_pct", MetricType::F64, "%", "walk: body vertices in occupied voxels, mean over its frames"),
+                Metric::new("walk_scene_penetration_max_pct", MetricType::F64, "%", "walk: body vertices in occupied voxels, worst frame (threshold max_scene_frame_pct)"),
+                Metric::new("transition_scene_penetration_mean_pct", MetricType::F64, "%", "transition: body vertices in occupied voxels, mean over its frames"),
+                Metric::new("transition_scene_penetration_max_pct", MetricType::F64, "%", "transition: body vertices in occupied voxels, worst frame (threshold max_scene_frame_pct)"),
+                Metric::new("held_scene_penetration_mean_pct", MetricType::F64, "%", "held grasp: body vertices in occupied voxels, mean over its frames"),
+                Metric::new("held_scene_penetration_max_pct", MetricType::F64, "%", "held grasp: body vertices in occupied voxels, worst frame (threshold max_scene_frame_pct)"),
+                Metric::new("transition_object_penetration_hand_mean_pct", MetricType::F64, "%", "transition: grasping hand's vertices inside the object, mean over its frames"),
+                Metric::new("transition_object_penetration_hand_max_pct", MetricType::F64, "%", "transition: grasping hand's vertices inside the object, worst frame (threshold max_hand_in_object_pct)"),
+                Metric::new("held_object_penetration_hand_mean_pct", MetricType::F64, "%", "held grasp: grasping hand's vertices inside the object, mean over its frames"),
+                Metric::new("held_object_penetration_hand_max_pct", MetricType::F64, "%", "held grasp: grasping hand's vertices inside the object, worst frame (threshold max_hand_in_object_pct)"),
+                Metric::new("object_penetration_depth_max_cm", MetricType::F64, "cm", "deepest body vertex inside the object over the sequence (threshold max_object_depth_cm)"),
+                Metric::new("scene_penetration_depth_max_cm", MetricType::F64, "cm", "largest distance from a body vertex in an occupied voxel to the nearest occupying surface (no threshold)"),
+                Metric::new("floor_penetration_max_cm", MetricType::F64, "cm", "deepest foot vertex below the floor (threshold max_floor_depth_cm)"),
+                Metric::new("foot_skate_max_cm", MetricType::F64, "cm", "transition and held grasp: largest mean horizontal travel between two frames of the foot vertices within contact_height_m of the floor in both (threshold max_foot_skate_frame_cm)"),
+                Metric::new("foot_skate_max_frame", MetricType::I64, "", "the frame of foot_skate_max_cm"),
+                Metric::new("walk_foot_skate_max_cm", MetricType::F64, "cm", "the same over the walk: the source clip's own skating (threshold max_walk_foot_skate_frame_cm, none by default)"),
+                Metric::new("root_step_max_m", MetricType::F64, "m", "largest root step between frames (threshold max_root_step_m at 30 fps)"),
+                Metric::new("scene_penetration_pct", MetricType::F64, "%", "thesis table 4.3: body vertices in occupied voxels, mean over all frames"),
+                Metric::new("scene_penetration_max_pct", MetricType::F64, "%", "the same, worst frame of the whole sequence"),
+                Metric::new("object_penetration_pct", MetricType::F64, "%", "thesis table 4.3: body vertices inside the object, mean over all frames"),
+                Metric::new("floor_penetration_pct", MetricType::F64, "%", "thesis table 4.3: foot vertices below the floor by more than floor_tolerance_m, all frames"),
+                Metric::new("floor_contact_precision", MetricType::F64, "", "foot contacts against the source clip's own (no threshold)"),
+                Metric::new("floor_contact_recall", MetricType::F64, "", "foot contacts against the source clip's own (no threshold)"),
+                Metric::new("floor_contact_f1", MetricType::F64, "", "thesis table 4.3: foot contacts against the source clip's own (no threshold)"),
                 Metric::new("object_contact_precision", MetricType::F64, "", "body-object contacts over the held grasp frames against the grasp's intended contacts"),
                 Metric::new("object_contact_recall", MetricType::F64, "", "body-object contacts over the held grasp frames against the grasp's intended contacts"),
-                Metric::new("object_contact_f1", MetricType::F64, "", "body-object contacts over the held grasp frames against the grasp's intended contacts"),
-                Metric::new("foot_skate_cm", MetricType::F64, "cm", "horizontal foot travel per frame while in contact"),
-                Metric::new("jerk", MetricType::F64, "m/s^3", "mean norm of the third difference of the body joints"),
-                Metric::new("max_root_step_m", MetricType::F64, "m", "largest root step between frames"),
+                Metric::new("object_contact_f1", MetricType::F64, "", "thesis table 4.3: body-object contacts over the held grasp frames against the grasp's intended contacts"),
+                Metric::new("foot_skate_cm", MetricType::F64, "cm", "thesis table 4.3: mean horizontal foot travel per frame in contact (low and slower than contact_speed_mps)"),
+                Metric::new("jerk", MetricType::F64, "m/s^3", "mean norm of the third difference of the body joints (threshold max_jerk)"),
+                Metric::new("max_root_step_m", MetricType::F64, "m", "largest root step between frames (as root_step_max_m)"),
                 Metric::new("frames", MetricType::I64, "", "frames"),
                 Metric::new("end_distance_m", MetricType::F64, "m", "from walk_align: last-frame pelvis to object, xy"),
                 Metric::new("facing_deg", MetricType::F64, "deg", "from walk_align: last-frame heading to object angle"),
                 Metric::new("fingertip_contacts", MetricType::I64, "", "from grasp: fingers with a tip within 5 mm of the object at the grasp frame"),
                 Metric::new("palm_contact", MetricType::Bool, "", "from grasp: a palm vertex within 5 mm of the object at the grasp frame"),
+                Metric::new("hand", MetricType::Str, "", "from grasp: the grasping hand"),
+                Metric::new("walk_frames", MetricType::I64, "", "from infill: frames of the walk segment"),
+                Metric::new("transition_frames", MetricType::I64, "", "from infill: frames of the transition segment"),
+                Metric::new("hold_frames", MetricType::I64, "", "from infill: frames of the held grasp segment"),
             ],
             datasets: vec!["body"],
         }
@@ -201,47 +255,72 @@ impl Stage for PenFilter {
             let (x, y, z) = (v[0] - pl.translation[0], v[1] - pl.translation[1], v[2] - pl.translation[2]);
             [cy * x + sy * y, -sy * x + cy * y, z]
         };
-        let (mut scene_sum, mut scene_max, mut obj_sum) = (0.0f64, 0.0f64, 0.0f64);
-        let (mut foot_below, mut foot_total) = (0usize, 0usize);
-        let mut lowest = vec![[0f64; 2]; n];
-        let mut centre = vec![[[0f64; 3]; 2]; n];
-        for f in 0..n {
-            let mut inside_scene = 0usize;
-            let mut inside_obj = 0usize;
-            for v in 0..nv {
-                let q = [0, 1, 2].map(|c| posed.vertices[[f, v, c]] as f32);
-                if scene.occupied(q) {
-                    inside_scene += 1;
-                }
-                let o = to_object(q);
-                let (lo, hi) = (object.1, object.2);
-                if (0..3).all(|k| o[k] >= lo[k] - 1e-3 && o[k] <= hi[k] + 1e-3) && object.0.distance(o) < 0.0 {
-                    inside_obj += 1;
-                }
-            }
-            let s = 100.0 * inside_scene as f64 / nv as f64;
-            scene_sum += s;
-            scene_max = scene_max.max(s);
-            obj_sum += 100.0 * inside_obj as f64 / nv as f64;
-            for (k, foot) in feet.iter().enumerate() {
-                let mut low = f64::INFINITY;
-                let mut c = [0f64; 3];
-                for &v in foot.iter() {
-                    let q = [0, 1, 2].map(|cc| posed.vertices[[f, v as usize, cc]]);
-                    let floor = scene.floor.at(q[0] as f32, q[1] as f32).unwrap_or(0.0) as f64;
-                    foot_total += 1;
-                    if q[2] < floor - p.floor_tolerance_m {
-                        foot_below += 1;
-                    }
-                    low = low.min(q[2] - floor);
-                    for cc in 0..3 {
-                        c[cc] += q[cc] / foot.len().max(1) as f64;
-                    }
-                }
-                lowest[f][k] = low;
-                centre[f][k] = c;
-            }
+        let count = |k: &str| match seq_item.metrics.get(k) {
+            Some(pipeline::MetricValue::I64(v)) => usize::try_from(*v).ok(),
+            _ => None,
+        };
+        let counts = match (count("walk_frames"), count("transition_frames"), count("hold_frames")) {
+            (Some(w), Some(t), Some(h)) => Some((w, t, h)),
+            _ => None,
+        };
+        let segments = Segments::new(n, counts);
+        // The grasping hand: the one of the grasp's intended contacts (both hands, the larger
+        // share, without a grasp).
+        let contact_hand = match seq_item.parts.get("contacts.parquet") {
+            Some(bytes) => read_contact_hand(bytes)?,
+            None => None,
+        };
+        let hands: Vec<&[u32]> = match contact_hand.as_deref() {
+            Some("left") => vec![&parts.left_hand],
+            Some("right") => vec![&parts.right_hand],
+            _ => vec![&parts.left_hand, &parts.right_hand],
+        };
+        let scene_surface = SCENE_SURFACES.get_or_try(&scene_item.digest, || -> anyhow::Result<_> {
+            let tris = occupying_triangles(&scene.mesh, &GridSettings::default().free_labels);
+            Ok((!tris.is_empty()).then(|| geom::spatial::SignedDistance::new(&scene.mesh.positions, &tris)))
+        })?;
+        let occupied = |q: [f32; 3]| scene.occupied(q);
+        let floor = |x: f32, y: f32| scene.floor.at(x, y);
+        let vertex = |f: usize, v: usize| [0, 1, 2].map(|c| posed.vertices[[f, v, c]]);
+        let joint = |f: usize, j: usize| [0, 1, 2].map(|c| posed.joints[[f, j, c]]);
+        let posed_view = Posed {
+            frames: n,
+            vertices: nv,
+            vertex: &vertex,
+            transl: &motion.transl,
+            fps: motion.fps,
+            joints: 22,
+            joint: &joint,
+        };
+        let mut measured: Option<Measures> = None;
+        for hand in hands {
+            let world = World {
+                occupied: &occupied,
+                floor: &floor,
+                scene_surface: scene_surface.as_ref().as_ref(),
+                object: &object.0,
+                object_bounds: (object.1, object.2),
+                to_object: &to_object,
+                feet: [&parts.left_foot, &parts.right_foot],
+                hand,
+            };
+            let m = measure(&posed_view, &world, &segments, p.contact_height_m, p.floor_tolerance_m);
+            let worse = |a: &Measures, b: &Measures| {
+                b.held_hand_in_object.max.max(b.transition_hand_in_object.max)
+                    > a.held_hand_in_object.max.max(a.transition_hand_in_object.max)
+            };
+            measured = match measured {
+                Some(prev) if !worse(&prev, &m) => Some(prev),
+                _ => Some(m),
+            };
         }
+        let m = measured.expect("at least one hand");
+        let lowest = &m.foot_lowest;
+        let centre = &m.foot_centre;
+        let scene_sum: f64 = m.scene_share.iter().sum();
+        let scene_max = m.scene_share.iter().copied().fold(0.0, f64::max);
+        let obj_sum: f64 = m.object_share.iter().sum();
+        let (foot_below, foot_total) = (m.feet_below, m.feet_total);
         // The reference: the source clip's own contacts (floor at z = 0 of its frame).
         let mut src_lowest = vec![[0f64; 2]; n];
         let mut src_centre = vec![[[0f64; 3]; 2]; n];
@@ -263,7 +342,7 @@ impl Stage for PenFilter {
                 src_centre[f][k] = c;
             }
         }
-        let pred = contacts(&lowest, &centre, motion.fps, p);
+        let pred = contacts(lowest, centre, motion.fps, p);
         let refc = contacts(&src_lowest, &src_centre, source.fps, p);
         let (fp, fr, ff1) = prf(&pred, &refc);
         // Foot skating: horizontal travel of a foot in contact in two consecutive frames.
@@ -277,24 +356,9 @@ impl Stage for PenFilter {
             }
         }
         let foot_skate_cm = if skate_n > 0 { 100.0 * skate / skate_n as f64 } else { 0.0 };
-        let mut jerk = 0.0;
-        let mut jerk_n = 0usize;
-        for f in 3..n {
-            for j in 0..22 {
-                let d = [0, 1, 2].map(|c| {
-                    posed.joints[[f, j, c]] - 3.0 * posed.joints[[f - 1, j, c]] + 3.0 * posed.joints[[f - 2, j, c]]
-                        - posed.joints[[f - 3, j, c]]
-                });
-                jerk += (d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).sqrt() * motion.fps.powi(3);
-                jerk_n += 1;
-            }
-        }
-        let jerk = if jerk_n > 0 { jerk / jerk_n as f64 } else { 0.0 };
-        let max_step = motion
-            .transl
-            .windows(2)
-            .map(|w| (0..3).map(|c| ((w[1][c] - w[0][c]) as f64).powi(2)).sum::<f64>().sqrt())
-            .fold(0.0, f64::max);
+        let jerk = m.jerk;
+
+        let max_step = m.root_step_max_m;
         // Object contacts over the held grasp frames against the intended ones.
         let intended: Option<std::collections::BTreeSet<u32>> = match seq_item.parts.get("contacts.parquet") {
             Some(bytes) => Some(read_contacts(bytes)?.into_iter().collect()),
@@ -327,7 +391,26 @@ impl Stage for PenFilter {
         let scene_pen = scene_sum / n.max(1) as f64;
         let obj_pen = obj_sum / n.max(1) as f64;
         let floor_pen = 100.0 * foot_below as f64 / foot_total.max(1) as f64;
-        let mut out = Outcome::ok()
+        let mut out = Outcome::ok();
+        for (name, mm) in [
+            ("walk_scene_penetration", m.walk_scene),
+            ("transition_scene_penetration", m.transition_scene),
+            ("held_scene_penetration", m.held_scene),
+            ("transition_object_penetration_hand", m.transition_hand_in_object),
+            ("held_object_penetration_hand", m.held_hand_in_object),
+        ] {
+            if mm.mean.is_finite() {
+                out = out.metric(&format!("{name}_mean_pct"), mm.mean).metric(&format!("{name}_max_pct"), mm.max);
+            }
+        }
+        let mut out = out
+            .metric("object_penetration_depth_max_cm", m.object_depth_max_cm)
+            .metric("scene_penetration_depth_max_cm", m.scene_depth_max_cm)
+            .metric("floor_penetration_max_cm", m.floor_depth_max_cm)
+            .metric("foot_skate_max_cm", m.foot_skate_max_cm)
+            .metric("foot_skate_max_frame", m.foot_skate_max_frame)
+            .metric("walk_foot_skate_max_cm", m.walk_foot_skate_max_cm)
+            .metric("root_step_max_m", m.root_step_max_m)
             .metric("scene_penetration_pct", scene_pen)
             .metric("scene_penetration_max_pct", scene_max)
             .metric("object_penetration_pct", obj_pen)
@@ -345,21 +428,21 @@ impl Stage for PenFilter {
                 .metric("object_contact_recall", or)
                 .metric("object_contact_f1", of1);
         }
-        for k in ["end_distance_m", "facing_deg", "fingertip_contacts", "palm_contact"] {
+        for k in [
+            "end_distance_m",
+            "facing_deg",
+            "fingertip_contacts",
+            "palm_contact",
+            "hand",
+            "walk_frames",
+            "transition_frames",
+            "hold_frames",
+        ] {
             if let Some(v) = seq_item.metrics.get(k) {
                 out.metrics.insert(k.to_string(), v.clone());
             }
         }
-        let checks = [
-            ("scene_penetration_pct", scene_pen, p.max_scene_penetration_pct),
-            ("object_penetration_pct", obj_pen, p.max_object_penetration_pct),
-            ("floor_penetration_pct", floor_pen, p.max_floor_penetration_pct),
-            ("foot_skate_cm", foot_skate_cm, p.max_foot_skate_cm),
-            ("max_root_step_m", max_step, p.max_root_step_m),
-            ("jerk", jerk, p.max_jerk),
-        ];
-        let failing: Vec<String> =
-            checks.iter().filter(|(_, v, t)| v > t).map(|(name, v, t)| format!("{name} = {v:.4} > {t}")).collect();
+        let failing = m.failing(&p.thresholds(), motion.fps);
         if !failing.is_empty() {
             out.rejected = Some(failing.join(", "));
             return Ok(out);
@@ -369,6 +452,8 @@ impl Stage for PenFilter {
 }
 
 static OBJECTS: DigestCache<(geom::spatial::SignedDistance, [f32; 3], [f32; 3])> = DigestCache::new(16);
+/// Per scene: the exact signed distance of its occupying geometry (scene depths).
+static SCENE_SURFACES: DigestCache<Option<geom::spatial::SignedDistance>> = DigestCache::new(4);
 
 #[cfg(test)]
 mod tests {

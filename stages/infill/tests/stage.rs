@@ -145,6 +145,9 @@ impl PlanView for View {
     fn upstream(&self, _slot: &str) -> anyhow::Result<&[UpstreamItem]> {
         Ok(&self.0)
     }
+    fn rejected(&self, _slot: &str) -> anyhow::Result<Vec<pipeline::RejectedItem>> {
+        Ok(vec![])
+    }
     fn load(&self, _slot: &str, key: &str) -> anyhow::Result<pipeline::ItemData> {
         anyhow::bail!("no item {key}")
     }

@@ -32,6 +32,12 @@ pub fn read_contacts(bytes: &[u8]) -> anyhow::Result<Vec<u32>> {
         .collect()
 }
 
+/// The hand (`left` or `right`) a `contacts.parquet` is for; `None` when it has no rows.
+pub fn read_contact_hand(bytes: &[u8]) -> anyhow::Result<Option<String>> {
+    let t = Table::from_parquet(bytes, &contacts_schema())?;
+    Ok(t.strings("hand")?.into_iter().next())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -40,5 +46,6 @@ mod tests {
     fn contacts_round_trip() {
         let bytes = write_contacts("right", &[3, 7, 10474]).unwrap();
         assert_eq!(read_contacts(&bytes).unwrap(), vec![3, 7, 10474]);
+        assert_eq!(read_contact_hand(&bytes).unwrap().as_deref(), Some("right"));
     }
 }
