@@ -2,6 +2,7 @@
 //! `src/cmd/` and calls into the libraries.
 mod cmd;
 mod registry;
+mod report;
 
 use clap::{Parser, Subcommand};
 
@@ -26,6 +27,10 @@ enum Command {
     Synth(cmd::synth::SynthArgs),
     /// Pose an SMPL-X model from parameters and write its vertices
     BodyPose(cmd::body::BodyPoseArgs),
+    /// A static HTML report of a run directory (DAG, audits, timeline, 3-D sequence viewer)
+    Report(cmd::report::ReportArgs),
+    /// What changed between two run directories
+    Diff(cmd::diff::DiffArgs),
     // Further commands are added here, one line each, dispatching to src/cmd/<name>.rs.
 }
 
@@ -43,6 +48,8 @@ fn main() {
         Command::Convert(a) => cmd::convert::run(a),
         Command::Synth(a) => cmd::synth::run(a),
         Command::BodyPose(a) => cmd::body::run(a),
+        Command::Report(a) => cmd::report::run(a),
+        Command::Diff(a) => cmd::diff::run(a),
     };
     std::process::exit(code);
 }
