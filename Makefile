@@ -11,13 +11,14 @@ VENV    := .venv
 PY      := $(VENV)/bin/python
 SHARED_MESHES ?= $(abspath ../shared/data/meshes)
 
-.PHONY: all build test demo engine-demo bench-engine bench-decimate bench-geom bench-body bench-scene bench-pipeline schemas tools clean help
+.PHONY: all build test demo report report-assets report-screenshot browser engine-demo bench-engine bench-decimate bench-geom bench-body bench-scene bench-pipeline schemas tools clean help
 
 all: build
 
 help:
 	@echo "make demo            run the pipeline on the synthetic world into out/demo"
 	@echo "make test            install the test tools (local venv, local npm folder) and run every test"
+	@echo "make report          mogras report of out/demo into out/demo/report (open out/demo/report/index.html)"
 	@echo "make bench-engine    engine overhead, no-op re-run share, --jobs speed-up"
 	@echo "make bench-decimate  FA-QEM vs plain QEM vs meshoptimizer (writes docs/decimation.*)"
 	@echo "make bench-geom      PLY loading, occupancy, distance queries"
@@ -25,7 +26,7 @@ help:
 	@echo "make bench-scene     per-item stage times on one core, grasp quality and time (demo world)"
 	@echo "make bench-pipeline  accepted sequences per core-second, projection to MOGRAS scale"
 
-build:
+build: report-assets
 	$(CARGO) build --profile $(PROFILE) --bin mogras
 
 # Python packages for the tests (pyarrow, DuckDB, numpy, ...) in a local virtual environment.
@@ -41,7 +42,23 @@ tools/gltf/node_modules/.installed: tools/gltf/package.json tools/gltf/package-l
 
 GLTF_DEPS := $(if $(wildcard tools/gltf/package.json),tools/gltf/node_modules/.installed,)
 
-tools: $(VENV)/.installed $(GLTF_DEPS)
+# The report's page scripts: three.js, marked and the page's code, bundled by esbuild into one
+# classic script (tools/report/dist), which `mogras report` copies into every report.
+tools/report/node_modules/.installed: tools/report/package.json tools/report/package-lock.json
+	cd tools/report && npm ci --no-audit --no-fund --silent
+	touch $@
+
+REPORT_SRC := $(wildcard tools/report/src/*)
+tools/report/dist/report.js: tools/report/node_modules/.installed $(REPORT_SRC)
+	cd tools/report && npm run --silent build
+
+report-assets: tools/report/dist/report.js
+
+# Debian's chromium for the report's browser test (tests/report.rs), installed when missing.
+browser:
+	@test -x /usr/bin/chromium || { command -v apt-get >/dev/null && apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium; } || echo "chromium is not installed and apt-get could not install it: the report's browser test will fail under MOGRAS_REQUIRE_TOOLS=1"
+
+tools: $(VENV)/.installed $(GLTF_DEPS) report-assets browser
 
 # ORT_DYLIB_PATH: the ONNX Runtime library of the onnxruntime wheel in the venv (the infill
 # stage's onnx backend loads it at run time).
@@ -52,6 +69,9 @@ test: tools
 	MOGRAS_PYTHON=$(abspath $(PY)) \
 	MOGRAS_GLTF_VALIDATOR=$(abspath tools/gltf/validate.mjs) \
 	MOGRAS_SHARED_MESHES=$(SHARED_MESHES) \
+	MOGRAS_REPORT_ASSETS=$(abspath tools/report/dist) \
+	MOGRAS_REPORT_CHECK=$(abspath tools/report/check.mjs) \
+	MOGRAS_CHROMIUM=/usr/bin/chromium \
 	MOGRAS_REQUIRE_TOOLS=1 \
 	$(CARGO) test --profile $(PROFILE) --workspace --no-fail-fast
 
@@ -61,6 +81,15 @@ demo: build
 	$(BIN) run configs/demo.toml --out out/demo
 	@sed -n '/^## Table 4.1/,/^## Stages/p' out/demo/dataset/README.md | sed '$$d'
 	@echo "dataset: out/demo/dataset (card: out/demo/dataset/README.md)"
+
+# The report of the demo run (open out/demo/report/index.html in a browser).
+report: build
+	@test -f out/demo/status.json || $(MAKE) demo
+	$(BIN) report out/demo --out out/demo/report
+
+# The README's screenshot of the report, taken by the browser test's script.
+report-screenshot: report browser
+	node tools/report/check.mjs out/demo/report out/demo/status.json --screenshot docs/report.png
 
 # The engine's test-stage pipeline.
 engine-demo: build
@@ -99,4 +128,4 @@ schemas: build
 	$(BIN) schemas --out schemas
 
 clean:
-	rm -rf out $(VENV) tools/gltf/node_modules
+	rm -rf out $(VENV) tools/gltf/node_modules tools/report/node_modules tools/report/dist
