@@ -34,6 +34,7 @@ function start() {
   if (RUN.compare) compare(sections.compare);
   const initial = (location.hash || '#overview').slice(1);
   show(sections[initial] ? initial : 'overview');
+  window.addEventListener('hashchange', () => { const id = location.hash.slice(1); if (sections[id]) show(id); });
   document.body.dataset.ready = '1';
 }
 
@@ -77,7 +78,7 @@ function dag() {
   const width = ncol * (W + GX) + 10, height = nrow * (H + GY) + 10;
   const pos = {};
   for (const [c, list] of Object.entries(cols)) list.forEach((n, r) => { pos[n] = { x: 5 + c * (W + GX), y: 5 + r * (H + GY) + ((nrow - list.length) * (H + GY)) / 2 }; });
-  const svg = s('svg', { width, height, class: 'dag', viewBox: `0 0 ${width} ${height}` });
+  const svg = s('svg', { width, height, class: 'dag', viewBox: `0 0 ${width} ${height}`, style: `max-width:100%;height:auto` });
   for (const e of RUN.dag.edges) {
     const a = pos[e.from], b = pos[e.to];
     if (!a || !b) continue;
