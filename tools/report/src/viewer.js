@@ -269,7 +269,9 @@ export class Viewer {
     if (/scene.penetration/.test(r)) return { frame: pick('scene'), label: 'worst scene penetration' };
     if (/object.penetration/.test(r)) return { frame: pick('object'), label: 'worst object penetration' };
     if (/root.step|teleport/.test(r)) return { frame: pick('step'), label: 'largest root step' };
-    return { frame: this.frames - 1, label: 'last frame (the grasp)' };
+    // Metrics over the whole motion without a per-frame series here.
+    if (/jerk|skate|floor|contact/.test(r)) return null;
+    return { frame: this.frames - 1, label: 'last frame (where the walk meets the grasp)' };
   }
 
   frameCamera(hasBody) {
