@@ -38,12 +38,13 @@ export function seriesPlot(series, frames, { width = 820, height = 150, marks = 
   g.appendChild(s('text', { x: pad.l, y: height - 5, class: 'tick' }, '0'));
   g.appendChild(s('text', { x: pad.l + w, y: height - 5, class: 'tick', 'text-anchor': 'end' }, String(frames - 1)));
   series.forEach((se, k) => {
-    const max = Math.max(1e-9, ...se.values);
+    const top = Math.max(...se.values);
+    const max = Math.max(1e-9, top);
     const y = (v) => pad.t + hgt - (v / max) * hgt;
     let d = '';
     se.values.forEach((v, f) => { d += (f ? 'L' : 'M') + x(f).toFixed(1) + ' ' + y(v).toFixed(1); });
     g.appendChild(s('path', { d, class: 'line', stroke: se.color, fill: 'none' }));
-    g.appendChild(s('text', { x: pad.l + w + 6, y: pad.t + 12 + 14 * k, class: 'legend', fill: se.color }, `${se.name} (max ${fmt(max)})`));
+    g.appendChild(s('text', { x: pad.l + w + 6, y: pad.t + 12 + 14 * k, class: 'legend', fill: se.color }, `${se.name} (max ${fmt(top)})`));
   });
   for (const m of marks) {
     g.appendChild(s('line', { x1: x(m.frame), x2: x(m.frame), y1: pad.t, y2: pad.t + hgt, class: 'fail-mark' }, s('title', {}, m.label)));

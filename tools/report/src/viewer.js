@@ -5,7 +5,7 @@ import { GLTFLoader } from 'three/examples/jsm/loaders/GLTFLoader.js';
 import { OrbitControls } from 'three/examples/jsm/controls/OrbitControls.js';
 import { load, unpack } from './data.js';
 
-const SKIN = [0.80, 0.66, 0.56];
+const SKIN = [0.60, 0.36, 0.25]; // linear RGB
 const SCENE_PEN = [0.90, 0.10, 0.10];
 const OBJECT_PEN = [0.85, 0.10, 0.85];
 
