@@ -306,3 +306,77 @@ fn diff_names_what_changed_between_two_runs() {
     let summary = data(&out.join("data/run.js"));
     assert_eq!(summary["compare"]["stages"], v["stages"]);
 }
+
+fn npy_f32(bytes: &[u8]) -> Vec<f32> {
+    assert!(bytes.starts_with(b"\x93NUMPY\x01\x00"), "a version 1 .npy file");
+    let header = u16::from_le_bytes([bytes[8], bytes[9]]) as usize;
+    bytes[10 + header..].chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect()
+}
+
+#[test]
+fn the_viewer_skins_the_body_as_the_body_crate_does() {
+    if !assets_built() {
+        return;
+    }
+    let Some(check) = support::tool("MOGRAS_REPORT_CHECK", "the viewer's skinning against the body crate") else {
+        return;
+    };
+    let skin = Path::new(&check).with_file_name("skin.mjs");
+    let (d, _, run) = world();
+    let out = d.join("report-skin");
+    ok(mogras(&["report", s(&run), "--out", s(&out)]));
+    let items = data(&out.join("data/items.js"));
+    let status = items["columns"].as_array().unwrap().iter().find(|c| c["name"] == "status").unwrap()["values"].clone();
+    let row = status.as_array().unwrap().iter().position(|v| v == "accepted").expect("an accepted sequence");
+    let frames = data(&out.join("data/seq").join(format!("{row}.js")))["motion"]["frames"].as_u64().unwrap();
+    // The page's vertices of the middle frame, and the parameters it plays.
+    let tmp = d.join("skin");
+    let o = Command::new("node")
+        .arg(&skin)
+        .arg(&out)
+        .arg(row.to_string())
+        .arg((frames / 2).to_string())
+        .arg(&tmp)
+        .output()
+        .expect("node runs");
+    assert!(o.status.success(), "{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+    let page: Vec<f32> = std::fs::read(tmp.join("vertices.f32"))
+        .unwrap()
+        .chunks_exact(4)
+        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
+        .collect();
+    // The full forward pass (with pose correctives) of the same parameters.
+    let summary = data(&out.join("data/run.js"));
+    let model = summary["body"]["file"].as_str().unwrap();
+    ok(mogras(&[
+        "body-pose",
+        model,
+        s(&tmp.join("params.json")),
+        "--out",
+        s(&tmp.join("ref.npy")),
+        "--joints",
+        s(&tmp.join("ref-joints.npy")),
+    ]));
+    // The joints do not depend on the pose correctives: they agree to float precision.
+    let f32s = |p: &Path| -> Vec<f32> {
+        std::fs::read(p).unwrap().chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect()
+    };
+    let (joints, ref_joints) =
+        (f32s(&tmp.join("joints.f32")), npy_f32(&std::fs::read(tmp.join("ref-joints.npy")).unwrap()));
+    assert_eq!(joints.len(), ref_joints.len());
+    let joint_err = joints.iter().zip(&ref_joints).map(|(a, b)| (a - b).abs()).fold(0f32, f32::max);
+    assert!(joint_err < 1e-4, "the viewer's joints are {joint_err} m off the body crate's");
+    let reference = npy_f32(&std::fs::read(tmp.join("ref.npy")).unwrap());
+    let page = f32s(&tmp.join("vertices.f32"));
+    assert_eq!(page.len(), reference.len());
+    let dist: Vec<f32> = page
+        .chunks_exact(3)
+        .zip(reference.chunks_exact(3))
+        .map(|(a, b)| ((a[0] - b[0]).powi(2) + (a[1] - b[1]).powi(2) + (a[2] - b[2]).powi(2)).sqrt())
+        .collect();
+    let mean = dist.iter().sum::<f32>() / dist.len() as f32;
+    let max = dist.iter().copied().fold(0f32, f32::max);
+    eprintln!("viewer skinning against body-pose: mean {:.2} mm, max {:.1} mm", mean * 1e3, max * 1e3);
+    // Only the pose correctives the viewer leaves out separate them.
+    assert!(mean < 0.01 && max < 0.06, "the viewer's body is {mean} m off on average, {max} m at worst");
+}

@@ -39,6 +39,15 @@ function parseGlb(bytes) {
   return new Promise((resolve, reject) => loader.parse(buf, '', (g) => resolve(g.scene), reject));
 }
 
+/** The pose values of every frame: int16 steps stored as frame-to-frame differences. */
+export function decodePose(deltas, step) {
+  const acc = new Int16Array(deltas.length);
+  for (let i = 0; i < deltas.length; i++) acc[i] = i < 165 ? deltas[i] : (acc[i - 165] + deltas[i]) << 16 >> 16;
+  const out = new Float32Array(acc.length);
+  for (let i = 0; i < acc.length; i++) out[i] = acc[i] * step;
+  return out;
+}
+
 function rodrigues(x, y, z, out) {
   const a = Math.hypot(x, y, z);
   if (a < 1e-12) { out.set([1, 0, 0, 0, 1, 0, 0, 0, 1]); return; }
@@ -49,7 +58,7 @@ function rodrigues(x, y, z, out) {
 }
 
 /** The body of one sequence: shaped rest vertices and joints, and skinning per frame. */
-class Skinner {
+export class Skinner {
   constructor(m, betas, pose, transl, frames) {
     this.m = m; this.pose = pose; this.transl = transl; this.frames = frames;
     const nv = m.vertices, nj = m.joints, nb = m.betas;
@@ -195,11 +204,7 @@ export class Viewer {
       const poseQ = await unpack(m.pose);
       const transl = await unpack(m.transl);
       const n = m.frames;
-      // Undo the frame-to-frame differences of the int16 steps, then scale.
-      const acc = new Int16Array(poseQ.length);
-      for (let i = 0; i < poseQ.length; i++) acc[i] = i < 165 ? poseQ[i] : (acc[i - 165] + poseQ[i]) << 16 >> 16;
-      const poseF = new Float32Array(acc.length);
-      for (let i = 0; i < acc.length; i++) poseF[i] = acc[i] * m.pose_step;
+      const poseF = decodePose(poseQ, m.pose_step);
       this.skinner = new Skinner(model, m.betas, poseF, transl, n);
       this.frames = n; this.fps = m.fps || 30;
       const geo = new THREE.BufferGeometry();
