@@ -233,6 +233,15 @@ fn bad_input_gets_a_message_naming_the_file() {
     assert_eq!(o.status.code(), Some(3));
     assert!(String::from_utf8_lossy(&o.stderr).contains("status.json"), "{}", String::from_utf8_lossy(&o.stderr));
 
+    // A folder holding other data is not overwritten.
+    let other = d.join("r-other");
+    std::fs::create_dir_all(other.join("data")).unwrap();
+    std::fs::write(other.join("data/keep.txt"), b"x").unwrap();
+    let o = mogras(&["report", s(&run), "--out", s(&other)]);
+    assert_eq!(o.status.code(), Some(3));
+    assert!(String::from_utf8_lossy(&o.stderr).contains("is not the data folder of a report"));
+    assert!(other.join("data/keep.txt").is_file());
+
     // A corrupt audit table: the report is written and says which table it could not read.
     let copy = d.join("corrupt-audit");
     copy_dir(&run, &copy);

@@ -385,6 +385,12 @@ fn dir_size(d: &Path) -> u64 {
 pub fn build(run: &RunDir, out: &Path, body_path: Option<&Path>, compare: Option<Value>) -> Result<Built> {
     let data = out.join("data");
     if data.exists() {
+        // Only a previous report's data folder is replaced.
+        anyhow::ensure!(
+            data.join("run.js").is_file(),
+            "{} exists and is not the data folder of a report; choose another --out",
+            data.display()
+        );
         std::fs::remove_dir_all(&data).with_context(|| format!("removing the old {}", data.display()))?;
     }
     std::fs::create_dir_all(data.join("seq")).with_context(|| format!("creating {}", data.display()))?;
