@@ -296,6 +296,12 @@ fn diff_names_what_changed_between_two_runs() {
     let filter = stage("filter");
     assert!(filter["items"]["changed"].as_u64().unwrap() > 0, "a lower threshold rejects some sequences: {filter}");
     assert_eq!(filter["params_changed"][0], "max_scene_penetration_pct: 3.0 -> 0.2");
+    let to_rejected = filter["items"]["outcome_changes"]["ok -> rejected"].as_u64().unwrap();
+    assert!(to_rejected > 0);
+    assert_eq!(
+        to_rejected + filter["items"]["same_outcome"].as_u64().unwrap(),
+        filter["items"]["changed"].as_u64().unwrap()
+    );
     assert!(
         v["config"]["lines"].as_array().unwrap().is_empty(),
         "the config file is the same; the change is an override"

@@ -1,6 +1,7 @@
 //! What changed between two runs: the config, per stage the code version and params, the
-//! items added, removed and changed (same item key, another result digest), and every
-//! metric's distribution side by side.
+//! items added, removed and changed (same item key, another result digest; for those whose
+//! outcome stayed, which metrics and parts differ), and every metric's distribution side by
+//! side.
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::fmt::Write as _;
@@ -9,6 +10,11 @@ use serde_json::{json, Value};
 
 use super::run::{RunDir, StageData};
 use super::summary::quantile;
+
+/// The manifest of an action in a run, if it is readable.
+fn manifest(run: &RunDir, action: &str) -> Option<pipeline::store::Manifest> {
+    serde_json::from_slice(&std::fs::read(run.manifest_path(action)).ok()?).ok()
+}
 
 /// Lines only in `a` and only in `b`, in order (a longest-common-subsequence line diff).
 pub fn line_diff(a: &str, b: &str) -> Vec<(char, String)> {
@@ -92,7 +98,7 @@ fn metric_names(s: Option<&StageData>) -> Vec<String> {
     }
 }
 
-fn stage_diff(a: Option<&StageData>, b: Option<&StageData>) -> Value {
+fn stage_diff(runs: (&RunDir, &RunDir), a: Option<&StageData>, b: Option<&StageData>) -> Value {
     let name = a.or(b).map(|s| s.status.name.clone()).unwrap_or_default();
     let items = |s: Option<&StageData>| -> BTreeMap<String, (String, Option<String>, Option<String>)> {
         s.and_then(|s| s.index.as_ref())
@@ -109,12 +115,44 @@ fn stage_diff(a: Option<&StageData>, b: Option<&StageData>) -> Value {
     let removed: Vec<&String> = ia.keys().filter(|k| !ib.contains_key(*k)).collect();
     let (mut changed, mut same, mut recomputed_same) = (Vec::new(), 0usize, 0usize);
     let mut outcome_changes: BTreeMap<String, usize> = BTreeMap::new();
+    let (mut changed_metrics, mut changed_parts): (BTreeMap<String, usize>, BTreeMap<String, usize>) =
+        Default::default();
+    let mut same_outcome = 0usize;
     for (k, (oa, ra, aa)) in &ia {
         let Some((ob, rb, ab)) = ib.get(k) else { continue };
         if ra != rb {
             changed.push(k);
             if oa != ob {
                 *outcome_changes.entry(format!("{oa} -> {ob}")).or_default() += 1;
+                continue;
+            }
+            same_outcome += 1;
+            if let (Some(x), Some(y)) =
+                (aa.as_deref().and_then(|k| manifest(runs.0, k)), ab.as_deref().and_then(|k| manifest(runs.1, k)))
+            {
+                // Same outcome, another result: which metrics and parts differ.
+                let before = changed_metrics.values().sum::<usize>() + changed_parts.values().sum::<usize>();
+                for (m, v) in &x.metrics {
+                    if y.metrics.get(m) != Some(v) {
+                        *changed_metrics.entry(m.clone()).or_default() += 1;
+                    }
+                }
+                for m in y.metrics.keys().filter(|m| !x.metrics.contains_key(*m)) {
+                    *changed_metrics.entry(m.clone()).or_default() += 1;
+                }
+                for (p, r) in &x.parts {
+                    if y.parts.get(p).map(|q| &q.digest) != Some(&r.digest) {
+                        *changed_parts.entry(p.clone()).or_default() += 1;
+                    }
+                }
+                if oa == "rejected" && x.reason != y.reason {
+                    *changed_metrics.entry("(reason)".into()).or_default() += 1;
+                }
+                if changed_metrics.values().sum::<usize>() + changed_parts.values().sum::<usize>() == before {
+                    // Equal once parsed: the manifests' numbers differ below what JSON parsing
+                    // resolves (the last digit of a float), which the result digest still sees.
+                    *changed_metrics.entry("(a float's last digit)".into()).or_default() += 1;
+                }
             }
         } else {
             same += 1;
@@ -151,6 +189,7 @@ fn stage_diff(a: Option<&StageData>, b: Option<&StageData>) -> Value {
         "items": {
             "added": added.len(), "removed": removed.len(), "changed": changed.len(), "same": same, "recomputed_same": recomputed_same,
             "outcome_changes": outcome_changes,
+            "same_outcome": same_outcome, "same_outcome": same_outcome, "same_outcome_changed_metrics": changed_metrics, "same_outcome_changed_parts": changed_parts,
             "examples": { "added": take(&added), "removed": take(&removed), "changed": take(&changed) },
         },
         "metrics": metrics,
@@ -176,14 +215,17 @@ pub fn diff(a: &RunDir, b: &RunDir) -> Value {
     json!({
         "a": a.root.display().to_string(), "b": b.root.display().to_string(),
         "config": config,
-        "stages": names.iter().map(|n| stage_diff(a.stage(n), b.stage(n))).collect::<Vec<_>>(),
+        "stages": names.iter().map(|n| stage_diff((a, b), a.stage(n), b.stage(n))).collect::<Vec<_>>(),
     })
 }
 
 fn num(v: &Value) -> String {
     match v.as_f64() {
-        Some(x) if x.abs() >= 1000.0 => format!("{x:.0}"),
-        Some(x) => format!("{x:.4}"),
+        Some(x) if x.abs() >= 1000.0 || x.fract() == 0.0 => format!("{x:.0}"),
+        Some(x) => {
+            let s = format!("{x:.4}");
+            s.trim_end_matches('0').trim_end_matches('.').to_string()
+        }
         None => "-".into(),
     }
 }
@@ -225,12 +267,19 @@ pub fn to_text(d: &Value) -> String {
             _ => {}
         }
         let cv = &st["code_version"];
+        let it = &st["items"];
+        let untouched = ["added", "removed", "changed"].iter().all(|k| it[*k] == 0)
+            && cv[0] == cv[1]
+            && st["params_changed"].as_array().is_none_or(|p| p.is_empty());
+        if untouched {
+            let _ = writeln!(s, "\nstage {name}: unchanged ({} items, same results)", it["same"]);
+            continue;
+        }
         let code = if cv[0] == cv[1] {
             format!("code v{}", cv[0].as_str().unwrap_or("?"))
         } else {
             format!("code v{} -> v{}", cv[0].as_str().unwrap_or("?"), cv[1].as_str().unwrap_or("?"))
         };
-        let it = &st["items"];
         let _ = writeln!(
             s,
             "\nstage {name} ({}, {code}): {} added, {} removed, {} changed, {} same",
@@ -245,6 +294,13 @@ pub fn to_text(d: &Value) -> String {
         }
         for (k, v) in it["outcome_changes"].as_object().into_iter().flatten() {
             let _ = writeln!(s, "  outcome {k}: {v}");
+        }
+        for (what, key) in [("metrics", "same_outcome_changed_metrics"), ("parts", "same_outcome_changed_parts")] {
+            let list: Vec<String> =
+                it[key].as_object().into_iter().flatten().map(|(k, v)| format!("{k} ({v})")).collect();
+            if !list.is_empty() {
+                let _ = writeln!(s, "  same outcome, other {what}: {}", list.join(", "));
+            }
         }
         let (oa, ob) = (&st["outcomes"][0], &st["outcomes"][1]);
         let _ = writeln!(

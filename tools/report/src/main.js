@@ -272,10 +272,12 @@ async function openSequence(box, items, row) {
   const slider = h('input', { type: 'range', min: 0, max: 0, value: 0, class: 'scrub' });
   const label = h('span', { class: 'frame-label' }, 'frame 0');
   const playBtn = h('button', { class: 'play' }, 'play');
+  const zoom = h('button', { class: 'zoom', onclick: () => viewer.focusBody() }, 'close up');
+  const overview = h('button', { class: 'overview', onclick: () => viewer.frameCamera(Boolean(viewer.skinner)) }, 'whole walk');
   const speed = h('select', { class: 'speed' }, ['0.25', '0.5', '1', '2', '4'].map((x) => h('option', { value: x, selected: x === '1' }, x + '×')));
   box.appendChild(canvas);
-  box.appendChild(h('div', { class: 'controls' }, playBtn, ' ', slider, ' ', label, ' speed ', speed,
-    h('span', { class: 'small legend-colors' }, ' body: ', h('b', { style: 'color:#c9a88f' }, 'skin'), ' · ', h('b', { style: 'color:#e51a1a' }, 'in the scene'), ' · ', h('b', { style: 'color:#d91ad9' }, 'inside the object'))));
+  box.appendChild(h('div', { class: 'controls' }, playBtn, ' ', slider, ' ', label, ' speed ', speed, ' ', zoom, overview,
+    h('span', { class: 'small legend-colors' }, ' body: ', h('b', { style: 'color:#c9a88f' }, 'skin'), ' · ', h('b', { style: 'color:#e51a1a' }, 'in the scene'), ' · ', h('b', { style: 'color:#d91ad9' }, 'inside the object'), ' · object: ', h('b', { style: 'color:#ff9a1f' }, 'orange'))));
   const plotBox = h('div', { class: 'plot' });
   box.appendChild(plotBox);
   if (viewer) viewer.dispose();
@@ -296,8 +298,9 @@ async function openSequence(box, items, row) {
       const ff = viewer.failFrame(seq.reason);
       if (ff) {
         marks.push({ frame: ff.frame, label: ff.label });
-        box.insertBefore(h('p', { class: 'why' }, `shown at frame ${ff.frame} (${ff.label}) `, h('button', { onclick: () => viewer.setFrame(ff.frame) }, 'go to frame')), canvas);
+        box.insertBefore(h('p', { class: 'why' }, `shown at frame ${ff.frame} (${ff.label}), close up `, h('button', { onclick: () => { viewer.setFrame(ff.frame); viewer.focusBody(); } }, 'go to frame')), canvas);
         viewer.setFrame(ff.frame);
+        viewer.focusBody();
       }
     }
     plot = seriesPlot(opened.series, opened.frames, { marks });
@@ -318,7 +321,8 @@ function compare(el) {
     el.appendChild(h('h3', {}, d.config.lines.length ? 'Config changes' : 'Config: same'));
     if (d.config.lines.length) el.appendChild(h('pre', { class: 'config diff' }, d.config.lines.map((l) => h('span', { class: l[0] === '+' ? 'add' : 'del' }, l + '\n'))));
   }
-  const head = ['stage', 'kind', 'code version', 'params changed', 'added', 'removed', 'changed', 'same', 'ok A → B', 'rejected A → B'];
+  const head = ['stage', 'kind', 'code version', 'params changed', 'added', 'removed', 'changed', 'same', 'outcome changes', 'same outcome, other values', 'ok A → B', 'rejected A → B'];
+  const pairs = (o) => Object.entries(o || {}).map(([k, v]) => `${k} (${v})`).join(', ');
   el.appendChild(h('table', { class: 'counts' }, h('thead', {}, h('tr', {}, head.map((x) => h('th', {}, x)))),
     h('tbody', {}, d.stages.map((st) => {
       const [a, b] = st.outcomes;
@@ -326,11 +330,13 @@ function compare(el) {
         h('td', {}, st.code_version[0] === st.code_version[1] ? String(st.code_version[0]) : `${st.code_version[0]} → ${st.code_version[1]}`),
         h('td', {}, st.params_changed.join('; ')),
         ...['added', 'removed', 'changed', 'same'].map((k) => h('td', { class: 'num' }, String(st.items[k]))),
+        h('td', {}, pairs(st.items.outcome_changes)), h('td', {}, [pairs(st.items.same_outcome_changed_metrics), pairs(st.items.same_outcome_changed_parts)].filter(Boolean).join('; ')),
         h('td', { class: 'num' }, `${a ? a.ok : '–'} → ${b ? b.ok : '–'}`), h('td', { class: 'num' }, `${a ? a.rejected : '–'} → ${b ? b.rejected : '–'}`));
     }))));
+  el.appendChild(h('p', { class: 'small' }, 'Metric distributions of the stages with added, removed or changed items:'));
   for (const st of d.stages) {
     const ms_ = st.metrics.filter((m) => (m.a && m.a.n) || (m.b && m.b.n));
-    if (!ms_.length) continue;
+    if (!ms_.length || st.items.added + st.items.removed + st.items.changed === 0) continue;
     el.appendChild(h('h3', {}, st.name));
     el.appendChild(h('table', { class: 'counts' }, h('thead', {}, h('tr', {}, ['metric', 'n A', 'n B', 'mean A', 'mean B', 'p50 A', 'p50 B', 'p95 A', 'p95 B'].map((x) => h('th', {}, x)))),
       h('tbody', {}, ms_.map((m) => h('tr', {}, h('td', {}, m.name), ...['n', 'mean', 'p50', 'p95'].flatMap((k) => [h('td', { class: 'num' }, fmt(m.a?.[k])), h('td', { class: 'num' }, fmt(m.b?.[k]))]))))));

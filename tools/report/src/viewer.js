@@ -188,13 +188,19 @@ export class Viewer {
     this.objPose = pose;
     if (object) {
       const o = await parseGlb(object.glbBytes);
+      // The grasped object in one bright colour, so that it stands out in its scene.
+      o.traverse((n) => { if (n.isMesh) n.material = new THREE.MeshStandardMaterial({ color: 0xff9a1f, roughness: 0.5 }); });
       const holder = new THREE.Group();
       holder.add(o);
       holder.position.set(...pose.translation);
       holder.rotation.z = pose.yaw;
       group.add(holder);
     }
-    group.traverse((n) => { if (n.isMesh && n.material) { n.material.side = THREE.DoubleSide; } });
+    group.traverse((n) => {
+      if (!n.isMesh) return;
+      if (!n.geometry.attributes.normal) n.geometry.computeVertexNormals();
+      if (n.material) n.material.side = THREE.DoubleSide;
+    });
     this.series = [];
     this.frames = 0;
     const m = seq.motion;
@@ -295,6 +301,19 @@ export class Viewer {
     this.camera.near = size / 200; this.camera.far = size * 20;
     this.camera.updateProjectionMatrix();
     this.controls.update();
+  }
+
+  /** Moves the camera close to the body of the current frame, keeping the view direction. */
+  focusBody() {
+    if (!this.skinner) return;
+    const box = new THREE.Box3().setFromBufferAttribute(this.bodyGeo.attributes.position);
+    const c = box.getCenter(new THREE.Vector3());
+    const size = Math.max(box.getSize(new THREE.Vector3()).length(), 0.5);
+    const dir = this.camera.position.clone().sub(this.controls.target).normalize();
+    this.controls.target.copy(c);
+    this.camera.position.copy(c).addScaledVector(dir, 1.6 * size);
+    this.controls.update();
+    this.render();
   }
 
   setFrame(f) {
