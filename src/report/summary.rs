@@ -262,6 +262,43 @@ mod tests {
     }
 
     #[test]
+    fn stage_states() {
+        use pipeline::run::{StageIndex, StageStatus};
+        let info = crate::registry::registry().get("split").map(|s| s.info());
+        let index = |v: &str| StageIndex {
+            stage: "split".into(),
+            kind: "split".into(),
+            code_version: v.into(),
+            params: serde_json::Value::Null,
+            params_digest: String::new(),
+            seed: 0,
+            items: Vec::new(),
+        };
+        let now = info.as_ref().unwrap().code_version;
+        let st = |status: StageStatus, v: &str, info: Option<pipeline::StageInfo>| StageData {
+            status,
+            index: Some(index(v)),
+            audit: None,
+            audit_error: None,
+            info,
+        };
+        let base = StageStatus { name: "split".into(), kind: "split".into(), total: 3, done: 3, ..Default::default() };
+        assert_eq!(stage_state(&st(base.clone(), now, info.clone())), "done");
+        assert_eq!(stage_state(&st(base.clone(), "old", info.clone())), "stale");
+        assert_eq!(stage_state(&st(base.clone(), now, None)), "stale");
+        assert_eq!(stage_state(&st(StageStatus { failed: 1, ..base.clone() }, now, info.clone())), "failed");
+        assert_eq!(
+            stage_state(&st(StageStatus { note: Some("failed to plan: x".into()), ..base.clone() }, now, info.clone())),
+            "failed"
+        );
+        assert_eq!(stage_state(&st(StageStatus { pending: 2, ..base.clone() }, now, info.clone())), "partial");
+        assert_eq!(
+            stage_state(&st(StageStatus { note: Some("waiting: upstream".into()), ..base }, now, info)),
+            "partial"
+        );
+    }
+
+    #[test]
     fn histogram_counts_every_value_once() {
         let vals: Vec<(f64, bool)> = (0..100).map(|i| (i as f64, i % 3 == 0)).collect();
         let (edges, ok, rej) = histogram(&vals, 0.0, 99.0, false);
