@@ -141,6 +141,7 @@ try {
     check(played > 0, 'play did not advance the frame');
     if (screenshot) {
       await page.$eval('input.scrub', (s) => { s.value = String(Math.floor(Number(s.max) * 0.8)); s.dispatchEvent(new Event('input')); });
+      await page.click('button.zoom');
       await page.locator('.viewer-box').scrollIntoViewIfNeeded();
       await page.screenshot({ path: screenshot, fullPage: false });
     }
