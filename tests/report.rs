@@ -355,11 +355,6 @@ fn the_viewer_skins_the_body_as_the_body_crate_does() {
         .output()
         .expect("node runs");
     assert!(o.status.success(), "{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
-    let page: Vec<f32> = std::fs::read(tmp.join("vertices.f32"))
-        .unwrap()
-        .chunks_exact(4)
-        .map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]]))
-        .collect();
     // The full forward pass (with pose correctives) of the same parameters.
     let summary = data(&out.join("data/run.js"));
     let model = summary["body"]["file"].as_str().unwrap();
