@@ -531,6 +531,7 @@ pub fn build(run: &RunDir, out: &Path, body_path: Option<&Path>, compare: Option
             write_script(&data.join("body.js"), "body", &body_payload(p)?)?;
             summary["body"] = json!({ "file": p.display().to_string() });
         }
+        None if seqs.is_empty() => {}
         None => warnings.push(
             "no body model found (the run's memo/files.json names none that exists; pass --body MODEL.npz): the viewer shows scenes and objects only"
                 .into(),

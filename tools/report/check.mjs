@@ -76,7 +76,7 @@ try {
   // The item browser.
   const t1 = Date.now();
   await page.click('nav.tabs button[data-tab="sequences"]');
-  await page.waitForSelector('table.items tbody tr', { timeout: 30000 });
+  await page.waitForSelector('table.items', { timeout: 30000 });
   out.items_ms = Date.now() - t1;
   const pick = await page.evaluate(() => {
     const it = window.MOGRAS.items, col = (n) => it.columns.find((c) => c.name === n).values;

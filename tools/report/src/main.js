@@ -217,6 +217,7 @@ async function sequences(el) {
   const tbody = h('tbody', {});
   const thead = h('thead', {}, h('tr', {}, shownCols.map((i) => h('th', { 'data-col': cols[i].name, onclick: () => sortBy(i) }, cols[i].name))));
   el.appendChild(h('h2', {}, `Sequences (${n})`));
+  if (!n) el.appendChild(h('p', {}, 'This run has no sequence stages (walk_align, grasp, infill, pen_filter), or they have no audit tables.'));
   el.appendChild(h('div', { class: 'controls' }, filter, ' status ', status, ' ', info, ' ', pager));
   el.appendChild(h('div', { class: 'scroll table-wrap' }, h('table', { class: 'items' }, thead, tbody)));
   const viewerBox = h('div', { class: 'viewer-box' });
