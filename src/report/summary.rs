@@ -92,7 +92,7 @@ fn outcome_of(audit: &Columns) -> Vec<String> {
     audit.strings("outcome").unwrap_or_else(|_| vec![String::new(); audit.rows])
 }
 
-fn stage_summary(run: &RunDir, s: &StageData) -> Value {
+fn stage_summary(s: &StageData) -> Value {
     let st = &s.status;
     let mut v = json!({
         "name": st.name, "kind": st.kind, "state": stage_state(s), "status": st,
@@ -184,7 +184,6 @@ fn stage_summary(run: &RunDir, s: &StageData) -> Value {
         metrics.push(m);
     }
     v["metrics"] = Value::from(metrics);
-    let _ = run;
     v
 }
 
@@ -245,7 +244,7 @@ pub fn summary(run: &RunDir) -> Value {
         "repairs": run.status.repairs,
         "config": run.config.as_ref().map(|c| json!({ "file": c.file, "source": c.source, "overrides": c.overrides })),
         "dag": dag(run),
-        "stages": run.stages.iter().map(|s| stage_summary(run, s)).collect::<Vec<_>>(),
+        "stages": run.stages.iter().map(|s| stage_summary(s)).collect::<Vec<_>>(),
         "card": run.card,
     })
 }
