@@ -244,7 +244,7 @@ pub fn summary(run: &RunDir) -> Value {
         "repairs": run.status.repairs,
         "config": run.config.as_ref().map(|c| json!({ "file": c.file, "source": c.source, "overrides": c.overrides })),
         "dag": dag(run),
-        "stages": run.stages.iter().map(|s| stage_summary(s)).collect::<Vec<_>>(),
+        "stages": run.stages.iter().map(stage_summary).collect::<Vec<_>>(),
         "card": run.card,
     })
 }
