@@ -90,6 +90,22 @@ try {
     };
   });
   out.sequences = pick.rows;
+  // Filtering by status and sorting by a column.
+  if (pick.rows) {
+    const lastStage = await page.evaluate(() => window.MOGRAS_RUN.sequence_stages.at(-1));
+    const okFilter = status.stages.find((s) => s.name === lastStage);
+    await page.selectOption('#tab-sequences select', 'accepted');
+    const info = await page.textContent('#tab-sequences .controls .small');
+    const accepted = okFilter ? okFilter.done - okFilter.rejected : null;
+    check(info.startsWith(`${accepted} of ${pick.rows} shown`), `filtering by accepted shows "${info}", status.json has ${accepted} accepted`);
+    const statuses = await page.$$eval('table.items tbody tr', (trs) => trs.map((tr) => tr.dataset.status));
+    check(statuses.length > 0 && statuses.every((x) => x === 'accepted'), `the accepted filter shows rows of status ${[...new Set(statuses)].join(', ')}`);
+    await page.selectOption('#tab-sequences select', 'all');
+    await page.click('table.items th[data-col="sequence"]');
+    await page.click('table.items th[data-col="sequence"]');
+    const keys = await page.$$eval('table.items tbody tr td:first-child', (tds) => tds.map((td) => td.textContent));
+    check(keys.every((k, i) => i === 0 || keys[i - 1] >= k), 'sorting by sequence (twice: descending) does not order the rows');
+  }
 
   // Pixel variance of a screenshot of the viewer's canvas, decoded in the page.
   const variance = async (png) => page.evaluate(async (b64) => {
