@@ -148,7 +148,7 @@ function stages(el) {
       grid.appendChild(h('div', { class: 'panel' }, h('h3', {}, 'Wall time per task'),
         histogram({ edges: w.edges, ok: w.ok, rejected: w.rejected, unit: 'ms', log: w.edges[w.edges.length - 1] > 20 * Math.max(w.edges[0], 1e-3) }),
         h('p', { class: 'small' }, `n ${w.n} · total ${ms(w.sum_ms)} · p50 ${ms(w.p50)} · p95 ${ms(w.p95)} · max ${ms(w.max)}`)));
-      grid.appendChild(h('div', { class: 'panel' }, h('h3', {}, 'Slowest items'),
+      grid.appendChild(h('div', { class: 'panel auto' }, h('h3', {}, 'Slowest items'),
         h('table', { class: 'slow' }, h('tbody', {}, w.slowest.map((x) => h('tr', {}, h('td', { class: 'num' }, ms(x.wall_ms)), h('td', {}, x.outcome), h('td', { class: 'key' }, x.item)))))));
     }
     for (const m of st.metrics || []) {
