@@ -188,6 +188,20 @@ fn the_report_shows_what_the_run_directory_holds() {
     let executed: u64 = st.iter().map(|s| s["executed_last_run"].as_u64().unwrap()).sum();
     assert_eq!(bars as u64, executed);
 
+    // The decimated scene copies, where the run made them (the demo config's `collision` stage).
+    let full = data(&out.join("data/scene/0.js"));
+    assert_eq!(full["mesh"], "floors/scene.glb");
+    let small = d.join("report-decimated");
+    ok(mogras(&["report", s(&run), "--out", s(&small), "--scene-mesh", "decimated"]));
+    let dec = data(&small.join("data/scene/0.js"));
+    assert_eq!(dec["mesh"], "collision/collision.glb");
+    assert_eq!(dec["scene"], full["scene"]);
+    assert!(
+        dec["glb"]["n"].as_u64().unwrap() * 2 < full["glb"]["n"].as_u64().unwrap(),
+        "the decimated copy is smaller"
+    );
+    assert_eq!(dec["occupancy"], full["occupancy"], "the penetration colours use the same grid");
+
     // In the browser.
     let Some(check) = support::tool("MOGRAS_REPORT_CHECK", "the report's browser test") else { return };
     let chromium = std::env::var("MOGRAS_CHROMIUM").unwrap_or_else(|_| "/usr/bin/chromium".into());

@@ -30,6 +30,16 @@ pub struct ReportArgs {
     /// The pipeline config, when the run has no dataset card recording it (for the DAG's edges).
     #[arg(long)]
     pub config: Option<PathBuf>,
+    /// Which scene mesh the viewer draws: the prepared scene as the checks saw it, or its
+    /// decimated copy (`collision.glb`, about a quarter of the size) where the run made one.
+    #[arg(long, value_enum, default_value_t = SceneMesh::Full)]
+    pub scene_mesh: SceneMesh,
+}
+
+#[derive(Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum SceneMesh {
+    Full,
+    Decimated,
 }
 
 pub fn run(a: ReportArgs) -> i32 {
@@ -43,7 +53,9 @@ pub fn run(a: ReportArgs) -> i32 {
             None => None,
         };
         std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
-        site::build(&r, &a.out, a.body.as_deref(), compare)
+        let opts =
+            site::Options { body: a.body.as_deref(), compare, decimated_scenes: a.scene_mesh == SceneMesh::Decimated };
+        site::build(&r, &a.out, opts)
     })();
     match result {
         Ok(b) => {

@@ -235,8 +235,21 @@ fn npy_u8(bytes: &[u8], what: &str) -> Result<(Vec<usize>, Vec<u8>)> {
 }
 
 /// The scene file: its mesh (GLB, z up) and its occupancy grid, bit-packed.
-fn scene_payload(run: &RunDir, st: &StageData, scene: &str) -> Result<Value> {
-    let glb = run.part(st, scene, "scene.glb")?;
+fn scene_payload(run: &RunDir, st: &StageData, scene: &str, decimated: bool) -> Result<Value> {
+    // The decimated copy (`collision.glb`) of the first scene stage that made one, when asked.
+    let copy = decimated
+        .then(|| {
+            run.stages.iter().filter(|s| s.output_type() == Some("scene")).find_map(|s| {
+                s.item(scene).and_then(|i| i.parts.get("collision.glb")).map(|d| (s.status.name.clone(), d.clone()))
+            })
+        })
+        .flatten();
+    let (glb, mesh) = match copy {
+        Some((stage, digest)) => {
+            (run.blob(&digest, &format!("{stage}/{scene}/collision.glb"))?, format!("{stage}/collision.glb"))
+        }
+        None => (run.part(st, scene, "scene.glb")?, format!("{}/scene.glb", st.status.name)),
+    };
     let meta: Value = serde_json::from_slice(&run.part(st, scene, "scene.json")?)
         .with_context(|| format!("{}/{scene}/scene.json: not JSON", st.status.name))?;
     let occ_bytes = run.part(st, scene, "occupancy.npy")?;
@@ -249,7 +262,7 @@ fn scene_payload(run: &RunDir, st: &StageData, scene: &str) -> Result<Value> {
     }
     let g = &meta["occupancy"];
     Ok(json!({
-        "scene": scene,
+        "scene": scene, "mesh": mesh,
         "glb": packed(&glb, "u8", glb.len()),
         "occupancy": { "min": g["min"], "spacing": g["spacing"], "dims": g["dims"], "shape": shape, "bits": packed(&bits, "u8", bits.len()) },
     }))
@@ -382,7 +395,18 @@ fn dir_size(d: &Path) -> u64 {
 }
 
 /// Writes the whole report of `run` into `out`.
-pub fn build(run: &RunDir, out: &Path, body_path: Option<&Path>, compare: Option<Value>) -> Result<Built> {
+/// What `build` writes besides the run's own data.
+pub struct Options<'a> {
+    /// The body model file (default: the one the run's memo names).
+    pub body: Option<&'a Path>,
+    /// The comparison with another run (`diff::diff`).
+    pub compare: Option<Value>,
+    /// Scenes drawn from their decimated copy (`collision.glb`) where the run made one.
+    pub decimated_scenes: bool,
+}
+
+pub fn build(run: &RunDir, out: &Path, opts: Options<'_>) -> Result<Built> {
+    let Options { body: body_path, compare, decimated_scenes } = opts;
     let data = out.join("data");
     if data.exists() {
         // Only a previous report's data folder is replaced.
@@ -494,7 +518,7 @@ pub fn build(run: &RunDir, out: &Path, body_path: Option<&Path>, compare: Option
             .par_iter()
             .enumerate()
             .map(|(i, sc)| {
-                let r = scene_payload(run, st, sc)
+                let r = scene_payload(run, st, sc, decimated_scenes)
                     .and_then(|p| write_script(&data.join("scene").join(format!("{i}.js")), &format!("scene/{i}"), &p));
                 (sc.to_string(), r)
             })

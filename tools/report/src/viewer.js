@@ -183,7 +183,15 @@ export class Viewer {
       objectFile ? sceneData(objectFile) : null,
     ]);
     this.sceneInfo = scene; this.objectInfo = object;
-    if (scene) group.add(await parseGlb(scene.glbBytes));
+    if (scene) {
+      const mesh = await parseGlb(scene.glbBytes);
+      // A decimated copy carries no colours and its triangles' winding is not consistent
+      // enough for smooth normals: drawn in one grey with face normals.
+      if (/collision\.glb$/.test(scene.mesh || '')) {
+        mesh.traverse((n) => { if (n.isMesh) n.material = new THREE.MeshStandardMaterial({ color: 0xb8bcc4, flatShading: true }); });
+      }
+      group.add(mesh);
+    }
     const pose = seq.object_pose || { translation: [0, 0, 0], yaw: 0 };
     this.objPose = pose;
     if (object) {
