@@ -161,34 +161,37 @@ const TABLE_43: [(&str, &str); 10] = [
     ("foot_skate_cm", "foot skate cm"),
 ];
 
-/// The worst-frame measures: column, what it is, and the `pen_filter` param that bounds it.
-const WORST: [(&str, &str, Option<&str>); 10] = [
+/// A thresholded column `c` is bounded by the `pen_filter` param `max_c`.
+const PARAM: bool = true;
+
+/// The worst-frame measures: column, what it is, and whether the filter thresholds it.
+const WORST: [(&str, &str, bool); 10] = [
     (
         "walk_scene_penetration_max_pct",
         "walk: body vertices in occupied voxels, worst frame, %",
-        Some("max_scene_frame_pct"),
+        PARAM,
     ),
-    ("transition_scene_penetration_max_pct", "transition: the same, %", Some("max_scene_frame_pct")),
-    ("held_scene_penetration_max_pct", "held grasp: the same, %", Some("max_scene_frame_pct")),
+    ("transition_scene_penetration_max_pct", "transition: the same, %", PARAM),
+    ("held_scene_penetration_max_pct", "held grasp: the same, %", PARAM),
     (
         "transition_object_penetration_hand_max_pct",
         "transition: grasping hand's vertices inside the object, worst frame, %",
-        Some("max_hand_in_object_pct"),
+        PARAM,
     ),
-    ("held_object_penetration_hand_max_pct", "held grasp: the same, %", Some("max_hand_in_object_pct")),
-    ("object_penetration_depth_max_cm", "deepest body vertex inside the object, cm", Some("max_object_depth_cm")),
+    ("held_object_penetration_hand_max_pct", "held grasp: the same, %", PARAM),
+    ("object_penetration_depth_max_cm", "deepest body vertex inside the object, cm", PARAM),
     (
         "scene_penetration_depth_max_cm",
         "largest distance of a body vertex in an occupied voxel to the nearest occupying surface, cm",
-        None,
+        false,
     ),
-    ("floor_penetration_max_cm", "deepest foot vertex below the floor, cm", Some("max_floor_depth_cm")),
+    ("floor_penetration_max_cm", "deepest foot vertex below the floor, cm", PARAM),
     (
         "foot_skate_max_cm",
         "transition and held grasp: largest travel between two frames of the foot vertices within 3 cm of the floor, cm",
-        Some("max_foot_skate_frame_cm"),
+        PARAM,
     ),
-    ("root_step_max_m", "largest root step between frames, m (threshold per frame at 30 fps)", Some("max_root_step_m")),
+    ("root_step_max_m", "largest root step between frames, m (threshold per frame at 30 fps)", PARAM),
 ];
 
 /// The checks of `pen_filter`'s rejections (`column = value > threshold, ...`) and how many
@@ -596,7 +599,8 @@ fn card(p: &ExportParams, task: &TaskCtx<'_>, rows: &[CardRow<'_>]) -> String {
         .and_then(|st| st.iter().find(|x| x["kind"] == "pen_filter"))
         .map(|x| x["params"].clone())
         .unwrap_or(serde_json::Value::Null);
-    let threshold = |param: Option<&str>| match param.and_then(|p| filter_params[p].as_f64()) {
+    // The column `c` is bounded by the param `max_c` (none when unset or not a number).
+    let threshold = |col: &str| match filter_params[format!("max_{col}")].as_f64() {
         Some(t) => format!("≤ {t}"),
         None => "none".to_string(),
     };
@@ -616,19 +620,18 @@ fn card(p: &ExportParams, task: &TaskCtx<'_>, rows: &[CardRow<'_>]) -> String {
                 None => "- | -".to_string(),
             })
             .collect();
-        let _ = writeln!(s, "| `{col}`: {what} | {} | {} |", threshold(*param), cells.join(" | "));
+        let t = if *param { threshold(col) } else { "none".to_string() };
+        let _ = writeln!(s, "| `{col}`: {what} | {t} | {} |", cells.join(" | "));
     }
     let f = &info["filter"];
     if let (Some(acc), Some(rej)) = (f["accepted"].as_u64(), f["rejected"].as_u64()) {
         let seen = acc + rej;
         let share = |n: u64| if seen == 0 { 0.0 } else { 100.0 * n as f64 / seen as f64 };
         let _ = writeln!(s, "\n## What the filter rejected\n\nOf {seen} sequences filtered, {acc} accepted and {rej} rejected ({:.1} %). Per check, the sequences that failed it (a sequence failing several counts under each):\n\n| check | threshold | rejected | % of filtered |\n|---|---|---:|---:|", share(rej));
-        let params: BTreeMap<&str, Option<&str>> =
-            WORST.iter().map(|w| (w.0, w.2)).chain([("jerk", Some("max_jerk"))]).collect();
         if let Some(by) = f["by_check"].as_object() {
             for (check, n) in by {
                 let n = n.as_u64().unwrap_or(0);
-                let t = threshold(params.get(check.as_str()).copied().flatten());
+                let t = threshold(check);
                 let _ = writeln!(s, "| `{check}` | {t} | {n} | {:.1} |", share(n));
             }
         }

@@ -135,8 +135,11 @@ pub struct Measures {
 /// The thresholds (`pen_filter`'s params).
 #[derive(Clone, Debug, PartialEq)]
 pub struct Thresholds {
-    pub max_scene_frame_pct: f64,
-    pub max_hand_in_object_pct: f64,
+    pub max_walk_scene_pct: f64,
+    pub max_transition_scene_pct: f64,
+    pub max_held_scene_pct: f64,
+    pub max_transition_hand_in_object_pct: f64,
+    pub max_held_hand_in_object_pct: f64,
     pub max_object_depth_cm: f64,
     pub max_floor_depth_cm: f64,
     pub max_foot_skate_frame_cm: f64,
@@ -279,15 +282,15 @@ impl Measures {
     /// (`NaN`) passes.
     pub fn checks(&self, t: &Thresholds, fps: f64) -> Vec<(&'static str, f64, f64)> {
         vec![
-            ("walk_scene_penetration_max_pct", self.walk_scene.max, t.max_scene_frame_pct),
-            ("transition_scene_penetration_max_pct", self.transition_scene.max, t.max_scene_frame_pct),
-            ("held_scene_penetration_max_pct", self.held_scene.max, t.max_scene_frame_pct),
+            ("walk_scene_penetration_max_pct", self.walk_scene.max, t.max_walk_scene_pct),
+            ("transition_scene_penetration_max_pct", self.transition_scene.max, t.max_transition_scene_pct),
+            ("held_scene_penetration_max_pct", self.held_scene.max, t.max_held_scene_pct),
             (
                 "transition_object_penetration_hand_max_pct",
                 self.transition_hand_in_object.max,
-                t.max_hand_in_object_pct,
+                t.max_transition_hand_in_object_pct,
             ),
-            ("held_object_penetration_hand_max_pct", self.held_hand_in_object.max, t.max_hand_in_object_pct),
+            ("held_object_penetration_hand_max_pct", self.held_hand_in_object.max, t.max_held_hand_in_object_pct),
             ("object_penetration_depth_max_cm", self.object_depth_max_cm, t.max_object_depth_cm),
             ("floor_penetration_max_cm", self.floor_depth_max_cm, t.max_floor_depth_cm),
             ("foot_skate_max_cm", self.foot_skate_max_cm, t.max_foot_skate_frame_cm),
@@ -323,8 +326,11 @@ mod tests {
 
     fn thresholds() -> Thresholds {
         Thresholds {
-            max_scene_frame_pct: 2.0,
-            max_hand_in_object_pct: 2.0,
+            max_walk_scene_pct: 2.0,
+            max_transition_scene_pct: 2.0,
+            max_held_scene_pct: 2.0,
+            max_transition_hand_in_object_pct: 2.0,
+            max_held_hand_in_object_pct: 2.0,
             max_object_depth_cm: 0.5,
             max_floor_depth_cm: 1.0,
             max_foot_skate_frame_cm: 1.0,

@@ -36,23 +36,27 @@ use items::{Motion, PlacementRow, SequenceKey};
 #[serde(deny_unknown_fields, default)]
 pub struct PenFilterParams {
     pub model_file: String,
-    /// Largest share of body vertices in occupied voxels at any frame of any segment, %.
-    pub max_scene_frame_pct: f64,
-    /// Largest share of the grasping hand's vertices inside the object at any frame of the
-    /// transition or the held grasp, %.
-    pub max_hand_in_object_pct: f64,
+    /// Each threshold is named `max_` and the column it bounds. Body vertices in occupied
+    /// voxels at the worst frame of each segment, %.
+    pub max_walk_scene_penetration_max_pct: f64,
+    pub max_transition_scene_penetration_max_pct: f64,
+    pub max_held_scene_penetration_max_pct: f64,
+    /// The grasping hand's vertices inside the object at the worst frame of the transition and
+    /// of the held grasp, % of the hand's vertices.
+    pub max_transition_object_penetration_hand_max_pct: f64,
+    pub max_held_object_penetration_hand_max_pct: f64,
     /// Deepest body vertex inside the object, cm.
-    pub max_object_depth_cm: f64,
+    pub max_object_penetration_depth_max_cm: f64,
     /// Deepest foot vertex below the floor, cm.
-    pub max_floor_depth_cm: f64,
-    /// Largest horizontal travel of a foot in contact between two frames, cm.
-    pub max_foot_skate_frame_cm: f64,
+    pub max_floor_penetration_max_cm: f64,
+    /// Largest travel of a foot's touching vertices between two frames (transition and held), cm.
+    pub max_foot_skate_max_cm: f64,
     /// Largest root step between frames at 30 fps, m (scaled to the sequence's frame rate).
-    pub max_root_step_m: f64,
+    pub max_root_step_max_m: f64,
     /// Mean jerk of the body joints, m/s³.
     pub max_jerk: f64,
     /// Largest foot skate over the walk, cm: the source clip's own (none: reported only).
-    pub max_walk_foot_skate_frame_cm: Option<f64>,
+    pub max_walk_foot_skate_max_cm: Option<f64>,
     /// The thesis's floor penetration counts foot vertices more than this below the floor.
     pub floor_tolerance_m: f64,
     pub contact_height_m: f64,
@@ -65,14 +69,17 @@ impl Default for PenFilterParams {
     fn default() -> Self {
         PenFilterParams {
             model_file: "SMPLX_NEUTRAL.npz".into(),
-            max_scene_frame_pct: 2.0,
-            max_hand_in_object_pct: 2.0,
-            max_object_depth_cm: 0.5,
-            max_floor_depth_cm: 1.0,
-            max_foot_skate_frame_cm: 1.0,
-            max_root_step_m: 0.1,
+            max_walk_scene_penetration_max_pct: 2.0,
+            max_transition_scene_penetration_max_pct: 2.0,
+            max_held_scene_penetration_max_pct: 2.0,
+            max_transition_object_penetration_hand_max_pct: 2.0,
+            max_held_object_penetration_hand_max_pct: 2.0,
+            max_object_penetration_depth_max_cm: 0.5,
+            max_floor_penetration_max_cm: 1.0,
+            max_foot_skate_max_cm: 1.0,
+            max_root_step_max_m: 0.1,
             max_jerk: 500.0,
-            max_walk_foot_skate_frame_cm: None,
+            max_walk_foot_skate_max_cm: None,
             floor_tolerance_m: 0.01,
             contact_height_m: 0.03,
             contact_speed_mps: 0.25,
@@ -84,14 +91,17 @@ impl Default for PenFilterParams {
 impl PenFilterParams {
     fn thresholds(&self) -> Thresholds {
         Thresholds {
-            max_scene_frame_pct: self.max_scene_frame_pct,
-            max_hand_in_object_pct: self.max_hand_in_object_pct,
-            max_object_depth_cm: self.max_object_depth_cm,
-            max_floor_depth_cm: self.max_floor_depth_cm,
-            max_foot_skate_frame_cm: self.max_foot_skate_frame_cm,
-            max_root_step_m: self.max_root_step_m,
+            max_walk_scene_pct: self.max_walk_scene_penetration_max_pct,
+            max_transition_scene_pct: self.max_transition_scene_penetration_max_pct,
+            max_held_scene_pct: self.max_held_scene_penetration_max_pct,
+            max_transition_hand_in_object_pct: self.max_transition_object_penetration_hand_max_pct,
+            max_held_hand_in_object_pct: self.max_held_object_penetration_hand_max_pct,
+            max_object_depth_cm: self.max_object_penetration_depth_max_cm,
+            max_floor_depth_cm: self.max_floor_penetration_max_cm,
+            max_foot_skate_frame_cm: self.max_foot_skate_max_cm,
+            max_root_step_m: self.max_root_step_max_m,
             max_jerk: self.max_jerk,
-            max_walk_foot_skate_frame_cm: self.max_walk_foot_skate_frame_cm,
+            max_walk_foot_skate_frame_cm: self.max_walk_foot_skate_max_cm,
         }
     }
 }
@@ -172,22 +182,22 @@ impl Stage for PenFilter {
             output: "sequence",
             metrics: vec![
                 Metric::new("walk_scene_penetration_mean_pct", MetricType::F64, "%", "walk: body vertices in occupied voxels, mean over its frames"),
-                Metric::new("walk_scene_penetration_max_pct", MetricType::F64, "%", "walk: body vertices in occupied voxels, worst frame (threshold max_scene_frame_pct)"),
+                Metric::new("walk_scene_penetration_max_pct", MetricType::F64, "%", "walk: body vertices in occupied voxels, worst frame "),
                 Metric::new("transition_scene_penetration_mean_pct", MetricType::F64, "%", "transition: body vertices in occupied voxels, mean over its frames"),
-                Metric::new("transition_scene_penetration_max_pct", MetricType::F64, "%", "transition: body vertices in occupied voxels, worst frame (threshold max_scene_frame_pct)"),
+                Metric::new("transition_scene_penetration_max_pct", MetricType::F64, "%", "transition: body vertices in occupied voxels, worst frame "),
                 Metric::new("held_scene_penetration_mean_pct", MetricType::F64, "%", "held grasp: body vertices in occupied voxels, mean over its frames"),
-                Metric::new("held_scene_penetration_max_pct", MetricType::F64, "%", "held grasp: body vertices in occupied voxels, worst frame (threshold max_scene_frame_pct)"),
+                Metric::new("held_scene_penetration_max_pct", MetricType::F64, "%", "held grasp: body vertices in occupied voxels, worst frame "),
                 Metric::new("transition_object_penetration_hand_mean_pct", MetricType::F64, "%", "transition: grasping hand's vertices inside the object, mean over its frames"),
-                Metric::new("transition_object_penetration_hand_max_pct", MetricType::F64, "%", "transition: grasping hand's vertices inside the object, worst frame (threshold max_hand_in_object_pct)"),
+                Metric::new("transition_object_penetration_hand_max_pct", MetricType::F64, "%", "transition: grasping hand's vertices inside the object, worst frame "),
                 Metric::new("held_object_penetration_hand_mean_pct", MetricType::F64, "%", "held grasp: grasping hand's vertices inside the object, mean over its frames"),
-                Metric::new("held_object_penetration_hand_max_pct", MetricType::F64, "%", "held grasp: grasping hand's vertices inside the object, worst frame (threshold max_hand_in_object_pct)"),
-                Metric::new("object_penetration_depth_max_cm", MetricType::F64, "cm", "deepest body vertex inside the object over the sequence (threshold max_object_depth_cm)"),
+                Metric::new("held_object_penetration_hand_max_pct", MetricType::F64, "%", "held grasp: grasping hand's vertices inside the object, worst frame "),
+                Metric::new("object_penetration_depth_max_cm", MetricType::F64, "cm", "deepest body vertex inside the object over the sequence"),
                 Metric::new("scene_penetration_depth_max_cm", MetricType::F64, "cm", "largest distance from a body vertex in an occupied voxel to the nearest occupying surface (no threshold)"),
-                Metric::new("floor_penetration_max_cm", MetricType::F64, "cm", "deepest foot vertex below the floor (threshold max_floor_depth_cm)"),
-                Metric::new("foot_skate_max_cm", MetricType::F64, "cm", "transition and held grasp: largest mean horizontal travel between two frames of the foot vertices within contact_height_m of the floor in both (threshold max_foot_skate_frame_cm)"),
+                Metric::new("floor_penetration_max_cm", MetricType::F64, "cm", "deepest foot vertex below the floor"),
+                Metric::new("foot_skate_max_cm", MetricType::F64, "cm", "transition and held grasp: largest mean horizontal travel between two frames of the foot vertices within contact_height_m of the floor in both"),
                 Metric::new("foot_skate_max_frame", MetricType::I64, "", "the frame of foot_skate_max_cm"),
-                Metric::new("walk_foot_skate_max_cm", MetricType::F64, "cm", "the same over the walk: the source clip's own skating (threshold max_walk_foot_skate_frame_cm, none by default)"),
-                Metric::new("root_step_max_m", MetricType::F64, "m", "largest root step between frames (threshold max_root_step_m at 30 fps)"),
+                Metric::new("walk_foot_skate_max_cm", MetricType::F64, "cm", "the same over the walk: the source clip's own skating (no threshold by default)"),
+                Metric::new("root_step_max_m", MetricType::F64, "m", "largest root step between frames"),
                 Metric::new("scene_penetration_pct", MetricType::F64, "%", "thesis table 4.3: body vertices in occupied voxels, mean over all frames"),
                 Metric::new("scene_penetration_max_pct", MetricType::F64, "%", "the same, worst frame of the whole sequence"),
                 Metric::new("object_penetration_pct", MetricType::F64, "%", "thesis table 4.3: body vertices inside the object, mean over all frames"),
@@ -199,7 +209,7 @@ impl Stage for PenFilter {
                 Metric::new("object_contact_recall", MetricType::F64, "", "body-object contacts over the held grasp frames against the grasp's intended contacts"),
                 Metric::new("object_contact_f1", MetricType::F64, "", "thesis table 4.3: body-object contacts over the held grasp frames against the grasp's intended contacts"),
                 Metric::new("foot_skate_cm", MetricType::F64, "cm", "thesis table 4.3: mean horizontal foot travel per frame in contact (low and slower than contact_speed_mps)"),
-                Metric::new("jerk", MetricType::F64, "m/s^3", "mean norm of the third difference of the body joints (threshold max_jerk)"),
+                Metric::new("jerk", MetricType::F64, "m/s^3", "mean norm of the third difference of the body joints"),
                 Metric::new("max_root_step_m", MetricType::F64, "m", "largest root step between frames (as root_step_max_m)"),
                 Metric::new("frames", MetricType::I64, "", "frames"),
                 Metric::new("end_distance_m", MetricType::F64, "m", "from walk_align: last-frame pelvis to object, xy"),
