@@ -1,6 +1,6 @@
 """Recomputes the worst-frame quality columns of an exported dataset by an independent path.
 
-usage: check_quality.py DATASET_DIR MODEL.npz [--voxel M] [--max N] [--json]
+usage: check_quality.py DATASET_DIR MODEL.npz [--voxel M] [--max N] [--segments T,H] [--hand SIDE] [--json]
 
 Shares no code with the stages: the body is posed by the numpy SMPL-X forward pass of
 examples/read_dataset.py (with pose correctives); the grasping hand is the set of vertices whose
@@ -12,6 +12,11 @@ scene's occupancy is rebuilt from the exported scene GLB by sampling every occup
 grid (`--voxel` voxels, the run's `voxel_m`, from the scene's bounding-box minimum, z from 0 to
 2.2 m) and filling every
 voxel below an occupied one.
+
+A dataset exported before these columns existed (no `walk_frames`, `hand`, ... in its
+sequences table) is measured all the same, with the transition and hold lengths of
+`--segments` and the hand of `--hand`, and nothing to compare: the summary is then the
+independent figures alone.
 
 For every sequence it compares, with the tolerances below, the sequences table's
 held/transition hand-in-object share (worst frame), the deepest vertex inside the object, and
@@ -144,6 +149,8 @@ def main():
     ap.add_argument("model")
     ap.add_argument("--voxel", type=float, default=0.02, help="occupancy voxel of the run (its voxel_m), m")
     ap.add_argument("--max", type=int, default=0, help="check at most this many sequences per split (0: all)")
+    ap.add_argument("--segments", default="30,10", help="transition,hold frames where the table has no segment columns")
+    ap.add_argument("--hand", default="right", help="the grasping hand where the table has no hand column")
     ap.add_argument("--json", action="store_true")
     a = ap.parse_args()
     model = dict(np.load(a.model, allow_pickle=False))
@@ -167,8 +174,11 @@ def main():
             opos, otri, _ = glb_mesh(os.path.join(sp, "objects", s["object"] + ".glb"))
             R, t = rot_z(s["object_yaw"]), np.array(s["object_translation"])
             obj_tris = (opos @ R.T + t)[otri]
-            hand = hands[s["hand"]] if s["hand"] in hands else np.concatenate([hands["left"], hands["right"]])
-            w, tr = s["walk_frames"], s["transition_frames"]
+            side = s.get("hand", a.hand)
+            hand = hands[side] if side in hands else np.concatenate([hands["left"], hands["right"]])
+            seg_t, seg_h = (int(x) for x in a.segments.split(","))
+            w = s["walk_frames"] if s.get("walk_frames") is not None else len(fr) - seg_t - seg_h
+            tr = s["transition_frames"] if s.get("transition_frames") is not None else seg_t
             segs = {"walk": range(0, w), "transition": range(w, w + tr), "held": range(w + tr, len(fr))}
             share = {k: [] for k in segs}
             hand_share = {"transition": [], "held": []}
@@ -194,7 +204,9 @@ def main():
             row = {"sequence_id": s["sequence_id"], "split": split}
             for k, v in got.items():
                 tol = TOL_DEPTH_CM if k.endswith("_cm") else TOL_SHARE
-                row[k] = (round(v, 4), s[k])
+                row[k] = (round(v, 4), s.get(k))
+                if k not in s:
+                    continue
                 if s[k] is None or abs(v - s[k]) > tol:
                     bad.append(f"{s['sequence_id']}: {k}: independent {v:.4f}, audit {s[k]} (tolerance {tol})")
             rows.append(row)
@@ -202,9 +214,13 @@ def main():
     for k in rows[0] if rows else []:
         if k in ("sequence_id", "split"):
             continue
+        ind = np.array([r[k][0] for r in rows])
+        entry = {"independent_mean": float(ind.mean()), "independent_p90": float(np.percentile(ind, 90)), "independent_max": float(ind.max())}
         d = [abs(r[k][0] - r[k][1]) for r in rows if r[k][1] is not None]
-        summary[k] = {"independent_mean": float(np.mean([r[k][0] for r in rows])), "audit_mean": float(np.mean([r[k][1] for r in rows])),
-                      "largest_difference": float(max(d)), "independent_max": float(max(r[k][0] for r in rows))}
+        if d:
+            entry["audit_mean"] = float(np.mean([r[k][1] for r in rows if r[k][1] is not None]))
+            entry["largest_difference"] = float(max(d))
+        summary[k] = entry
     if a.json:
         print(json.dumps({"sequences": len(rows), "summary": summary, "disagreements": bad}, indent=1))
     else:
