@@ -168,15 +168,7 @@ fn sequence_payload(run: &RunDir, chain: &[&StageData], s: &Seq, placement: Opti
         let (transl, w) = t.f32_vecs("transl")?;
         anyhow::ensure!(w == 3, "{}/{}/motion.parquet: transl is not a 3-vector", st.status.name, s.key);
         let mut pose = vec![0f32; n * 165];
-        for (name, off, w) in [
-            ("global_orient", 0, 3),
-            ("body_pose", 3, 63),
-            ("jaw_pose", 66, 3),
-            ("leye_pose", 69, 3),
-            ("reye_pose", 72, 3),
-            ("left_hand_pose", 75, 45),
-            ("right_hand_pose", 120, 45),
-        ] {
+        for (name, off, w) in items::motion::POSE_PARAMS {
             let (vals, width) = t.f32_vecs(name)?;
             anyhow::ensure!(
                 width == w,

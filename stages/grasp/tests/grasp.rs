@@ -55,6 +55,12 @@ fn object(name: &str, at: [f32; 3]) -> ObjectGeom {
     ObjectGeom::placed(&m.positions, &m.triangles, at, 0.3).expect("object")
 }
 
+/// The grasp of `obj` in `scene` from the pose, with the default settings.
+fn grasp_in(b: &Body, obj: &ObjectGeom, scene: &SceneGeom, pose: [f64; 165], transl: [f64; 3]) -> Outcome {
+    let world = World { model: &b.model, shaped: &b.shaped, parts: &b.parts, object: obj, scene };
+    synthesize(&world, pose, transl, &GraspSettings::default()).unwrap()
+}
+
 fn no_floor_below(_: f32, _: f32) -> Option<f32> {
     Some(0.0)
 }
@@ -129,13 +135,7 @@ fn a_grasp_whose_only_approach_is_blocked_by_a_shelf_is_rejected() {
     let inside = move |p: [f32; 3]| panels.iter().any(|(lo, hi)| (0..3).all(|k| p[k] >= lo[k] && p[k] <= hi[k]));
     let scene = SceneGeom { occupied: &inside, floor: &no_floor_below, sdf: Some(&sdf) };
     let obj = object("can", [cx, cy, z0]);
-    let out = synthesize(
-        &World { model: &b.model, shaped: &b.shaped, parts: &b.parts, object: &obj, scene: &scene },
-        pose,
-        transl,
-        &GraspSettings::default(),
-    )
-    .unwrap();
+    let out = grasp_in(b, &obj, &scene, pose, transl);
     match out {
         Outcome::Rejected { reason, .. } => {
             assert!(reason.contains("blocked by the scene"), "{reason}");
@@ -150,14 +150,7 @@ fn a_grasp_whose_only_approach_is_blocked_by_a_shelf_is_rejected() {
     let sdf = SignedDistance::new(&open.positions, &open.triangles);
     let inside = move |p: [f32; 3]| panels[..4].iter().any(|(lo, hi)| (0..3).all(|k| p[k] >= lo[k] && p[k] <= hi[k]));
     let scene = SceneGeom { occupied: &inside, floor: &no_floor_below, sdf: Some(&sdf) };
-    match synthesize(
-        &World { model: &b.model, shaped: &b.shaped, parts: &b.parts, object: &obj, scene: &scene },
-        pose,
-        transl,
-        &GraspSettings::default(),
-    )
-    .unwrap()
-    {
+    match grasp_in(b, &obj, &scene, pose, transl) {
         Outcome::Accepted(g) => assert!(g.metrics.scene_penetration_pct <= 3.0, "{:?}", g.metrics),
         Outcome::Rejected { reason, .. } => panic!("the open shelf was rejected: {reason}"),
     }
@@ -363,14 +356,7 @@ fn a_bowl_on_a_table_is_grasped_by_its_rim() {
     let sdf = SignedDistance::new(&mesh.positions, &mesh.triangles);
     let inside = move |p: [f32; 3]| table.iter().any(|(lo, hi)| (0..3).all(|k| p[k] >= lo[k] && p[k] <= hi[k]));
     let scene = SceneGeom { occupied: &inside, floor: &no_floor_below, sdf: Some(&sdf) };
-    let g = match synthesize(
-        &World { model: &b.model, shaped: &b.shaped, parts: &b.parts, object: &obj, scene: &scene },
-        pose,
-        transl,
-        &GraspSettings::default(),
-    )
-    .unwrap()
-    {
+    let g = match grasp_in(b, &obj, &scene, pose, transl) {
         Outcome::Accepted(g) => g,
         Outcome::Rejected { reason, metrics } => panic!("the bowl was rejected: {reason} ({metrics:?})"),
     };
@@ -429,13 +415,7 @@ fn an_approach_through_a_thick_cabinet_is_blocked() {
     let occupied = move |p: [f32; 3]| (0..3).all(|k| p[k] >= lo[k] && p[k] <= hi[k]);
     let scene = SceneGeom { occupied: &occupied, floor: &no_floor_below, sdf: Some(&sdf) };
     let obj = object("can", c);
-    let out = synthesize(
-        &World { model: &b.model, shaped: &b.shaped, parts: &b.parts, object: &obj, scene: &scene },
-        pose,
-        transl,
-        &GraspSettings::default(),
-    )
-    .unwrap();
+    let out = grasp_in(b, &obj, &scene, pose, transl);
     match out {
         Outcome::Rejected { reason, .. } => assert!(reason.contains("blocked by the scene"), "{reason}"),
         Outcome::Accepted(g) => panic!("a grasp inside a solid cabinet was accepted: {:?}", g.metrics),

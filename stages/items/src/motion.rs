@@ -5,6 +5,17 @@ use pipeline::table::{Cell, ColumnType, Field, Table, TableBuilder, TableSchema}
 /// Number of shape coefficients stored per frame (AMASS SMPL-X files carry 16).
 pub const BETAS: usize = 16;
 
+/// The SMPL-X pose parameters of a 165-value full pose: (name, offset, width).
+pub const POSE_PARAMS: [(&str, usize, usize); 7] = [
+    ("global_orient", 0, 3),
+    ("body_pose", 3, 63),
+    ("jaw_pose", 66, 3),
+    ("leye_pose", 69, 3),
+    ("reye_pose", 72, 3),
+    ("left_hand_pose", 75, 45),
+    ("right_hand_pose", 120, 45),
+];
+
 /// The `smplx_motion` table: a motion in the scene (or AMASS) frame, z up.
 pub fn motion_schema() -> TableSchema {
     let f = |name: &str, n: usize, desc: &str| Field::new(name, ColumnType::F32Vec(n), desc).unit("rad").frame("z up");
@@ -98,18 +109,10 @@ impl Motion {
         let n = t.rows();
         let times = t.f64s("time_s")?;
         let fps = if n > 1 && times[1] > times[0] { 1.0 / (times[1] - times[0]) } else { 30.0 };
-        let cols: Vec<(Vec<f32>, usize, usize)> = [
-            ("global_orient", 0, 3),
-            ("body_pose", 3, 63),
-            ("jaw_pose", 66, 3),
-            ("leye_pose", 69, 3),
-            ("reye_pose", 72, 3),
-            ("left_hand_pose", 75, 45),
-            ("right_hand_pose", 120, 45),
-        ]
-        .iter()
-        .map(|(name, off, w)| Ok((t.f32_vecs(name)?, *off, *w)))
-        .collect::<anyhow::Result<_>>()?;
+        let cols: Vec<(Vec<f32>, usize, usize)> = POSE_PARAMS
+            .iter()
+            .map(|(name, off, w)| Ok((t.f32_vecs(name)?, *off, *w)))
+            .collect::<anyhow::Result<_>>()?;
         let tr = t.f32_vecs("transl")?;
         let be = t.f32_vecs("betas")?;
         let mut poses = vec![[0f32; 165]; n];
