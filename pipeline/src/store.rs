@@ -7,8 +7,12 @@
 //! - `tmp/`: files being written (never read);
 //! - `index/`, `audit/`, `status*.json`, `memo/`: summaries rewritten by every run.
 //!
-//! Every write goes to `tmp/`, is fsynced and renamed into place, so a killed process never
-//! leaves a half-written file where a reader can see it.
+//! Every write goes to `tmp/` under a name no other writer uses (host, process id, a random
+//! part and a counter: several nodes may write one run directory on a shared file system),
+//! is fsynced, renamed into place, and the destination folder is fsynced, so a killed process
+//! or a lost node never leaves a half-written file where a reader can see it. Writers of the
+//! same artifact or manifest write the same bytes (content addressing, deterministic stages),
+//! so whichever rename lands last is equally right.
 
 use std::collections::BTreeMap;
 use std::fs;
@@ -85,6 +89,34 @@ pub fn result_digest(
 
 static TMP_COUNTER: AtomicU64 = AtomicU64::new(0);
 
+/// This process's prefix for temporary names: host, pid and a random part (pids repeat across
+/// the nodes of a cluster and after a reboot; the random part tells apart two processes that
+/// got the same pid on hosts of the same name).
+fn tmp_prefix() -> &'static str {
+    static PREFIX: std::sync::OnceLock<String> = std::sync::OnceLock::new();
+    PREFIX.get_or_init(|| {
+        let host: String = host_name().chars().map(|c| if c.is_ascii_alphanumeric() { c } else { '_' }).collect();
+        format!("{host}-{}-{:016x}", std::process::id(), rand::random::<u64>())
+    })
+}
+
+/// The host's name (`gethostname`), or `unknown-host`.
+pub fn host_name() -> String {
+    let mut buf = [0u8; 256];
+    // SAFETY: the buffer is valid for its length; gethostname writes at most that many bytes.
+    let rc = unsafe { libc::gethostname(buf.as_mut_ptr().cast(), buf.len()) };
+    let end = buf.iter().position(|&b| b == 0).unwrap_or(buf.len());
+    match std::str::from_utf8(&buf[..end]) {
+        Ok(h) if rc == 0 && !h.is_empty() => h.to_string(),
+        _ => "unknown-host".to_string(),
+    }
+}
+
+/// Fsyncs a folder, so that a rename into it survives a crash of the node.
+fn sync_dir(dir: &Path) -> std::io::Result<()> {
+    fs::File::open(dir)?.sync_all()
+}
+
 /// Handle on a run directory.
 #[derive(Clone, Debug)]
 pub struct Store {
@@ -113,13 +145,18 @@ impl Store {
         self.root.join("actions").join(&action[..2]).join(format!("{action}.json"))
     }
 
-    /// Writes `bytes` to `path` through a temporary file, fsync and rename.
+    /// Writes `bytes` to `path` through a temporary file: write, fsync the file, rename, fsync
+    /// the destination folder (a new folder is fsynced into its parent too).
     pub fn write_atomic(&self, path: &Path, bytes: &[u8]) -> Result<(), StoreError> {
-        if let Some(parent) = path.parent() {
+        let parent = path.parent().unwrap_or(Path::new("."));
+        if !parent.is_dir() {
             fs::create_dir_all(parent).map_err(|e| StoreError::io(parent, e))?;
+            if let Some(grand) = parent.parent() {
+                sync_dir(grand).map_err(|e| StoreError::io(grand, e))?;
+            }
         }
         let n = TMP_COUNTER.fetch_add(1, Ordering::Relaxed);
-        let tmp = self.root.join("tmp").join(format!("{}-{n}.tmp", std::process::id()));
+        let tmp = self.root.join("tmp").join(format!("{}-{n}.tmp", tmp_prefix()));
         {
             let mut f = fs::File::create(&tmp).map_err(|e| StoreError::io(&tmp, e))?;
             f.write_all(bytes).map_err(|e| StoreError::io(&tmp, e))?;
@@ -128,7 +165,8 @@ impl Store {
         fs::rename(&tmp, path).map_err(|e| {
             let _ = fs::remove_file(&tmp);
             StoreError::io(path, e)
-        })
+        })?;
+        sync_dir(parent).map_err(|e| StoreError::io(parent, e))
     }
 
     /// [`Store::write_atomic`], skipped when the file already holds exactly these bytes (a
@@ -279,6 +317,59 @@ mod tests {
         assert!(s.verify_blob(&p).is_err());
         assert!(!path.exists(), "a corrupt artifact is removed");
         let _ = fs::remove_dir_all(&d);
+    }
+
+    /// Metrics pass through manifests as JSON: a cached task's metrics must be exactly those of
+    /// the execution (serde_json's `float_roundtrip`), or a resumed run's downstream items and
+    /// audit tables differ in the last bits from an uninterrupted run's.
+    #[test]
+    fn manifest_metrics_round_trip_exactly() {
+        use rand::{Rng, SeedableRng};
+        let d = tmpdir("floats");
+        let s = Store::open(&d).unwrap();
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
+        let mut values: Vec<f64> = vec![0.1, 1.0 / 3.0, -0.0, 5e-324, f64::MAX, f64::MIN_POSITIVE, 1e21, 3.0];
+        values.extend((0..2000).map(|_| f64::from_bits(rng.random::<u64>())).filter(|x| x.is_finite()));
+        values.extend((0..2000).map(|_| rng.random::<f32>() as f64 * 7.3));
+        values.extend((0..2000).map(|_| f32::from_bits(rng.random::<u32>() >> 2) as f64));
+        for (i, chunk) in values.chunks(64).enumerate() {
+            let metrics: BTreeMap<String, MetricValue> =
+                chunk.iter().enumerate().map(|(j, &x)| (format!("m{j:02}"), MetricValue::F64(x))).collect();
+            let m = Manifest {
+                format: MANIFEST_FORMAT,
+                stage: "s".into(),
+                kind: "k".into(),
+                item: format!("i{i}"),
+                outcome: "ok".into(),
+                reason: None,
+                parts: BTreeMap::new(),
+                result: result_digest("ok", None, &BTreeMap::new(), &metrics),
+                metrics,
+                wall_ms: 0.1 + i as f64 / 7.0,
+            };
+            let key = format!("{:064x}", i + 1);
+            s.put_manifest(&key, &m).unwrap();
+            let back = s.get_manifest(&key).unwrap().unwrap();
+            for (name, v) in &m.metrics {
+                let (MetricValue::F64(a), Some(MetricValue::F64(b))) = (v, back.metrics.get(name)) else {
+                    panic!("metric {name}: {v:?} came back as {:?}", back.metrics.get(name));
+                };
+                assert_eq!(a.to_bits(), b.to_bits(), "metric {name}: {a:e} came back as {b:e}");
+            }
+            assert_eq!(back.wall_ms.to_bits(), m.wall_ms.to_bits());
+            assert_eq!(result_digest("ok", None, &BTreeMap::new(), &back.metrics), m.result);
+        }
+        let _ = fs::remove_dir_all(&d);
+    }
+
+    #[test]
+    fn temporary_names_are_unique_per_process_and_host() {
+        let p = tmp_prefix();
+        assert!(p.contains(&format!("-{}-", std::process::id())), "{p}");
+        assert!(p.starts_with(
+            &host_name().chars().map(|c| if c.is_ascii_alphanumeric() { c } else { '_' }).collect::<String>()
+        ));
+        assert_eq!(p.rsplit('-').next().unwrap().len(), 16, "{p}");
     }
 
     #[test]

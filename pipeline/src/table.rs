@@ -332,6 +332,36 @@ pub fn write_parquet(schema: &TableSchema, batch: &RecordBatch) -> Result<Vec<u8
     Ok(out)
 }
 
+/// Re-encodes Parquet bytes without the columns named in `drop` (same writer settings), so
+/// that two tables can be compared byte for byte apart from measured columns such as the
+/// audit tables' `wall_ms`. `label` names the table in errors.
+pub fn parquet_without_columns(bytes: &[u8], drop: &[&str], label: &str) -> Result<Vec<u8>, TableError> {
+    let table = label.to_string();
+    let reader = ParquetRecordBatchReaderBuilder::try_new(bytes::Bytes::copy_from_slice(bytes))
+        .map_err(|source| TableError::Parquet { table: table.clone(), source })?;
+    let keep: Vec<usize> = reader
+        .schema()
+        .fields()
+        .iter()
+        .enumerate()
+        .filter(|(_, f)| !drop.contains(&f.name().as_str()))
+        .map(|(i, _)| i)
+        .collect();
+    let schema =
+        Arc::new(reader.schema().project(&keep).map_err(|source| TableError::Arrow { table: table.clone(), source })?);
+    let reader = reader.build().map_err(|source| TableError::Parquet { table: table.clone(), source })?;
+    let mut out = Vec::new();
+    let mut writer = ArrowWriter::try_new(&mut out, schema, Some(writer_properties()))
+        .map_err(|source| TableError::Parquet { table: table.clone(), source })?;
+    for batch in reader {
+        let batch = batch.map_err(|source| TableError::Arrow { table: table.clone(), source })?;
+        let batch = batch.project(&keep).map_err(|source| TableError::Arrow { table: table.clone(), source })?;
+        writer.write(&batch).map_err(|source| TableError::Parquet { table: table.clone(), source })?;
+    }
+    writer.close().map_err(|source| TableError::Parquet { table, source })?;
+    Ok(out)
+}
+
 /// A table read back from Parquet bytes, checked against its schema.
 pub struct Table {
     pub schema: TableSchema,
