@@ -448,7 +448,7 @@ fn tables_read_with_pyarrow_and_duckdb() {
 }
 
 #[test]
-fn slurm_script_runs_shards_concurrently_then_assembles() {
+fn slurm_chain_runs_every_step_in_shards_then_assembles() {
     let d = tmp("slurm");
     let cfg = write(&d, "c.toml", PIPELINE);
     let reference = d.join("reference");
@@ -478,12 +478,27 @@ fn slurm_script_runs_shards_concurrently_then_assembles() {
         .output()
         .unwrap();
     assert!(o.status.success(), "{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(stdout.contains("submitted: step-0 4201, step-1 4202, assemble 4203"), "{stdout}");
+    assert!(!stdout.lines().any(|l| l.trim() == "4203"), "no stray job id line: {stdout}");
     let calls = std::fs::read_to_string(&log).unwrap();
-    assert_eq!(calls.lines().count(), 2, "one array, one assembling run: {calls}");
-    assert!(calls.contains("--array=0-2") && calls.contains("--dependency=afterany:4242"), "{calls}");
-    for i in 0..3 {
-        assert!(out.join(format!("status.shard-{i}-of-3.json")).exists(), "shard {i} ran");
+    let calls: Vec<&str> = calls.lines().collect();
+    // Step 0: numbers, children, scaled (per item); step 1: groups and total (after all of
+    // scaled), both arrays; then the assembling run.
+    assert_eq!(calls.len(), 3, "two arrays, one assembling run: {calls:?}");
+    assert!(calls[0].contains("--array=0-2") && !calls[0].contains("--dependency"), "{}", calls[0]);
+    assert!(calls[1].contains("--array=0-2") && calls[1].contains("--dependency=afterok:4201"), "{}", calls[1]);
+    assert!(calls[2].contains("--dependency=afterany:4201:4202") && !calls[2].contains("--array"), "{}", calls[2]);
+    for step in 0..2 {
+        for i in 0..3 {
+            let f = out.join(format!("status.step-{step}.shard-{i}-of-3.json"));
+            let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&f).unwrap()).unwrap();
+            let n: u64 = v["stages"].as_array().unwrap().iter().map(|s| s["executed_last_run"].as_u64().unwrap()).sum();
+            assert!(n > 0, "step {step} shard {i} ran tasks: {v}");
+        }
     }
+    let ex = executed(&out);
+    assert!(ex.values().all(|&n| n == 0), "the steps did every task, the assembling run none: {ex:?}");
     assert_store_consistent(&out);
     assert_eq!(
         digests(&out, STAGES),

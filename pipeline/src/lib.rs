@@ -10,6 +10,7 @@ pub mod files;
 pub mod hash;
 pub mod run;
 pub mod stage;
+pub mod steps;
 pub mod store;
 pub mod table;
 
@@ -20,3 +21,4 @@ pub use stage::{
     Dep, ItemData, Metric, MetricType, MetricValue, Outcome, PlanView, Registry, Shape, Slot, Stage, StageInfo,
     TaskCtx, TaskSpec,
 };
+pub use steps::Step;

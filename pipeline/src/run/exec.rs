@@ -2,7 +2,7 @@
 //! run the rest in parallel (failures, retries, repairs of corrupt artifacts), and the
 //! [`PlanView`] stages plan through.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashMap};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -30,6 +30,20 @@ pub(super) struct Exec<'a> {
     pub(super) repairs: Mutex<Vec<String>>,
     pub(super) failures: Mutex<Vec<Failure>>,
     pub(super) progress: Option<MultiProgress>,
+    /// The step of every stage ([`Pipeline::stage_steps`]).
+    pub(super) step_of: Vec<usize>,
+    /// Per step, the recorded cost of each lineage root (empty when not sharded).
+    pub(super) costs: Vec<HashMap<String, f64>>,
+    pub(super) assignment: Mutex<Assignment>,
+}
+
+/// Which shard runs each lineage root: the roots of a step, heaviest first, each to the shard
+/// with the least cost so far (longest-processing-time first). Every shard computes the same
+/// assignment from the same plan and the same recorded costs.
+#[derive(Default)]
+pub(super) struct Assignment {
+    loads: HashMap<usize, Vec<f64>>,
+    shard_of: HashMap<String, u32>,
 }
 
 pub(super) fn error_chain(e: &anyhow::Error) -> Vec<String> {
@@ -57,11 +71,44 @@ impl<'a> Exec<'a> {
         }
     }
 
+    /// Whether this process runs an item: global stages run in shard 0, every other item in
+    /// the shard its lineage root was assigned to (by hash when it was not assigned).
     pub(super) fn shard_mine(&self, shape: Shape, shard_root: &str) -> bool {
-        match (self.opts.shard, shape) {
-            (None, _) | (_, Shape::Global) => true,
-            (Some(s), _) => stable_hash64(shard_root) % s.count as u64 == s.index as u64,
+        let Some(s) = self.opts.shard else { return true };
+        if shape == Shape::Global {
+            return s.index == 0;
         }
+        let a = self.assignment.lock().expect("lock");
+        let shard = a.shard_of.get(shard_root).copied();
+        shard.unwrap_or_else(|| (stable_hash64(shard_root) % s.count as u64) as u32) == s.index
+    }
+
+    /// Assigns the lineage roots a stage brings (items that are their own root) to shards, by
+    /// their recorded cost (the mean recorded cost when an item has none, 1 when the step has
+    /// no record: then the roots are spread by count).
+    fn assign_roots(&self, idx: usize, node: &Node, items: &[ItemState]) {
+        let Some(sh) = self.opts.shard else { return };
+        if node.info.shape == Shape::Global {
+            return;
+        }
+        let step = self.step_of[idx];
+        let empty = HashMap::new();
+        let costs = self.costs.get(step).unwrap_or(&empty);
+        let mean = if costs.is_empty() { 1.0 } else { costs.values().sum::<f64>() / costs.len() as f64 };
+        let mut a = self.assignment.lock().expect("lock");
+        let mut roots: Vec<(f64, &str)> = items
+            .iter()
+            .filter(|it| it.shard_root == it.task.key && !a.shard_of.contains_key(&it.task.key))
+            .map(|it| (costs.get(&it.task.key).copied().unwrap_or(mean), it.task.key.as_str()))
+            .collect();
+        roots.sort_by(|x, y| y.0.total_cmp(&x.0).then(x.1.cmp(y.1)));
+        let mut loads = a.loads.remove(&step).unwrap_or_else(|| vec![0.0; sh.count as usize]);
+        for (cost, key) in roots {
+            let j = (0..loads.len()).fold(0, |best, j| if loads[j] < loads[best] { j } else { best });
+            loads[j] += cost;
+            a.shard_of.insert(key.to_string(), j as u32);
+        }
+        a.loads.insert(step, loads);
     }
 
     /// Plans, resolves and executes the tasks of one stage.
@@ -78,8 +125,18 @@ impl<'a> Exec<'a> {
             .iter()
             .map(|(slot, up)| (slot, self.p.nodes.iter().position(|n| &n.name == up).expect("validated")))
             .collect();
+        let step = self.step_of[idx];
+        // A step run resolves the stages of earlier steps without running them.
+        let resolve_only = self.opts.step.is_some_and(|k| step < k);
         for (_, u) in &ups {
             let us = &prev[*u];
+            if self.opts.step == Some(step) && self.step_of[*u] < step && !(us.planned && us.complete) {
+                state.note = Some(format!(
+                    "failed: upstream `{}` (step {}) is not done; run that step (or the whole pipeline) first",
+                    self.p.nodes[*u].name, self.step_of[*u]
+                ));
+                return state;
+            }
             if !us.planned {
                 state.note = Some(format!("waiting: upstream `{}` could not be planned", self.p.nodes[*u].name));
                 return state;
@@ -146,9 +203,16 @@ impl<'a> Exec<'a> {
         state.planned = true;
 
         // Resolve every task: action key and cached/run/pending/skipped.
-        let resolved: Vec<ItemState> = tasks.into_par_iter().map(|task| self.resolve(node, task, prev, &ups)).collect();
+        let resolved: Vec<ItemState> =
+            tasks.into_par_iter().map(|task| self.resolve(idx, node, task, prev, &ups)).collect();
         state.items = resolved;
         state.by_key = state.items.iter().enumerate().map(|(i, it)| (it.task.key.clone(), i)).collect();
+        if resolve_only {
+            state.complete = state.items.iter().all(|it| it.status != Status::Pending);
+            state.clean = state.items.iter().all(|it| !matches!(it.status, Status::Failed | Status::Skipped));
+            return state;
+        }
+        self.assign_roots(idx, node, &state.items);
 
         let to_run: Vec<usize> = state
             .items
@@ -283,6 +347,7 @@ impl<'a> Exec<'a> {
     /// Computes a task's action key and whether it is already done.
     pub(super) fn resolve(
         &self,
+        idx: usize,
         node: &Node,
         task: TaskSpec,
         prev: &[StageState],
@@ -298,7 +363,7 @@ impl<'a> Exec<'a> {
             manifest: None,
             executed: false,
         };
-        match self.action_key(node, &st.task, prev, ups) {
+        match self.action_key(idx, node, &st.task, prev, ups) {
             Ok((action, inputs, root)) => {
                 if matches!(node.info.shape, Shape::Map | Shape::FanOut) {
                     if let Some(r) = root {
@@ -322,8 +387,10 @@ impl<'a> Exec<'a> {
                 st.reason = Some(why);
             }
             Err((Blocked::Pending, root)) => {
-                if let Some(r) = root {
-                    st.shard_root = r;
+                if matches!(node.info.shape, Shape::Map | Shape::FanOut) {
+                    if let Some(r) = root {
+                        st.shard_root = r;
+                    }
                 }
                 st.reason = Some("waiting for upstream items".into());
             }

@@ -14,10 +14,12 @@ pub(super) enum Blocked {
 }
 
 impl Exec<'_> {
-    /// (action key, inputs digest, shard root of the first upstream item).
+    /// (action key, inputs digest, lineage root: the shard root of the first upstream item of
+    /// the same step, `None` when no upstream item is of this step).
     #[allow(clippy::type_complexity)]
     pub(super) fn action_key(
         &self,
+        idx: usize,
         node: &Node,
         task: &TaskSpec,
         prev: &[StageState],
@@ -44,7 +46,7 @@ impl Exec<'_> {
                     let Some(item) = prev[*u].get(key) else {
                         return Err((Blocked::Skipped(format!("upstream `{}` has no item `{key}`", up.name)), root));
                     };
-                    if root.is_none() {
+                    if root.is_none() && self.step_of[*u] == self.step_of[idx] {
                         root = Some(item.shard_root.clone());
                     }
                     match item.status {

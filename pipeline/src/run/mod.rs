@@ -29,7 +29,7 @@ mod report;
 
 pub use report::{audit_schema, audit_schema_for};
 
-use exec::Exec;
+use exec::{Assignment, Exec};
 
 /// `--shard I/N`.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
@@ -74,6 +74,11 @@ pub struct RunOptions {
     /// Plan only: report what would run and why, run nothing.
     pub dry_run: bool,
     pub progress: Progress,
+    /// Runs only the stages of this step ([`Pipeline::steps`]); the stages of earlier steps
+    /// must be done (a step run executes none of them), later ones are left alone.
+    pub step: Option<usize>,
+    /// Where this run runs, for `mogras status` (e.g. a SLURM job and array index).
+    pub job: Option<String>,
 }
 
 impl Default for RunOptions {
@@ -86,6 +91,8 @@ impl Default for RunOptions {
             verify: false,
             dry_run: false,
             progress: Progress::Auto,
+            step: None,
+            job: None,
         }
     }
 }
@@ -104,6 +111,10 @@ pub struct StageStatus {
     pub skipped: usize,
     pub pending: usize,
     pub wall_s: f64,
+    /// The summed wall time of the tasks this run executed (their core time when each task
+    /// runs on one thread): what a shard contributed.
+    #[serde(default)]
+    pub task_ms: f64,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub note: Option<String>,
 }
@@ -136,6 +147,13 @@ pub struct RunReport {
     pub jobs: usize,
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub shard: Option<Shard>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub step: Option<usize>,
+    /// The host the run ran on, and its job (`--job`, e.g. a SLURM job id and array index).
+    #[serde(default)]
+    pub host: String,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub job: Option<String>,
     pub dry_run: bool,
     pub wall_s: f64,
 }
@@ -213,6 +231,14 @@ pub struct IndexItem {
     pub result: Option<Digest>,
     #[serde(default)]
     pub parts: BTreeMap<String, Digest>,
+    /// The item's lineage root within its step, when it is not the item itself: the item runs
+    /// in the shard of its root.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub root: Option<String>,
+    /// Wall time of the execution that produced the result: what spreading a later cluster
+    /// run's items over its shards weighs them by.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub wall_ms: Option<f64>,
 }
 
 /// `index/<stage>.json`: the stage's last recorded plan, used to explain why a task reruns.
@@ -227,10 +253,34 @@ pub struct StageIndex {
     pub items: Vec<IndexItem>,
 }
 
+/// The status file a run writes: `status.json` for a whole run, else named by step and shard.
+pub fn status_file_name(step: Option<usize>, shard: Option<Shard>) -> String {
+    let step = step.map(|k| format!(".step-{k}")).unwrap_or_default();
+    let shard = shard.map(|s| format!(".shard-{}-of-{}", s.index, s.count)).unwrap_or_default();
+    format!("status{step}{shard}.json")
+}
+
+/// Per step, the cost of each lineage root recorded by the last whole run (`index/`): the sum
+/// of the wall times of the items of the step's stages that descend from it.
+fn root_costs(pipeline: &Pipeline, store: &Store, step_of: &[usize]) -> Vec<HashMap<String, f64>> {
+    let mut costs = vec![HashMap::new(); step_of.iter().copied().max().map_or(0, |m| m + 1)];
+    for (i, node) in pipeline.nodes.iter().enumerate() {
+        let Some(index) = explain::read_index(store, &node.name) else { continue };
+        for it in index.items {
+            if let Some(ms) = it.wall_ms {
+                *costs[step_of[i]].entry(it.root.unwrap_or(it.item)).or_insert(0.0) += ms;
+            }
+        }
+    }
+    costs
+}
+
 /// Runs (or, with `dry_run`, plans) the pipeline into the run directory `out`.
 pub fn run(pipeline: &Pipeline, out: &std::path::Path, opts: &RunOptions) -> Result<RunReport, StoreError> {
     let t0 = Instant::now();
     let store = Store::open(out)?;
+    let step_of = pipeline.stage_steps();
+    let costs = if opts.shard.is_some() { root_costs(pipeline, &store, &step_of) } else { Vec::new() };
     store.clean_tmp(Duration::from_secs(3600));
     let files = DatasetFiles::new(pipeline.datasets.clone(), out.join("memo").join("files.json"));
     let pool = rayon::ThreadPoolBuilder::new()
@@ -253,10 +303,35 @@ pub fn run(pipeline: &Pipeline, out: &std::path::Path, opts: &RunOptions) -> Res
         repairs: Mutex::new(Vec::new()),
         failures: Mutex::new(Vec::new()),
         progress,
+        step_of,
+        costs,
+        assignment: Mutex::new(Assignment::default()),
     };
     let mut states: Vec<StageState> = Vec::new();
-    let mut report = RunReport { jobs: opts.jobs, shard: opts.shard, dry_run: opts.dry_run, ..Default::default() };
+    let mut report = RunReport {
+        jobs: opts.jobs,
+        shard: opts.shard,
+        step: opts.step,
+        host: crate::store::host_name(),
+        job: opts.job.clone(),
+        dry_run: opts.dry_run,
+        ..Default::default()
+    };
     for (i, node) in pipeline.nodes.iter().enumerate() {
+        match opts.step {
+            // A later step's stage: not planned, not reported.
+            Some(k) if exec.step_of[i] > k => {
+                states.push(StageState::default());
+                continue;
+            }
+            // An earlier step's stage: resolved from the store (it must be done), not reported.
+            Some(k) if exec.step_of[i] < k => {
+                let state = pool.install(|| exec.stage(i, node, &states, &mut report.would_run));
+                states.push(state);
+                continue;
+            }
+            _ => {}
+        }
         let ts = Instant::now();
         let state = pool.install(|| exec.stage(i, node, &states, &mut report.would_run));
         let status = exec.stage_status(node, &state, ts.elapsed().as_secs_f64());
@@ -275,10 +350,7 @@ pub fn run(pipeline: &Pipeline, out: &std::path::Path, opts: &RunOptions) -> Res
     report.wall_s = t0.elapsed().as_secs_f64();
     if !opts.dry_run {
         exec.files.save_memo(|p, b| exec.store.write_atomic(p, b));
-        let name = match opts.shard {
-            None => "status.json".to_string(),
-            Some(s) => format!("status.shard-{}-of-{}.json", s.index, s.count),
-        };
+        let name = status_file_name(opts.step, opts.shard);
         let bytes = serde_json::to_vec_pretty(&report).expect("report serialises");
         exec.store.write_atomic(&out.join(name), &bytes)?;
     }

@@ -12,6 +12,8 @@ impl Exec<'_> {
     pub(super) fn stage_status(&self, node: &Node, s: &StageState, wall_s: f64) -> StageStatus {
         let count = |st: Status| s.items.iter().filter(|i| i.status == st).count();
         let executed = s.items.iter().filter(|i| i.executed).count();
+        let task_ms =
+            s.items.iter().filter(|i| i.executed).filter_map(|i| i.manifest.as_ref()).map(|m| m.wall_ms).sum();
         let done = count(Status::Ok) + count(Status::Rejected);
         StageStatus {
             name: node.name.clone(),
@@ -25,6 +27,7 @@ impl Exec<'_> {
             skipped: count(Status::Skipped),
             pending: count(Status::Pending),
             wall_s,
+            task_ms,
             note: s.note.clone(),
         }
     }
@@ -100,6 +103,8 @@ impl Exec<'_> {
                         .as_ref()
                         .map(|m| m.parts.iter().map(|(k, v)| (k.clone(), v.digest.clone())).collect())
                         .unwrap_or_default(),
+                    root: (it.shard_root != it.task.key).then(|| it.shard_root.clone()),
+                    wall_ms: it.manifest.as_ref().map(|m| m.wall_ms),
                 })
                 .collect(),
         };
