@@ -11,7 +11,7 @@ VENV    := .venv
 PY      := $(VENV)/bin/python
 SHARED_MESHES ?= $(abspath ../shared/data/meshes)
 
-.PHONY: all build lint test demo engine-demo bench-engine bench-decimate bench-geom bench-body bench-scene bench-pipeline schemas tools clean help
+.PHONY: all build lint test slurm-tools demo engine-demo bench-engine bench-decimate bench-geom bench-body bench-scene bench-pipeline schemas tools clean help
 
 all: build
 
@@ -42,7 +42,19 @@ tools/gltf/node_modules/.installed: tools/gltf/package.json tools/gltf/package-l
 
 GLTF_DEPS := $(if $(wildcard tools/gltf/package.json),tools/gltf/node_modules/.installed,)
 
-tools: $(VENV)/.installed $(GLTF_DEPS)
+# SLURM (munged, slurmctld, slurmd, the clients) for tests/slurm.rs, which runs a one-node
+# controller in a temporary folder: Debian's slurm-wlm, installed with apt-get when missing.
+# Without root or apt-get this says so; the test then fails under MOGRAS_REQUIRE_TOOLS=1.
+SLURM_BINS := /usr/sbin/munged /usr/sbin/slurmctld /usr/sbin/slurmd /usr/bin/sbatch
+slurm-tools:
+	@for b in $(SLURM_BINS); do test -x $$b || missing=1; done; \
+	if [ -n "$$missing" ]; then \
+	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends slurm-wlm; \
+	  else echo "slurm-wlm is missing and cannot be installed here (needs root and apt-get)"; fi; \
+	fi
+
+tools: $(VENV)/.installed $(GLTF_DEPS) slurm-tools
 
 # ORT_DYLIB_PATH: the ONNX Runtime library of the onnxruntime wheel in the venv (the infill
 # stage's onnx backend loads it at run time).

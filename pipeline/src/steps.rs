@@ -7,6 +7,11 @@
 //! a step of its own, one task; a per-item stage downstream of a global stage starts the next
 //! step. Within a step, every item follows the shard of its lineage root (the first upstream
 //! item of the same step), so a shard never waits for another shard of its own step.
+//!
+//! A cut (`--cut STAGE`) also starts a new step at a per-item stage: its items become roots
+//! spread over the shards one by one, once everything upstream is done. Cutting where a few
+//! items carry most of the cost (a fan-out whose children are filtered, say) spreads that cost
+//! evenly when the run has no recorded costs to spread it by.
 
 use serde::{Deserialize, Serialize};
 
@@ -24,11 +29,11 @@ pub struct Step {
 }
 
 impl Pipeline {
-    /// The step of every stage, in the order of `self.nodes`.
-    pub fn stage_steps(&self) -> Vec<usize> {
+    /// The step of every stage, in the order of `self.nodes`, with cuts at the stages `cuts`.
+    pub fn stage_steps(&self, cuts: &[String]) -> Vec<usize> {
         let mut step: Vec<usize> = Vec::with_capacity(self.nodes.len());
         for node in &self.nodes {
-            let barrier = node.info.shape.needs_complete_inputs();
+            let barrier = node.info.shape.needs_complete_inputs() || cuts.contains(&node.name);
             let s = node
                 .inputs
                 .values()
@@ -46,8 +51,8 @@ impl Pipeline {
 
     /// The steps, in order (every number from 0 to the last holds a stage: a stage's step is
     /// its inputs' step or one more).
-    pub fn steps(&self) -> Vec<Step> {
-        let of = self.stage_steps();
+    pub fn steps(&self, cuts: &[String]) -> Vec<Step> {
+        let of = self.stage_steps(cuts);
         (0..=of.iter().copied().max().unwrap_or(0))
             .map(|s| {
                 let nodes: Vec<usize> = (0..self.nodes.len()).filter(|&i| of[i] == s).collect();
@@ -58,5 +63,18 @@ impl Pipeline {
                 }
             })
             .collect()
+    }
+
+    /// Checks that every cut names a stage that is not a source (a source has nothing upstream
+    /// to cut from).
+    pub fn check_cuts(&self, cuts: &[String]) -> Result<(), String> {
+        for c in cuts {
+            match self.node(c) {
+                None => return Err(format!("--cut {c}: no stage `{c}` in the pipeline")),
+                Some(n) if n.inputs.is_empty() => return Err(format!("--cut {c}: `{c}` is a source stage")),
+                Some(_) => {}
+            }
+        }
+        Ok(())
     }
 }

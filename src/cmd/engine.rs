@@ -65,6 +65,10 @@ pub struct SlurmArgs {
     /// Another sbatch option for every job, e.g. `--sbatch-arg=--mem=8G` (repeatable).
     #[arg(long = "sbatch-arg", value_name = "ARG", allow_hyphen_values = true)]
     pub sbatch_arg: Vec<String>,
+    /// Also starts a new step at this per-item stage (repeatable): its items are then spread
+    /// over the shards one by one, once everything upstream is done.
+    #[arg(long, value_name = "STAGE")]
+    pub cut: Vec<String>,
     /// Prints the step table as JSON (for other schedulers) instead of the script.
     #[arg(long)]
     pub json: bool,
@@ -117,7 +121,10 @@ pub fn slurm_plan(p: &Pipeline, a: &SlurmArgs, exe: &Path) -> Result<Vec<PlanJob
     }
     base.extend(["--out".into(), abs(&a.out).display().to_string(), "--jobs".into(), a.cpus.to_string()]);
     base.push("--no-progress".into());
-    let steps = p.steps();
+    for c in &a.cut {
+        base.extend(["--cut".into(), c.clone()]);
+    }
+    let steps = p.steps(&a.cut);
     let n = a.shards.max(1);
     let mut jobs: Vec<PlanJob> = Vec::new();
     let mut started = false;
@@ -260,6 +267,10 @@ fn cmd_slurm(a: SlurmArgs) -> i32 {
         Ok(p) => p,
         Err(c) => return c,
     };
+    if let Err(e) = p.check_cuts(&a.cut) {
+        eprintln!("error: {e}");
+        return EXIT_CONFIG;
+    }
     let exe = std::env::current_exe().unwrap_or_else(|_| PathBuf::from("mogras"));
     let jobs = match slurm_plan(&p, &a, &exe) {
         Ok(j) => j,
@@ -330,6 +341,9 @@ pub struct RunArgs {
     /// Names this run's job in `mogras status` (default: the SLURM job and array index, if any).
     #[arg(long, value_name = "LABEL")]
     pub job: Option<String>,
+    /// Starts a new step at this per-item stage (repeatable; as given to `mogras slurm`).
+    #[arg(long, value_name = "STAGE")]
+    pub cut: Vec<String>,
     /// Stops at the first failed task.
     #[arg(long)]
     pub fail_fast: bool,
@@ -437,7 +451,11 @@ fn cmd_run(a: RunArgs) -> i32 {
         Ok(p) => p,
         Err(c) => return c,
     };
-    let steps = p.steps().len();
+    if let Err(e) = p.check_cuts(&a.cut) {
+        eprintln!("error: {e}");
+        return EXIT_CONFIG;
+    }
+    let steps = p.steps(&a.cut).len();
     if let Some(k) = a.step.filter(|&k| k >= steps) {
         eprintln!("error: --step {k}: the pipeline has {steps} steps (0 to {})", steps - 1);
         return EXIT_CONFIG;
@@ -451,6 +469,7 @@ fn cmd_run(a: RunArgs) -> i32 {
         shard: a.shard,
         step: a.step,
         job,
+        cuts: a.cut.clone(),
         fail_fast: a.fail_fast,
         retries: a.retries,
         verify: a.verify,

@@ -79,6 +79,9 @@ pub struct RunOptions {
     pub step: Option<usize>,
     /// Where this run runs, for `mogras status` (e.g. a SLURM job and array index).
     pub job: Option<String>,
+    /// Extra step boundaries ([`Pipeline::stage_steps`]): every process of one cluster run
+    /// must be given the same cuts.
+    pub cuts: Vec<String>,
 }
 
 impl Default for RunOptions {
@@ -93,6 +96,7 @@ impl Default for RunOptions {
             progress: Progress::Auto,
             step: None,
             job: None,
+            cuts: Vec::new(),
         }
     }
 }
@@ -279,7 +283,7 @@ fn root_costs(pipeline: &Pipeline, store: &Store, step_of: &[usize]) -> Vec<Hash
 pub fn run(pipeline: &Pipeline, out: &std::path::Path, opts: &RunOptions) -> Result<RunReport, StoreError> {
     let t0 = Instant::now();
     let store = Store::open(out)?;
-    let step_of = pipeline.stage_steps();
+    let step_of = pipeline.stage_steps(&opts.cuts);
     let costs = if opts.shard.is_some() { root_costs(pipeline, &store, &step_of) } else { Vec::new() };
     store.clean_tmp(Duration::from_secs(3600));
     let files = DatasetFiles::new(pipeline.datasets.clone(), out.join("memo").join("files.json"));
