@@ -11,7 +11,7 @@ VENV    := .venv
 PY      := $(VENV)/bin/python
 SHARED_MESHES ?= $(abspath ../shared/data/meshes)
 
-.PHONY: all build lint test slurm-tools demo engine-demo bench-engine bench-decimate bench-geom bench-body bench-scene bench-pipeline schemas tools clean help
+.PHONY: all build lint test slurm-tools demo engine-demo bench-engine bench-scale bench-decimate bench-geom bench-body bench-scene bench-pipeline schemas tools clean help
 
 all: build
 
@@ -20,6 +20,7 @@ help:
 	@echo "make test            install the test tools (local venv, local npm folder), check format and lints, run every test"
 	@echo "make lint            cargo fmt --check and clippy -D warnings"
 	@echo "make bench-engine    engine overhead, no-op re-run share, --jobs speed-up"
+	@echo "make bench-scale     100k-task DAG: planning, no-op rerun, peak memory, overhead per task"
 	@echo "make bench-decimate  FA-QEM vs plain QEM vs meshoptimizer (writes docs/decimation.*)"
 	@echo "make bench-geom      PLY loading, occupancy, distance queries"
 	@echo "make bench-body      SMPL-X forward speed"
@@ -88,6 +89,10 @@ engine-demo: build
 
 bench-engine:
 	$(CARGO) run --profile $(PROFILE) --example bench_engine
+
+# The engine at scale: 100,001 test-stage tasks (planning, full run, no-op rerun, peak memory).
+bench-scale:
+	$(CARGO) run --profile $(PROFILE) --example bench_scale
 
 bench-decimate:
 	MOGRAS_SHARED_MESHES=$(SHARED_MESHES) $(CARGO) run --profile $(PROFILE) -p mogras-decimate --example bench_decimate

@@ -17,7 +17,7 @@ use crate::hash::{stable_hash64, task_rng};
 use crate::stage::{Dep, ItemData, MetricType, MetricValue, PlanView, Shape, TaskCtx, TaskSpec, UpstreamItem};
 use crate::store::{result_digest, Manifest, Store, StoreError, MANIFEST_FORMAT};
 
-use super::explain::{explain, read_index};
+use super::explain::{explain, OldIndex};
 use super::key::Blocked;
 use super::{Failure, ItemState, PlannedRun, Progress, RunOptions, StageState, Status};
 
@@ -225,7 +225,7 @@ impl<'a> Exec<'a> {
             .collect();
         let cached = state.items.iter().filter(|it| it.manifest.is_some()).count();
         if self.opts.dry_run {
-            let old = read_index(&self.store, &node.name);
+            let old = OldIndex::read(&self.store, &node.name);
             for &i in &to_run {
                 let it = &state.items[i];
                 would_run.push(PlannedRun {

@@ -3,16 +3,35 @@
 use crate::dag::Node;
 use crate::store::Store;
 
-use super::{ItemState, StageIndex};
+use super::{IndexItem, ItemState, StageIndex};
+
+/// A stage index with its items by key (a dry run explains every task of a stage from it).
+pub(super) struct OldIndex {
+    pub(super) index: StageIndex,
+    by_key: std::collections::HashMap<String, usize>,
+}
+
+impl OldIndex {
+    pub(super) fn read(store: &Store, stage: &str) -> Option<OldIndex> {
+        let index = read_index(store, stage)?;
+        let by_key = index.items.iter().enumerate().map(|(i, it)| (it.item.clone(), i)).collect();
+        Some(OldIndex { index, by_key })
+    }
+
+    fn item(&self, key: &str) -> Option<&IndexItem> {
+        self.by_key.get(key).map(|&i| &self.index.items[i])
+    }
+}
 
 pub(super) fn read_index(store: &Store, stage: &str) -> Option<StageIndex> {
     let bytes = std::fs::read(store.root().join("index").join(format!("{stage}.json"))).ok()?;
     serde_json::from_slice(&bytes).ok()
 }
 
-pub(super) fn explain(node: &Node, seed: u64, it: &ItemState, old: Option<&StageIndex>) -> String {
-    let Some(old) = old else { return "new (the stage never ran here)".into() };
-    let Some(prev) = old.items.iter().find(|i| i.item == it.task.key) else { return "new item".into() };
+pub(super) fn explain(node: &Node, seed: u64, it: &ItemState, old: Option<&OldIndex>) -> String {
+    let Some(oi) = old else { return "new (the stage never ran here)".into() };
+    let Some(prev) = oi.item(&it.task.key) else { return "new item".into() };
+    let old = &oi.index;
     let mut why = Vec::new();
     if old.code_version != node.info.code_version {
         why.push(format!("code version changed ({} -> {})", old.code_version, node.info.code_version));
