@@ -119,6 +119,8 @@ fn main() {
         let (wall, _, executed, _) = rows[1][round];
         let own_s = stage_ms(&p, &dir) / 1e3 / cores as f64;
         overheads.push((wall - own_s) / executed as f64 * 1e3);
+        let walls: Vec<String> = rows.iter().map(|r| format!("{:.3}", r[round].0)).collect();
+        println!("  round {round}: wall s per phase {walls:?}, overhead {:.3} ms per task", overheads[round]);
         let _ = std::fs::remove_dir_all(&dir);
     }
     println!("{:<18} {:>9} {:>9} {:>10} {:>12}", "phase", "wall s", "tasks", "executed", "peak MiB");
