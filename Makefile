@@ -11,7 +11,7 @@ VENV    := .venv
 PY      := $(VENV)/bin/python
 SHARED_MESHES ?= $(abspath ../shared/data/meshes)
 
-.PHONY: all build lint test demo report report-assets report-screenshot browser engine-demo bench-engine bench-decimate bench-geom bench-body bench-scene bench-pipeline schemas tools clean help
+.PHONY: all build lint test slurm-tools demo report report-assets report-screenshot browser engine-demo bench-engine bench-scale bench-decimate bench-geom bench-body bench-scene bench-pipeline schemas tools clean help
 
 all: build
 
@@ -21,6 +21,7 @@ help:
 	@echo "make lint            cargo fmt --check and clippy -D warnings"
 	@echo "make report          mogras report of out/demo into out/demo/report (open out/demo/report/index.html)"
 	@echo "make bench-engine    engine overhead, no-op re-run share, --jobs speed-up"
+	@echo "make bench-scale     100k-task DAG: planning, no-op rerun, peak memory, overhead per task"
 	@echo "make bench-decimate  FA-QEM vs plain QEM vs meshoptimizer (writes docs/decimation.*)"
 	@echo "make bench-geom      PLY loading, occupancy, distance queries"
 	@echo "make bench-body      SMPL-X forward speed"
@@ -59,7 +60,19 @@ report-assets: tools/report/dist/report.js
 browser:
 	@test -x /usr/bin/chromium || { command -v apt-get >/dev/null && apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq chromium; } || echo "chromium is not installed and apt-get could not install it: the report's browser test will fail under MOGRAS_REQUIRE_TOOLS=1"
 
-tools: $(VENV)/.installed $(GLTF_DEPS) report-assets browser
+# SLURM (munged, slurmctld, slurmd, the clients) for tests/slurm.rs, which runs a one-node
+# controller in a temporary folder: Debian's slurm-wlm, installed with apt-get when missing.
+# Without root or apt-get this says so; the test then fails under MOGRAS_REQUIRE_TOOLS=1.
+SLURM_BINS := /usr/sbin/munged /usr/sbin/slurmctld /usr/sbin/slurmd /usr/bin/sbatch
+slurm-tools:
+	@for b in $(SLURM_BINS); do test -x $$b || missing=1; done; \
+	if [ -n "$$missing" ]; then \
+	  if [ "$$(id -u)" = 0 ] && command -v apt-get >/dev/null; then \
+	    apt-get update -qq && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends slurm-wlm; \
+	  else echo "slurm-wlm is missing and cannot be installed here (needs root and apt-get)"; fi; \
+	fi
+
+tools: $(VENV)/.installed $(GLTF_DEPS) report-assets browser slurm-tools
 
 # ORT_DYLIB_PATH: the ONNX Runtime library of the onnxruntime wheel in the venv (the infill
 # stage's onnx backend loads it at run time).
@@ -105,6 +118,10 @@ engine-demo: build
 
 bench-engine:
 	$(CARGO) run --profile $(PROFILE) --example bench_engine
+
+# The engine at scale: 100,001 test-stage tasks (planning, full run, no-op rerun, peak memory).
+bench-scale:
+	$(CARGO) run --profile $(PROFILE) --example bench_scale
 
 bench-decimate:
 	MOGRAS_SHARED_MESHES=$(SHARED_MESHES) $(CARGO) run --profile $(PROFILE) -p mogras-decimate --example bench_decimate
