@@ -6,6 +6,9 @@
 //! earlier one executed the task). Two processes writing one store, and shards killed while
 //! another shard writes, leave no corrupt entry and the same results.
 
+mod support;
+use support::files_under;
+
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
@@ -56,28 +59,6 @@ fn kill(child: &mut std::process::Child) {
     let _ = child.wait();
 }
 
-/// A small synthetic world and the demo config pointing at it (as tests/pipeline.rs makes it).
-fn world(d: &Path) -> PathBuf {
-    let w = d.join("world");
-    ok(mogras(&[
-        "synth",
-        "--out",
-        w.to_str().unwrap(),
-        "--scenes",
-        "2",
-        "--clips",
-        "24",
-        "--objects",
-        "4",
-        "--seed",
-        "3",
-    ]));
-    let demo = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/demo.toml")).unwrap();
-    let cfg = d.join("pipeline.toml");
-    std::fs::write(&cfg, demo.replace("../data/synth", w.to_str().unwrap())).unwrap();
-    cfg
-}
-
 fn status(out: &Path) -> Vec<serde_json::Value> {
     let o = ok(mogras(&["status", out.to_str().unwrap(), "--json"]));
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).unwrap();
@@ -86,23 +67,6 @@ fn status(out: &Path) -> Vec<serde_json::Value> {
 
 fn total(st: &[serde_json::Value], field: &str) -> u64 {
     st.iter().map(|s| s[field].as_u64().unwrap()).sum()
-}
-
-/// Every file under `dir`, by relative path.
-fn files_under(dir: &Path) -> BTreeMap<String, Vec<u8>> {
-    fn walk(root: &Path, dir: &Path, out: &mut BTreeMap<String, Vec<u8>>) {
-        for e in std::fs::read_dir(dir).unwrap_or_else(|e| panic!("{}: {e}", dir.display())).flatten() {
-            let p = e.path();
-            if p.is_dir() {
-                walk(root, &p, out);
-            } else {
-                out.insert(p.strip_prefix(root).unwrap().display().to_string(), std::fs::read(&p).unwrap());
-            }
-        }
-    }
-    let mut out = BTreeMap::new();
-    walk(dir, dir, &mut out);
-    out
 }
 
 /// The audit tables of the last unsharded run, re-encoded without `wall_ms` and `executed`.
@@ -177,7 +141,7 @@ fn copy_dir(from: &Path, to: &Path) {
 #[test]
 fn killed_resumed_moved_and_copied_demo_runs_are_byte_identical() {
     let d = tmp("demo");
-    let cfg = world(&d);
+    let cfg = support::demo_world(bin(), &d);
     let clean = d.join("clean");
     let t = Instant::now();
     run(&cfg, &clean, &["--jobs", "2"]);

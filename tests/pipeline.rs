@@ -10,6 +10,7 @@ use pipeline::table::Table;
 use pipeline::Registry;
 
 mod support;
+use support::files_under;
 
 fn bin() -> &'static str {
     env!("CARGO_BIN_EXE_mogras")
@@ -34,25 +35,7 @@ fn world() -> (PathBuf, PathBuf) {
         .get_or_init(|| {
             let d = std::env::temp_dir().join(format!("mogras-pipeline-{}", std::process::id()));
             let _ = std::fs::remove_dir_all(&d);
-            let w = d.join("world");
-            ok(mogras(&[
-                "synth",
-                "--out",
-                w.to_str().unwrap(),
-                "--scenes",
-                "2",
-                "--clips",
-                "24",
-                "--objects",
-                "4",
-                "--seed",
-                "3",
-            ]));
-            let demo =
-                std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/demo.toml")).unwrap();
-            let cfg = demo.replace("../data/synth", w.to_str().unwrap());
-            let cfg_path = d.join("pipeline.toml");
-            std::fs::write(&cfg_path, cfg).unwrap();
+            let cfg_path = support::demo_world(bin(), &d);
             (d, cfg_path)
         })
         .clone()
@@ -294,7 +277,7 @@ fn synthetic_world_runs_end_to_end_within_targets() {
     assert!(a.keys().any(|p| p.ends_with("sequences.parquet")), "the run exported a dataset: {:?}", a.keys());
     assert_eq!(a.keys().collect::<Vec<_>>(), b.keys().collect::<Vec<_>>(), "the same files with --jobs 1 and 2");
     for (path, bytes) in &a {
-        assert!(bytes == &b[path], "{} differs between --jobs 2 and --jobs 1", path.display());
+        assert!(bytes == &b[path], "{path} differs between --jobs 2 and --jobs 1");
     }
     let card = std::fs::read_to_string(ds.join("README.md")).unwrap();
     assert!(card.contains("## Splits (as thesis table 4.2)") && card.contains("| train |"), "{card}");
@@ -409,21 +392,4 @@ fn synthetic_world_runs_end_to_end_within_targets() {
             .unwrap();
         assert!(o.status.success(), "{}{}", String::from_utf8_lossy(&o.stdout), String::from_utf8_lossy(&o.stderr));
     }
-}
-
-/// Every file under `dir`, by relative path.
-fn files_under(dir: &Path) -> BTreeMap<PathBuf, Vec<u8>> {
-    let mut out = BTreeMap::new();
-    let mut todo = vec![dir.to_path_buf()];
-    while let Some(d) = todo.pop() {
-        for e in std::fs::read_dir(&d).unwrap().flatten() {
-            let p = e.path();
-            if p.is_dir() {
-                todo.push(p);
-            } else {
-                out.insert(p.strip_prefix(dir).unwrap().to_path_buf(), std::fs::read(&p).unwrap());
-            }
-        }
-    }
-    out
 }

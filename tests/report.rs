@@ -31,12 +31,7 @@ fn world() -> (PathBuf, PathBuf, PathBuf) {
         .get_or_init(|| {
             let d = std::env::temp_dir().join(format!("mogras-report-{}", std::process::id()));
             let _ = std::fs::remove_dir_all(&d);
-            let w = d.join("world");
-            ok(mogras(&["synth", "--out", s(&w), "--scenes", "2", "--clips", "24", "--objects", "4", "--seed", "3"]));
-            let demo =
-                std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/demo.toml")).unwrap();
-            let cfg = d.join("pipeline.toml");
-            std::fs::write(&cfg, demo.replace("../data/synth", s(&w))).unwrap();
+            let cfg = support::demo_world(bin(), &d);
             let run = d.join("run");
             ok(mogras(&["run", s(&cfg), "--out", s(&run), "-q", "--jobs", "2"]));
             (d, cfg, run)

@@ -11,6 +11,9 @@
 //! and passes; `MOGRAS_REQUIRE_TOOLS=1` (set by `make test`, which installs `slurm-wlm`) turns
 //! that into a failure.
 
+mod support;
+use support::files_under;
+
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output};
@@ -195,22 +198,6 @@ impl Drop for Slurm {
             }
         }
     }
-}
-
-fn files_under(dir: &Path) -> BTreeMap<String, Vec<u8>> {
-    fn walk(root: &Path, dir: &Path, out: &mut BTreeMap<String, Vec<u8>>) {
-        for e in std::fs::read_dir(dir).unwrap_or_else(|e| panic!("{}: {e}", dir.display())).flatten() {
-            let p = e.path();
-            if p.is_dir() {
-                walk(root, &p, out);
-            } else {
-                out.insert(p.strip_prefix(root).unwrap().display().to_string(), std::fs::read(&p).unwrap());
-            }
-        }
-    }
-    let mut out = BTreeMap::new();
-    walk(dir, dir, &mut out);
-    out
 }
 
 /// The dataset's files and the whole-run audit tables without `wall_ms` and `executed`.
