@@ -126,6 +126,12 @@ fn assert_store_consistent(out: &Path) {
     }
 }
 
+/// Files under `dir` (recursively; 0 when it does not exist yet).
+fn count_files(dir: &Path) -> usize {
+    let Ok(entries) = std::fs::read_dir(dir) else { return 0 };
+    entries.flatten().map(|e| if e.path().is_dir() { count_files(&e.path()) } else { 1 }).sum()
+}
+
 fn copy_dir(from: &Path, to: &Path) {
     std::fs::create_dir_all(to).unwrap();
     for e in std::fs::read_dir(from).unwrap().flatten() {
@@ -149,11 +155,21 @@ fn killed_resumed_moved_and_copied_demo_runs_are_byte_identical() {
     let st = status(&clean);
     assert_eq!(total(&st, "failed") + total(&st, "pending") + total(&st, "skipped"), 0, "{st:?}");
 
-    // Killed twice part-way (at about a third and at two thirds of a clean run's time), then resumed.
+    // Killed twice part-way (once a third and once two thirds of the clean run's tasks have
+    // their manifests: by progress, not by time, since the machine's load changes between
+    // runs), then resumed.
     let killed = d.join("killed");
-    for frac in [0.35, 0.35] {
+    let tasks = count_files(&clean.join("actions"));
+    for frac in [0.33, 0.66] {
         let mut child = spawn_run(&cfg, &killed, &["--jobs", "2"]);
-        std::thread::sleep(full.mul_f64(frac));
+        let want = (tasks as f64 * frac) as usize;
+        let deadline = Instant::now() + full * 4 + Duration::from_secs(60);
+        while count_files(&killed.join("actions")) < want && Instant::now() < deadline {
+            if child.try_wait().unwrap().is_some() {
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(2));
+        }
         kill(&mut child);
         assert_store_consistent(&killed);
     }
