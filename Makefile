@@ -11,7 +11,7 @@ VENV    := .venv
 PY      := $(VENV)/bin/python
 SHARED_MESHES ?= $(abspath ../shared/data/meshes)
 
-.PHONY: all build lint test slurm-tools demo report report-assets report-screenshot browser engine-demo bench-engine bench-scale bench-decimate bench-geom bench-body bench-scene bench-pipeline schemas tools clean help
+.PHONY: all build lint test slurm-tools demo report report-assets report-screenshot browser engine-demo bench-engine bench-scale bench-decimate bench-interaction bench-geom bench-body bench-scene bench-pipeline schemas tools clean help
 
 all: build
 
@@ -22,7 +22,8 @@ help:
 	@echo "make report          mogras report of out/demo into out/demo/report (open out/demo/report/index.html)"
 	@echo "make bench-engine    engine overhead, no-op re-run share, --jobs speed-up"
 	@echo "make bench-scale     100k-task DAG: planning, no-op rerun, peak memory, overhead per task"
-	@echo "make bench-decimate  FA-QEM vs plain QEM vs meshoptimizer (writes docs/decimation.*)"
+	@echo "make bench-decimate  FA-QEM vs plain QEM vs meshoptimizer (writes docs/decimation.*), then bench-interaction"
+	@echo "make bench-interaction  interaction-weighted vs unweighted collision copies on the demo scenes (docs/decimation.md)"
 	@echo "make bench-geom      PLY loading, occupancy, distance queries"
 	@echo "make bench-body      SMPL-X forward speed"
 	@echo "make bench-scene     per-item stage times on one core, grasp quality and time (demo world)"
@@ -125,6 +126,12 @@ bench-scale:
 
 bench-decimate:
 	MOGRAS_SHARED_MESHES=$(SHARED_MESHES) $(CARGO) run --profile $(PROFILE) -p mogras-decimate --example bench_decimate
+	$(MAKE) bench-interaction
+
+# Writes its section of docs/decimation.md (between the interaction markers), so it runs
+# after bench-decimate, which rewrites the rest.
+bench-interaction:
+	$(CARGO) run --profile $(PROFILE) -p mogras-scene --example bench_interaction
 
 bench-geom:
 	$(CARGO) run --profile $(PROFILE) -p mogras-geom --bin geom-bench

@@ -1,12 +1,14 @@
 //! The scene stages: `scene_prep` (ScanNet scene to a prepared scene), `floor_refine`
 //! (piecewise-rigid floor refinement) and `decimate` (the FA-QEM collision copy), one file
-//! each, over the algorithm modules [`align`] (alignment, floor offset, collision copy) and
-//! [`floor`] (the floor field). The prepared scene itself is `items::scene`.
+//! each, over the algorithm modules [`align`] (alignment, floor offset, collision copy),
+//! [`floor`] (the floor field) and [`interaction`] (where bodies and hands touch a scene, as
+//! decimation importance). The prepared scene itself is `items::scene`.
 
 pub mod align;
 pub mod collision;
 pub mod floor;
 pub mod floor_refine;
+pub mod interaction;
 pub mod scene_prep;
 
 pub use collision::DecimateStage;
