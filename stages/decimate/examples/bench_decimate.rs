@@ -306,7 +306,6 @@ fn ratio_of(a: f64, b: f64) -> f64 {
     }
 }
 
-#[allow(clippy::too_many_arguments)]
 fn measure(
     mesh: &Mesh,
     input_features: &FeatureLengths,
@@ -446,6 +445,8 @@ fn main() {
     let mut rows: Vec<Row> = Vec::new();
     let mut ablation: Vec<(String, usize, Row)> = Vec::new();
     let mut parallel_lines = Vec::new();
+    // Per mesh and ratio: FA-QEM's median ms per phase, its total and meshopt's.
+    let mut phase_rows: Vec<PhaseRow> = Vec::new();
     let ratios: Vec<f64> = std::env::var("BENCH_RATIOS")
         .unwrap_or_else(|_| "0.1,0.01".into())
         .split(',')
@@ -486,6 +487,7 @@ fn main() {
             let mut times: [Vec<f64>; 5] = Default::default();
             let (mut fa, mut qem, mut mo, mut mu, mut par) = (None, None, None, None, None);
             let mut par_busy = Vec::new();
+            let mut fa_phases: Vec<[f64; 7]> = Vec::new();
             let timed = |times: &mut Vec<f64>, f: &mut dyn FnMut()| {
                 let t0 = Instant::now();
                 f();
@@ -496,7 +498,9 @@ fn main() {
                 serial.install(|| {
                     PEAK.store(LIVE.load(Ordering::Relaxed), Ordering::Relaxed);
                     let base = LIVE.load(Ordering::Relaxed);
+                    decimate::simplify::take_phase_times();
                     timed(&mut times[0], &mut || fa = Some(run_fa(mesh, ratio, fa_weights())));
+                    fa_phases.push(decimate::simplify::take_phase_times());
                     peak_fa = Some((PEAK.load(Ordering::Relaxed) - base) as f64 / nf as f64);
                     timed(&mut times[1], &mut || qem = Some(run_fa(mesh, ratio, Weights::PLAIN_QEM)));
                     // On the same thread as FA-QEM: a rayon worker allocates from its own
@@ -549,6 +553,13 @@ fn main() {
                 }
             }
             let [t_fa, t_qem, t_mo, t_mu, t_par] = times.map(|t| if t.is_empty() { f64::NAN } else { median(t) });
+            phase_rows.push((
+                mesh.name.clone(),
+                ratio,
+                std::array::from_fn(|k| median(fa_phases.iter().map(|p| p[k] * 1e3).collect())),
+                t_fa,
+                t_mo,
+            ));
             let (fa, qem, mo, (mu_idx, mu_pos)) =
                 (fa.expect("runs >= 1"), qem.expect("runs >= 1"), mo.expect("runs >= 1"), mu.expect("runs >= 1"));
             let outs = [
@@ -640,7 +651,7 @@ fn main() {
             ablation.push((label.to_string(), i, row));
         }
     }
-    write_outputs(&out_dir, &cpu, cores, &runs_text(runs_env), samples, &rows, &ablation, &parallel_lines);
+    write_outputs(&out_dir, &cpu, cores, &runs_text(runs_env), samples, &rows, &ablation, &parallel_lines, &phase_rows);
 }
 
 /// Writes the synthetic scenes as OBJ, runs tools/bench_meshlab.py over every mesh and reads
@@ -799,7 +810,6 @@ fn opt(x: Option<f64>, digits: usize) -> String {
     x.map_or(String::new(), |v| format!("{v:.digits$}"))
 }
 
-#[allow(clippy::too_many_arguments)]
 /// A normalised distance with `decimals` places, or in scientific notation when that would
 /// show only zeros (near-exact results, whose ratios the target table still compares).
 fn dist(x: f64, decimals: usize) -> String {
@@ -810,6 +820,10 @@ fn dist(x: f64, decimals: usize) -> String {
     }
 }
 
+/// Mesh, ratio, FA-QEM's median ms per [`decimate::simplify::Phase`], its whole call's and
+/// meshopt `simplify`'s median ms.
+type PhaseRow = (String, f64, [f64; 7], f64, f64);
+
 fn write_outputs(
     dir: &Path,
     cpu: &str,
@@ -819,6 +833,7 @@ fn write_outputs(
     rows: &[Row],
     ablation: &[(String, usize, Row)],
     parallel: &[String],
+    phase_rows: &[PhaseRow],
 ) {
     let mut csv = String::from("mesh,input_faces,method,ratio,target_faces,output_faces,time_ms,threads,input_mtris_per_s,hausdorff,chamfer,normal_consistency,uv_error,color_error,boundary_length_kept,sharp_length_kept,sharp_edges,peak_bytes_per_input_tri,note\n");
     for r in rows {
@@ -924,6 +939,92 @@ fn write_outputs(
         }
         let _ = writeln!(md, "\nOf {n} mesh × ratio cases: Chamfer below both baselines in {c}, Hausdorff below both in {h}, time at most 2× meshopt `simplify` in {t}, peak at most 300 bytes per input triangle in {mem}.");
     }
+    // The targets against meshoptimizer alone, over the shared (public) meshes: median time
+    // ratio <= 1.5 and none above 2 (10 % and 1 %), Hausdorff <= meshopt's at 1 %, Chamfer
+    // <= 0.9 x meshopt's at both ratios.
+    {
+        let _ = writeln!(md, "## Targets against meshoptimizer `simplify` on the shared meshes (FA-QEM serial)\n");
+        let _ = writeln!(md, "Targets: time median ≤ 1.5× over the shared meshes at 10 % and 1 %, none above 2×; Hausdorff ≤ 1× at 1 %; Chamfer ≤ 0.9× at both ratios. The synthetic rooms (tiled path) are listed apart.\n");
+        let _ = writeln!(md, "| mesh | ratio | time FA / meshopt | Hausdorff FA / meshopt | Chamfer FA / meshopt |");
+        let _ = writeln!(md, "|---|---:|---:|---:|---:|");
+        let mark = |ok: bool| if ok { "met" } else { "**missed**" };
+        let (mut times, mut h1, mut c_all) = (Vec::new(), Vec::new(), Vec::new());
+        for m in &meshes {
+            for ratio in [0.1, 0.01] {
+                let find = |method: &str| rows.iter().find(|r| r.mesh == *m && r.ratio == ratio && r.method == method);
+                let (Some(fa), Some(mo)) = (find("FA-QEM"), find("meshopt simplify")) else { continue };
+                let (t, h, c) = (fa.time_ms / mo.time_ms, fa.hausdorff / mo.hausdorff, fa.chamfer / mo.chamfer);
+                let shared = !m.starts_with("synthetic-");
+                if shared {
+                    times.push(t);
+                    c_all.push(c);
+                    if ratio == 0.01 {
+                        h1.push(h);
+                    }
+                }
+                let h_text = if ratio == 0.01 { format!("{h:.3} {}", mark(h <= 1.0)) } else { format!("{h:.3}") };
+                let _ = writeln!(
+                    md,
+                    "| {m}{} | {:.0} % | {t:.2} {} | {h_text} | {c:.3} {} |",
+                    if shared { "" } else { " (not shared)" },
+                    ratio * 100.0,
+                    mark(t <= 2.0),
+                    mark(c <= 0.9)
+                );
+            }
+        }
+        let med = |v: &[f64]| {
+            let mut v = v.to_vec();
+            v.sort_by(f64::total_cmp);
+            if v.is_empty() {
+                f64::NAN
+            } else {
+                v[v.len() / 2]
+            }
+        };
+        let max = |v: &[f64]| v.iter().copied().fold(f64::NAN, f64::max);
+        let summary = format!(
+            "Shared meshes, {} cases: time FA / meshopt median {:.2} (target ≤ 1.5: {}), worst {:.2} (≤ 2: {}, {} of {} within); Hausdorff at 1 % ≤ meshopt on {} of {} (worst {:.3}); Chamfer ≤ 0.9× on {} of {} (worst {:.3}).",
+            times.len(),
+            med(&times),
+            mark(med(&times) <= 1.5),
+            max(&times),
+            mark(max(&times) <= 2.0),
+            times.iter().filter(|&&t| t <= 2.0).count(),
+            times.len(),
+            h1.iter().filter(|&&h| h <= 1.0).count(),
+            h1.len(),
+            max(&h1),
+            c_all.iter().filter(|&&c| c <= 0.9).count(),
+            c_all.len(),
+            max(&c_all)
+        );
+        println!("{summary}");
+        let _ = writeln!(md, "\n{summary}");
+    }
+    {
+        use decimate::simplify::Phase;
+        let _ = writeln!(md, "\n## Where FA-QEM's time goes (serial, per phase)\n");
+        let _ = writeln!(md, "Median ms per phase over the timed runs above (`decimate::simplify::take_phase_times`, wall clock around each phase of every tile and pass; validation and the output arrays' conversion are outside the phases), beside the whole call and meshopt `simplify`'s. The collapse loop holds the pops, the re-checks and collapses and the re-ranking of each survivor's edges.\n");
+        let names: Vec<&str> = Phase::ALL.iter().map(|p| p.name()).collect();
+        let _ = writeln!(
+            md,
+            "| mesh | ratio | {} | FA-QEM call | meshopt | phases before the loop / meshopt |",
+            names.join(" | ")
+        );
+        let _ = writeln!(md, "|---|---:|{}---:|---:|---:|", "---:|".repeat(names.len()));
+        for (mesh, ratio, ph, fa, mo) in phase_rows {
+            let setup: f64 = ph[..5].iter().sum();
+            let cells: Vec<String> = ph.iter().map(|x| format!("{x:.2}")).collect();
+            let _ = writeln!(
+                md,
+                "| {mesh} | {:.0} % | {} | {fa:.2} | {mo:.2} | {:.2} |",
+                ratio * 100.0,
+                cells.join(" | "),
+                setup / mo
+            );
+        }
+    }
     let _ = writeln!(md, "\n## Feature preservation on fandisk and teapot\n");
     let _ = writeln!(md, "Output over input total length of open-border edges and of sharp edges (dihedral > 30°), and the sharp-edge count; 1.000 = kept. \"Best\" marks the method closest to 1.\n");
     let _ = writeln!(md, "| mesh | ratio | method | boundary kept | sharp kept | sharp edges |");
@@ -1006,6 +1107,9 @@ fn write_outputs(
     }
     // Ratios of absent features (no open border, no sharp edge) read as a dash, not NaN.
     let md = md.replace("| NaN |", "| – |").replace("| NaN |", "| – |").replace("| NaN (best) |", "| – |");
+    // Sections other benchmarks and measurements keep in this file (between
+    // `<!-- name:begin -->` and `<!-- name:end -->`) are carried over.
+    let md = md + &kept_sections(&std::fs::read_to_string(dir.join("decimation.md")).unwrap_or_default());
     for (name, text) in [("decimation.csv", &csv), ("decimation.md", &md)] {
         let path = dir.join(name);
         match std::fs::write(&path, text) {
@@ -1013,4 +1117,30 @@ fn write_outputs(
             Err(e) => println!("could not write {}: {e}", path.display()),
         }
     }
+}
+
+/// The `<!-- name:begin -->` … `<!-- name:end -->` sections of `doc`, in order.
+fn kept_sections(doc: &str) -> String {
+    let mut out = String::new();
+    let mut rest = doc;
+    while let Some(a) = rest.find("<!-- ") {
+        let tail = &rest[a + 5..];
+        let name = tail.find(":begin -->").map(|e| &tail[..e]);
+        let Some(name) = name.filter(|n| !n.is_empty() && n.chars().all(|c| c.is_ascii_alphanumeric() || c == '-'))
+        else {
+            rest = &rest[a + 5..];
+            continue;
+        };
+        let end = format!("<!-- {name}:end -->");
+        match rest[a..].find(&end) {
+            Some(b) => {
+                out.push('\n');
+                out.push_str(&rest[a..a + b + end.len()]);
+                out.push('\n');
+                rest = &rest[a + b + end.len()..];
+            }
+            None => break,
+        }
+    }
+    out
 }

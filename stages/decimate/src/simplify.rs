@@ -45,9 +45,65 @@ pub(crate) fn decimate_validated(mesh: &MeshView, settings: &Settings, tile: boo
         Target::MaxError(e) => Some(e),
         _ => None,
     };
+    let mut clock = PhaseClock::start();
     let heap = rank_edges(&mut work);
+    clock.lap(Phase::Rank);
     let (stop, collapses) = collapse_edges(&mut work, heap, target_faces, max_error);
-    compact(&work, mesh, settings, target_faces, stop, collapses)
+    clock.lap(Phase::Collapse);
+    let out = compact(&work, mesh, settings, target_faces, stop, collapses);
+    clock.lap(Phase::Compact);
+    out
+}
+
+/// The phases of [`decimate_validated`] after validation, for [`take_phase_times`].
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Phase {
+    Weld,
+    Adjacency,
+    Classify,
+    Quadrics,
+    Rank,
+    Collapse,
+    Compact,
+}
+
+impl Phase {
+    pub const ALL: [Phase; 7] =
+        [Phase::Weld, Phase::Adjacency, Phase::Classify, Phase::Quadrics, Phase::Rank, Phase::Collapse, Phase::Compact];
+
+    pub fn name(self) -> &'static str {
+        ["weld", "adjacency", "classify", "quadrics", "rank", "collapse loop", "compact"][self as usize]
+    }
+}
+
+thread_local! {
+    static PHASE_SECONDS: std::cell::Cell<[f64; 7]> = const { std::cell::Cell::new([0.0; 7]) };
+}
+
+/// Wall seconds spent in each [`Phase`] by the decimations run on this thread (every tile and
+/// finishing pass included) since the last call, which resets them: for profiling the
+/// phases apart (`bench_decimate`'s phase table). Costs two clock reads per phase.
+pub fn take_phase_times() -> [f64; 7] {
+    PHASE_SECONDS.with(|c| c.replace([0.0; 7]))
+}
+
+struct PhaseClock(std::time::Instant);
+
+impl PhaseClock {
+    fn start() -> Self {
+        PhaseClock(std::time::Instant::now())
+    }
+
+    fn lap(&mut self, phase: Phase) {
+        let now = std::time::Instant::now();
+        let dt = (now - self.0).as_secs_f64();
+        self.0 = now;
+        PHASE_SECONDS.with(|c| {
+            let mut t = c.get();
+            t[phase as usize] += dt;
+            c.set(t);
+        });
+    }
 }
 
 /// Phase 1: everything the loop relies on without checking again.
@@ -203,10 +259,15 @@ pub(crate) struct Work {
 
 impl Work {
     fn new(mesh: &MeshView, settings: &Settings) -> Work {
+        let mut clock = PhaseClock::start();
         let mut work = weld_wedges(mesh, settings);
+        clock.lap(Phase::Weld);
         build_adjacency(&mut work, mesh);
+        clock.lap(Phase::Adjacency);
         let features = classify_vertices(&mut work);
+        clock.lap(Phase::Classify);
         fill_quadrics(&mut work, mesh, &settings.weights, &features);
+        clock.lap(Phase::Quadrics);
         work
     }
 

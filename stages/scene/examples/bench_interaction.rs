@@ -165,7 +165,9 @@ fn main() {
         }
     }
 
-    let mm = |e: &Option<RegionError>, f: fn(&RegionError) -> f64| e.as_ref().map_or("–".into(), |e| format!("{:.2}", f(e) * 1e3));
+    let mm = |e: &Option<RegionError>, f: fn(&RegionError) -> f64| {
+        e.as_ref().map_or("–".into(), |e| format!("{:.2}", f(e) * 1e3))
+    };
     let mut md = String::new();
     md.push_str(&format!("{BEGIN}\n## Interaction weighting of the collision copy (ablation on the demo)\n\n"));
     md.push_str(
@@ -218,11 +220,7 @@ fn main() {
     md.push_str("| ratio | hand mean | hand max | foot mean | outside mean | whole Chamfer |\n|---:|---:|---:|---:|---:|---:|\n");
     let mut summary = Vec::new();
     for &ratio in &ratios {
-        let pairs: Vec<(&Row, &Row)> = rows
-            .chunks(2)
-            .filter(|c| c[0].ratio == ratio)
-            .map(|c| (&c[0], &c[1]))
-            .collect();
+        let pairs: Vec<(&Row, &Row)> = rows.chunks(2).filter(|c| c[0].ratio == ratio).map(|c| (&c[0], &c[1])).collect();
         let stat = |f: &dyn Fn(&Row) -> Option<f64>| {
             let mut v: Vec<f64> =
                 pairs.iter().filter_map(|(w, u)| Some(f(w)? / f(u)?)).filter(|x| x.is_finite()).collect();

@@ -61,7 +61,8 @@ impl Stage for DecimateStage {
             kind: "decimate",
             code_version: "2",
             shape: Shape::Map,
-            description: "FA-QEM collision copy of each scene (labels never blended, finer where bodies and hands touch it)",
+            description:
+                "FA-QEM collision copy of each scene (labels never blended, finer where bodies and hands touch it)",
             inputs: vec![Slot { name: "scenes", accepts: "scene", description: "prepared scenes" }],
             output: "scene",
             metrics: vec![
@@ -130,17 +131,17 @@ mod tests {
     use crate::interaction::{region_error, region_faces};
     use geom::spatial::TriangleBvh;
 
-    /// The test room with a few mm of deterministic noise along every vertex normal, so that
-    /// decimating it costs error everywhere and the budget has to be shared.
-    fn noisy_room() -> Mesh {
+    /// The test room with a smooth waviness of a few mm along every vertex normal (a product
+    /// of sines, 0.4 m wavelength), so that decimating it costs error wherever faces are
+    /// removed, less where more are kept, and the budget has to be shared.
+    fn wavy_room() -> Mesh {
         let mut m = crate::interaction::tests::room();
         let normals = m.compute_normals();
-        for (i, (p, n)) in m.positions.iter_mut().zip(&normals).enumerate() {
-            let h = (i as u32).wrapping_mul(2_654_435_761) ^ 0x9e37_79b9;
-            let h = h.wrapping_mul(2_246_822_519) >> 8;
-            let a = 0.004 * (h as f32 / (1u32 << 24) as f32 - 0.5);
-            for k in 0..3 {
-                p[k] += a * n[k];
+        let k = std::f32::consts::TAU / 0.4;
+        for (p, n) in m.positions.iter_mut().zip(&normals) {
+            let a = 0.003 * (k * p[0]).sin() * (k * p[1]).sin() * (k * p[2]).cos();
+            for i in 0..3 {
+                p[i] += a * n[i];
             }
         }
         m
@@ -148,7 +149,7 @@ mod tests {
 
     #[test]
     fn weights_keep_the_interaction_region_finer_at_the_same_face_count() {
-        let m = noisy_room();
+        let m = wavy_room();
         let w = interaction_importance(&m, &[1], &InteractionSettings::default()).unwrap();
         let target = decimate::Target::Faces(m.triangles.len() / 10);
         let weighted = decimate_scene(&m, &w.importance, target, decimate::Weights::FA_QEM).unwrap();
@@ -158,13 +159,18 @@ mod tests {
         assert!((fw - fp).abs() <= 2, "the same face count: {fw} vs {fp}");
         let inside = region_faces(&m.triangles, &w.importance);
         assert!(inside.iter().filter(|&&f| f).count() > 1000);
-        let err = |d: &decimate::Decimated| {
+        let outside: Vec<bool> =
+            m.triangles.iter().map(|t| t.iter().all(|&i| w.importance[i as usize] == 1.0)).collect();
+        let err = |d: &decimate::Decimated, region: &[bool]| {
             let bvh = TriangleBvh::new(&d.positions, &d.triangles);
-            region_error(&m.positions, &m.triangles, &inside, &bvh, 20_000, 7).unwrap()
+            region_error(&m.positions, &m.triangles, region, &bvh, 20_000, 7).unwrap()
         };
-        let (ew, ep) = (err(&weighted), err(&plain));
-        assert!(ew.mean < ep.mean * 0.9, "mean inside: weighted {ew:?}, unweighted {ep:?}");
-        assert!(ew.max < ep.max, "max inside: weighted {ew:?}, unweighted {ep:?}");
+        let (ew, ep) = (err(&weighted, &inside), err(&plain, &inside));
+        assert!(ew.mean < ep.mean * 0.95, "mean inside: weighted {ew:?}, unweighted {ep:?}");
+        assert!(ew.max < ep.max * 0.75, "max inside: weighted {ew:?}, unweighted {ep:?}");
+        // The faces kept inside come from outside: the same budget, moved.
+        let (ow, op) = (err(&weighted, &outside), err(&plain, &outside));
+        assert!(ow.mean > op.mean, "mean outside: weighted {ow:?}, unweighted {op:?}");
     }
 
     #[test]
@@ -173,7 +179,8 @@ mod tests {
             serde_json::from_value(serde_json::json!({"ratio": 0.2, "reach_m": 0.3, "foot_importance": 1.5})).unwrap();
         assert_eq!((p.ratio, p.interaction.reach_m, p.interaction.foot_importance), (0.2, 0.3, 1.5));
         assert_eq!(p.interaction.support_importance, InteractionSettings::default().support_importance);
-        for bad in [serde_json::json!({"ratio": 0.2, "reach": 0.3}), serde_json::json!({"receptacle_importance": 4.0})] {
+        for bad in [serde_json::json!({"ratio": 0.2, "reach": 0.3}), serde_json::json!({"receptacle_importance": 4.0})]
+        {
             let e = serde_json::from_value::<DecimateParams>(bad.clone()).expect_err(&bad.to_string());
             assert!(e.to_string().contains("unknown field"), "{bad}: {e}");
         }
@@ -181,7 +188,7 @@ mod tests {
 
     #[test]
     fn unit_importances_decimate_unweighted() {
-        let m = noisy_room();
+        let m = wavy_room();
         let s = InteractionSettings { support_importance: 1.0, foot_importance: 1.0, ..Default::default() };
         let w = interaction_importance(&m, &[1], &s).unwrap();
         assert!(w.importance.iter().all(|&v| v == 1.0));

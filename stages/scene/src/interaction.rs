@@ -156,7 +156,8 @@ pub fn interaction_importance(
     s.check()?;
     mesh.validate()?;
     let n = mesh.positions.len();
-    let mut out = InteractionImportance { importance: vec![1.0; n], support_faces: 0, hand_vertices: 0, foot_vertices: 0 };
+    let mut out =
+        InteractionImportance { importance: vec![1.0; n], support_faces: 0, hand_vertices: 0, foot_vertices: 0 };
     if receptacles.is_empty() {
         return Ok(out);
     }
@@ -416,10 +417,7 @@ pub(crate) mod tests {
             InteractionSettings { support_max_tilt_deg: 90.0, ..s.clone() },
             InteractionSettings { support_min_height_m: 2.0, ..s.clone() },
         ] {
-            assert!(
-                matches!(interaction_importance(&m, &[1], &bad), Err(InteractionError::Setting { .. })),
-                "{bad:?}"
-            );
+            assert!(matches!(interaction_importance(&m, &[1], &bad), Err(InteractionError::Setting { .. })), "{bad:?}");
         }
         let mut no_inst = m.clone();
         no_inst.instances = None;
