@@ -3,8 +3,8 @@
 //! - [`motion`]: SMPL-X motions (`smplx_motion`), the clip, walk, grasp and sequence tables;
 //! - [`grids`] and [`scene`]: the prepared scene (mesh, occupancy, floor height field,
 //!   receptacle signed distances) and its artifact;
-//! - [`split`], [`placement`], [`contacts`]: the split assignment, an object's placement, a
-//!   grasp's intended contacts;
+//! - [`split`], [`poses`], [`placement`], [`contacts`]: the split assignment, an object's
+//!   resting poses, its placement, a grasp's intended contacts;
 //! - [`sequence`]: the keys of the items from `walk_align` on;
 //! - [`cache`]: decoded artifacts per content digest, shared within one process.
 //!
@@ -15,6 +15,7 @@ pub mod contacts;
 pub mod grids;
 pub mod motion;
 pub mod placement;
+pub mod poses;
 pub mod scene;
 pub mod sequence;
 pub mod split;
@@ -26,5 +27,11 @@ pub use sequence::SequenceKey;
 
 /// The schema of every record defined here.
 pub fn schemas() -> Vec<pipeline::table::TableSchema> {
-    vec![motion::motion_schema(), split::split_schema(), placement::placement_schema(), contacts::contacts_schema()]
+    vec![
+        motion::motion_schema(),
+        split::split_schema(),
+        placement::placement_schema(),
+        contacts::contacts_schema(),
+        poses::poses_schema(),
+    ]
 }

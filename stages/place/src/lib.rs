@@ -4,6 +4,7 @@
 
 pub mod object_prep;
 pub mod placement;
+pub mod resting;
 pub mod split;
 pub mod support;
 
