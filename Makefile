@@ -10,14 +10,16 @@ BIN     := $(CARGO_TARGET_DIR)/$(PROFILE)/mogras
 VENV    := .venv
 PY      := $(VENV)/bin/python
 SHARED_MESHES ?= $(abspath ../shared/data/meshes)
+SHARED_OBJECTS ?= $(abspath ../shared/data/objects)
 
-.PHONY: all build lint test slurm-tools demo report report-assets report-screenshot browser engine-demo bench-engine bench-scale bench-decimate bench-interaction bench-geom bench-body bench-scene bench-pipeline schemas tools clean help
+.PHONY: all build lint test slurm-tools demo ycb report report-assets report-screenshot browser engine-demo bench-engine bench-scale bench-decimate bench-interaction bench-geom bench-body bench-scene bench-pipeline schemas tools clean help
 
 all: build
 
 help:
 	@echo "make demo            run the pipeline on the synthetic world into out/demo"
 	@echo "make test            install the test tools (local venv, local npm folder), check format and lints, run every test"
+	@echo "make ycb             the demo pipeline with the five YCB scans of ../shared/data/objects into out/ycb"
 	@echo "make lint            cargo fmt --check and clippy -D warnings"
 	@echo "make report          mogras report of out/demo into out/demo/report (open out/demo/report/index.html)"
 	@echo "make bench-engine    engine overhead, no-op re-run share, --jobs speed-up"
@@ -90,6 +92,7 @@ test: tools lint
 	MOGRAS_PYTHON=$(abspath $(PY)) \
 	MOGRAS_GLTF_VALIDATOR=$(abspath tools/gltf/validate.mjs) \
 	MOGRAS_SHARED_MESHES=$(SHARED_MESHES) \
+	MOGRAS_SHARED_OBJECTS=$(SHARED_OBJECTS) \
 	MOGRAS_REPORT_ASSETS=$(abspath tools/report/dist) \
 	MOGRAS_REPORT_CHECK=$(abspath tools/report/check.mjs) \
 	MOGRAS_CHROMIUM=/usr/bin/chromium \
@@ -102,6 +105,13 @@ demo: build
 	$(BIN) run configs/demo.toml --out out/demo
 	@sed -n '/^## Size/,/^## Stages/p' out/demo/dataset/README.md | sed '$$d'
 	@echo "dataset: out/demo/dataset (card: out/demo/dataset/README.md)"
+
+# The demo pipeline with real scanned objects (configs/ycb.toml; SHARED_OBJECTS names their folder).
+ycb: build
+	@test -f data/synth/manifest.json || $(BIN) synth --out data/synth
+	@test -d $(SHARED_OBJECTS) || { echo "no objects in $(SHARED_OBJECTS) (set SHARED_OBJECTS)"; exit 2; }
+	$(BIN) run configs/ycb.toml --set inputs.objects=$(SHARED_OBJECTS) --out out/ycb
+	@sed -n '/^## Size/,/^## Stages/p' out/ycb/dataset/README.md | sed '$$d'
 
 # The report of the demo run (open out/demo/report/index.html in a browser).
 report: build

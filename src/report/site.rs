@@ -132,6 +132,9 @@ struct Placement {
     split: String,
     translation: [f32; 3],
     yaw: f32,
+    /// The resting pose's tilt (quaternion x, y, z, w) when there is one; runs that predate
+    /// the column have none.
+    tilt: Option<[f32; 4]>,
     receptacle: String,
 }
 
@@ -147,6 +150,10 @@ fn read_placement(run: &RunDir, stage: &StageData, key: &str) -> Result<Placemen
         split: t.strings("split").ok().and_then(|v| v.into_iter().next()).unwrap_or_default(),
         translation: [tr[0], tr[1], tr[2]],
         yaw: t.f32s("yaw")?.first().copied().unwrap_or(0.0),
+        tilt: match t.f32_vecs("tilt") {
+            Ok((q, 4)) if q.len() >= 4 && q[..4] != [0.0, 0.0, 0.0, 1.0] => Some([q[0], q[1], q[2], q[3]]),
+            _ => None,
+        },
         receptacle: t.strings("receptacle").ok().and_then(|v| v.into_iter().next()).unwrap_or_default(),
     })
 }
@@ -158,7 +165,13 @@ fn sequence_payload(run: &RunDir, chain: &[&StageData], s: &Seq, placement: Opti
     let mut v = json!({
         "key": s.key, "status": s.status, "stage": s.stage, "reason": s.reason,
         "scene": parts.first(), "object": parts.get(1),
-        "object_pose": placement.map(|p| json!({ "translation": p.translation, "yaw": p.yaw })),
+        "object_pose": placement.map(|p| {
+            let mut pose = json!({ "translation": p.translation, "yaw": p.yaw });
+            if let Some(tilt) = p.tilt {
+                pose["tilt"] = json!(tilt);
+            }
+            pose
+        }),
         "motion": Value::Null,
     });
     if let Some(k) = s.motion_from {

@@ -143,6 +143,16 @@ def rot_z(yaw):
     return np.array([[c, -s, 0], [s, c, 0], [0, 0, 1]])
 
 
+def quat_matrix(q):
+    """Rotation matrix of the quaternion (x, y, z, w)."""
+    x, y, z, w = np.asarray(q, dtype=float) / np.linalg.norm(q)
+    return np.array([
+        [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+        [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+        [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+    ])
+
+
 def main():
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("dataset")
@@ -173,6 +183,8 @@ def main():
             occ, lo, dims = scenes[s["scene"]]
             opos, otri, _ = glb_mesh(os.path.join(sp, "objects", s["object"] + ".glb"))
             R, t = rot_z(s["object_yaw"]), np.array(s["object_translation"])
+            if s.get("object_tilt") is not None:  # the resting pose's tilt comes before the yaw
+                R = R @ quat_matrix(s["object_tilt"])
             obj_tris = (opos @ R.T + t)[otri]
             side = s.get("hand", a.hand)
             hand = hands[side] if side in hands else np.concatenate([hands["left"], hands["right"]])

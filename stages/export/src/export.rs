@@ -58,10 +58,15 @@ pub fn sequences_schema() -> TableSchema {
             Field::new("hand", ColumnType::Utf8, "the grasping hand, left or right").nullable(),
             Field::new("fps", ColumnType::Float64, "frame rate").unit("Hz"),
             Field::new("receptacle", ColumnType::Utf8, "NYU40 name of the object's support"),
-            Field::new("object_translation", ColumnType::F32Vec(3), "object origin (resting frame)")
+            Field::new("object_translation", ColumnType::F32Vec(3), "object origin (objects/<object>.glb frame)")
                 .unit("m")
                 .frame("scene, z up"),
-            Field::new("object_yaw", ColumnType::Float32, "object rotation about +z").unit("rad"),
+            Field::new("object_yaw", ColumnType::Float32, "object rotation about +z, after the tilt").unit("rad"),
+            Field::new(
+                "object_tilt",
+                ColumnType::F32Vec(4),
+                "rotation onto the object's resting pose, before the yaw (quaternion x, y, z, w; z-up frame)",
+            ),
             Field::new("end_distance_m", ColumnType::Float64, "last-frame pelvis to object, xy").unit("m"),
             Field::new("facing_deg", ColumnType::Float64, "last-frame heading to object angle").unit("deg"),
             Field::new(
@@ -244,7 +249,7 @@ impl Stage for Export {
     fn info(&self) -> StageInfo {
         StageInfo {
             kind: "export",
-            code_version: "7",
+            code_version: "8",
             shape: Shape::Global,
             description: "the dataset folder: per split sequences, frames, scenes and objects, and the dataset card",
             inputs: vec![
@@ -356,6 +361,7 @@ impl Stage for Export {
                 Cell::Str(pl.receptacle.clone()),
                 Cell::F32Vec(pl.translation.to_vec()),
                 Cell::F32(pl.yaw),
+                Cell::F32Vec(pl.tilt.to_vec()),
                 Cell::F64(metric_f64(&seq.metrics, "end_distance_m")),
                 Cell::F64(metric_f64(&seq.metrics, "facing_deg")),
                 opt(pen),
@@ -379,6 +385,13 @@ impl Stage for Export {
                 opt(metric_f64(&seq.metrics, "foot_skate_max_cm")),
                 opt(metric_f64(&seq.metrics, "root_step_max_m")),
             ])?;
+            // The object's rotation as an axis-angle vector (exactly (0, 0, yaw) without a tilt).
+            let object_orient = if pl.untilted() {
+                [0.0, 0.0, pl.yaw]
+            } else {
+                let (axis, angle) = pl.rotation().to_axis_angle();
+                (axis * angle).as_vec3().to_array()
+            };
             for (f, (pose, t)) in motion.poses.iter().zip(&motion.transl).enumerate() {
                 e.1.push(vec![
                     Cell::Str(seq.key.clone()),
@@ -394,7 +407,7 @@ impl Stage for Export {
                     Cell::F32Vec(motion.betas.to_vec()),
                     Cell::F32Vec(vec![0.0; 10]),
                     Cell::F32Vec(pl.translation.to_vec()),
-                    Cell::F32Vec(vec![0.0, 0.0, pl.yaw]),
+                    Cell::F32Vec(object_orient.to_vec()),
                 ])?;
             }
             if p.glb_per_sequence {
@@ -522,7 +535,7 @@ fn sequence_glb(
         *p = conv(glam::DVec3::new(p[0] as f64, p[1] as f64, p[2] as f64));
     }
     object_y.normals = None;
-    up(&mut w, &pl.object, &object_y, pl.translation, glam::DQuat::from_rotation_z(pl.yaw as f64))?;
+    up(&mut w, &pl.object, &object_y, pl.translation, pl.rotation())?;
     let scene = task.item("scenes", &pl.scene)?;
     let mut scene_mesh = geom::gltf_io::read_gltf_bytes(scene.part("scene.glb")?, &pl.scene)?;
     for p in &mut scene_mesh.positions {

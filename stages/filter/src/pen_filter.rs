@@ -169,7 +169,7 @@ impl Stage for PenFilter {
     fn info(&self) -> StageInfo {
         StageInfo {
             kind: "pen_filter",
-            code_version: "3",
+            code_version: "4",
             shape: Shape::Map,
             description: "penetration, contact and motion-quality metrics over every frame; rejects sequences over the thresholds",
             inputs: vec![
@@ -248,8 +248,10 @@ impl Stage for PenFilter {
         let scene_item = task.one("scenes")?;
         let scene = prepared_scene(scene_item)?;
         let obj_item = task.one("objects")?;
-        let object = OBJECTS.get_or_try(&obj_item.digest, || -> anyhow::Result<_> {
-            let mesh = geom::gltf_io::read_gltf_bytes(obj_item.part("object.glb")?, &obj_item.key)?;
+        // The object on its resting pose (tilted about its origin): the frame `to_object` maps to.
+        let object = OBJECTS.get_or_try(&format!("{}/{:?}", obj_item.digest, pl.tilt), || -> anyhow::Result<_> {
+            let mut mesh = geom::gltf_io::read_gltf_bytes(obj_item.part("object.glb")?, &obj_item.key)?;
+            mesh.positions = pl.tilted(&mesh.positions);
             let sdf = geom::spatial::SignedDistance::new(&mesh.positions, &mesh.triangles);
             let (lo, hi) = mesh.bounds().unwrap_or(([0.0; 3], [0.0; 3]));
             Ok((sdf, lo, hi))

@@ -48,7 +48,7 @@ fn main() -> anyhow::Result<()> {
     )?;
     let ps = items::PreparedScene::decode(&item(run, "floors", parts_of_key[0]))?;
     let mesh = geom::gltf_io::read_gltf_bytes(item(run, "objects", parts_of_key[1]).part("object.glb")?, "object")?;
-    let object = ObjectGeom::placed(&mesh.positions, &mesh.triangles, pl.translation, pl.yaw)?;
+    let object = ObjectGeom::placed(&pl.tilted(&mesh.positions), &mesh.triangles, pl.translation, pl.yaw)?;
     let model = body::BodyModel::load(model_path)?;
     let parts = model.part_sets(&body::PartOptions::default())?;
     let shaped = model.shape(&walk.betas.iter().map(|&b| b as f64).collect::<Vec<_>>(), &[])?;

@@ -142,7 +142,7 @@ impl Stage for GraspStage {
     fn info(&self) -> StageInfo {
         StageInfo {
             kind: "grasp",
-            code_version: "14",
+            code_version: "15",
             shape: Shape::Map,
             description: "scene-aware whole-body grasp at the end of each walk (analytic hand candidates, Levenberg-Marquardt body solve)",
             inputs: vec![
@@ -211,6 +211,18 @@ impl Stage for GraspStage {
         let mesh = OBJECTS.get_or_try(&obj_item.digest, || {
             geom::gltf_io::read_gltf_bytes(obj_item.part("object.glb")?, &obj_item.key).map_err(anyhow::Error::from)
         })?;
+        // The object on its resting pose (tilted) about its own origin, then placed by the yaw.
+        let tilted;
+        let mesh: &geom::Mesh = if pl.untilted() {
+            &mesh
+        } else {
+            tilted = geom::Mesh {
+                positions: pl.tilted(&mesh.positions),
+                normals: mesh.normals.as_ref().map(|n| pl.tilted(n)),
+                ..(*mesh).clone()
+            };
+            &tilted
+        };
         let object = ObjectGeom::placed(&mesh.positions, &mesh.triangles, pl.translation, pl.yaw)
             .map_err(|e| anyhow::anyhow!("object `{}`: {e}", obj_item.key))?;
         let model = body_model(task, &p.model_file)?;
@@ -234,7 +246,7 @@ impl Stage for GraspStage {
         let scene = SceneGeom { occupied: &occupied, floor: &floor, sdf: local.as_ref().as_ref() };
         let proposed = match p.backend {
             CandidateBackend::Analytic => None,
-            CandidateBackend::Onnx => Some(proposals(task, sample_seed, p, &mesh, pl.translation, pl.yaw)?),
+            CandidateBackend::Onnx => Some(proposals(task, sample_seed, p, mesh, pl.translation, pl.yaw)?),
         };
         let props = proposed.as_ref().map(|poses| crate::synth::Proposals { poses, refine_fingers: p.refine_fingers });
         let world =

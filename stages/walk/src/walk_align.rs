@@ -46,7 +46,7 @@ impl Stage for WalkAlign {
     fn info(&self) -> StageInfo {
         StageInfo {
             kind: "walk_align",
-            code_version: "1",
+            code_version: "2",
             shape: Shape::FanOut,
             description: "HUMANISE walk alignment: sampled end poses near the object, every check over every frame",
             inputs: vec![
@@ -130,7 +130,7 @@ impl Stage for WalkAlign {
         }
         let occupied = |q: [f32; 3]| ps.occupied(q);
         let view = SceneView { floor: &ps.floor, walls, occupied: &occupied };
-        let object = [placement.translation[0], placement.translation[1], placement.translation[2]];
+        let object = placement.center;
         let a = align(&geo, &view, object, settings, &mut task.rng);
         let base =
             Outcome::ok().metric("candidates", a.candidates).metric("valid_candidates", a.valid).metric("frames", n);

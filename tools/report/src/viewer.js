@@ -202,6 +202,8 @@ export class Viewer {
       holder.add(o);
       holder.position.set(...pose.translation);
       holder.rotation.z = pose.yaw;
+      // The resting pose's tilt turns the object about its origin before the yaw.
+      if (pose.tilt) o.quaternion.set(...pose.tilt);
       group.add(holder);
     }
     group.traverse((n) => {
@@ -249,6 +251,9 @@ export class Viewer {
     this.penFlags = new Uint8Array(n * nv);
     const { translation: t, yaw } = this.objPose;
     const cy = Math.cos(yaw), sy = Math.sin(yaw);
+    // Into the object's own frame: the yaw undone, then the tilt (its conjugate applied).
+    const untilt = this.objPose.tilt ? new THREE.Quaternion(...this.objPose.tilt).conjugate() : null;
+    const q = new THREE.Vector3();
     for (let f = 0; f < n; f++) {
       sk.skin(f, buf);
       let a = 0, b = 0;
@@ -258,7 +263,9 @@ export class Viewer {
         if (this.sceneInfo && occupied(this.sceneInfo, x, y, z)) { a++; flag = 1; }
         if (this.objectInfo) {
           const dx = x - t[0], dy = y - t[1], dz = z - t[2];
-          if (sdfSample(this.objectInfo, cy * dx + sy * dy, -sy * dx + cy * dy, dz) < 0) { b++; flag = 2; }
+          q.set(cy * dx + sy * dy, -sy * dx + cy * dy, dz);
+          if (untilt) q.applyQuaternion(untilt);
+          if (sdfSample(this.objectInfo, q.x, q.y, q.z) < 0) { b++; flag = 2; }
         }
         this.penFlags[f * nv + v] = flag;
       }
