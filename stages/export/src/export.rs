@@ -67,7 +67,7 @@ pub fn sequences_schema() -> TableSchema {
                 ColumnType::F32Vec(4),
                 "rotation onto the object's resting pose, before the yaw (quaternion x, y, z, w; z-up frame)",
             ),
-            Field::new("end_distance_m", ColumnType::Float64, "last-frame pelvis to object, xy").unit("m"),
+            Field::new("end_distance_m", ColumnType::Float64, "last-frame pelvis to the object's footprint, xy").unit("m"),
             Field::new("facing_deg", ColumnType::Float64, "last-frame heading to object angle").unit("deg"),
             Field::new(
                 "scene_penetration_pct",

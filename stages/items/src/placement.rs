@@ -38,6 +38,12 @@ pub fn placement_schema() -> TableSchema {
             Field::new("center", ColumnType::F32Vec(3), "centre of the object's footprint on the support")
                 .unit("m")
                 .frame("prepared scene, z up"),
+            Field::new(
+                "footprint_half_m",
+                ColumnType::F32Vec(2),
+                "half extents of the footprint rectangle about `center`, along the object's x and y turned by the yaw",
+            )
+            .unit("m"),
         ],
     )
 }
@@ -63,6 +69,9 @@ pub struct PlacementRow {
     pub tilt: [f32; 4],
     /// Centre of the object's footprint on the support, scene frame.
     pub center: [f32; 3],
+    /// Half extents of the footprint rectangle about `center` (the tilted object's x and y
+    /// extents, turned by the yaw).
+    pub footprint_half_m: [f32; 2],
 }
 
 /// The identity `tilt`.
@@ -98,6 +107,7 @@ impl PlacementRow {
             Cell::I64(self.pose),
             Cell::F32Vec(self.tilt.to_vec()),
             Cell::F32Vec(self.center.to_vec()),
+            Cell::F32Vec(self.footprint_half_m.to_vec()),
         ])?;
         Ok(b.to_parquet()?)
     }
@@ -108,9 +118,12 @@ impl PlacementRow {
         anyhow::ensure!(t.rows() == 1, "a placement table has one row, found {}", t.rows());
         let tr = t.f32_vecs("translation")?;
         let st = t.f32_vecs("stand_xy")?;
-        let (tilt, center) = (t.f32_vecs("tilt")?, t.f32_vecs("center")?);
+        let (tilt, center, half) = (t.f32_vecs("tilt")?, t.f32_vecs("center")?, t.f32_vecs("footprint_half_m")?);
         anyhow::ensure!(tr.len() == 3 && st.len() == 2, "a placement's translation has 3 values and stand_xy 2");
-        anyhow::ensure!(tilt.len() == 4 && center.len() == 3, "a placement's tilt has 4 values and center 3");
+        anyhow::ensure!(
+            tilt.len() == 4 && center.len() == 3 && half.len() == 2,
+            "a placement's tilt has 4 values, center 3 and footprint_half_m 2"
+        );
         Ok(PlacementRow {
             scene: t.strings("scene")?.remove(0),
             object: t.strings("object")?.remove(0),
@@ -126,6 +139,7 @@ impl PlacementRow {
             pose: t.i64s("pose")?[0],
             tilt: [tilt[0], tilt[1], tilt[2], tilt[3]],
             center: [center[0], center[1], center[2]],
+            footprint_half_m: [half[0], half[1]],
         })
     }
 
@@ -177,6 +191,7 @@ mod tests {
             pose: 1,
             tilt: [0.0, 0.70710677, 0.0, 0.70710677],
             center: [1.0, -2.4, 0.75],
+            footprint_half_m: [0.05, 0.1],
         };
         assert_eq!(PlacementRow::from_parquet(&p.to_parquet().unwrap()).unwrap(), p);
         // A quarter turn about y: the object's +x goes to -z, then the yaw turns nothing of it.

@@ -177,8 +177,10 @@ impl Stage for ObjectPrep {
         let extent = (0..3).map(|k| (hi[k] - lo[k]) as f64).fold(0.0, f64::max);
         if !(p.min_size_m..=p.max_size_m).contains(&extent) {
             anyhow::bail!(
-                "{name}: the object's largest extent is {extent:.4} m with units = \"{}\", outside the plausible \
-                 {}–{} m of a graspable object (are the coordinates in other units? set `units` to m, cm or mm)",
+                "{name}: the object's largest extent is {extent:.4} m ({:.1} mm) with units = \"{}\", outside the \
+                 plausible {}–{} m of a graspable object (are the coordinates in other units? set `units` to m, cm \
+                 or mm)",
+                extent * 1000.0,
                 serde_json::to_value(p.units)?.as_str().unwrap_or_default(),
                 p.min_size_m,
                 p.max_size_m

@@ -58,7 +58,7 @@ impl Stage for PlacementStage {
     fn info(&self) -> StageInfo {
         StageInfo {
             kind: "placement",
-            code_version: "3",
+            code_version: "4",
             shape: Shape::FanOut,
             description: "objects on receptacle tops: highest support, collision-free, edge margin, reachable",
             inputs: vec![
@@ -148,6 +148,9 @@ impl Stage for PlacementStage {
             (-1, NO_TILT, [0.0; 3])
         };
         let shape = PlacedObjectShape::new(&object);
+        let (lo, hi) = object.bounds().ok_or_else(|| anyhow::anyhow!("{}: no vertices", obj_item.key))?;
+        // The object is xy-centred on its bounding box (object_prep, or the shift above).
+        let footprint_half_m = [(hi[0] - lo[0]) / 2.0, (hi[1] - lo[1]) / 2.0];
         let use_copy = p.use_collision_copy && ps.collision.is_some();
         let geo = PLACEMENT_SCENES.get_or_try(&format!("{scene_digest}/{use_copy}"), || -> anyhow::Result<_> {
             let collision: &Mesh = if use_copy { ps.collision.as_ref().expect("checked") } else { &ps.mesh };
@@ -212,6 +215,7 @@ impl Stage for PlacementStage {
                         pose,
                         tilt,
                         center: pl.translation,
+                        footprint_half_m,
                     };
                     return Ok(Outcome::ok()
                         .metric("receptacle", rec.name.as_str())

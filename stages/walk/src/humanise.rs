@@ -1,7 +1,11 @@
 //! Walk alignment (HUMANISE rules, METHOD.md 4; thesis 4.2.3, eq. 4.1).
 //!
 //! Candidates are sampled, not optimised: end positions of the clip's last-frame pelvis on a
-//! grid around the object (within arm's reach), and end headings in yaw bins. A candidate is
+//! grid around the object (within arm's reach), and end headings in yaw bins. Reach and facing
+//! are measured to the object's footprint (its rectangle on the support, [`Footprint`]), so
+//! that a long or flat object is reached at its near end rather than at its centre, which may
+//! lie out of reach although its handle is at hand (`reach_from = "centre"`: the centre point,
+//! as HUMANISE does). A candidate is
 //! the rigid motion (rotation about +z, translation) that puts the clip's last frame there.
 //! It must pass, in order of cost: facing the object within a tolerance at the last frame,
 //! every frame's pelvis over the scene floor, the first 22 joints clear of walls and windows
@@ -40,9 +44,11 @@ pub struct WalkAlignSettings {
     pub grid_m: f32,
     pub yaw_bins: usize,
     pub max_facing_deg: f32,
-    /// End distance (xy, pelvis to object) band: arm's reach.
+    /// End distance (xy, pelvis to the object's footprint or centre) band: arm's reach.
     pub min_reach_m: f32,
     pub max_reach_m: f32,
+    /// What reach and facing are measured to: "footprint" or "centre".
+    pub reach_from: ReachFrom,
     /// Joints closer than this to walls or windows (xy) reject a candidate.
     pub wall_clearance_m: f32,
     /// Feet closer than this to occupied geometry reject a candidate.
@@ -63,11 +69,79 @@ impl Default for WalkAlignSettings {
             max_facing_deg: 30.0,
             min_reach_m: 0.25,
             max_reach_m: 0.6,
+            reach_from: ReachFrom::Footprint,
             wall_clearance_m: 0.1,
             foot_clearance_m: 0.05,
             max_scene_penetration_pct: 2.0,
             scored_candidates: 8,
             wall_labels: vec![1, 8, 9],
+        }
+    }
+}
+
+/// What walk alignment measures reach and facing to.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum ReachFrom {
+    /// The object's footprint rectangle.
+    #[default]
+    Footprint,
+    /// The footprint's centre.
+    Centre,
+}
+
+/// The object's footprint on its support: a rectangle of half extents `half` about `center`,
+/// turned by `yaw` (xy, scene frame).
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct Footprint {
+    pub center: [f32; 2],
+    pub half: [f32; 2],
+    pub yaw: f32,
+}
+
+impl Footprint {
+    /// A point (a footprint of no extent).
+    pub fn point(xy: [f32; 2]) -> Footprint {
+        Footprint { center: xy, half: [0.0; 2], yaw: 0.0 }
+    }
+
+    /// `p` in the rectangle's own axes, relative to its centre.
+    fn local(&self, p: [f32; 2]) -> [f32; 2] {
+        let (s, c) = self.yaw.sin_cos();
+        let d = [p[0] - self.center[0], p[1] - self.center[1]];
+        [c * d[0] + s * d[1], -s * d[0] + c * d[1]]
+    }
+
+    /// Distance (xy) from `p` to the rectangle; 0 inside it.
+    pub fn distance(&self, p: [f32; 2]) -> f32 {
+        let l = self.local(p);
+        let (dx, dy) = ((l[0].abs() - self.half[0]).max(0.0), (l[1].abs() - self.half[1]).max(0.0));
+        dx.hypot(dy)
+    }
+
+    /// The smallest angle, degrees, between `heading` (radians, from +x) at `p` and a direction
+    /// from `p` into the rectangle: 0 when the heading points at any part of it.
+    pub fn facing_deg(&self, p: [f32; 2], heading: f32) -> f32 {
+        let to_center = (self.center[1] - p[1]).atan2(self.center[0] - p[0]);
+        if self.distance(p) <= 0.0 {
+            return 0.0;
+        }
+        // Seen from outside, the rectangle spans less than a half turn: the corners' bearings
+        // about the centre's bearing bound it.
+        let (s, c) = self.yaw.sin_cos();
+        let (mut lo, mut hi) = (0f32, 0f32);
+        for (sx, sy) in [(-1.0, -1.0), (1.0, -1.0), (1.0, 1.0), (-1.0, 1.0)] {
+            let (lx, ly) = (sx * self.half[0], sy * self.half[1]);
+            let q = [self.center[0] + c * lx - s * ly, self.center[1] + s * lx + c * ly];
+            let b = wrap((q[1] - p[1]).atan2(q[0] - p[0]) - to_center);
+            lo = lo.min(b);
+            hi = hi.max(b);
+        }
+        let h = wrap(heading - to_center);
+        if (lo..=hi).contains(&h) {
+            0.0
+        } else {
+            (h - lo).abs().min((h - hi).abs()).to_degrees()
         }
     }
 }
@@ -234,15 +308,18 @@ fn wrap(a: f32) -> f32 {
 pub fn check(
     clip: &ClipGeometry,
     scene: &SceneView,
-    object: [f32; 3],
+    object: &Footprint,
     c: &Candidate,
     s: &WalkAlignSettings,
 ) -> Result<Scored, Reject> {
     let last = clip.frames() - 1;
-    let to_obj = [object[0] - c.end[0], object[1] - c.end[1]];
-    let end_distance = to_obj[0].hypot(to_obj[1]);
+    let object = match s.reach_from {
+        ReachFrom::Footprint => *object,
+        ReachFrom::Centre => Footprint::point(object.center),
+    };
+    let end_distance = object.distance(c.end);
     let heading = wrap(clip.heading(last) + c.yaw);
-    let facing = wrap(to_obj[1].atan2(to_obj[0]) - heading).abs().to_degrees();
+    let facing = object.facing_deg(c.end, heading);
     if facing > s.max_facing_deg {
         return Err(Reject::Facing);
     }
@@ -318,19 +395,24 @@ impl Alignment {
 pub fn align(
     clip: &ClipGeometry,
     scene: &SceneView,
-    object: [f32; 3],
+    object: &Footprint,
     s: &WalkAlignSettings,
     rng: &mut impl Rng,
 ) -> Alignment {
     let last = clip.frames() - 1;
     let anchor = [clip.joints[last][joints::PELVIS][0], clip.joints[last][joints::PELVIS][1]];
     let heading = clip.heading(last);
-    let r = (s.max_reach_m / s.grid_m).ceil() as i32;
+    let reach_of = match s.reach_from {
+        ReachFrom::Footprint => *object,
+        ReachFrom::Centre => Footprint::point(object.center),
+    };
+    let extent = reach_of.half[0].hypot(reach_of.half[1]);
+    let r = ((s.max_reach_m + extent) / s.grid_m).ceil() as i32;
     let mut cands = Vec::new();
     for i in -r..=r {
         for j in -r..=r {
-            let end = [object[0] + i as f32 * s.grid_m, object[1] + j as f32 * s.grid_m];
-            let d = (i as f32 * s.grid_m).hypot(j as f32 * s.grid_m);
+            let end = [object.center[0] + i as f32 * s.grid_m, object.center[1] + j as f32 * s.grid_m];
+            let d = reach_of.distance(end);
             if d < s.min_reach_m - 1e-4 || d > s.max_reach_m + 1e-4 {
                 continue;
             }
@@ -420,13 +502,38 @@ pub(crate) mod tests {
     }
 
     #[test]
+    fn reach_and_facing_are_measured_to_the_footprint() {
+        // A 0.6 x 0.04 m object (scissors, a ruler) along x, centre (1, 0); turned by 90 deg too.
+        let long = Footprint { center: [1.0, 0.0], half: [0.3, 0.02], yaw: 0.0 };
+        assert!((long.distance([0.5, 0.0]) - 0.2).abs() < 1e-6, "to its near end, not its centre");
+        assert!((long.distance([1.0, 0.5]) - 0.48).abs() < 1e-6);
+        assert_eq!(long.distance([1.2, 0.01]), 0.0);
+        let turned = Footprint { yaw: std::f32::consts::FRAC_PI_2, ..long };
+        assert!((turned.distance([1.0, -0.5]) - 0.2).abs() < 1e-5);
+        // Standing at (1, 0.4) facing -y: the centre straight ahead. Facing along -x from
+        // (1, 0.4) the centre is 90 deg off, yet the corner (0.7, 0.02) lies 52 deg from the heading.
+        let p = [1.0, 0.4];
+        assert!(long.facing_deg(p, -std::f32::consts::FRAC_PI_2) < 1e-4);
+        let f = long.facing_deg(p, std::f32::consts::PI);
+        let want = (0.38f32).atan2(0.3).to_degrees();
+        assert!((f - want).abs() < 0.01, "{f} vs {want}");
+        // Facing the object's end means facing it: no angle within its span.
+        let towards_end = (0.02f32 - 0.4).atan2(1.25 - 1.0);
+        assert_eq!(long.facing_deg(p, towards_end), 0.0);
+        // A point footprint is the centre rule.
+        let c = Footprint::point([1.0, 0.0]);
+        assert!((c.facing_deg(p, std::f32::consts::PI) - 90.0).abs() < 1e-3);
+        assert!((c.distance(p) - 0.4).abs() < 1e-6);
+    }
+
+    #[test]
     fn each_check_rejects_its_failing_case() {
         with_view(|view| {
             let clip = straight_walk();
             let s = WalkAlignSettings::default();
             let anchor = [2.0, 0.0];
             // Object at (3.0, 1.5); ending at (2.6, 1.5) facing +x is valid.
-            let object = [3.0, 1.5, 0.8];
+            let object = &Footprint::point([3.0, 1.5]);
             let good = Candidate { end: [2.6, 1.5], yaw: 0.0, anchor };
             // The walk spans x in [0.6, 2.6] at y = 1.5: clear of the table (y 0.6..1.2) and wall.
             let ok = check(&clip, view, object, &good, &s).expect("valid");
@@ -436,13 +543,16 @@ pub(crate) mod tests {
             assert_eq!(check(&clip, view, object, &away, &s), Err(Reject::Facing));
             // A wall too close: walking along y = 2.9, next to the wall at y = 2.95.
             let near_wall = Candidate { end: [2.6, 2.9], yaw: 0.0, anchor };
-            assert_eq!(check(&clip, view, [3.0, 2.9, 0.8], &near_wall, &s), Err(Reject::WallTooClose));
+            assert_eq!(check(&clip, view, &Footprint::point([3.0, 2.9]), &near_wall, &s), Err(Reject::WallTooClose));
             // A foot inside furniture: the walk passes through the table's legs region at y = 0.9.
             let through_table = Candidate { end: [2.6, 0.67], yaw: 0.0, anchor };
-            assert_eq!(check(&clip, view, [3.0, 0.67, 0.8], &through_table, &s), Err(Reject::FootInFurniture));
+            assert_eq!(
+                check(&clip, view, &Footprint::point([3.0, 0.67]), &through_table, &s),
+                Err(Reject::FootInFurniture)
+            );
             // Off the floor: the walk starts outside the room.
             let outside = Candidate { end: [1.0, 1.5], yaw: 0.0, anchor };
-            assert_eq!(check(&clip, view, [1.4, 1.5, 0.8], &outside, &s), Err(Reject::PelvisOffFloor));
+            assert_eq!(check(&clip, view, &Footprint::point([1.4, 1.5]), &outside, &s), Err(Reject::PelvisOffFloor));
         });
     }
 
@@ -451,7 +561,7 @@ pub(crate) mod tests {
         with_view(|view| {
             let clip = straight_walk();
             let s = WalkAlignSettings::default();
-            let object = [1.0, 0.9, 0.8]; // on the table
+            let object = &Footprint::point([1.0, 0.9]); // on the table
             let run = |seed| align(&clip, view, object, &s, &mut rand_chacha::ChaCha8Rng::seed_from_u64(seed));
             let a = run(1);
             let best = a.best.expect("a valid candidate");

@@ -9,7 +9,7 @@ use pipeline::{Metric, MetricType, Outcome, PlanView, Shape, Slot, Stage, StageI
 use rand::seq::IndexedRandom;
 use serde::{Deserialize, Serialize};
 
-use crate::humanise::{align, joints, ClipGeometry, SceneView, WalkAlignSettings, WallDistance};
+use crate::humanise::{align, joints, ClipGeometry, Footprint, SceneView, WalkAlignSettings, WallDistance};
 
 /// `walk_align` (fan-out: placement × clips).
 pub struct WalkAlign;
@@ -46,7 +46,7 @@ impl Stage for WalkAlign {
     fn info(&self) -> StageInfo {
         StageInfo {
             kind: "walk_align",
-            code_version: "2",
+            code_version: "3",
             shape: Shape::FanOut,
             description: "HUMANISE walk alignment: sampled end poses near the object, every check over every frame",
             inputs: vec![
@@ -63,12 +63,12 @@ impl Stage for WalkAlign {
                     "",
                     "candidates that passed every check (the search stops after `scored_candidates`)",
                 ),
-                Metric::new("end_distance_m", MetricType::F64, "m", "last-frame pelvis to object, xy"),
+                Metric::new("end_distance_m", MetricType::F64, "m", "last-frame pelvis to the object's footprint, xy"),
                 Metric::new(
                     "facing_deg",
                     MetricType::F64,
                     "deg",
-                    "angle between the last-frame heading and the direction to the object",
+                    "angle between the last-frame heading and the nearest direction into the object's footprint",
                 ),
                 Metric::new(
                     "scene_penetration_pct",
@@ -130,8 +130,12 @@ impl Stage for WalkAlign {
         }
         let occupied = |q: [f32; 3]| ps.occupied(q);
         let view = SceneView { floor: &ps.floor, walls, occupied: &occupied };
-        let object = placement.center;
-        let a = align(&geo, &view, object, settings, &mut task.rng);
+        let object = Footprint {
+            center: [placement.center[0], placement.center[1]],
+            half: placement.footprint_half_m,
+            yaw: placement.yaw,
+        };
+        let a = align(&geo, &view, &object, settings, &mut task.rng);
         let base =
             Outcome::ok().metric("candidates", a.candidates).metric("valid_candidates", a.valid).metric("frames", n);
         let Some(best) = a.best else {
