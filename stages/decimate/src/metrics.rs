@@ -153,35 +153,40 @@ struct OneSided {
 fn one_sided(from: &Side, to: &Side, samples: &[Sample]) -> OneSided {
     let colors = from.mesh.colors.zip(to.mesh.colors);
     let uvs = from.mesh.uvs.zip(to.mesh.uvs);
-    samples
-        .par_iter()
-        .fold(OneSided::default, |mut acc, s| {
-            let q = [s.p[0] as f32, s.p[1] as f32, s.p[2] as f32];
-            let Some(Closest { dist_sq, triangle, bary, .. }) = to.bvh.closest(q) else { return acc };
-            let bary = bary.map(|x| x as f64);
-            let d = (dist_sq as f64).sqrt();
-            acc.max = acc.max.max(d);
-            acc.sum += d;
-            let (n0, n1) = (from.normals[s.face as usize], to.normals[triangle as usize]);
-            acc.normal += (n0[0] * n1[0] + n0[1] * n1[1] + n0[2] * n1[2]).abs();
-            let (tf, tt) = (from.mesh.triangles[s.face as usize], to.mesh.triangles[triangle as usize]);
-            if let Some((cf, ct)) = colors {
-                acc.color += dist(interpolate(cf, tf, s.bary), interpolate(ct, tt, bary));
-            }
-            if let Some((uf, ut)) = uvs {
-                acc.uv += dist(interpolate(uf, tf, s.bary), interpolate(ut, tt, bary));
-            }
-            acc.n += 1;
-            acc
+    // Fixed chunks summed in order: the same figures whatever the threads' work stealing (a
+    // rayon fold/reduce splits where the scheduler does, and float sums follow the split).
+    let per_chunk: Vec<OneSided> = samples
+        .par_chunks(4096)
+        .map(|chunk| {
+            chunk.iter().fold(OneSided::default(), |mut acc, s| {
+                let q = [s.p[0] as f32, s.p[1] as f32, s.p[2] as f32];
+                let Some(Closest { dist_sq, triangle, bary, .. }) = to.bvh.closest(q) else { return acc };
+                let bary = bary.map(|x| x as f64);
+                let d = (dist_sq as f64).sqrt();
+                acc.max = acc.max.max(d);
+                acc.sum += d;
+                let (n0, n1) = (from.normals[s.face as usize], to.normals[triangle as usize]);
+                acc.normal += (n0[0] * n1[0] + n0[1] * n1[1] + n0[2] * n1[2]).abs();
+                let (tf, tt) = (from.mesh.triangles[s.face as usize], to.mesh.triangles[triangle as usize]);
+                if let Some((cf, ct)) = colors {
+                    acc.color += dist(interpolate(cf, tf, s.bary), interpolate(ct, tt, bary));
+                }
+                if let Some((uf, ut)) = uvs {
+                    acc.uv += dist(interpolate(uf, tf, s.bary), interpolate(ut, tt, bary));
+                }
+                acc.n += 1;
+                acc
+            })
         })
-        .reduce(OneSided::default, |a, b| OneSided {
-            max: a.max.max(b.max),
-            sum: a.sum + b.sum,
-            normal: a.normal + b.normal,
-            color: a.color + b.color,
-            uv: a.uv + b.uv,
-            n: a.n + b.n,
-        })
+        .collect();
+    per_chunk.into_iter().fold(OneSided::default(), |a, b| OneSided {
+        max: a.max.max(b.max),
+        sum: a.sum + b.sum,
+        normal: a.normal + b.normal,
+        color: a.color + b.color,
+        uv: a.uv + b.uv,
+        n: a.n + b.n,
+    })
 }
 
 /// Compares `b` (typically the decimated mesh) with `a` (the reference).
@@ -329,6 +334,26 @@ mod tests {
         let r = mesh_metrics(&m, &m, &MetricsSettings { samples: 2000, seed: 1 }).expect("metrics");
         assert!(r.hausdorff < 1e-6 && r.chamfer < 1e-7);
         assert!((r.normal_consistency - 1.0).abs() < 1e-9);
+    }
+
+    #[test]
+    fn the_same_seed_gives_the_same_bits_on_any_number_of_threads() {
+        let (p, t) = grid(24, |x, y| (6.0 * x).sin() * (5.0 * y).cos() * 0.1);
+        let (q, u) = grid(7, |x, y| (6.0 * x).sin() * (5.0 * y).cos() * 0.1);
+        let run = |threads| {
+            let pool = rayon::ThreadPoolBuilder::new().num_threads(threads).build().expect("pool");
+            pool.install(|| {
+                let (a, b) = (MeshView::new(&p, &t), MeshView::new(&q, &u));
+                mesh_metrics(&a, &b, &MetricsSettings { samples: 50_000, seed: 5 }).expect("metrics")
+            })
+        };
+        let one = run(1);
+        for threads in [2, 3, 4] {
+            let r = run(threads);
+            assert_eq!(r.chamfer.to_bits(), one.chamfer.to_bits(), "{threads} threads");
+            assert_eq!(r.hausdorff.to_bits(), one.hausdorff.to_bits());
+            assert_eq!(r.normal_consistency.to_bits(), one.normal_consistency.to_bits());
+        }
     }
 
     #[test]
