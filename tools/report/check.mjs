@@ -150,11 +150,15 @@ try {
     out.frames = max + 1;
     // Play advances frames.
     await page.$eval('input.scrub', (s) => { s.value = '0'; s.dispatchEvent(new Event('input')); });
+    // Played frames follow the page's animation frames, which a loaded machine with software
+    // rendering draws slowly: wait up to 15 s for the first advance, not a fixed time.
     await page.click('button.play');
-    await page.waitForTimeout(400);
+    await page
+      .waitForFunction(() => Number(document.querySelector('canvas.viewer').dataset.frame) > 0, null, { timeout: 15000 })
+      .catch(() => {});
     await page.click('button.play');
     const played = await page.$eval('canvas.viewer', (c) => Number(c.dataset.frame));
-    check(played > 0, 'play did not advance the frame');
+    check(played > 0, 'play did not advance the frame within 15 s');
     if (screenshot) {
       await page.$eval('input.scrub', (s) => { s.value = String(Math.floor(Number(s.max) * 0.8)); s.dispatchEvent(new Event('input')); });
       await page.click('button.zoom');

@@ -361,7 +361,7 @@ export class Viewer {
     if (!this.playing) return;
     this._acc += ((now - this._last) / 1000) * this.fps * this.speed;
     this._last = now;
-    if (this._acc >= this.frames) this._acc = 0;
+    if (this._acc >= this.frames) this._acc %= this.frames; // a slow tick wraps, not restarts
     const f = Math.floor(this._acc);
     if (f !== this.frame) this.setFrame(f);
     requestAnimationFrame(this._tick);
