@@ -107,11 +107,12 @@ demo: build
 	@echo "dataset: out/demo/dataset (card: out/demo/dataset/README.md)"
 
 # The demo pipeline with real scanned objects (configs/ycb.toml; SHARED_OBJECTS names their folder).
-ycb: build
+ycb: build $(VENV)/.installed
 	@test -f data/synth/manifest.json || $(BIN) synth --out data/synth
 	@test -d $(SHARED_OBJECTS) || { echo "no objects in $(SHARED_OBJECTS) (set SHARED_OBJECTS)"; exit 2; }
 	$(BIN) run configs/ycb.toml --set inputs.objects=$(SHARED_OBJECTS) --out out/ycb
 	@sed -n '/^## Size/,/^## Stages/p' out/ycb/dataset/README.md | sed '$$d'
+	@$(PY) tools/grasp_stats.py out/ycb | sed -n '/^coverage/,$$p'
 
 # The report of the demo run (open out/demo/report/index.html in a browser).
 report: build

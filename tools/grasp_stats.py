@@ -1,5 +1,8 @@
 """Summarises the grasp stage's audit table of a run directory: acceptance, the grasp-frame
-quality of accepted grasps against the thesis's best row of table 4.3, and the synthesis time.
+quality of accepted grasps against the thesis's best row of table 4.3, and the synthesis time;
+then the coverage per object: walks aligned (walk_align accepted) -> grasped -> infilled ->
+accepted by pen_filter, the share of aligned walks accepted against the 30 % target, and why
+the rest stopped (the first stage that rejected each walk, its reason up to the first colon).
 
 usage: grasp_stats.py RUN_DIR [STAGE]   (STAGE defaults to `grasps`)
 Definitions are the grasp stage's (stages/grasp/src/synth.rs): penetration as % of body
@@ -37,6 +40,48 @@ def main(run, stage="grasps"):
     reasons = collections.Counter((r["reason"] or "").split(":")[0] for r in t if r["outcome"] == "rejected")
     for reason, n in reasons.most_common():
         print(f"rejected {n}: {reason}")
+    coverage(run)
+
+
+def coverage(run, stages=(("walks", "aligned"), ("grasps", "grasped"), ("infill", "infilled"), ("filter", "accepted"))):
+    import os
+
+    tables = {}
+    for stage, _ in stages:
+        path = f"{run}/audit/{stage}.parquet"
+        if not os.path.exists(path):
+            return  # not a MOGRAS pipeline run
+        tables[stage] = {r["item"]: r for r in pq.read_table(path).to_pylist()}
+    counts = collections.defaultdict(collections.Counter)
+    why = collections.defaultdict(collections.Counter)
+    for item, r in tables["walks"].items():
+        if r["outcome"] != "ok":
+            continue
+        obj = item.split("/")[1]
+        for stage, label in stages:
+            row = tables[stage].get(item)
+            if row is None or row["outcome"] != "ok":
+                outcome = "not run" if row is None else row["outcome"]
+                reason = (row["reason"] or "") if row else ""
+                if " = " in reason:  # measures over thresholds: their names, not their values
+                    reason = " + ".join(part.split(" = ")[0] for part in reason.split(", ") if " = " in part)
+                why[obj][f"{stage} {outcome}: {reason.split(':')[0][:90]}"] += 1
+                break
+            counts[obj][label] += 1
+    print(f"coverage per object in {run} (target: accepted >= 30 % of aligned walks)")
+    print(f"{'object':<16} {'aligned':>8} {'grasped':>8} {'infilled':>9} {'accepted':>9} {'share':>7}")
+    total = collections.Counter()
+    for obj in sorted(counts):
+        c = counts[obj]
+        total.update(c)
+        share = 100.0 * c["accepted"] / c["aligned"] if c["aligned"] else float("nan")
+        flag = "" if share >= 30 else "  below target"
+        print(f"{obj:<16} {c['aligned']:>8} {c['grasped']:>8} {c['infilled']:>9} {c['accepted']:>9} {share:>6.0f}%{flag}")
+        for reason, n in why[obj].most_common(3):
+            print(f"    {n} x {reason}")
+    if total["aligned"]:
+        print(f"{'all':<16} {total['aligned']:>8} {total['grasped']:>8} {total['infilled']:>9} {total['accepted']:>9} "
+              f"{100.0 * total['accepted'] / total['aligned']:>6.0f}%")
 
 
 if __name__ == "__main__":
