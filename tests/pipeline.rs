@@ -5,12 +5,13 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use geom::spatial::SignedDistance;
-use pipeline::run::audit_schema_for;
 use pipeline::table::Table;
-use pipeline::Registry;
 
 mod support;
 use support::files_under;
+#[path = "support/run_dir.rs"]
+mod run_dir;
+use run_dir::{audit, index, info_of, item_data};
 
 fn bin() -> &'static str {
     env!("CARGO_BIN_EXE_mogras")
@@ -43,53 +44,6 @@ fn world() -> (PathBuf, PathBuf) {
 
 fn run(cfg: &Path, out: &Path, jobs: &str) {
     ok(mogras(&["run", cfg.to_str().unwrap(), "--out", out.to_str().unwrap(), "-q", "--jobs", jobs]));
-}
-
-fn index(out: &Path, stage: &str) -> serde_json::Value {
-    serde_json::from_slice(&std::fs::read(out.join("index").join(format!("{stage}.json"))).unwrap()).unwrap()
-}
-
-fn blob(out: &Path, digest: &str) -> Vec<u8> {
-    std::fs::read(out.join("store").join(&digest[..2]).join(digest)).unwrap()
-}
-
-fn item_data(out: &Path, stage: &str, key: &str) -> pipeline::ItemData {
-    let idx = index(out, stage);
-    let it = idx["items"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|i| i["item"] == key)
-        .unwrap_or_else(|| panic!("{stage}: no item {key}"));
-    let parts = it["parts"]
-        .as_object()
-        .unwrap()
-        .iter()
-        .map(|(k, v)| (k.clone(), std::sync::Arc::new(blob(out, v.as_str().unwrap()))))
-        .collect();
-    pipeline::ItemData {
-        key: key.to_string(),
-        digest: it["result"].as_str().unwrap_or_default().to_string(),
-        parts,
-        metrics: BTreeMap::new(),
-    }
-}
-
-fn audit(out: &Path, stage: &str, info: pipeline::StageInfo) -> Table {
-    let bytes = std::fs::read(out.join("audit").join(format!("{stage}.parquet"))).unwrap();
-    Table::from_parquet(&bytes, &audit_schema_for(stage, &info)).unwrap()
-}
-
-fn info_of(kind: &str) -> pipeline::StageInfo {
-    let mut r = Registry::new();
-    scene::register(&mut r);
-    place::register(&mut r);
-    walk::register(&mut r);
-    filter::register(&mut r);
-    export::register(&mut r);
-    grasp::register(&mut r);
-    infill::register(&mut r);
-    r.get(kind).unwrap().info()
 }
 
 #[test]

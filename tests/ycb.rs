@@ -7,10 +7,10 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use pipeline::run::audit_schema_for;
-use pipeline::table::Table;
-
+#[path = "support/run_dir.rs"]
+mod run_dir;
 mod support;
+use run_dir::{audit, index, info_of, item_data};
 
 fn bin() -> &'static str {
     env!("CARGO_BIN_EXE_mogras")
@@ -28,44 +28,6 @@ fn objects_dir() -> Option<PathBuf> {
         return None;
     }
     Some(dir)
-}
-
-fn audit(out: &Path, stage: &str, kind: &str) -> Table {
-    let mut r = pipeline::Registry::new();
-    place::register(&mut r);
-    walk::register(&mut r);
-    grasp::register(&mut r);
-    filter::register(&mut r);
-    let info = r.get(kind).unwrap().info();
-    let bytes = std::fs::read(out.join("audit").join(format!("{stage}.parquet"))).unwrap();
-    Table::from_parquet(&bytes, &audit_schema_for(stage, &info)).unwrap()
-}
-
-/// The part `part` of item `key` of `stage`, from the run's index and store.
-fn part(out: &Path, stage: &str, key: &str, part: &str) -> Vec<u8> {
-    let idx: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(out.join("index").join(format!("{stage}.json"))).unwrap()).unwrap();
-    let item = idx["items"].as_array().unwrap().iter().find(|i| i["item"] == key).unwrap();
-    let digest = item["parts"][part].as_str().unwrap();
-    std::fs::read(out.join("store").join(&digest[..2]).join(digest)).unwrap()
-}
-
-fn item_data(out: &Path, stage: &str, key: &str) -> pipeline::ItemData {
-    let idx: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(out.join("index").join(format!("{stage}.json"))).unwrap()).unwrap();
-    let item = idx["items"].as_array().unwrap().iter().find(|i| i["item"] == key).unwrap();
-    let parts = item["parts"]
-        .as_object()
-        .unwrap()
-        .keys()
-        .map(|k| (k.clone(), std::sync::Arc::new(part(out, stage, key, k))))
-        .collect();
-    pipeline::ItemData {
-        key: key.to_string(),
-        digest: item["result"].as_str().unwrap_or_default().to_string(),
-        parts,
-        metrics: BTreeMap::new(),
-    }
 }
 
 fn rotation_z(yaw: f32) -> glam::DMat3 {
@@ -110,7 +72,7 @@ fn ycb_scans_are_welded_laid_on_a_stable_pose_and_run_through_the_pipeline() {
 
     // object_prep: every scan welded watertight (the folder's README says each is once its seams
     // are welded), a handful of resting poses, laid on the most probable one.
-    let prep = audit(&out, "objects", "object_prep");
+    let prep = audit(&out, "objects", info_of("object_prep"));
     let items = prep.strings("item").unwrap();
     assert_eq!(items.len(), 5, "{items:?}");
     let watertight = prep.bools("watertight").unwrap();
@@ -137,8 +99,8 @@ fn ycb_scans_are_welded_laid_on_a_stable_pose_and_run_through_the_pipeline() {
         for (i, item) in items.iter().enumerate() {
             let glb = d.join(format!("{item}.glb"));
             let pq = d.join(format!("{item}.poses.parquet"));
-            std::fs::write(&glb, part(&out, "objects", item, "object.glb")).unwrap();
-            std::fs::write(&pq, part(&out, "objects", item, "poses.parquet")).unwrap();
+            std::fs::write(&glb, item_data(&out, "objects", item).part("object.glb").unwrap()).unwrap();
+            std::fs::write(&pq, item_data(&out, "objects", item).part("poses.parquet").unwrap()).unwrap();
             let o = Command::new(&py)
                 .arg(&script)
                 .args([glb.to_str().unwrap(), pq.to_str().unwrap(), if watertight[i] { "1" } else { "0" }])
@@ -153,17 +115,19 @@ fn ycb_scans_are_welded_laid_on_a_stable_pose_and_run_through_the_pipeline() {
     // Placements drew resting poses: checked by their own rotation arithmetic here, each
     // placed object clear of the scene (exact signed distance), touching its support, and the
     // drawn pose's facet facing straight down.
-    let pl_idx: serde_json::Value =
-        serde_json::from_slice(&std::fs::read(out.join("index").join("placements.json")).unwrap()).unwrap();
+    let pl_idx = index(&out, "placements");
     let mut drawn: BTreeMap<(String, i64), usize> = BTreeMap::new();
     let mut worst_gap = 0f32;
     for it in pl_idx["items"].as_array().unwrap().iter().filter(|i| i["outcome"] == "ok") {
         let key = it["item"].as_str().unwrap();
-        let row = items::PlacementRow::from_parquet(&part(&out, "placements", key, "placement.parquet")).unwrap();
+        let row =
+            items::PlacementRow::from_parquet(item_data(&out, "placements", key).part("placement.parquet").unwrap())
+                .unwrap();
         assert!(row.pose >= 0, "{key}: sample_poses draws a pose");
         *drawn.entry((row.object.clone(), row.pose)).or_default() += 1;
-        let object = geom::gltf_io::read_gltf_bytes(&part(&out, "objects", &row.object, "object.glb"), "o").unwrap();
-        let poses = items::poses::read_poses(&part(&out, "objects", &row.object, "poses.parquet")).unwrap();
+        let obj = item_data(&out, "objects", &row.object);
+        let object = geom::gltf_io::read_gltf_bytes(obj.part("object.glb").unwrap(), "o").unwrap();
+        let poses = items::poses::read_poses(obj.part("poses.parquet").unwrap()).unwrap();
         let r = rotation_z(row.yaw) * quat_matrix(row.tilt);
         let down = r * glam::DVec3::from(poses[row.pose as usize].normal.map(f64::from));
         assert!(down.dot(glam::DVec3::NEG_Z) > 0.999, "{key}: pose {} faces {down:?}", row.pose);
@@ -197,7 +161,7 @@ fn ycb_scans_are_welded_laid_on_a_stable_pose_and_run_through_the_pipeline() {
     }
     let mut per_object: BTreeMap<String, [usize; 3]> = BTreeMap::new();
     for (stage, kind, col) in [("walks", "walk_align", 0), ("grasps", "grasp", 1), ("filter", "pen_filter", 2)] {
-        let t = audit(&out, stage, kind);
+        let t = audit(&out, stage, info_of(kind));
         for (item, outcome) in t.strings("item").unwrap().into_iter().zip(t.strings("outcome").unwrap()) {
             let object = item.split('/').nth(1).unwrap_or_default().to_string();
             if outcome == "ok" {

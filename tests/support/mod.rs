@@ -1,5 +1,6 @@
 //! Shared by the integration tests: the external tools `make test` provides, the small demo
-//! world, and reading a folder's files.
+//! world, and reading a folder's files (run_dir.rs: a run directory's indexes, store and audits,
+//! for the root package's tests).
 // Each test binary that includes this module uses a part of it.
 #![allow(dead_code)]
 

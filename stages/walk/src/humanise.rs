@@ -90,6 +90,16 @@ pub enum ReachFrom {
     Centre,
 }
 
+impl ReachFrom {
+    /// What reach and facing are measured to for the object's `footprint`.
+    pub fn target(self, footprint: &Footprint) -> Footprint {
+        match self {
+            ReachFrom::Footprint => *footprint,
+            ReachFrom::Centre => Footprint::point(footprint.center),
+        }
+    }
+}
+
 /// The object's footprint on its support: a rectangle of half extents `half` about `center`,
 /// turned by `yaw` (xy, scene frame).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -313,10 +323,7 @@ pub fn check(
     s: &WalkAlignSettings,
 ) -> Result<Scored, Reject> {
     let last = clip.frames() - 1;
-    let object = match s.reach_from {
-        ReachFrom::Footprint => *object,
-        ReachFrom::Centre => Footprint::point(object.center),
-    };
+    let object = s.reach_from.target(object);
     let end_distance = object.distance(c.end);
     let heading = wrap(clip.heading(last) + c.yaw);
     let facing = object.facing_deg(c.end, heading);
@@ -402,10 +409,7 @@ pub fn align(
     let last = clip.frames() - 1;
     let anchor = [clip.joints[last][joints::PELVIS][0], clip.joints[last][joints::PELVIS][1]];
     let heading = clip.heading(last);
-    let reach_of = match s.reach_from {
-        ReachFrom::Footprint => *object,
-        ReachFrom::Centre => Footprint::point(object.center),
-    };
+    let reach_of = s.reach_from.target(object);
     let extent = reach_of.half[0].hypot(reach_of.half[1]);
     let r = ((s.max_reach_m + extent) / s.grid_m).ceil() as i32;
     let mut cands = Vec::new();
