@@ -132,7 +132,7 @@ uses = "grasp_stub"
 inputs = {{ sequences = "walks" }}
 [stages.infill]
 uses = "infill"
-inputs = {{ sequences = "grasps", scenes = "floors" }}
+inputs = {{ sequences = "grasps", scenes = "floors", placements = "placements", objects = "objects" }}
 transition_frames = 20
 hold_frames = 5
 "#

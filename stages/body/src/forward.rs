@@ -217,6 +217,44 @@ impl BodyModel {
         }
     }
 
+    /// One frame, a subset of the vertices only (with their pose correctives): the posed
+    /// positions of `vertices`, in order. The same values as [`BodyModel::forward`]'s for
+    /// those vertices, at a cost that scales with the subset (for solvers that evaluate a
+    /// sample many times).
+    pub fn forward_vertices(
+        &self,
+        shaped: &ShapedBody,
+        full_pose: &[f64],
+        transl: [f64; 3],
+        vertices: &[usize],
+    ) -> Result<Vec<DVec3>, BodyError> {
+        self.check_pose(full_pose)?;
+        let nv = self.num_vertices();
+        if let Some(&v) = vertices.iter().find(|&&v| v >= nv) {
+            return Err(BodyError::Params(format!("vertex {v} out of range for {nv} vertices")));
+        }
+        let kin = self.kinematics(shaped, full_pose);
+        let features = self.pose_features(&kin);
+        let transforms = self.skinning_transforms(shaped, &kin, DVec3::from(transl));
+        let mut out = Vec::with_capacity(vertices.len());
+        for &vi in vertices {
+            let v = &shaped.v_shaped[3 * vi..3 * vi + 3];
+            let d = match &self.pose_dirs {
+                PoseDirs::Sparse { offsets, blocks, coeffs } => {
+                    PoseDirs::sparse_offset(offsets, blocks, coeffs, vi, &features)
+                }
+                PoseDirs::Dense(m) => {
+                    let row = |r: usize| m.row(r).iter().zip(&features).map(|(a, b)| a * b).sum::<f64>();
+                    [row(3 * vi), row(3 * vi + 1), row(3 * vi + 2)]
+                }
+            };
+            let mut o = [0.0; 3];
+            self.skin_vertex(&transforms, vi, [v[0] + d[0], v[1] + d[1], v[2] + d[2]], &mut o);
+            out.push(DVec3::from(o));
+        }
+        Ok(out)
+    }
+
     /// One frame: returns vertices (3V) and joints (world, with `transl`).
     pub fn forward(
         &self,

@@ -12,6 +12,8 @@
 //!   past `max_leg_extension` of its length) it is released and takes one eased, lifted step
 //!   to where the end pose has it (planted there if the end pose has it in contact), so the
 //!   transition ends exactly on the known frame;
+//! - a foot that is low but sliding at the gap start (a source clip's own foot skate) is
+//!   locked as well, unless `lock_sliding_feet` is false;
 //! - a foot in the air at the gap start that the end pose has planted finishes its swing: it
 //!   lands on the end pose's spot within `step_frames` (Hermite from its position and speed,
 //!   kept above an arc over the spot), before any locked foot steps;
@@ -51,6 +53,11 @@ pub struct ClassicalSettings {
     pub step_frames: usize,
     /// Peak lift of that step.
     pub step_height_m: f64,
+    /// A foot within `contact_height_m` of the floor at a gap start is locked even when it
+    /// moves faster than `contact_speed_mps` (a source clip that slides its feet): it is
+    /// stopped where it is instead of carried on along the floor, which the filter would count
+    /// as foot skate. `false`: such a foot swings on as a foot in the air.
+    pub lock_sliding_feet: bool,
 }
 
 impl Default for ClassicalSettings {
@@ -64,6 +71,7 @@ impl Default for ClassicalSettings {
             max_leg_extension: 0.97,
             step_frames: 10,
             step_height_m: 0.05,
+            lock_sliding_feet: true,
         }
     }
 }
@@ -253,6 +261,7 @@ fn ends(
     known: &[bool],
     k: usize,
     other: Option<usize>,
+    at_start: bool,
     s: &ClassicalSettings,
 ) -> anyhow::Result<Ends> {
     let pose = |f: usize| -> Vec<f64> { motion.poses[f].iter().map(|&x| x as f64).collect() };
@@ -274,7 +283,8 @@ fn ends(
             Some(ov) => (foot_state(ov, body.soles[side], body.floor).1 - centre).length() * fps,
             None => 0.0,
         };
-        contact[side] = low < s.contact_height_m && speed < s.contact_speed_mps;
+        let sliding = at_start && s.lock_sliding_feet;
+        contact[side] = low < s.contact_height_m && (speed < s.contact_speed_mps || sliding);
         let leg = LEGS[side];
         ankle[side] = (joint_world(&kin, v3(motion.transl[k]), leg.ankle), kin.world_rot[leg.ankle]);
         if let Some((ok, ot)) = &other_kin {
@@ -358,8 +368,9 @@ fn lock_gap(
     report: &mut ClassicalReport,
 ) -> anyhow::Result<()> {
     if let (Some(a), Some(b), true) = (g.before, g.after, s.foot_lock) {
-        let start = ends(body, motion, known, a, a.checked_sub(1), s).context("foot contacts at the gap start")?;
-        let end = ends(body, motion, known, b, Some(b + 1), s).context("foot contacts at the gap end")?;
+        let start =
+            ends(body, motion, known, a, a.checked_sub(1), true, s).context("foot contacts at the gap start")?;
+        let end = ends(body, motion, known, b, Some(b + 1), false, s).context("foot contacts at the gap end")?;
         if gi == 0 {
             report.locked = start.contact;
         }

@@ -8,10 +8,13 @@
 //! - [`diffusion`]: the inpainting sampling loop of a motion diffusion model that predicts the
 //!   clean motion (PriorMDM-style) around any [`diffusion::Denoiser`], with [`onnx`] running a
 //!   denoiser exported to ONNX through ONNX Runtime (loaded at run time from `ORT_DYLIB_PATH`);
+//! - [`clear`]: the clearance pass that bends the arms and the grasping hand's fingers of the
+//!   transition out of the scene and the object (either backend);
 //! - [`metrics`]: foot skating, jerk, root speed and scene penetration over a span of frames;
 //! - [`stage`]: the `infill` stage kind.
 
 pub mod classical;
+pub mod clear;
 pub mod diffusion;
 pub mod legs;
 pub mod metrics;

@@ -18,13 +18,16 @@
 use std::sync::Mutex;
 
 use anyhow::{bail, ensure, Context};
+use geom::spatial::SignedDistance;
 use items::cache::{body_model, body_parts, prepared_scene, DigestCache};
-use items::Motion;
-use items::SequenceKey;
+use items::contacts::read_contact_hand;
+use items::grids::{occupying_triangles, GridSettings};
+use items::{Motion, PlacementRow, SequenceKey};
 use pipeline::{Metric, MetricType, Outcome, PlanView, Registry, Shape, Slot, Stage, StageInfo, TaskCtx, TaskSpec};
 use serde::{Deserialize, Serialize};
 
 use crate::classical::{infill_classical, lock_feet, BodyContext, ClassicalSettings};
+use crate::clear::{clear_transition, ClearBody, ClearReport, ClearSettings, MeshClearance, Side};
 use crate::diffusion::{infill_diffusion, SamplerSettings};
 use crate::metrics::{quality, ContactRule, Spans};
 use crate::onnx::OnnxDenoiser;
@@ -64,6 +67,10 @@ pub struct InfillParams {
     /// Onnx backend: `steps`, `train_steps`, `eta` (flat keys).
     #[serde(flatten)]
     pub sampler: SamplerSettings,
+    /// Either backend: the clearance pass over the transition (`clear_*` flat keys; see
+    /// [`crate::clear`]).
+    #[serde(flatten)]
+    pub clear: ClearSettings,
 }
 
 impl Default for InfillParams {
@@ -76,6 +83,7 @@ impl Default for InfillParams {
             model_file: "SMPLX_NEUTRAL.npz".into(),
             classical: ClassicalSettings::default(),
             sampler: SamplerSettings::default(),
+            clear: ClearSettings::default(),
         }
     }
 }
@@ -94,6 +102,7 @@ impl InfillParams {
             "release_distance_m and max_leg_extension must be positive, step_height_m not negative"
         );
         ensure!(c.min_root_share > 0.0 && c.min_root_share <= 1.0, "min_root_share must be in (0, 1]");
+        self.clear.check()?;
         if self.backend == Backend::Onnx {
             let s = &self.sampler;
             ensure!(
@@ -148,6 +157,34 @@ fn own_metrics() -> Vec<Metric> {
             "%",
             "body vertices in occupied voxels, mean over the transition frames",
         ),
+        Metric::new(
+            "clear_kept",
+            MetricType::Bool,
+            "",
+            "whether the clearance pass's transition was kept (it lowered the worst frame's score and raised no measure)",
+        ),
+        Metric::new("clear_steps", MetricType::I64, "", "clearance pass: Levenberg-Marquardt steps that lowered its cost"),
+        Metric::new(
+            "clear_scene_before_pct",
+            MetricType::F64,
+            "%",
+            "transition's worst frame: body vertices in occupied voxels, before the clearance pass",
+        ),
+        Metric::new("clear_scene_after_pct", MetricType::F64, "%", "the same after the pass (as before when not kept)"),
+        Metric::new(
+            "clear_hand_before_pct",
+            MetricType::F64,
+            "%",
+            "transition's worst frame: grasping hand's vertices inside the object, before the clearance pass",
+        ),
+        Metric::new("clear_hand_after_pct", MetricType::F64, "%", "the same after the pass (as before when not kept)"),
+        Metric::new(
+            "clear_depth_before_cm",
+            MetricType::F64,
+            "cm",
+            "transition: deepest body vertex inside the object, before the clearance pass",
+        ),
+        Metric::new("clear_depth_after_cm", MetricType::F64, "cm", "the same after the pass (as before when not kept)"),
         Metric::new(
             "waypoint_frame",
             MetricType::I64,
@@ -251,12 +288,14 @@ impl Stage for Infill {
         metrics.extend(self.passed.iter().cloned());
         StageInfo {
             kind: "infill",
-            code_version: "5",
+            code_version: "6",
             shape: Shape::Map,
             description: "walk, infilled transition to the grasp pose (classical: Hermite root, eased slerps, foot locking; or diffusion inpainting with an ONNX denoiser), grasp held",
             inputs: vec![
                 Slot { name: "sequences", accepts: "grasp", description: "aligned walks with their grasp poses" },
                 Slot { name: "scenes", accepts: "scene", description: "their scenes (floor, occupancy)" },
+                Slot { name: "placements", accepts: "placement", description: "where each object stands (the clearance pass)" },
+                Slot { name: "objects", accepts: "object", description: "the objects' meshes (the clearance pass)" },
             ],
             output: "sequence",
             metrics,
@@ -278,6 +317,8 @@ impl Stage for Infill {
             let mut t = TaskSpec::new(s.key.clone())
                 .item("sequences", &s.key)
                 .item("scenes", &k.scene)
+                .item("placements", &k.placement)
+                .item("objects", &k.object)
                 .file("body", &p.model_file);
             if p.backend == Backend::Onnx {
                 t = t.file(MODEL_INPUT, &p.model);
@@ -296,9 +337,12 @@ impl Stage for Infill {
             None => None,
         };
         let contacts = item.part("contacts.parquet")?.to_vec();
+        // The grasping hand (the clearance pass moves its fingers).
+        let contact_hand = read_contact_hand(&contacts)?;
         let upstream = item.metrics.clone();
         let scene_item = task.one("scenes")?;
         let scene = prepared_scene(scene_item)?;
+        let scene_digest = scene_item.digest.clone();
         let model = body_model(task, &p.model_file)?;
         let parts = body_parts(task, &p.model_file)?;
         let betas: Vec<f64> = walk.betas.iter().map(|&b| b as f64).collect();
@@ -316,7 +360,7 @@ impl Stage for Infill {
             (Some(_), Backend::Onnx) => vec![pregrasp_frame(p.transition_frames)],
             (None, _) => vec![None],
         };
-        let mut best: Option<(Motion, crate::metrics::Quality, Option<usize>)> = None;
+        let mut best: Option<(Motion, crate::metrics::Quality, Option<usize>, Vec<bool>)> = None;
         let soles =
             [sole_or_foot(&parts.left_sole, &parts.left_foot), sole_or_foot(&parts.right_sole, &parts.right_foot)];
         let ctx = BodyContext { model: &model, shaped: &shaped, soles, floor: &floor };
@@ -365,10 +409,59 @@ impl Stage for Infill {
             if best.as_ref().is_none_or(|b| q.scene_penetration_pct < b.1.scene_penetration_pct - 1e-9) {
                 // The waypoint, where assemble placed one (it leaves it out without room).
                 let used = at.filter(|&a| known.get(n + a) == Some(&true));
-                best = Some((out, q, used));
+                best = Some((out, q, used, known));
             }
         }
-        let (out, q, waypoint) = best.expect("at least one option");
+        let (out, q, waypoint, known) = best.expect("at least one option");
+        // The clearance pass over the transition (frames n .. n + transition_frames).
+        let (out, q, clear) = if p.clear.clear_transition {
+            let pl = PlacementRow::from_parquet(task.one("placements")?.part("placement.parquet")?)
+                .context("placement.parquet")?;
+            let obj_item = task.one("objects")?;
+            let object = PLACED
+                .get_or_try(&format!("{}/{}", obj_item.digest, task.one("placements")?.digest), || {
+                    placed_object(obj_item, &pl)
+                })?;
+            let scene_surface = SCENE_SURFACES.get_or_try(&scene_digest, || -> anyhow::Result<_> {
+                let tris = occupying_triangles(&scene.mesh, &GridSettings::default().free_labels);
+                Ok((!tris.is_empty()).then(|| SignedDistance::new(&scene.mesh.positions, &tris)))
+            })?;
+            let hand = match contact_hand.as_deref() {
+                Some("left") => Some((parts.left_hand.as_slice(), Side::Left)),
+                Some("right") => Some((parts.right_hand.as_slice(), Side::Right)),
+                _ => None,
+            };
+            let body = ClearBody {
+                model: &model,
+                shaped: &shaped,
+                hand,
+                hands: [parts.left_hand.as_slice(), parts.right_hand.as_slice()],
+            };
+            let geo = MeshClearance {
+                scene: scene_surface.as_ref().as_ref(),
+                occupied: &occupied,
+                object: Some((&object.0, object.1, object.2)),
+                reach_m: 0.05,
+            };
+            let (cleared, report) = clear_transition(&out, &known, n..n + p.transition_frames, &body, &geo, &p.clear)?;
+            if report.kept {
+                let q = quality(
+                    &cleared,
+                    &spans,
+                    &model,
+                    &shaped,
+                    [&parts.left_foot, &parts.right_foot],
+                    &floor,
+                    Some(&occupied),
+                    rule,
+                )?;
+                (cleared, q, Some(report))
+            } else {
+                (out, q, Some(report))
+            }
+        } else {
+            (out, q, None)
+        };
         let mut outcome = Outcome::ok()
             .metric("walk_frames", n)
             .metric("transition_frames", p.transition_frames)
@@ -380,6 +473,9 @@ impl Stage for Infill {
         if let Some(at) = waypoint {
             outcome = outcome.metric("waypoint_frame", at);
         }
+        if let Some(r) = clear {
+            outcome = clear_metrics(outcome, &r);
+        }
         for metric in &self.passed {
             if let Some(v) = upstream.get(metric.name) {
                 outcome.metrics.insert(metric.name.to_string(), v.clone());
@@ -388,6 +484,41 @@ impl Stage for Infill {
         Ok(outcome.part("motion.parquet", out.to_parquet()?).part("contacts.parquet", contacts))
     }
 }
+
+/// The clearance pass's figures as metrics.
+fn clear_metrics(outcome: Outcome, r: &ClearReport) -> Outcome {
+    outcome
+        .metric("clear_kept", r.kept)
+        .metric("clear_steps", r.steps)
+        .metric("clear_scene_before_pct", r.before.scene_max_pct)
+        .metric("clear_scene_after_pct", r.after.scene_max_pct)
+        .metric("clear_hand_before_pct", r.before.hand_max_pct)
+        .metric("clear_hand_after_pct", r.after.hand_max_pct)
+        .metric("clear_depth_before_cm", r.before.depth_max_cm)
+        .metric("clear_depth_after_cm", r.after.depth_max_cm)
+}
+
+/// The object's mesh placed in the scene (`Rz(yaw) · tilt · p + translation`): its signed
+/// distance and bounding box.
+fn placed_object(item: &pipeline::ItemData, pl: &PlacementRow) -> anyhow::Result<(SignedDistance, [f32; 3], [f32; 3])> {
+    let mesh = geom::gltf_io::read_gltf_bytes(item.part("object.glb")?, &item.key)?;
+    let r = pl.rotation();
+    let t = glam::DVec3::from(pl.translation.map(f64::from));
+    let world: Vec<[f32; 3]> =
+        mesh.positions.iter().map(|p| (r * glam::DVec3::from(p.map(f64::from)) + t).as_vec3().to_array()).collect();
+    let (mut lo, mut hi) = ([f32::INFINITY; 3], [f32::NEG_INFINITY; 3]);
+    for p in &world {
+        for k in 0..3 {
+            lo[k] = lo[k].min(p[k]);
+            hi[k] = hi[k].max(p[k]);
+        }
+    }
+    ensure!(!mesh.triangles.is_empty() && lo[0].is_finite(), "{}: the object mesh is empty or not finite", item.key);
+    Ok((SignedDistance::new(&world, &mesh.triangles), lo, hi))
+}
+
+static PLACED: DigestCache<(SignedDistance, [f32; 3], [f32; 3])> = DigestCache::new(8);
+static SCENE_SURFACES: DigestCache<Option<SignedDistance>> = DigestCache::new(4);
 
 /// The sole vertices, or the whole foot for a model whose soles came out empty.
 fn sole_or_foot<'a>(sole: &'a [u32], foot: &'a [u32]) -> &'a [u32] {

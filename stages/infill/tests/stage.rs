@@ -35,7 +35,7 @@ fn the_sequence_is_walk_transition_held_grasp_with_known_frames_bit_exact() {
         assert_eq!(m.transl[i].map(f32::to_bits), g.transl[0].map(f32::to_bits), "held frame {i}");
     }
     assert!(m.poses[n..n + t].iter().flatten().all(|x| x.is_finite()));
-    assert_eq!(out.parts["contacts.parquet"], b"contacts, passed through unread".to_vec());
+    assert_eq!(out.parts["contacts.parquet"], fixture::contacts_bytes());
     assert_eq!(out.metrics["walk_frames"], MetricValue::I64(n as i64));
     assert_eq!(out.metrics["transition_frames"], MetricValue::I64(30));
     assert_eq!(out.metrics["hold_frames"], MetricValue::I64(10));
@@ -174,7 +174,7 @@ fn planning_one_task_per_sequence_and_refusing_an_onnx_backend_it_cannot_run() {
     let tasks = Infill::default().plan(&InfillParams::default(), &view).unwrap();
     assert_eq!(tasks.len(), 1);
     assert_eq!(tasks[0].key, KEY);
-    assert_eq!(tasks[0].deps.len(), 3, "sequence, scene, body model");
+    assert_eq!(tasks[0].deps.len(), 5, "sequence, scene, placement, object, body model");
     // Without the runtime the message says how to install it; with it, that the model is
     // missing from the `infill_model` input (the view has no files).
     let e = Infill::default()
@@ -272,4 +272,49 @@ fn foot_locking_applies_to_a_motion_another_backend_filled() {
     let mut bad = free.clone();
     bad.poses[n + 3][10] = f32::NAN;
     assert!(lock_feet(&bad, &known, &ctx, &s).is_err());
+}
+
+#[test]
+fn a_foot_sliding_at_the_walks_end_is_stopped_not_carried_along_the_floor() {
+    use infill::classical::{infill_classical, BodyContext, ClassicalSettings};
+    use infill::legs::foot_state;
+    let model = model();
+    let mut w = walk(&model);
+    let g = grasp(&model, &w);
+    // The clip's last four frames slide the whole body (both feet) forward 3 cm per frame
+    // more than it walks: a source clip's own foot skate, faster than the contact speed.
+    let n = w.frames();
+    for (k, f) in (n - 4..n).enumerate() {
+        w.transl[f][0] += 0.03 * (k + 1) as f32;
+    }
+    let (seq, known) = infill::stage::assemble(&w, &g, None, None, 30, 10).unwrap();
+    let shaped = model.shape(&[], &[]).unwrap();
+    let parts = model.part_sets(&body::PartOptions::default()).unwrap();
+    let floor = |_: f64, _: f64| 0.0;
+    let ctx =
+        BodyContext { model: &model, shaped: &shaped, soles: [&parts.left_sole, &parts.right_sole], floor: &floor };
+    // Travel of the lower foot's sole centre from the last walk frame to the first transition
+    // frame, for a foot within 3 cm of the floor at the walk's end.
+    let first_step = |m: &Motion| -> f64 {
+        let at = |f: usize| {
+            let pose: Vec<f64> = m.poses[f].iter().map(|&x| x as f64).collect();
+            model.forward(&shaped, &pose, m.transl[f].map(f64::from)).unwrap().0
+        };
+        let (a, b) = (at(n - 1), at(n));
+        (0..2)
+            .filter_map(|side| {
+                let sole = [&parts.left_sole, &parts.right_sole][side];
+                let (low, c0) = foot_state(&a, sole, &floor);
+                let (_, c1) = foot_state(&b, sole, &floor);
+                (low < 0.03).then(|| ((c1 - c0) * glam::DVec3::new(1.0, 1.0, 0.0)).length())
+            })
+            .fold(0.0, f64::max)
+    };
+    let locked = infill_classical(&seq, &known, Some(&ctx), &ClassicalSettings::default()).unwrap();
+    let sliding = ClassicalSettings { lock_sliding_feet: false, ..Default::default() };
+    let carried = infill_classical(&seq, &known, Some(&ctx), &sliding).unwrap();
+    let (a, b) = (first_step(&locked.0), first_step(&carried.0));
+    eprintln!("first transition frame, low foot travel: {a:.4} m locked, {b:.4} m carried on ({:?})", locked.1.locked);
+    assert!(b > 0.01, "the constructed slide must carry the foot on without the lock: {b}");
+    assert!(a < 0.005 && a < b, "{a} vs {b}");
 }

@@ -1,0 +1,684 @@
+//! The transition's clearance pass (run after the interpolation of either backend): the arms
+//! and the grasping hand's fingers of every unknown transition frame are bent, by an offset
+//! that is smooth over the frames, so that arms and hands keep out of the scene's occupying
+//! geometry and out of the object until the grasp closes. The root, the spine, the head and
+//! the legs are not touched, so the feet stay exactly where the foot locking put them (no new
+//! skate, no change at the floor).
+//!
+//! Why a pass after the interpolation: the eased joint slerps know nothing of the furniture.
+//! On the demo world the transitions the filter rejected were, frame by frame, a reaching hand
+//! swung through the table top beside the body in the first frames of the transition (up to a
+//! third of the body's vertices in occupied voxels counts the hand's ~800 vertices plus the
+//! arm) and fingers closed early cutting into the object in the last frames before the grasp.
+//!
+//! Variables: per unknown frame f of the transition, an additive axis-angle offset δ_f of the
+//! eight arm joints (collars, shoulders, elbows, wrists) and, when the grasping hand is known,
+//! its fifteen finger joints. Known frames (the last walk frame, a pre-grasp waypoint, the held
+//! grasp) keep δ = 0. Residuals, minimised by Levenberg–Marquardt on the body model's analytic
+//! vertex Jacobians, with a banded Cholesky factorisation (the smoothness couples a frame only
+//! with its two neighbours on each side):
+//! - scene: each sampled arm or hand vertex whose signed distance d to the occupying scene
+//!   geometry is below `clear_scene_margin_m`: `clear_scene_weight · (margin − d)`;
+//! - object: the same against the placed object and `clear_object_margin_m`;
+//! - smoothness: `clear_smooth_weight · (δ_{f−1} − 2 δ_f + δ_{f+1})` over the whole transition
+//!   and one frame on either side, so the offset starts and ends at rest (no new jerk at the
+//!   joins);
+//! - prior: `clear_prior_weight · δ_f`.
+//!
+//! The result is kept only when it lowers the transition's score, the largest of its worst
+//! frame's body share in occupied voxels over `clear_scene_pct`, its worst frame's grasping
+//! hand share inside the object over `clear_hand_pct` and its deepest body vertex inside the
+//! object over `clear_depth_cm` (the filter's measures and default thresholds), and does not
+//! raise any of the three: the pass never makes a sequence worse by the filter's measures.
+
+use std::ops::Range;
+
+use anyhow::ensure;
+use body::{joint_index, BodyModel, ShapedBody};
+use geom::spatial::SignedDistance;
+use glam::DVec3;
+use items::Motion;
+use serde::{Deserialize, Serialize};
+
+/// Settings of the clearance pass (flat keys of the infill's params).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct ClearSettings {
+    /// Whether the pass runs.
+    pub clear_transition: bool,
+    /// Levenberg–Marquardt iterations (each one Jacobian per frame with active residuals).
+    pub clear_iterations: usize,
+    /// Arm and hand vertices are pushed to at least this distance from the scene, m.
+    pub clear_scene_margin_m: f64,
+    /// ...and from the object, m.
+    pub clear_object_margin_m: f64,
+    pub clear_scene_weight: f64,
+    pub clear_object_weight: f64,
+    pub clear_smooth_weight: f64,
+    pub clear_prior_weight: f64,
+    /// Every `clear_vertex_stride`-th arm and hand vertex is sampled.
+    pub clear_vertex_stride: usize,
+    /// Normalisers of the keep rule (the filter's default thresholds): scene share %, hand
+    /// share %, depth cm.
+    pub clear_scene_pct: f64,
+    pub clear_hand_pct: f64,
+    pub clear_depth_cm: f64,
+}
+
+impl Default for ClearSettings {
+    fn default() -> Self {
+        ClearSettings {
+            clear_transition: true,
+            clear_iterations: 10,
+            clear_scene_margin_m: 0.015,
+            clear_object_margin_m: 0.003,
+            clear_scene_weight: 1.0,
+            clear_object_weight: 1.0,
+            clear_smooth_weight: 0.3,
+            clear_prior_weight: 0.02,
+            clear_vertex_stride: 3,
+            clear_scene_pct: 2.0,
+            clear_hand_pct: 2.0,
+            clear_depth_cm: 0.5,
+        }
+    }
+}
+
+impl ClearSettings {
+    pub fn check(&self) -> anyhow::Result<()> {
+        ensure!(self.clear_vertex_stride >= 1, "clear_vertex_stride must be at least 1");
+        let w = [self.clear_scene_weight, self.clear_object_weight, self.clear_smooth_weight, self.clear_prior_weight];
+        ensure!(
+            w.iter().all(|x| x.is_finite() && *x >= 0.0),
+            "the clear_*_weight params must be finite and not negative"
+        );
+        ensure!(
+            self.clear_smooth_weight > 0.0 || self.clear_prior_weight > 0.0,
+            "clear_smooth_weight or clear_prior_weight must be positive (the offsets need a regulariser)"
+        );
+        ensure!(
+            self.clear_scene_margin_m >= 0.0 && self.clear_object_margin_m >= 0.0,
+            "the clear_*_margin_m params must not be negative"
+        );
+        ensure!(
+            self.clear_scene_pct > 0.0 && self.clear_hand_pct > 0.0 && self.clear_depth_cm > 0.0,
+            "clear_scene_pct, clear_hand_pct and clear_depth_cm must be positive"
+        );
+        Ok(())
+    }
+}
+
+/// What the pass is kept clear of. Distances are signed (negative inside) with the gradient
+/// of the distance (pointing out); `None` where the point is farther than the geometry's reach
+/// (no residual).
+pub trait Clearance {
+    fn scene(&self, p: DVec3) -> Option<(f64, DVec3)>;
+    fn object(&self, p: DVec3) -> Option<(f64, DVec3)>;
+    /// The filter's test of being in the scene (an occupied voxel).
+    fn occupied(&self, p: DVec3) -> bool;
+    /// Signed distance to the object's surface (negative inside), for the keep rule.
+    fn object_distance(&self, p: DVec3) -> f64;
+}
+
+/// [`Clearance`] from triangle meshes: the scene's occupying triangles and its occupancy test,
+/// and the placed object, both in the motion's frame.
+pub struct MeshClearance<'a> {
+    pub scene: Option<&'a SignedDistance>,
+    pub occupied: &'a dyn Fn([f32; 3]) -> bool,
+    /// The placed object and its bounding box.
+    pub object: Option<(&'a SignedDistance, [f32; 3], [f32; 3])>,
+    /// Distances are looked up within this reach, m.
+    pub reach_m: f64,
+}
+
+/// Signed distance and outward gradient from a closest-point query.
+fn signed_at(p: DVec3, distance: f32, closest: [f32; 3]) -> (f64, DVec3) {
+    let c = DVec3::new(closest[0] as f64, closest[1] as f64, closest[2] as f64);
+    let d = distance as f64;
+    let diff = p - c;
+    let len = diff.length();
+    let grad = if len > 1e-9 { diff / len * d.signum() } else { DVec3::ZERO };
+    (d, grad)
+}
+
+fn f32s(p: DVec3) -> [f32; 3] {
+    [p.x as f32, p.y as f32, p.z as f32]
+}
+
+impl Clearance for MeshClearance<'_> {
+    fn scene(&self, p: DVec3) -> Option<(f64, DVec3)> {
+        let sdf = self.scene?;
+        let q = f32s(p);
+        if let Some(c) = sdf.query_within(q, (self.reach_m * self.reach_m) as f32) {
+            return Some(signed_at(p, c.distance, c.closest.point));
+        }
+        // Farther than the reach from every surface: inside only where the filter says so,
+        // then at the depth of the nearest surface and pushed towards it.
+        if !(self.occupied)(q) {
+            return None;
+        }
+        let c = sdf.query(q)?;
+        Some(signed_at(p, -c.distance.abs(), c.closest.point))
+    }
+    fn object(&self, p: DVec3) -> Option<(f64, DVec3)> {
+        let (sdf, lo, hi) = self.object?;
+        let r = self.reach_m as f32;
+        let q = f32s(p);
+        if (0..3).any(|k| q[k] < lo[k] - r || q[k] > hi[k] + r) {
+            return None;
+        }
+        if let Some(c) = sdf.query_within(q, r * r) {
+            return Some(signed_at(p, c.distance, c.closest.point));
+        }
+        let c = sdf.query(q)?;
+        (c.distance < 0.0).then(|| signed_at(p, c.distance, c.closest.point))
+    }
+    fn occupied(&self, p: DVec3) -> bool {
+        (self.occupied)(f32s(p))
+    }
+    fn object_distance(&self, p: DVec3) -> f64 {
+        let Some((sdf, lo, hi)) = self.object else { return f64::INFINITY };
+        let q = f32s(p);
+        if (0..3).any(|k| q[k] < lo[k] - 1e-3 || q[k] > hi[k] + 1e-3) {
+            return f64::INFINITY;
+        }
+        sdf.distance(q) as f64
+    }
+}
+
+/// The body and the vertex sets the pass works with.
+pub struct ClearBody<'a> {
+    pub model: &'a BodyModel,
+    pub shaped: &'a ShapedBody,
+    /// The grasping hand's vertices (the keep rule's hand share), and which side it is
+    /// (`None`: unknown, both hands' fingers stay as interpolated and both hands are measured).
+    pub hand: Option<(&'a [u32], Side)>,
+    /// Both hands' vertices, for the hand share when the side is unknown.
+    pub hands: [&'a [u32]; 2],
+}
+
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Side {
+    Left,
+    Right,
+}
+
+/// The filter's measures over a set of frames, and the keep rule's score.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub struct ClearMeasures {
+    /// Worst frame's body share in occupied voxels, %.
+    pub scene_max_pct: f64,
+    /// Worst frame's grasping-hand share inside the object, %.
+    pub hand_max_pct: f64,
+    /// Deepest body vertex inside the object, cm.
+    pub depth_max_cm: f64,
+}
+
+impl ClearMeasures {
+    fn score(&self, s: &ClearSettings) -> f64 {
+        (self.scene_max_pct / s.clear_scene_pct)
+            .max(self.hand_max_pct / s.clear_hand_pct)
+            .max(self.depth_max_cm / s.clear_depth_cm)
+    }
+}
+
+/// What the pass did.
+#[derive(Clone, Debug, Default, PartialEq)]
+pub struct ClearReport {
+    pub before: ClearMeasures,
+    pub after: ClearMeasures,
+    /// Whether the optimised transition was kept.
+    pub kept: bool,
+    /// Levenberg–Marquardt iterations that lowered the cost.
+    pub steps: usize,
+    /// Cost before and after.
+    pub cost_before: f64,
+    pub cost_after: f64,
+}
+
+const ARM_JOINTS: [&str; 8] = [
+    "left_collar",
+    "right_collar",
+    "left_shoulder",
+    "right_shoulder",
+    "left_elbow",
+    "right_elbow",
+    "left_wrist",
+    "right_wrist",
+];
+
+/// The joints the pass moves: the arms, then the grasping hand's fingers.
+fn moved_joints(side: Option<Side>) -> Vec<usize> {
+    let mut js: Vec<usize> = ARM_JOINTS.iter().map(|n| joint_index(n).expect("SMPL-X joint name")).collect();
+    let first = match side {
+        Some(Side::Left) => Some(25),
+        Some(Side::Right) => Some(40),
+        None => None,
+    };
+    if let Some(f) = first {
+        js.extend(f..f + 15);
+    }
+    js
+}
+
+/// The arm and hand vertices the residuals sample: vertices whose largest skinning weight is a
+/// shoulder, elbow, wrist or finger joint, every `stride`-th.
+fn sampled_vertices(model: &BodyModel, stride: usize) -> Vec<usize> {
+    let arm: Vec<usize> = ["left_shoulder", "right_shoulder", "left_elbow", "right_elbow", "left_wrist", "right_wrist"]
+        .iter()
+        .map(|n| joint_index(n).expect("SMPL-X joint name"))
+        .collect();
+    model
+        .dominant_joints()
+        .iter()
+        .enumerate()
+        .filter(|(_, j)| arm.contains(j) || (25..55).contains(*j))
+        .map(|(v, _)| v)
+        .step_by(stride.max(1))
+        .collect()
+}
+
+/// Symmetric positive definite banded matrix (lower band of width `bw`), factorised in place.
+struct Band {
+    n: usize,
+    bw: usize,
+    a: Vec<f64>,
+}
+
+impl Band {
+    fn new(n: usize, bw: usize) -> Band {
+        Band { n, bw, a: vec![0.0; n * (bw + 1)] }
+    }
+    /// Entry (i, j), i >= j, i - j <= bw.
+    fn at(&mut self, i: usize, j: usize) -> &mut f64 {
+        debug_assert!(i >= j && i - j <= self.bw);
+        &mut self.a[i * (self.bw + 1) + (i - j)]
+    }
+    fn get(&self, i: usize, j: usize) -> f64 {
+        self.a[i * (self.bw + 1) + (i - j)]
+    }
+    /// Solves A x = b by a banded Cholesky factorisation (`None`: not positive definite).
+    fn solve(mut self, b: &[f64]) -> Option<Vec<f64>> {
+        let (n, bw) = (self.n, self.bw);
+        for i in 0..n {
+            let lo = i.saturating_sub(bw);
+            for j in lo..=i {
+                let mut s = self.get(i, j);
+                for k in lo.max(j.saturating_sub(bw))..j {
+                    s -= self.get(i, k) * self.get(j, k);
+                }
+                if i == j {
+                    if s.is_nan() || s <= 0.0 {
+                        return None;
+                    }
+                    *self.at(i, i) = s.sqrt();
+                } else {
+                    *self.at(i, j) = s / self.get(j, j);
+                }
+            }
+        }
+        let mut y = b.to_vec();
+        for i in 0..n {
+            for k in i.saturating_sub(bw)..i {
+                y[i] -= self.get(i, k) * y[k];
+            }
+            y[i] /= self.get(i, i);
+        }
+        for i in (0..n).rev() {
+            for k in i + 1..(i + bw + 1).min(n) {
+                y[i] -= self.get(k, i) * y[k];
+            }
+            y[i] /= self.get(i, i);
+        }
+        Some(y)
+    }
+}
+
+struct Problem<'a> {
+    body: &'a ClearBody<'a>,
+    geo: &'a dyn Clearance,
+    s: &'a ClearSettings,
+    /// Frames of the motion that carry variables, in order, and their position in the chain.
+    vars: Vec<usize>,
+    /// The chain of frames the smoothness runs over: one known frame before the transition to
+    /// one after, each with its variable block (None: fixed at zero).
+    chain: Vec<Option<usize>>,
+    joints: Vec<usize>,
+    samples: Vec<usize>,
+    poses: Vec<[f64; 165]>,
+    transl: Vec<[f64; 3]>,
+}
+
+impl Problem<'_> {
+    fn block(&self) -> usize {
+        3 * self.joints.len()
+    }
+    fn pose_of(&self, k: usize, delta: &[f64]) -> [f64; 165] {
+        let mut p = self.poses[k];
+        let b = self.block();
+        for (i, &j) in self.joints.iter().enumerate() {
+            for c in 0..3 {
+                p[3 * j + c] += delta[k * b + 3 * i + c];
+            }
+        }
+        p
+    }
+    /// Data residuals of one sampled point: (residual, gradient of the distance, weight).
+    fn point_terms(&self, p: DVec3) -> [(f64, DVec3); 2] {
+        let mut out = [(0.0, DVec3::ZERO); 2];
+        if let Some((d, g)) = self.geo.scene(p) {
+            if d < self.s.clear_scene_margin_m {
+                out[0] =
+                    (self.s.clear_scene_weight * (self.s.clear_scene_margin_m - d), -self.s.clear_scene_weight * g);
+            }
+        }
+        if let Some((d, g)) = self.geo.object(p) {
+            if d < self.s.clear_object_margin_m {
+                out[1] =
+                    (self.s.clear_object_weight * (self.s.clear_object_margin_m - d), -self.s.clear_object_weight * g);
+            }
+        }
+        out
+    }
+    fn regular_cost(&self, delta: &[f64]) -> f64 {
+        let b = self.block();
+        let mut c = 0.0;
+        for w in self.chain.windows(3) {
+            for i in 0..b {
+                let v = |x: Option<usize>| x.map_or(0.0, |k| delta[k * b + i]);
+                let r = self.s.clear_smooth_weight * (v(w[0]) - 2.0 * v(w[1]) + v(w[2]));
+                c += r * r;
+            }
+        }
+        c + self.s.clear_prior_weight.powi(2) * delta.iter().map(|x| x * x).sum::<f64>()
+    }
+    /// Sampled point positions of variable frame k.
+    fn points(&self, k: usize, delta: &[f64]) -> anyhow::Result<Vec<DVec3>> {
+        let pose = self.pose_of(k, delta);
+        Ok(self.body.model.forward_vertices(self.body.shaped, &pose, self.transl[k], &self.samples)?)
+    }
+    fn cost(&self, delta: &[f64]) -> anyhow::Result<f64> {
+        let mut c = self.regular_cost(delta);
+        for k in 0..self.vars.len() {
+            for p in self.points(k, delta)? {
+                for (r, _) in self.point_terms(p) {
+                    c += r * r;
+                }
+            }
+        }
+        Ok(c)
+    }
+    /// Gauss–Newton normal equations at `delta`: (J^T J, J^T r) with the band of the chain.
+    fn normal(&self, delta: &[f64]) -> anyhow::Result<(Band, Vec<f64>)> {
+        let b = self.block();
+        let n = b * self.vars.len();
+        let mut h = Band::new(n, 3 * b - 1);
+        let mut g = vec![0.0; n];
+        for k in 0..self.vars.len() {
+            let pts = self.points(k, delta)?;
+            let active: Vec<(usize, [(f64, DVec3); 2])> = pts
+                .iter()
+                .enumerate()
+                .map(|(i, p)| (i, self.point_terms(*p)))
+                .filter(|(_, t)| t.iter().any(|(r, _)| *r != 0.0))
+                .collect();
+            if active.is_empty() {
+                continue;
+            }
+            let pose = self.pose_of(k, delta);
+            let verts: Vec<usize> = active.iter().map(|(i, _)| self.samples[*i]).collect();
+            let jac = self.body.model.vertex_jacobian(self.body.shaped, &pose, self.transl[k], &verts)?;
+            let mut row = vec![0.0; b];
+            for (a, (_, terms)) in active.iter().enumerate() {
+                for (r, grad) in terms {
+                    if *r == 0.0 {
+                        continue;
+                    }
+                    // d r / d delta = grad_r^T d p / d delta (grad_r already carries -w grad_d).
+                    for (i, &j) in self.joints.iter().enumerate() {
+                        for c in 0..3 {
+                            let col = 3 * j + c;
+                            row[3 * i + c] = grad.x * jac.jacobian[[3 * a, col]]
+                                + grad.y * jac.jacobian[[3 * a + 1, col]]
+                                + grad.z * jac.jacobian[[3 * a + 2, col]];
+                        }
+                    }
+                    let base = k * b;
+                    for x in 0..b {
+                        if row[x] == 0.0 {
+                            continue;
+                        }
+                        g[base + x] += row[x] * r;
+                        for y in 0..=x {
+                            *h.at(base + x, base + y) += row[x] * row[y];
+                        }
+                    }
+                }
+            }
+        }
+        // Smoothness and prior.
+        let ws2 = self.s.clear_smooth_weight.powi(2);
+        for w in self.chain.windows(3) {
+            let coef = [1.0, -2.0, 1.0];
+            for i in 0..b {
+                let r: f64 = (0..3).map(|t| coef[t] * w[t].map_or(0.0, |k| delta[k * b + i])).sum();
+                for t in 0..3 {
+                    let Some(kt) = w[t] else { continue };
+                    g[kt * b + i] += ws2 * coef[t] * r;
+                    for u in 0..3 {
+                        let Some(ku) = w[u] else { continue };
+                        // Each unordered pair once (the band holds the lower half).
+                        if kt * b + i >= ku * b + i {
+                            *h.at(kt * b + i, ku * b + i) += ws2 * coef[t] * coef[u];
+                        }
+                    }
+                }
+            }
+        }
+        let wp2 = self.s.clear_prior_weight.powi(2);
+        for (i, d) in delta.iter().enumerate() {
+            g[i] += wp2 * d;
+            *h.at(i, i) += wp2;
+        }
+        Ok((h, g))
+    }
+}
+
+/// The filter's measures over `frames` of `motion`.
+pub fn measure(
+    motion: &Motion,
+    frames: Range<usize>,
+    body: &ClearBody,
+    geo: &dyn Clearance,
+) -> anyhow::Result<ClearMeasures> {
+    let mut m = ClearMeasures::default();
+    let nv = body.model.num_vertices();
+    for f in frames {
+        let pose: Vec<f64> = motion.poses[f].iter().map(|&x| x as f64).collect();
+        let t = motion.transl[f].map(f64::from);
+        let (v, _) = body.model.forward(body.shaped, &pose, t)?;
+        let at = |i: usize| DVec3::new(v[3 * i], v[3 * i + 1], v[3 * i + 2]);
+        let mut occupied = 0usize;
+        let mut inside = vec![false; nv];
+        for (i, flag) in inside.iter_mut().enumerate() {
+            let p = at(i);
+            if geo.occupied(p) {
+                occupied += 1;
+            }
+            let d = geo.object_distance(p);
+            if d < 0.0 {
+                *flag = true;
+                m.depth_max_cm = m.depth_max_cm.max(-100.0 * d);
+            }
+        }
+        m.scene_max_pct = m.scene_max_pct.max(100.0 * occupied as f64 / nv.max(1) as f64);
+        let hands: Vec<&[u32]> = match body.hand {
+            Some((h, _)) => vec![h],
+            None => body.hands.to_vec(),
+        };
+        for h in hands {
+            let n = h.iter().filter(|&&v| inside[v as usize]).count();
+            m.hand_max_pct = m.hand_max_pct.max(100.0 * n as f64 / h.len().max(1) as f64);
+        }
+    }
+    Ok(m)
+}
+
+/// Runs the pass over the transition frames `transition` of `motion` (the frames between the
+/// last walk frame and the first held frame); only frames with `known` false move.
+pub fn clear_transition(
+    motion: &Motion,
+    known: &[bool],
+    transition: Range<usize>,
+    body: &ClearBody,
+    geo: &dyn Clearance,
+    s: &ClearSettings,
+) -> anyhow::Result<(Motion, ClearReport)> {
+    s.check()?;
+    ensure!(
+        known.len() == motion.frames(),
+        "the known-frame mask has {} entries for {} frames",
+        known.len(),
+        motion.frames()
+    );
+    ensure!(
+        transition.start >= 1 && transition.end < motion.frames(),
+        "the transition {transition:?} needs a known frame on each side within {} frames",
+        motion.frames()
+    );
+    ensure!(body.model.num_joints() == body::SMPLX_NUM_JOINTS, "the clearance pass needs the SMPL-X joint layout");
+    let before = measure(motion, transition.clone(), body, geo)?;
+    let mut report = ClearReport { before, after: before, ..Default::default() };
+    let vars: Vec<usize> = transition.clone().filter(|&f| !known[f]).collect();
+    if !s.clear_transition || vars.is_empty() || before.score(s) == 0.0 {
+        return Ok((motion.clone(), report));
+    }
+    let mut chain = Vec::new();
+    let mut slot = 0usize;
+    for f in transition.start - 1..=transition.end {
+        if known[f] || !transition.contains(&f) {
+            chain.push(None);
+        } else {
+            chain.push(Some(slot));
+            slot += 1;
+        }
+    }
+    let problem = Problem {
+        body,
+        geo,
+        s,
+        joints: moved_joints(body.hand.map(|(_, side)| side)),
+        samples: sampled_vertices(body.model, s.clear_vertex_stride),
+        poses: vars.iter().map(|&f| std::array::from_fn(|i| motion.poses[f][i] as f64)).collect(),
+        transl: vars.iter().map(|&f| motion.transl[f].map(f64::from)).collect(),
+        vars,
+        chain,
+    };
+    let n = problem.block() * problem.vars.len();
+    let mut delta = vec![0.0; n];
+    let mut cost = problem.cost(&delta)?;
+    report.cost_before = cost;
+    let mut lambda = 1e-3;
+    for _ in 0..s.clear_iterations {
+        if cost <= 1e-12 {
+            break;
+        }
+        let (h, g) = problem.normal(&delta)?;
+        let mut improved = false;
+        for _ in 0..6 {
+            let mut damped = Band { n: h.n, bw: h.bw, a: h.a.clone() };
+            for i in 0..n {
+                let d = damped.get(i, i);
+                *damped.at(i, i) = d + lambda * d.max(1e-6);
+            }
+            let rhs: Vec<f64> = g.iter().map(|x| -x).collect();
+            let Some(step) = damped.solve(&rhs) else {
+                lambda *= 10.0;
+                continue;
+            };
+            let trial: Vec<f64> = delta.iter().zip(&step).map(|(a, b)| a + b).collect();
+            let c = problem.cost(&trial)?;
+            if c < cost {
+                delta = trial;
+                cost = c;
+                lambda = (lambda / 3.0).max(1e-7);
+                improved = true;
+                break;
+            }
+            lambda *= 10.0;
+        }
+        if !improved {
+            break;
+        }
+        report.steps += 1;
+    }
+    report.cost_after = cost;
+    if report.steps == 0 {
+        return Ok((motion.clone(), report));
+    }
+    let mut out = motion.clone();
+    for (k, &f) in problem.vars.iter().enumerate() {
+        let pose = problem.pose_of(k, &delta);
+        for (dst, src) in out.poses[f].iter_mut().zip(pose.iter()) {
+            *dst = *src as f32;
+        }
+    }
+    let after = measure(&out, transition, body, geo)?;
+    let no_worse = after.scene_max_pct <= before.scene_max_pct + 1e-9
+        && after.hand_max_pct <= before.hand_max_pct + 1e-9
+        && after.depth_max_cm <= before.depth_max_cm + 1e-9;
+    if no_worse && after.score(s) < before.score(s) {
+        report.after = after;
+        report.kept = true;
+        Ok((out, report))
+    } else {
+        Ok((motion.clone(), report))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Band;
+
+    /// The banded factorisation against a dense Gaussian elimination of the same system.
+    #[test]
+    fn the_banded_solve_agrees_with_a_dense_one_and_refuses_an_indefinite_matrix() {
+        let (n, bw) = (12usize, 3usize);
+        let mut dense = vec![vec![0.0f64; n]; n];
+        let mut band = Band::new(n, bw);
+        for i in 0..n {
+            for j in i.saturating_sub(bw)..=i {
+                let v = if i == j { 10.0 + i as f64 } else { ((i * 7 + j * 3) % 5) as f64 * 0.4 - 0.8 };
+                dense[i][j] = v;
+                dense[j][i] = v;
+                *band.at(i, j) = v;
+            }
+        }
+        let b: Vec<f64> = (0..n).map(|i| (i as f64 * 0.7).sin()).collect();
+        let x = band.solve(&b).unwrap();
+        // Dense elimination with partial pivoting.
+        let mut a: Vec<Vec<f64>> = dense.iter().zip(&b).map(|(r, y)| r.iter().copied().chain([*y]).collect()).collect();
+        for c in 0..n {
+            let p = (c..n).max_by(|&i, &j| a[i][c].abs().total_cmp(&a[j][c].abs())).unwrap();
+            a.swap(c, p);
+            for r in c + 1..n {
+                let f = a[r][c] / a[c][c];
+                for k in c..=n {
+                    a[r][k] -= f * a[c][k];
+                }
+            }
+        }
+        let mut y = vec![0.0; n];
+        for r in (0..n).rev() {
+            y[r] = (a[r][n] - (r + 1..n).map(|k| a[r][k] * y[k]).sum::<f64>()) / a[r][r];
+        }
+        for i in 0..n {
+            assert!((x[i] - y[i]).abs() < 1e-12, "{i}: {} vs {}", x[i], y[i]);
+        }
+        let mut bad = Band::new(2, 1);
+        *bad.at(0, 0) = 1.0;
+        *bad.at(1, 0) = 2.0;
+        *bad.at(1, 1) = 1.0;
+        assert!(bad.solve(&[1.0, 1.0]).is_none());
+    }
+}

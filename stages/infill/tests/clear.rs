@@ -1,0 +1,155 @@
+//! The clearance pass (`infill::clear`) on the synthetic humanoid: an obstacle put where the
+//! interpolated hand passes is left, and one where only the legs pass is not touched.
+
+mod fixture;
+
+use fixture::{grasp, model, walk};
+use geom::spatial::SignedDistance;
+use glam::DVec3;
+use infill::classical::{infill_classical, ClassicalSettings};
+use infill::clear::{clear_transition, measure, ClearBody, ClearSettings, MeshClearance, Side};
+use infill::stage::assemble;
+use items::Motion;
+
+struct World {
+    model: body::BodyModel,
+    motion: Motion,
+    known: Vec<bool>,
+    parts: body::PartSets,
+    walk_frames: usize,
+}
+
+fn world() -> World {
+    let model = model();
+    let w = walk(&model);
+    let g = grasp(&model, &w);
+    let (seq, known) = assemble(&w, &g, None, None, 30, 10).unwrap();
+    let (motion, _) = infill_classical(&seq, &known, None, &ClassicalSettings::default()).unwrap();
+    let parts = model.part_sets(&body::PartOptions::default()).unwrap();
+    World { model, motion, known, parts, walk_frames: w.frames() }
+}
+
+/// Posed vertex `v` of frame `f`.
+fn vertex(w: &World, f: usize, v: usize) -> DVec3 {
+    let shaped = w.model.shape(&[], &[]).unwrap();
+    let pose: Vec<f64> = w.motion.poses[f].iter().map(|&x| x as f64).collect();
+    let (verts, _) = w.model.forward(&shaped, &pose, w.motion.transl[f].map(f64::from)).unwrap();
+    DVec3::new(verts[3 * v], verts[3 * v + 1], verts[3 * v + 2])
+}
+
+/// Runs the pass with a 14 cm box obstacle (occupied inside) centred at `c`.
+fn run_with_box(w: &World, c: DVec3, s: &ClearSettings) -> (Motion, infill::clear::ClearReport) {
+    let h = 0.07f32;
+    let (lo, hi) = ([c.x as f32 - h, c.y as f32 - h, c.z as f32 - h], [c.x as f32 + h, c.y as f32 + h, c.z as f32 + h]);
+    let mesh = geom::shapes::cuboid(lo, hi);
+    let sdf = SignedDistance::new(&mesh.positions, &mesh.triangles);
+    let occupied = move |p: [f32; 3]| (0..3).all(|k| p[k] > lo[k] && p[k] < hi[k]);
+    let geo = MeshClearance { scene: Some(&sdf), occupied: &occupied, object: None, reach_m: 0.05 };
+    let shaped = w.model.shape(&[], &[]).unwrap();
+    let body = ClearBody {
+        model: &w.model,
+        shaped: &shaped,
+        hand: Some((&w.parts.right_hand, Side::Right)),
+        hands: [&w.parts.left_hand, &w.parts.right_hand],
+    };
+    let n = w.walk_frames;
+    clear_transition(&w.motion, &w.known, n..n + 30, &body, &geo, s).unwrap()
+}
+
+#[test]
+fn an_obstacle_in_the_reaching_hands_path_is_avoided_smoothly_with_the_legs_untouched() {
+    let w = world();
+    let n = w.walk_frames;
+    // The right hand's centre at the middle of the transition.
+    let hand = &w.parts.right_hand;
+    let mid = n + 15;
+    let centre = hand.iter().map(|&v| vertex(&w, mid, v as usize)).sum::<DVec3>() / hand.len() as f64;
+    let (out, report) = run_with_box(&w, centre, &ClearSettings::default());
+    eprintln!("{report:?}");
+    assert!(report.before.scene_max_pct > 2.0, "the obstacle must hold the hand at first: {:?}", report.before);
+    assert!(report.kept, "{report:?}");
+    assert!(
+        report.after.scene_max_pct < 0.25 * report.before.scene_max_pct,
+        "the worst frame's share went from {} to {} %",
+        report.before.scene_max_pct,
+        report.after.scene_max_pct
+    );
+    // Known frames, the root, the spine and the legs are as they were, bit for bit.
+    let moved: Vec<usize> = [13, 14, 16, 17, 18, 19, 20, 21].into_iter().chain(40..55).collect();
+    for f in 0..out.frames() {
+        assert_eq!(out.transl[f], w.motion.transl[f]);
+        for j in 0..55 {
+            if w.known[f] || !moved.contains(&j) {
+                assert_eq!(out.poses[f][3 * j..3 * j + 3], w.motion.poses[f][3 * j..3 * j + 3], "frame {f} joint {j}");
+            }
+        }
+    }
+    // Smooth: no joint angle of the offset jumps between frames by more than the offset's
+    // own size over a few frames would give.
+    let step = |m: &Motion, f: usize| -> f64 {
+        (0..165).map(|i| ((m.poses[f + 1][i] - m.poses[f][i]) as f64).abs()).fold(0.0, f64::max)
+    };
+    let worst_before = (n - 1..n + 30).map(|f| step(&w.motion, f)).fold(0.0, f64::max);
+    let worst_after = (n - 1..n + 30).map(|f| step(&out, f)).fold(0.0, f64::max);
+    assert!(worst_after < worst_before + 0.15, "largest per-frame joint change {worst_before} -> {worst_after} rad");
+}
+
+#[test]
+fn an_obstacle_only_the_legs_pass_through_is_left_as_it_is() {
+    let w = world();
+    let n = w.walk_frames;
+    // Around a vertex of the left knee (joint 4) early in the transition: no arm joint moves it.
+    let dom = w.model.dominant_joints();
+    let v = (0..w.model.num_vertices()).find(|&v| dom[v] == 4).unwrap();
+    let at = vertex(&w, n + 2, v);
+    let (out, report) = run_with_box(&w, at, &ClearSettings::default());
+    assert!(report.before.scene_max_pct > 0.0, "{report:?}");
+    assert!(!report.kept, "{report:?}");
+    assert_eq!(out.poses, w.motion.poses);
+    assert_eq!(out.transl, w.motion.transl);
+}
+
+#[test]
+fn the_pass_switched_off_or_without_geometry_changes_nothing() {
+    let w = world();
+    let n = w.walk_frames;
+    let far = DVec3::new(-50.0, -50.0, -50.0);
+    let (out, report) = run_with_box(&w, far, &ClearSettings::default());
+    assert_eq!(report.before.scene_max_pct, 0.0);
+    assert!(!report.kept && report.steps == 0);
+    assert_eq!(out.poses, w.motion.poses);
+    let hand = &w.parts.right_hand;
+    let centre = hand.iter().map(|&v| vertex(&w, n + 15, v as usize)).sum::<DVec3>() / hand.len() as f64;
+    let off = ClearSettings { clear_transition: false, ..Default::default() };
+    let (out, report) = run_with_box(&w, centre, &off);
+    assert!(!report.kept);
+    assert_eq!(out.poses, w.motion.poses);
+    // Bad settings are errors.
+    let bad = ClearSettings { clear_smooth_weight: 0.0, clear_prior_weight: 0.0, ..Default::default() };
+    let shaped = w.model.shape(&[], &[]).unwrap();
+    let body =
+        ClearBody { model: &w.model, shaped: &shaped, hand: None, hands: [&w.parts.left_hand, &w.parts.right_hand] };
+    let occupied = |_: [f32; 3]| false;
+    let geo = MeshClearance { scene: None, occupied: &occupied, object: None, reach_m: 0.05 };
+    assert!(clear_transition(&w.motion, &w.known, n..n + 30, &body, &geo, &bad).is_err());
+    assert!(clear_transition(&w.motion, &w.known, 0..n, &body, &geo, &ClearSettings::default()).is_err());
+    let m = measure(&w.motion, n..n + 30, &body, &geo).unwrap();
+    assert_eq!(m.scene_max_pct, 0.0);
+}
+
+#[test]
+fn a_subset_forward_pass_matches_the_full_one() {
+    let w = world();
+    let shaped = w.model.shape(&[], &[]).unwrap();
+    let f = w.walk_frames + 10;
+    let pose: Vec<f64> = w.motion.poses[f].iter().map(|&x| x as f64).collect();
+    let t = w.motion.transl[f].map(f64::from);
+    let (all, _) = w.model.forward(&shaped, &pose, t).unwrap();
+    let pick: Vec<usize> = (0..w.model.num_vertices()).step_by(97).collect();
+    let some = w.model.forward_vertices(&shaped, &pose, t, &pick).unwrap();
+    for (p, &v) in some.iter().zip(&pick) {
+        let q = DVec3::new(all[3 * v], all[3 * v + 1], all[3 * v + 2]);
+        assert!((*p - q).length() < 1e-12, "vertex {v}: {p} vs {q}");
+    }
+    assert!(w.model.forward_vertices(&shaped, &pose, t, &[w.model.num_vertices()]).is_err());
+}
