@@ -53,7 +53,7 @@ impl Stage for GraspStub {
         let mut out = Outcome::ok()
             .part("motion.parquet", item.part("motion.parquet")?.to_vec())
             .part("grasp.parquet", grasp.to_parquet()?)
-            .part("contacts.parquet", b"stub contacts".to_vec());
+            .part("contacts.parquet", items::contacts::write_contacts("right", &[1, 2])?);
         if let Some(v) = item.metrics.get("end_distance_m") {
             out.metrics.insert("end_distance_m".into(), v.clone());
         }
@@ -160,7 +160,7 @@ hold_frames = 5
         let m = Motion::from_parquet(&parts["motion.parquet"]).unwrap();
         assert_eq!(m.frames(), walk.frames() + 25, "{key}");
         assert_eq!(m.poses[..walk.frames()], walk.poses[..], "{key}: the walk frames are the walk's");
-        assert_eq!(parts["contacts.parquet"], b"stub contacts".to_vec());
+        assert_eq!(parts["contacts.parquet"], items::contacts::write_contacts("right", &[1, 2]).unwrap());
     }
     // The audit table has the infill's columns and the passed-through one.
     let info = r.get("infill").unwrap().info();
