@@ -120,9 +120,171 @@ pub trait Clearance {
     fn object_distance(&self, p: DVec3) -> f64;
 }
 
-/// [`Clearance`] from triangle meshes: the scene's occupying triangles and its occupancy test,
-/// and the placed object, both in the motion's frame.
+/// Signed distance to the occupied voxels of an occupancy grid, over a window of it: the
+/// filter's own definition of being in the scene (occupied voxels, with the fill below a
+/// support surface), which a mesh's signed distance does not give (scanned furniture is an open
+/// surface, and the space under a table top is "in the scene" for the filter but outside the
+/// mesh). Values at voxel centres from exact Euclidean distance transforms (Felzenszwalb and
+/// Huttenlocher's lower envelope, one axis at a time): an occupied centre holds minus its
+/// distance to the nearest free centre, plus half a voxel; a free one its distance to the
+/// nearest occupied centre, minus half a voxel (so zero lies on the faces between them).
+/// Sampled trilinearly, with the trilinear gradient.
+pub struct VoxelSdf {
+    /// Centre of the window's first voxel.
+    origin: DVec3,
+    h: f64,
+    dims: [usize; 3],
+    d: Vec<f32>,
+}
+
+const FAR: f64 = 1e20;
+
+/// Squared distance transform of one line (`f`: 0 at sites, FAR elsewhere), into `out`.
+fn edt_line(f: &[f64], out: &mut [f64], v: &mut [usize], z: &mut [f64]) {
+    let n = f.len();
+    let mut k = 0usize;
+    v[0] = 0;
+    z[0] = f64::NEG_INFINITY;
+    z[1] = f64::INFINITY;
+    let cross = |q: usize, p: usize| {
+        let (qf, pf) = (q as f64, p as f64);
+        ((f[q] + qf * qf) - (f[p] + pf * pf)) / (2.0 * qf - 2.0 * pf)
+    };
+    for q in 1..n {
+        let mut s = cross(q, v[k]);
+        while s <= z[k] {
+            k -= 1;
+            s = cross(q, v[k]);
+        }
+        k += 1;
+        v[k] = q;
+        z[k] = s;
+        z[k + 1] = f64::INFINITY;
+    }
+    k = 0;
+    for (q, o) in out.iter_mut().enumerate() {
+        while z[k + 1] < q as f64 {
+            k += 1;
+        }
+        let d = q as f64 - v[k] as f64;
+        *o = d * d + f[v[k]];
+    }
+}
+
+/// Squared distance (voxels) from every voxel centre to the nearest centre where `site` holds.
+fn edt(site: &[bool], dims: [usize; 3]) -> Vec<f64> {
+    let mut g: Vec<f64> = site.iter().map(|&s| if s { 0.0 } else { FAR }).collect();
+    let n = dims.iter().copied().max().unwrap_or(1);
+    let (mut line, mut out, mut v, mut z) = (vec![0.0; n], vec![0.0; n], vec![0usize; n], vec![0.0; n + 1]);
+    let idx = |i: usize, j: usize, k: usize| (k * dims[1] + j) * dims[0] + i;
+    for axis in 0..3 {
+        let len = dims[axis];
+        let (a, b) = match axis {
+            0 => (dims[1], dims[2]),
+            1 => (dims[0], dims[2]),
+            _ => (dims[0], dims[1]),
+        };
+        for x in 0..a {
+            for y in 0..b {
+                let at = |t: usize| match axis {
+                    0 => idx(t, x, y),
+                    1 => idx(x, t, y),
+                    _ => idx(x, y, t),
+                };
+                for t in 0..len {
+                    line[t] = g[at(t)];
+                }
+                edt_line(&line[..len], &mut out[..len], &mut v, &mut z);
+                for t in 0..len {
+                    g[at(t)] = out[t].min(FAR);
+                }
+            }
+        }
+    }
+    g
+}
+
+impl VoxelSdf {
+    /// Over the voxels `lo..hi` (indices, clamped to `dims`) of a grid with `dims` voxels of
+    /// `spacing` from `min`, where `occupied(i, j, k)` tells a voxel's state.
+    pub fn new(
+        occupied: &dyn Fn(usize, usize, usize) -> bool,
+        min: [f32; 3],
+        spacing: f32,
+        dims: [usize; 3],
+        lo: [usize; 3],
+        hi: [usize; 3],
+    ) -> VoxelSdf {
+        let hi: [usize; 3] = std::array::from_fn(|a| hi[a].min(dims[a]).max(lo[a].min(dims[a])));
+        let lo: [usize; 3] = std::array::from_fn(|a| lo[a].min(hi[a]));
+        let w: [usize; 3] = std::array::from_fn(|a| hi[a] - lo[a]);
+        let count = w[0] * w[1] * w[2];
+        let mut occ = vec![false; count];
+        for k in 0..w[2] {
+            for j in 0..w[1] {
+                for i in 0..w[0] {
+                    occ[(k * w[1] + j) * w[0] + i] = occupied(lo[0] + i, lo[1] + j, lo[2] + k);
+                }
+            }
+        }
+        let free: Vec<bool> = occ.iter().map(|o| !o).collect();
+        let to_occ = edt(&occ, w);
+        let to_free = edt(&free, w);
+        let h = spacing as f64;
+        let d = (0..count)
+            .map(|c| {
+                let v = if occ[c] { -(to_free[c].sqrt() - 0.5) } else { to_occ[c].sqrt() - 0.5 };
+                (v.clamp(-1e4, 1e4) * h) as f32
+            })
+            .collect();
+        let origin = DVec3::from_array(std::array::from_fn(|a| min[a] as f64 + (lo[a] as f64 + 0.5) * h));
+        VoxelSdf { origin, h, dims: w, d }
+    }
+
+    /// Signed distance and its gradient at `p`; `None` outside the window's centres.
+    pub fn sample(&self, p: DVec3) -> Option<(f64, DVec3)> {
+        let u = (p - self.origin) / self.h;
+        let mut i0 = [0usize; 3];
+        let mut t = [0f64; 3];
+        for a in 0..3 {
+            let n = self.dims[a];
+            if n < 2 || u[a].is_nan() || u[a] < 0.0 || u[a] > (n - 1) as f64 {
+                return None;
+            }
+            let f = (u[a].floor() as usize).min(n - 2);
+            i0[a] = f;
+            t[a] = u[a] - f as f64;
+        }
+        let at = |i: usize, j: usize, k: usize| {
+            self.d[((i0[2] + k) * self.dims[1] + (i0[1] + j)) * self.dims[0] + (i0[0] + i)] as f64
+        };
+        let mut v = 0.0;
+        let mut g = DVec3::ZERO;
+        for k in 0..2 {
+            for j in 0..2 {
+                for i in 0..2 {
+                    let c = at(i, j, k);
+                    let wx = if i == 1 { t[0] } else { 1.0 - t[0] };
+                    let wy = if j == 1 { t[1] } else { 1.0 - t[1] };
+                    let wz = if k == 1 { t[2] } else { 1.0 - t[2] };
+                    let sx = if i == 1 { 1.0 } else { -1.0 };
+                    let sy = if j == 1 { 1.0 } else { -1.0 };
+                    let sz = if k == 1 { 1.0 } else { -1.0 };
+                    v += c * wx * wy * wz;
+                    g += DVec3::new(sx * wy * wz, sy * wx * wz, sz * wx * wy) * c;
+                }
+            }
+        }
+        Some((v, g / self.h))
+    }
+}
+
+/// [`Clearance`] from triangle meshes or an occupancy grid: the scene's occupying triangles (or
+/// its [`VoxelSdf`]) and its occupancy test, and the placed object, both in the motion's frame.
 pub struct MeshClearance<'a> {
+    /// The scene's signed distance from its occupancy grid; where given, it is used instead
+    /// of `scene` (which is then only a fallback outside its window).
+    pub grid: Option<&'a VoxelSdf>,
     pub scene: Option<&'a SignedDistance>,
     pub occupied: &'a dyn Fn([f32; 3]) -> bool,
     /// The placed object and its bounding box.
@@ -147,6 +309,9 @@ fn f32s(p: DVec3) -> [f32; 3] {
 
 impl Clearance for MeshClearance<'_> {
     fn scene(&self, p: DVec3) -> Option<(f64, DVec3)> {
+        if let Some(v) = self.grid.and_then(|g| g.sample(p)) {
+            return Some(v);
+        }
         let sdf = self.scene?;
         let q = f32s(p);
         if let Some(c) = sdf.query_within(q, (self.reach_m * self.reach_m) as f32) {

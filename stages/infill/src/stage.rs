@@ -27,7 +27,7 @@ use pipeline::{Metric, MetricType, Outcome, PlanView, Registry, Shape, Slot, Sta
 use serde::{Deserialize, Serialize};
 
 use crate::classical::{infill_classical, lock_feet, BodyContext, ClassicalSettings};
-use crate::clear::{clear_transition, ClearBody, ClearReport, ClearSettings, MeshClearance, Side};
+use crate::clear::{clear_transition, ClearBody, ClearReport, ClearSettings, MeshClearance, Side, VoxelSdf};
 use crate::diffusion::{infill_diffusion, SamplerSettings};
 use crate::metrics::{quality, ContactRule, Spans};
 use crate::onnx::OnnxDenoiser;
@@ -418,10 +418,9 @@ impl Stage for Infill {
             let pl = PlacementRow::from_parquet(task.one("placements")?.part("placement.parquet")?)
                 .context("placement.parquet")?;
             let obj_item = task.one("objects")?;
+            let placement_digest = task.one("placements")?.digest.clone();
             let object = PLACED
-                .get_or_try(&format!("{}/{}", obj_item.digest, task.one("placements")?.digest), || {
-                    placed_object(obj_item, &pl)
-                })?;
+                .get_or_try(&format!("{}/{}", obj_item.digest, placement_digest), || placed_object(obj_item, &pl))?;
             let scene_surface = SCENE_SURFACES.get_or_try(&scene_digest, || -> anyhow::Result<_> {
                 let tris = occupying_triangles(&scene.mesh, &GridSettings::default().free_labels);
                 Ok((!tris.is_empty()).then(|| SignedDistance::new(&scene.mesh.positions, &tris)))
@@ -437,7 +436,20 @@ impl Stage for Infill {
                 hand,
                 hands: [parts.left_hand.as_slice(), parts.right_hand.as_slice()],
             };
+            // The occupancy grid's signed distance over a window about the object: 1.3 m each
+            // way in x and y (farther than an arm reaches from a walk that ended in reach), all
+            // heights.
+            let grid = GRIDS.get_or_try(&format!("{scene_digest}/{}", placement_digest), || -> anyhow::Result<_> {
+                let g = &scene.meta.occupancy;
+                let ix = |a: usize, x: f32| ((x - g.min[a]) / g.spacing).floor().max(0.0) as usize;
+                let t = pl.translation;
+                let lo = [ix(0, t[0] - 1.3), ix(1, t[1] - 1.3), 0];
+                let hi = [ix(0, t[0] + 1.3) + 1, ix(1, t[1] + 1.3) + 1, g.dims[2]];
+                let occupied = |i: usize, j: usize, k: usize| scene.occupancy[(k * g.dims[1] + j) * g.dims[0] + i] != 0;
+                Ok(VoxelSdf::new(&occupied, g.min, g.spacing, g.dims, lo, hi))
+            })?;
             let geo = MeshClearance {
+                grid: Some(&grid),
                 scene: scene_surface.as_ref().as_ref(),
                 occupied: &occupied,
                 object: Some((&object.0, object.1, object.2)),
@@ -517,6 +529,7 @@ fn placed_object(item: &pipeline::ItemData, pl: &PlacementRow) -> anyhow::Result
     Ok((SignedDistance::new(&world, &mesh.triangles), lo, hi))
 }
 
+static GRIDS: DigestCache<VoxelSdf> = DigestCache::new(4);
 static PLACED: DigestCache<(SignedDistance, [f32; 3], [f32; 3])> = DigestCache::new(8);
 static SCENE_SURFACES: DigestCache<Option<SignedDistance>> = DigestCache::new(4);
 

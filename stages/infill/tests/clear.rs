@@ -44,7 +44,7 @@ fn run_with_box(w: &World, c: DVec3, s: &ClearSettings) -> (Motion, infill::clea
     let mesh = geom::shapes::cuboid(lo, hi);
     let sdf = SignedDistance::new(&mesh.positions, &mesh.triangles);
     let occupied = move |p: [f32; 3]| (0..3).all(|k| p[k] > lo[k] && p[k] < hi[k]);
-    let geo = MeshClearance { scene: Some(&sdf), occupied: &occupied, object: None, reach_m: 0.05 };
+    let geo = MeshClearance { grid: None, scene: Some(&sdf), occupied: &occupied, object: None, reach_m: 0.05 };
     let shaped = w.model.shape(&[], &[]).unwrap();
     let body = ClearBody {
         model: &w.model,
@@ -130,7 +130,7 @@ fn the_pass_switched_off_or_without_geometry_changes_nothing() {
     let body =
         ClearBody { model: &w.model, shaped: &shaped, hand: None, hands: [&w.parts.left_hand, &w.parts.right_hand] };
     let occupied = |_: [f32; 3]| false;
-    let geo = MeshClearance { scene: None, occupied: &occupied, object: None, reach_m: 0.05 };
+    let geo = MeshClearance { grid: None, scene: None, occupied: &occupied, object: None, reach_m: 0.05 };
     assert!(clear_transition(&w.motion, &w.known, n..n + 30, &body, &geo, &bad).is_err());
     assert!(clear_transition(&w.motion, &w.known, 0..n, &body, &geo, &ClearSettings::default()).is_err());
     let m = measure(&w.motion, n..n + 30, &body, &geo).unwrap();
@@ -152,4 +152,54 @@ fn a_subset_forward_pass_matches_the_full_one() {
         assert!((*p - q).length() < 1e-12, "vertex {v}: {p} vs {q}");
     }
     assert!(w.model.forward_vertices(&shaped, &pose, t, &[w.model.num_vertices()]).is_err());
+}
+
+#[test]
+fn the_voxel_distance_agrees_with_brute_force_and_points_out_of_the_occupied_voxels() {
+    use infill::clear::VoxelSdf;
+    // A 0.1 m grid of 30 x 20 x 12 voxels from (-1, -1, 0); occupied: a slab (a table top
+    // with the fill below it, x 10..20, y 5..15, z 0..7).
+    let (min, h, dims) = ([-1.0f32, -1.0, 0.0], 0.1f32, [30usize, 20, 12]);
+    let occ = |i: usize, j: usize, k: usize| (10..20).contains(&i) && (5..15).contains(&j) && k < 7;
+    let sdf = VoxelSdf::new(&occ, min, h, dims, [0, 0, 0], dims);
+    let centre = |i: usize, j: usize, k: usize| {
+        DVec3::new(
+            min[0] as f64 + (i as f64 + 0.5) * h as f64,
+            min[1] as f64 + (j as f64 + 0.5) * h as f64,
+            min[2] as f64 + (k as f64 + 0.5) * h as f64,
+        )
+    };
+    // At voxel centres: brute force over all centres of the other state.
+    for (i, j, k) in [(3, 4, 2), (15, 10, 3), (12, 6, 6), (19, 14, 9), (25, 2, 11), (10, 5, 0)] {
+        let inside = occ(i, j, k);
+        let mut best = f64::INFINITY;
+        for c in 0..dims[2] {
+            for b in 0..dims[1] {
+                for a in 0..dims[0] {
+                    if occ(a, b, c) != inside {
+                        best = best.min(centre(a, b, c).distance(centre(i, j, k)));
+                    }
+                }
+            }
+        }
+        let want = if inside { -(best - 0.05) } else { best - 0.05 };
+        let (got, _) = sdf.sample(centre(i, j, k)).unwrap();
+        assert!((got - want).abs() < 1e-6, "voxel {i},{j},{k}: {got} vs {want}");
+    }
+    // Under the top (in the fill) the way out is up or sideways, never down into the floor.
+    let (d, g) = sdf.sample(DVec3::new(0.5, 0.0, 0.3)).unwrap();
+    assert!(d < 0.0 && g.length() > 0.5, "{d} {g}");
+    // Above the top: outside, the gradient points up.
+    let (d, g) = sdf.sample(DVec3::new(0.5, 0.0, 0.85)).unwrap();
+    assert!(d > 0.0 && g.z > 0.9, "{d} {g}");
+    // The zero crossing lies on the top face (z = 0.7) to within interpolation.
+    let (d, _) = sdf.sample(DVec3::new(0.5, 0.0, 0.7)).unwrap();
+    assert!(d.abs() < 0.02, "{d}");
+    // Outside the window: no value.
+    assert!(sdf.sample(DVec3::new(5.0, 0.0, 0.3)).is_none());
+    // A window smaller than the grid reads the same values where it has them.
+    let part = VoxelSdf::new(&occ, min, h, dims, [5, 0, 0], [25, 20, 12]);
+    let p = DVec3::new(0.33, 0.21, 0.45);
+    let (a, b) = (sdf.sample(p).unwrap().0, part.sample(p).unwrap().0);
+    assert!((a - b).abs() < 1e-6, "{a} vs {b}");
 }
