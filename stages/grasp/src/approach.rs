@@ -124,7 +124,12 @@ pub struct ApproachSettings {
     pub side_heights: Vec<f64>,
     /// Palm-to-surface gap at placement, m.
     pub palm_gap_m: f64,
-    /// Largest distance from the shoulder (final walking pose) to the wrist, m.
+    /// Largest distance from the shoulder (final walking pose) to the wrist, m: an arm
+    /// (about 0.6 m) plus a lean of the trunk and a shift of the root, which the whole-body
+    /// solve makes (root, spine and hips are free). At 0.8 m, objects on low or deep supports
+    /// were out of reach of every approach (on configs/ycb.toml 46 of 70 aligned walks were
+    /// rejected so, most of them "out of reach" in every direction); the candidates this
+    /// admits are still held to every check of the solved grasp and of the filter.
     pub max_reach_m: f64,
     /// Approach path checked this far back along the surface normal, m.
     pub approach_m: f64,
@@ -146,7 +151,7 @@ impl Default for ApproachSettings {
             elevations_deg: vec![0.0, 30.0, 60.0, 90.0],
             side_heights: vec![0.0, 0.4, 0.75],
             palm_gap_m: 0.003,
-            max_reach_m: 0.8,
+            max_reach_m: 1.0,
             approach_m: 0.15,
             max_hand_penetration_m: 0.004,
             keep: 5,

@@ -46,6 +46,11 @@ use serde::{Deserialize, Serialize};
 pub struct ClearSettings {
     /// Whether the pass runs.
     pub clear_transition: bool,
+    /// The pass runs only on transitions whose score (see the module documentation; 1 = at a
+    /// filter threshold) is at least this: one comfortably under every threshold is left as
+    /// interpolated, which saves most of the pass's time (0: every transition with any
+    /// penetration).
+    pub clear_min_score: f64,
     /// Levenberg–Marquardt iterations (each one Jacobian per frame with active residuals).
     pub clear_iterations: usize,
     /// Arm and hand vertices are pushed to at least this distance from the scene, m.
@@ -69,14 +74,15 @@ impl Default for ClearSettings {
     fn default() -> Self {
         ClearSettings {
             clear_transition: true,
-            clear_iterations: 10,
+            clear_min_score: 0.5,
+            clear_iterations: 6,
             clear_scene_margin_m: 0.015,
             clear_object_margin_m: 0.003,
             clear_scene_weight: 1.0,
             clear_object_weight: 1.0,
             clear_smooth_weight: 0.3,
             clear_prior_weight: 0.02,
-            clear_vertex_stride: 3,
+            clear_vertex_stride: 5,
             clear_scene_pct: 2.0,
             clear_hand_pct: 2.0,
             clear_depth_cm: 0.5,
@@ -87,6 +93,7 @@ impl Default for ClearSettings {
 impl ClearSettings {
     pub fn check(&self) -> anyhow::Result<()> {
         ensure!(self.clear_vertex_stride >= 1, "clear_vertex_stride must be at least 1");
+        ensure!(self.clear_min_score >= 0.0, "clear_min_score must not be negative");
         let w = [self.clear_scene_weight, self.clear_object_weight, self.clear_smooth_weight, self.clear_prior_weight];
         ensure!(
             w.iter().all(|x| x.is_finite() && *x >= 0.0),
@@ -715,7 +722,7 @@ pub fn clear_transition(
     let before = measure(motion, transition.clone(), body, geo)?;
     let mut report = ClearReport { before, after: before, ..Default::default() };
     let vars: Vec<usize> = transition.clone().filter(|&f| !known[f]).collect();
-    if !s.clear_transition || vars.is_empty() || before.score(s) == 0.0 {
+    if !s.clear_transition || vars.is_empty() || before.score(s) == 0.0 || before.score(s) < s.clear_min_score {
         return Ok((motion.clone(), report));
     }
     let mut chain = Vec::new();

@@ -124,6 +124,12 @@ fn the_pass_switched_off_or_without_geometry_changes_nothing() {
     let (out, report) = run_with_box(&w, centre, &off);
     assert!(!report.kept);
     assert_eq!(out.poses, w.motion.poses);
+    // A transition under `clear_min_score` is left as it is (and, with 0, the same one moves).
+    let high = ClearSettings { clear_min_score: 1e9, ..Default::default() };
+    let (out, report) = run_with_box(&w, centre, &high);
+    assert!(!report.kept && report.steps == 0 && out.poses == w.motion.poses);
+    let (_, report) = run_with_box(&w, centre, &ClearSettings { clear_min_score: 0.0, ..Default::default() });
+    assert!(report.kept);
     // Bad settings are errors.
     let bad = ClearSettings { clear_smooth_weight: 0.0, clear_prior_weight: 0.0, ..Default::default() };
     let shaped = w.model.shape(&[], &[]).unwrap();
