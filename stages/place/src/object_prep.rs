@@ -71,7 +71,8 @@ pub struct ObjectPrepParams {
     pub max_size_m: f64,
     /// "as_given" or "most_stable".
     pub orient: Orient,
-    /// Resting poses less probable than this are left out of `poses.parquet`.
+    /// Resting poses less probable than this are left out of `poses.parquet` (when none is
+    /// this probable, as for a ball, the most probable one is kept alone).
     pub min_pose_probability: f64,
 }
 
@@ -94,7 +95,7 @@ impl Stage for ObjectPrep {
     fn info(&self) -> StageInfo {
         StageInfo {
             kind: "object_prep",
-            code_version: "2",
+            code_version: "3",
             shape: Shape::Source,
             description: "object meshes (PLY/OBJ) in metres, welded, on a resting pose, with their stable poses",
             inputs: vec![],
@@ -113,7 +114,12 @@ impl Stage for ObjectPrep {
                 Metric::new("boundary_edges", MetricType::I64, "", "edges with one face (holes), after welding"),
                 Metric::new("nonmanifold_edges", MetricType::I64, "", "edges with more than two faces, after welding"),
                 Metric::new("volume_m3", MetricType::F64, "m3", "enclosed volume (0 when the mesh encloses none)"),
-                Metric::new("resting_poses", MetricType::I64, "", "stable poses at least min_pose_probability likely"),
+                Metric::new(
+                    "resting_poses",
+                    MetricType::I64,
+                    "",
+                    "stable poses at least min_pose_probability likely (the most probable alone when none is)",
+                ),
                 Metric::new("top_pose_probability", MetricType::F64, "", "probability of the most probable pose"),
                 Metric::new(
                     "rests_as_given",
@@ -192,14 +198,16 @@ impl Stage for ObjectPrep {
         let (com, volume) = center_of_mass(&mesh);
 
         // 3. Resting poses, in the file's frame.
-        let poses =
-            resting_poses(&mesh.positions, com, p.min_pose_probability).map_err(|e| anyhow::anyhow!("{name}: {e}"))?;
-        let top = poses.first().ok_or_else(|| {
-            anyhow::anyhow!(
-                "{name}: no resting pose is at least min_pose_probability = {} likely",
-                p.min_pose_probability
-            )
-        })?;
+        // A round object spreads its probability over many hull facets, each under the
+        // minimum: the most probable one is then kept alone (any facet of a ball is as good a
+        // resting pose as another).
+        let mut poses = resting_poses(&mesh.positions, com, 0.0).map_err(|e| anyhow::anyhow!("{name}: {e}"))?;
+        if poses.iter().any(|q| q.probability >= p.min_pose_probability) {
+            poses.retain(|q| q.probability >= p.min_pose_probability);
+        } else {
+            poses.truncate(1);
+        }
+        let top = poses.first().ok_or_else(|| anyhow::anyhow!("{name}: the convex hull has no resting facet"))?;
         let rests_as_given = poses.iter().any(|q| q.normal.dot(DVec3::NEG_Z) >= 10f64.to_radians().cos());
 
         // 4. Orientation.
@@ -311,6 +319,25 @@ mod tests {
         // Kept as given, the same file is written turned, and says it would not rest so.
         let given = prep(&ObjectPrepParams::default(), box_obj(1.0, 0)).unwrap();
         assert!(f64_metric(&given, "height_m") > 0.1);
+    }
+
+    #[test]
+    fn a_ball_keeps_its_most_probable_pose_when_no_facet_reaches_the_minimum() {
+        let m = geom::shapes::uv_sphere(0.04, 24, 48);
+        let mut obj = String::new();
+        for p in &m.positions {
+            obj += &format!("v {} {} {}\n", p[0], p[1], p[2] + 0.04);
+        }
+        for t in &m.triangles {
+            obj += &format!("f {} {} {}\n", t[0] + 1, t[1] + 1, t[2] + 1);
+        }
+        let params = ObjectPrepParams { orient: Orient::MostStable, ..Default::default() };
+        let out = prep(&params, obj.into_bytes()).unwrap();
+        let poses = read_poses(&out.parts["poses.parquet"]).unwrap();
+        assert_eq!(poses.len(), 1, "{} poses", poses.len());
+        assert!(poses[0].probability < 0.01, "{}", poses[0].probability);
+        assert_eq!(out.metrics["resting_poses"], pipeline::MetricValue::I64(1));
+        assert!((f64_metric(&out, "height_m") - 0.08).abs() < 2e-3, "{:?}", out.metrics["height_m"]);
     }
 
     #[test]
