@@ -360,6 +360,8 @@ impl Stage for Infill {
             (Some(_), Backend::Onnx) => vec![pregrasp_frame(p.transition_frames)],
             (None, _) => vec![None],
         };
+        let feet = [parts.left_foot.as_slice(), parts.right_foot.as_slice()];
+        let quality_of = |m: &Motion| quality(m, &spans, &model, &shaped, feet, &floor, Some(&occupied), rule);
         let mut best: Option<(Motion, crate::metrics::Quality, Option<usize>, Vec<bool>)> = None;
         let soles =
             [sole_or_foot(&parts.left_sole, &parts.left_foot), sole_or_foot(&parts.right_sole, &parts.right_foot)];
@@ -396,16 +398,7 @@ impl Stage for Infill {
                     }
                 }
             };
-            let q = quality(
-                &out,
-                &spans,
-                &model,
-                &shaped,
-                [&parts.left_foot, &parts.right_foot],
-                &floor,
-                Some(&occupied),
-                rule,
-            )?;
+            let q = quality_of(&out)?;
             if best.as_ref().is_none_or(|b| q.scene_penetration_pct < b.1.scene_penetration_pct - 1e-9) {
                 // The waypoint, where assemble placed one (it leaves it out without room).
                 let used = at.filter(|&a| known.get(n + a) == Some(&true));
@@ -457,16 +450,7 @@ impl Stage for Infill {
             };
             let (cleared, report) = clear_transition(&out, &known, n..n + p.transition_frames, &body, &geo, &p.clear)?;
             if report.kept {
-                let q = quality(
-                    &cleared,
-                    &spans,
-                    &model,
-                    &shaped,
-                    [&parts.left_foot, &parts.right_foot],
-                    &floor,
-                    Some(&occupied),
-                    rule,
-                )?;
+                let q = quality_of(&cleared)?;
                 (cleared, q, Some(report))
             } else {
                 (out, q, Some(report))
