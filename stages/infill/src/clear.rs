@@ -436,10 +436,8 @@ fn moved_joints(side: Option<Side>) -> Vec<usize> {
 /// The arm and hand vertices the residuals sample: vertices whose largest skinning weight is a
 /// shoulder, elbow, wrist or finger joint, every `stride`-th.
 fn sampled_vertices(model: &BodyModel, stride: usize) -> Vec<usize> {
-    let arm: Vec<usize> = ["left_shoulder", "right_shoulder", "left_elbow", "right_elbow", "left_wrist", "right_wrist"]
-        .iter()
-        .map(|n| joint_index(n).expect("SMPL-X joint name"))
-        .collect();
+    // The arm joints but the collars.
+    let arm: Vec<usize> = ARM_JOINTS[2..].iter().map(|n| joint_index(n).expect("SMPL-X joint name")).collect();
     model
         .dominant_joints()
         .iter()
@@ -569,26 +567,31 @@ impl Problem<'_> {
         let pose = self.pose_of(k, delta);
         Ok(self.body.model.forward_vertices(self.body.shaped, &pose, self.transl[k], &self.samples)?)
     }
-    fn cost(&self, delta: &[f64]) -> anyhow::Result<f64> {
+    /// The cost at `delta`, and the sampled points of every variable frame there (which
+    /// [`Problem::normal`] linearises about, so they are posed once per accepted step).
+    fn cost(&self, delta: &[f64]) -> anyhow::Result<(f64, Vec<Vec<DVec3>>)> {
         let mut c = self.regular_cost(delta);
+        let mut all = Vec::with_capacity(self.vars.len());
         for k in 0..self.vars.len() {
-            for p in self.points(k, delta)? {
-                for (r, _) in self.point_terms(p) {
+            let pts = self.points(k, delta)?;
+            for p in &pts {
+                for (r, _) in self.point_terms(*p) {
                     c += r * r;
                 }
             }
+            all.push(pts);
         }
-        Ok(c)
+        Ok((c, all))
     }
     /// Gauss–Newton normal equations at `delta`: (J^T J, J^T r) with the band of the chain.
-    fn normal(&self, delta: &[f64]) -> anyhow::Result<(Band, Vec<f64>)> {
+    /// `points`: the sampled points of every variable frame at `delta` (from [`Problem::cost`]).
+    fn normal(&self, delta: &[f64], points: &[Vec<DVec3>]) -> anyhow::Result<(Band, Vec<f64>)> {
         let b = self.block();
         let n = b * self.vars.len();
         let mut h = Band::new(n, 3 * b - 1);
         let mut g = vec![0.0; n];
         for k in 0..self.vars.len() {
-            let pts = self.points(k, delta)?;
-            let active: Vec<(usize, [(f64, DVec3); 2])> = pts
+            let active: Vec<(usize, [(f64, DVec3); 2])> = points[k]
                 .iter()
                 .enumerate()
                 .map(|(i, p)| (i, self.point_terms(*p)))
@@ -722,7 +725,8 @@ pub fn clear_transition(
     let before = measure(motion, transition.clone(), body, geo)?;
     let mut report = ClearReport { before, after: before, ..Default::default() };
     let vars: Vec<usize> = transition.clone().filter(|&f| !known[f]).collect();
-    if !s.clear_transition || vars.is_empty() || before.score(s) == 0.0 || before.score(s) < s.clear_min_score {
+    let score = before.score(s);
+    if !s.clear_transition || vars.is_empty() || score == 0.0 || score < s.clear_min_score {
         return Ok((motion.clone(), report));
     }
     let mut chain = Vec::new();
@@ -748,14 +752,14 @@ pub fn clear_transition(
     };
     let n = problem.block() * problem.vars.len();
     let mut delta = vec![0.0; n];
-    let mut cost = problem.cost(&delta)?;
+    let (mut cost, mut points) = problem.cost(&delta)?;
     report.cost_before = cost;
     let mut lambda = 1e-3;
     for _ in 0..s.clear_iterations {
         if cost <= 1e-12 {
             break;
         }
-        let (h, g) = problem.normal(&delta)?;
+        let (h, g) = problem.normal(&delta, &points)?;
         let mut improved = false;
         for _ in 0..6 {
             let mut damped = Band { n: h.n, bw: h.bw, a: h.a.clone() };
@@ -769,10 +773,11 @@ pub fn clear_transition(
                 continue;
             };
             let trial: Vec<f64> = delta.iter().zip(&step).map(|(a, b)| a + b).collect();
-            let c = problem.cost(&trial)?;
+            let (c, at) = problem.cost(&trial)?;
             if c < cost {
                 delta = trial;
                 cost = c;
+                points = at;
                 lambda = (lambda / 3.0).max(1e-7);
                 improved = true;
                 break;
