@@ -26,7 +26,7 @@ def main(run, stage="grasps"):
     print("per object (ok/rejected): " + ", ".join(f"{o} {c['ok']}/{c['rejected']}" for o, c in sorted(per_object.items())))
     if ok:
         print(f"{'metric (accepted grasps)':<28} {'median':>8} {'mean':>8} {'max':>8}  target (thesis best row)")
-        for k, target in [("scene_penetration_pct", "<= 3 %"), ("object_penetration_pct", "<= 1.5 %"), ("floor_penetration_pct", "<= 0.03 %"), ("fingertip_contacts", ">= 3 (and palm)")]:
+        for k, target in [("scene_penetration_pct", "<= 2 %"), ("object_penetration_pct", "<= 1.5 %"), ("floor_penetration_pct", "<= 0.03 %"), ("fingertip_contacts", ">= 3 with the thumb (and palm for power)")]:
             v = [float(r[k]) for r in ok]
             print(f"{k:<28} {statistics.median(v):>8.3f} {statistics.mean(v):>8.3f} {max(v):>8.3f}  {target}")
         palm = sum(1 for r in ok if r["palm_contact"])

@@ -7,6 +7,56 @@ use glam::{DMat3, DVec3};
 use serde::{Deserialize, Serialize};
 
 use crate::hand::{CloseSettings, HandModel, HandPose};
+use crate::quality::{Contact, QualitySettings};
+
+/// The kind of grasp a candidate makes: the palm against the object with the fingers round
+/// it, or the thumb against one or two fingertips with the palm clear.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum GraspKind {
+    Power,
+    Pinch,
+}
+
+impl GraspKind {
+    pub fn name(self) -> &'static str {
+        match self {
+            GraspKind::Power => "power",
+            GraspKind::Pinch => "pinch",
+        }
+    }
+}
+
+/// Contact regions of a hand: its 15 finger segments, then the palm.
+pub const REGIONS: usize = 16;
+
+/// The contacts of a hand for the grasp-quality measure: for each region (finger segment or
+/// palm) with a vertex within `threshold` of the object, the mean of those vertices moved onto
+/// the surface along the object's normal there. `pts` and `dist` are indexed by hand vertex.
+pub fn region_contacts(
+    hand: &HandModel,
+    object: &ObjectGeom,
+    pts: &[DVec3],
+    dist: &[f64],
+    threshold: f64,
+) -> Vec<Contact> {
+    let mut sum = [(DVec3::ZERO, 0usize); REGIONS];
+    for i in 0..hand.len() {
+        if dist[i].abs() <= threshold {
+            let r = hand.segment(i).unwrap_or(REGIONS - 1);
+            sum[r].0 += pts[i];
+            sum[r].1 += 1;
+        }
+    }
+    sum.iter()
+        .filter(|(_, n)| *n > 0)
+        .filter_map(|&(p, n)| {
+            let p = p / n as f64;
+            let normal = object.normal(p);
+            (normal != DVec3::ZERO).then(|| Contact { point: p - normal * object.distance(p, 0.05), normal })
+        })
+        .collect()
+}
 
 /// The object in the scene frame (z up).
 pub struct ObjectGeom {
@@ -66,6 +116,12 @@ impl ObjectGeom {
                 }
             }
         }
+    }
+
+    /// The Ferrari–Canny ε of `contacts` on this object (`crate::quality`), torques about the
+    /// box centre scaled by the bounding radius.
+    pub fn epsilon(&self, contacts: &[Contact]) -> f64 {
+        crate::quality::epsilon(contacts, self.center, self.radius, &QualitySettings::default())
     }
 
     /// Outward normal by central differences of the signed distance.
@@ -137,9 +193,17 @@ pub struct ApproachSettings {
     pub max_hand_penetration_m: f64,
     /// Candidates kept for the whole-body solve, best first.
     pub keep: usize,
+    /// Candidates that pass the approach checks before the ranking stops examining: the best
+    /// `keep` of them (by the score, which the grasp quality lowers) are solved.
+    pub pool: usize,
+    /// Weight of the Ferrari–Canny ε (`crate::quality`, about 0 to 0.3 for a hand) in the
+    /// candidate score (lower is better); a fingertip in contact counts 0.1.
+    pub quality_weight: f64,
     /// Placements (in pre-score order: short reach, facing the body) whose fingers are
     /// closed and checked before giving up.
     pub max_examined: usize,
+    /// Pinch grasps of thin objects (`crate::pinch`).
+    pub pinch: crate::pinch::PinchSettings,
     #[serde(flatten)]
     pub close: CloseSettings,
 }
@@ -155,7 +219,10 @@ impl Default for ApproachSettings {
             approach_m: 0.15,
             max_hand_penetration_m: 0.004,
             keep: 5,
+            pool: 5,
+            quality_weight: 0.5,
             max_examined: 32,
+            pinch: crate::pinch::PinchSettings::default(),
             close: CloseSettings::default(),
         }
     }
@@ -173,6 +240,11 @@ pub struct Candidate {
     /// Fingers (of 5) with a tip in contact, and whether the palm touches.
     pub fingertips: usize,
     pub palm: bool,
+    /// The thumb's tip in contact.
+    pub thumb: bool,
+    /// Ferrari–Canny ε of the closed hand's contact regions (0 without force closure).
+    pub epsilon: f64,
+    pub kind: GraspKind,
     pub score: f64,
 }
 
@@ -202,7 +274,7 @@ impl Discarded {
 }
 
 /// Sphere-traces from `from` toward `to` on the object's distance; the first surface point.
-fn trace(object: &ObjectGeom, from: DVec3, to: DVec3) -> Option<DVec3> {
+pub(crate) fn trace(object: &ObjectGeom, from: DVec3, to: DVec3) -> Option<DVec3> {
     let dir = (to - from).normalize();
     let len = from.distance(to);
     let mut t = 0.0;
@@ -302,6 +374,7 @@ impl Examine<'_> {
         normal: DVec3,
         pre: f64,
         close: bool,
+        kind: GraspKind,
         why: &mut Discarded,
     ) -> Option<Candidate> {
         let Examine { hand, object, scene, shoulder, s, .. } = *self;
@@ -389,8 +462,11 @@ impl Examine<'_> {
         // vertices in voxels, which reach up to a voxel above a support surface).
         let in_voxels =
             pts.iter().filter(|p| (scene.occupied)(p.as_vec3().to_array())).count() as f64 / pts.len().max(1) as f64;
-        let score = pre - 0.1 * fingertips as f64 - if palm { 0.1 } else { 0.0 } + 2.0 * in_voxels;
-        Some(Candidate { hand: closed, surface, normal, contacts, fingertips, palm, score })
+        let thumb = hand.tips(crate::hand::THUMB).iter().any(|&i| dist[i].abs() <= CANDIDATE_CONTACT_M);
+        let epsilon = object.epsilon(&region_contacts(hand, object, &pts, &dist, CANDIDATE_CONTACT_M));
+        let score =
+            pre - 0.1 * fingertips as f64 - if palm { 0.1 } else { 0.0 } + 2.0 * in_voxels - s.quality_weight * epsilon;
+        Some(Candidate { hand: closed, surface, normal, contacts, fingertips, palm, thumb, epsilon, kind, score })
     }
 }
 
@@ -428,7 +504,7 @@ pub fn candidates_from(
             continue;
         }
         let pre = p.wrist_pos.distance(shoulder) + 0.25 * (1.0 - normal.dot(to_body));
-        if let Some(c) = ctx.examine(p.clone(), surface, normal, pre, refine, &mut why) {
+        if let Some(c) = ctx.examine(p.clone(), surface, normal, pre, refine, GraspKind::Power, &mut why) {
             out.push(c);
         }
     }
@@ -507,12 +583,12 @@ pub fn candidates(
     let examine_all = |mut list: Vec<Placement>, out: &mut Vec<Candidate>, why: &mut Discarded| {
         list.sort_by(|a, b| a.0.total_cmp(&b.0));
         for (k, (pre, surface, normal, wrist_rot, wrist_pos)) in list.iter().copied().enumerate() {
-            if out.len() >= s.keep.max(1) || k == s.max_examined {
+            if out.len() >= s.pool.max(s.keep).max(1) || k == s.max_examined {
                 why.not_examined += list.len() - k;
                 break;
             }
             let open = HandPose { wrist_rot, wrist_pos, fingers: [0.0; 45] };
-            if let Some(c) = ctx.examine(open, surface, normal, pre, true, why) {
+            if let Some(c) = ctx.examine(open, surface, normal, pre, true, GraspKind::Power, why) {
                 out.push(c);
             }
         }
@@ -526,7 +602,45 @@ pub fn candidates(
         rim_placements(hand, object, shoulder, to_body, s, &mut rim, &mut why);
         examine_all(rim, &mut out, &mut why);
     }
-    out.sort_by(|a, b| a.score.total_cmp(&b.score));
+    // A thin object (a phone, a banana, a flat box) gets pinch candidates, ranked before the
+    // power ones (which it cannot be wrapped by); the axes are solved in order of reach
+    // (short first, facing the body), within the same budget as the directions.
+    let thin = crate::pinch::is_thin(object, &s.pinch);
+    if thin {
+        let mut axes: Vec<(f64, crate::pinch::Axis)> = crate::pinch::axes(hand, object, &s.pinch)
+            .into_iter()
+            .map(|a| {
+                let facing = (a.far - object.center).normalize_or_zero().dot(-to_body);
+                (a.base.wrist_pos.distance(shoulder) + 0.25 * (1.0 - facing), a)
+            })
+            .collect();
+        axes.sort_by(|a, b| a.0.total_cmp(&b.0));
+        let mut found = 0;
+        for (k, (pre, axis)) in axes.iter().enumerate() {
+            why.directions += 1;
+            if found >= s.pool.max(s.keep).max(1) || k >= s.max_examined {
+                why.not_examined += 1;
+                continue;
+            }
+            if axis.base.wrist_pos.distance(shoulder) > s.max_reach_m + 0.1 {
+                why.out_of_reach += 1;
+                continue;
+            }
+            let Some(p) = crate::pinch::place(hand, object, scene, axis, &s.pinch) else {
+                why.no_surface += 1;
+                continue;
+            };
+            if let Some(c) = ctx.examine(p.hand, p.surface, p.normal, *pre, false, GraspKind::Pinch, &mut why) {
+                out.push(c);
+                found += 1;
+            }
+        }
+    }
+    out.sort_by(|a, b| {
+        (thin && a.kind != GraspKind::Pinch)
+            .cmp(&(thin && b.kind != GraspKind::Pinch))
+            .then(a.score.total_cmp(&b.score))
+    });
     out.truncate(s.keep.max(1));
     (out, why)
 }

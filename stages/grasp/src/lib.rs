@@ -7,6 +7,7 @@
 pub mod approach;
 pub mod hand;
 pub mod onnx;
+pub mod pinch;
 pub mod quality;
 pub mod solve;
 pub mod stage;

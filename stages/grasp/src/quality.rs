@@ -72,7 +72,7 @@ fn support(w: &[[f64; 6]], u: &[f64; 6]) -> f64 {
 
 fn normalized(mut u: [f64; 6]) -> Option<[f64; 6]> {
     let n = u.iter().map(|x| x * x).sum::<f64>().sqrt();
-    if !(n > 1e-12) {
+    if n.is_nan() || n <= 1e-12 {
         return None;
     }
     u.iter_mut().for_each(|x| *x /= n);

@@ -142,7 +142,7 @@ impl Stage for GraspStage {
     fn info(&self) -> StageInfo {
         StageInfo {
             kind: "grasp",
-            code_version: "16",
+            code_version: "17",
             shape: Shape::Map,
             description: "scene-aware whole-body grasp at the end of each walk (analytic hand candidates, Levenberg-Marquardt body solve)",
             inputs: vec![
@@ -158,6 +158,9 @@ impl Stage for GraspStage {
                 Metric::new("floor_penetration_pct", MetricType::F64, "%", "foot vertices more than 1 cm below the floor at the grasp frame"),
                 Metric::new("fingertip_contacts", MetricType::I64, "", "fingers with a tip vertex within 5 mm of the object"),
                 Metric::new("palm_contact", MetricType::Bool, "", "a palm vertex within 5 mm of the object"),
+                Metric::new("thumb_contact", MetricType::Bool, "", "a thumb tip vertex within 5 mm of the object"),
+                Metric::new("grasp_quality_eps", MetricType::F64, "", "Ferrari-Canny epsilon (L1, friction 0.5, 8-edge cones, torque over the object's bounding radius) of the hand's contact regions; 0 without force closure"),
+                Metric::new("grasp_type", MetricType::Str, "", "power (palm and fingers round the object) or pinch (thumb against fingertips)"),
                 Metric::new("iterations", MetricType::I64, "", "Levenberg-Marquardt iterations of the kept solution"),
                 Metric::new("restarts", MetricType::I64, "", "starting guesses solved for the kept candidate"),
                 Metric::new("candidates", MetricType::I64, "", "hand candidates that passed the approach checks (kept for solving)"),
@@ -258,6 +261,9 @@ impl Stage for GraspStage {
         };
         let mut out =
             Outcome::ok().metric("candidates", gm.candidates).metric("candidates_solved", gm.candidates_solved);
+        if let Some(kind) = gm.grasp_type {
+            out = out.metric("grasp_type", kind.name());
+        }
         if gm.candidates_solved > 0 {
             out = out
                 .metric("scene_penetration_pct", gm.scene_penetration_pct)
@@ -265,6 +271,8 @@ impl Stage for GraspStage {
                 .metric("floor_penetration_pct", gm.floor_penetration_pct)
                 .metric("fingertip_contacts", gm.fingertip_contacts)
                 .metric("palm_contact", gm.palm_contact)
+                .metric("thumb_contact", gm.thumb_contact)
+                .metric("grasp_quality_eps", gm.grasp_quality_eps)
                 .metric("iterations", gm.iterations)
                 .metric("restarts", gm.restarts)
                 .metric("hand_target_rms_m", gm.hand_target_rms_m);

@@ -7,7 +7,13 @@
 //! - `object_penetration_pct`: body vertices with a negative object signed distance, %;
 //! - `floor_penetration_pct`: foot vertices more than `floor_tolerance_m` below the floor, %;
 //! - `fingertip_contacts`: fingers (of 5) with a tip vertex within `contact_threshold_m` of
-//!   the object's surface; `palm_contact`: a palm vertex within it.
+//!   the object's surface; `palm_contact`: a palm vertex within it; `thumb_contact`: the
+//!   thumb's tip within it;
+//! - `grasp_quality_eps`: the Ferrari–Canny ε (`crate::quality`) of the hand's contact
+//!   regions (finger segments and palm within `contact_threshold_m`), 0 without force closure.
+//!
+//! Acceptance: a power grasp needs the thumb, two more fingertips and the palm in contact; a
+//! pinch grasp the thumb and two more fingertips (the palm clear).
 
 use std::time::Instant;
 
@@ -15,7 +21,7 @@ use body::{BodyModel, ShapedBody};
 use glam::{DMat3, DQuat, DVec3};
 use serde::{Deserialize, Serialize};
 
-use crate::approach::{candidates, ApproachSettings, Candidate, ObjectGeom};
+use crate::approach::{candidates, region_contacts, ApproachSettings, Candidate, GraspKind, ObjectGeom};
 use crate::hand::{HandModel, HandPose, Side};
 use crate::solve::{Problem, SolveSettings};
 use crate::world::World;
@@ -42,8 +48,12 @@ pub struct GraspSettings {
     pub max_object_penetration_pct: f64,
     pub max_floor_penetration_pct: f64,
     pub min_fingertip_contacts: usize,
-    /// Whether an accepted grasp must also touch the object with the palm.
+    /// Whether an accepted power grasp must also touch the object with the palm (a pinch
+    /// grasp never needs it).
     pub require_palm_contact: bool,
+    /// Whether an accepted grasp must have the thumb's tip among its fingertip contacts (the
+    /// opposition that holds the object).
+    pub require_thumb_contact: bool,
     pub contact_threshold_m: f64,
     pub floor_tolerance_m: f64,
     /// Largest wrist turn of the post-processing alignment, degrees.
@@ -61,11 +71,12 @@ impl Default for GraspSettings {
             hand: HandChoice::Right,
             restarts: 2,
             good_fit_m: 0.005,
-            max_scene_penetration_pct: 3.0,
+            max_scene_penetration_pct: 2.0,
             max_object_penetration_pct: 1.5,
             max_floor_penetration_pct: 1.0,
             min_fingertip_contacts: 3,
             require_palm_contact: true,
+            require_thumb_contact: true,
             contact_threshold_m: 0.005,
             floor_tolerance_m: 0.01,
             wrist_align_max_deg: 10.0,
@@ -83,6 +94,10 @@ pub struct GraspMetrics {
     pub floor_penetration_pct: f64,
     pub fingertip_contacts: usize,
     pub palm_contact: bool,
+    pub thumb_contact: bool,
+    pub grasp_quality_eps: f64,
+    /// The kind of the solved candidate.
+    pub grasp_type: Option<GraspKind>,
     /// Levenberg–Marquardt iterations of the kept solution, and restarts run for it.
     pub iterations: usize,
     pub restarts: usize,
@@ -155,13 +170,17 @@ pub fn evaluate(
             below += 1;
         }
     }
-    let touching = |i: usize| object.distance(posed.p(hand.vertex(i)), 0.05).abs() <= s.contact_threshold_m;
+    let pts: Vec<DVec3> = (0..hand.len()).map(|i| posed.p(hand.vertex(i))).collect();
+    let dist: Vec<f64> = pts.iter().map(|p| object.distance(*p, 0.05)).collect();
+    let touching = |i: usize| dist[i].abs() <= s.contact_threshold_m;
     Ok(GraspMetrics {
         scene_penetration_pct: 100.0 * in_scene as f64 / nv as f64,
         object_penetration_pct: 100.0 * in_object as f64 / nv as f64,
         floor_penetration_pct: 100.0 * below as f64 / feet.max(1) as f64,
         fingertip_contacts: (0..5).filter(|&f| hand.tips(f).iter().any(|&i| touching(i))).count(),
         palm_contact: hand.palm().iter().any(|&i| touching(i)),
+        thumb_contact: hand.tips(crate::hand::THUMB).iter().any(|&i| touching(i)),
+        grasp_quality_eps: object.epsilon(&region_contacts(hand, object, &pts, &dist, s.contact_threshold_m)),
         ..Default::default()
     })
 }
@@ -181,7 +200,10 @@ fn failures(m: &GraspMetrics, s: &GraspSettings) -> Vec<String> {
     if m.fingertip_contacts < s.min_fingertip_contacts {
         f.push(format!("fingertip_contacts = {} < {}", m.fingertip_contacts, s.min_fingertip_contacts));
     }
-    if s.require_palm_contact && !m.palm_contact {
+    if s.require_thumb_contact && !m.thumb_contact {
+        f.push("thumb_contact = false".to_string());
+    }
+    if s.require_palm_contact && m.grasp_type != Some(GraspKind::Pinch) && !m.palm_contact {
         f.push("palm_contact = false".to_string());
     }
     f
@@ -221,7 +243,14 @@ fn touching(w: &World<'_>, hand: &HandModel, pose: &[f64; 165], transl: [f64; 3]
 /// without it. Then contact consistency: the fingers re-close from the solved pose
 /// (penetrating segments open, segments short of the surface close), and any finger segment
 /// still inside the object in the full forward pass opens in small steps.
-fn post_process(w: &World<'_>, hand: &HandModel, pose: &mut [f64; 165], transl: [f64; 3], s: &GraspSettings) {
+fn post_process(
+    w: &World<'_>,
+    hand: &HandModel,
+    pose: &mut [f64; 165],
+    transl: [f64; 3],
+    kind: GraspKind,
+    s: &GraspSettings,
+) {
     let World { model, shaped, object, scene, .. } = *w;
     let stop = |p: DVec3| object.distance(p, 0.05).min(scene.distance(p, 0.05));
     let o = hand.side.pose_offset();
@@ -237,9 +266,12 @@ fn post_process(w: &World<'_>, hand: &HandModel, pose: &mut [f64; 165], transl: 
     let centre = palm.iter().copied().sum::<DVec3>() / palm.len().max(1) as f64;
     let normal = hp.wrist_rot * hand.palm_normal;
     let mut aligned = None;
-    if let (false, true, Some(q)) =
-        (palm_touches, s.wrist_align_max_deg > 0.0, object.sdf.query(centre.as_vec3().to_array()))
-    {
+    // (A pinch keeps its palm off the object: no wrist turn toward it.)
+    if let (false, true, Some(q)) = (
+        palm_touches,
+        s.wrist_align_max_deg > 0.0 && kind == GraspKind::Power,
+        object.sdf.query(centre.as_vec3().to_array()),
+    ) {
         let c = DVec3::new(q.closest.point[0] as f64, q.closest.point[1] as f64, q.closest.point[2] as f64);
         let want = (c - centre).normalize_or_zero();
         if want != DVec3::ZERO && q.distance > 0.0 {
@@ -371,13 +403,23 @@ pub fn synthesize_with(
     let kin = model.kinematics(shaped, &walk_pose);
     let t = DVec3::from(walk_transl);
     let pelvis = kin.world_pos[0] + t;
-    // Candidates of every allowed hand, best first.
-    let mut all: Vec<(HandModel, Candidate)> = Vec::new();
+    // With `either`, the hand whose shoulder is nearer the object's surface (reachability
+    // from the walk's last pose) goes first; the other's candidates are made and solved only
+    // when none of the first's passes.
+    let mut order: Vec<(f64, Side, DVec3)> = sides
+        .iter()
+        .map(|&side| {
+            let j = body::joint_index(&format!("{}_shoulder", side.name())).expect("SMPL-X joint");
+            let shoulder = kin.world_pos[j] + t;
+            (object.sdf.distance(shoulder.as_vec3().to_array()) as f64, side, shoulder)
+        })
+        .collect();
+    order.sort_by(|a, b| a.0.total_cmp(&b.0));
     let mut discarded = Vec::new();
-    for &side in sides {
+    let mut best_rejected: Option<(Vec<String>, GraspMetrics)> = None;
+    let (mut found, mut solved) = (0usize, 0usize);
+    for (_, side, shoulder) in order {
         let hand = HandModel::new(model, shaped, parts, side)?;
-        let shoulder_j = body::joint_index(&format!("{}_shoulder", side.name())).expect("SMPL-X joint");
-        let shoulder = kin.world_pos[shoulder_j] + t;
         let (c, why) = match &proposals {
             Some(p) => crate::approach::candidates_from(
                 &hand,
@@ -392,71 +434,71 @@ pub fn synthesize_with(
             None => candidates(&hand, object, scene, shoulder, pelvis, &s.approach),
         };
         discarded.push(why);
-        all.extend(c.into_iter().map(|c| (hand.clone(), c)));
+        found += c.len();
+        for cand in c.iter() {
+            solved += 1;
+            let hand = &hand;
+            let stride = (hand.len() / 48).max(1);
+            let sample: Vec<usize> = (0..hand.len()).step_by(stride).collect();
+            let targets = hand_targets(hand, &cand.hand, &sample);
+            let cstride = (cand.contacts.len() / 32).max(1);
+            let contacts: Vec<u32> = cand.contacts.iter().step_by(cstride).map(|&i| hand.vertex(i)).collect();
+            let problem =
+                Problem::new(w, hand, &s.solve, walk_pose, walk_transl, targets, contacts, cand.hand.fingers)?;
+            let guesses = [problem.reaching_guess(cand.hand.wrist_pos, cand.hand.wrist_rot), problem.initial()];
+            let mut best: Option<crate::solve::Solution> = None;
+            let mut restarts = 0;
+            for g in guesses.into_iter().take(s.restarts.max(1)) {
+                restarts += 1;
+                let sol = problem.solve(g)?;
+                // A solution that already fits the hand targets is kept without trying the other
+                // starts (they only ever lower the cost of a fit that is already close).
+                let good = problem.hand_target_rms(&sol.x)? <= s.good_fit_m;
+                if best.as_ref().is_none_or(|b| sol.cost < b.cost) {
+                    best = Some(sol);
+                }
+                if good {
+                    break;
+                }
+            }
+            let sol = best.expect("at least one restart");
+            let (mut pose, transl) = problem.full_pose(&sol.x);
+            post_process(w, hand, &mut pose, transl, cand.kind, s);
+            let mut m = evaluate(w, hand, &pose, transl, s)?;
+            m.grasp_type = Some(cand.kind);
+            let rms = problem.hand_target_rms_at(&pose, transl)?;
+            m.iterations = sol.iterations;
+            m.restarts = restarts;
+            m.candidates = found;
+            m.candidates_solved = solved;
+            m.hand_target_rms_m = rms;
+            let fail = failures(&m, s);
+            if fail.is_empty() {
+                let pregrasp = if s.pregrasp_m > 0.0 {
+                    Some(pregrasp_pose(w, hand, s, (walk_pose, walk_transl), cand, &sample, &sol.x)?)
+                } else {
+                    None
+                };
+                m.wall_ms = t0.elapsed().as_secs_f64() * 1e3;
+                let intended = cand.contacts.iter().map(|&i| hand.vertex(i)).collect();
+                return Ok(Outcome::Accepted(Box::new(Grasp {
+                    side: hand.side,
+                    full_pose: pose,
+                    transl,
+                    intended_contacts: intended,
+                    pregrasp,
+                    metrics: m,
+                })));
+            }
+            if best_rejected.as_ref().is_none_or(|b| fail.len() < b.0.len()) {
+                best_rejected = Some((fail, m));
+            }
+        }
     }
-    all.sort_by(|a, b| a.1.score.total_cmp(&b.1.score));
-    all.truncate(s.approach.keep.max(1));
-    let mut metrics = GraspMetrics { candidates: all.len(), ..Default::default() };
-    if all.is_empty() {
-        metrics.wall_ms = t0.elapsed().as_secs_f64() * 1e3;
+    if solved == 0 {
+        let metrics = GraspMetrics { wall_ms: t0.elapsed().as_secs_f64() * 1e3, ..Default::default() };
         let reason = discarded.iter().map(|d| d.reason()).collect::<Vec<_>>().join("; ");
         return Ok(Outcome::Rejected { reason, metrics });
-    }
-    let mut best_rejected: Option<(Vec<String>, GraspMetrics)> = None;
-    for (solved, (hand, cand)) in all.iter().enumerate() {
-        let stride = (hand.len() / 48).max(1);
-        let sample: Vec<usize> = (0..hand.len()).step_by(stride).collect();
-        let targets = hand_targets(hand, &cand.hand, &sample);
-        let cstride = (cand.contacts.len() / 32).max(1);
-        let contacts: Vec<u32> = cand.contacts.iter().step_by(cstride).map(|&i| hand.vertex(i)).collect();
-        let problem = Problem::new(w, hand, &s.solve, walk_pose, walk_transl, targets, contacts, cand.hand.fingers)?;
-        let guesses = [problem.reaching_guess(cand.hand.wrist_pos, cand.hand.wrist_rot), problem.initial()];
-        let mut best: Option<crate::solve::Solution> = None;
-        let mut restarts = 0;
-        for g in guesses.into_iter().take(s.restarts.max(1)) {
-            restarts += 1;
-            let sol = problem.solve(g)?;
-            // A solution that already fits the hand targets is kept without trying the other
-            // starts (they only ever lower the cost of a fit that is already close).
-            let good = problem.hand_target_rms(&sol.x)? <= s.good_fit_m;
-            if best.as_ref().is_none_or(|b| sol.cost < b.cost) {
-                best = Some(sol);
-            }
-            if good {
-                break;
-            }
-        }
-        let sol = best.expect("at least one restart");
-        let (mut pose, transl) = problem.full_pose(&sol.x);
-        post_process(w, hand, &mut pose, transl, s);
-        let mut m = evaluate(w, hand, &pose, transl, s)?;
-        let rms = problem.hand_target_rms_at(&pose, transl)?;
-        m.iterations = sol.iterations;
-        m.restarts = restarts;
-        m.candidates = all.len();
-        m.candidates_solved = solved + 1;
-        m.hand_target_rms_m = rms;
-        let fail = failures(&m, s);
-        if fail.is_empty() {
-            let pregrasp = if s.pregrasp_m > 0.0 {
-                Some(pregrasp_pose(w, hand, s, (walk_pose, walk_transl), cand, &sample, &sol.x)?)
-            } else {
-                None
-            };
-            m.wall_ms = t0.elapsed().as_secs_f64() * 1e3;
-            let intended = cand.contacts.iter().map(|&i| hand.vertex(i)).collect();
-            return Ok(Outcome::Accepted(Box::new(Grasp {
-                side: hand.side,
-                full_pose: pose,
-                transl,
-                intended_contacts: intended,
-                pregrasp,
-                metrics: m,
-            })));
-        }
-        if best_rejected.as_ref().is_none_or(|b| fail.len() < b.0.len()) {
-            best_rejected = Some((fail, m));
-        }
     }
     let (fail, mut m) = best_rejected.expect("a candidate was solved");
     m.wall_ms = t0.elapsed().as_secs_f64() * 1e3;

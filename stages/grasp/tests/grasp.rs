@@ -465,3 +465,87 @@ fn the_solver_pushes_a_hand_that_starts_deep_inside_out() {
     eprintln!("deepest hand vertex: {start:.4} m at the start, {end:.4} m after the solve");
     assert!(end > -0.01, "the solve leaves the hand {end} m deep (started {start} m)");
 }
+
+/// A flat box (9 x 7 x 2.8 cm, a gelatin box lying down) and a phone-sized plate (14.8 x 7.2
+/// x 0.8 cm) on a table: a power grasp would need the fingers under them, through the table
+/// top; each is taken by a pinch, the thumb and two fingertips on opposite sides, the palm
+/// clear, nothing in the object or the table. With pinch candidates off, the flat box is
+/// rejected.
+#[test]
+fn thin_objects_on_a_table_are_pinched() {
+    let b = body();
+    let (pose, transl) = standing(b);
+    let (cx, cy, top) = (0.15f32, -0.42f32, 0.82f32);
+    let table = [([cx - 0.4, cy - 0.3, top - 0.04], [cx + 0.4, cy + 0.3, top])];
+    let mesh = boxes(&table);
+    let sdf = SignedDistance::new(&mesh.positions, &mesh.triangles);
+    let inside = move |p: [f32; 3]| table.iter().any(|(lo, hi)| (0..3).all(|k| p[k] >= lo[k] && p[k] <= hi[k]));
+    let scene = SceneGeom { occupied: &inside, floor: &no_floor_below, sdf: Some(&sdf) };
+    for (name, half) in [("flat box", [0.045f32, 0.035, 0.014]), ("plate", [0.074, 0.036, 0.004])] {
+        let m = geom::shapes::cuboid([-half[0], -half[1], 0.0], [half[0], half[1], 2.0 * half[2]]);
+        let obj = ObjectGeom::placed(&m.positions, &m.triangles, [cx, cy, top], 0.4).unwrap();
+        let world = World { model: &b.model, shaped: &b.shaped, parts: &b.parts, object: &obj, scene: &scene };
+        let t = std::time::Instant::now();
+        let out = synthesize(&world, pose, transl, &GraspSettings::default()).unwrap();
+        let g = match out {
+            Outcome::Accepted(g) => g,
+            Outcome::Rejected { reason, metrics } => panic!("{name}: rejected: {reason} ({metrics:?})"),
+        };
+        let m = &g.metrics;
+        eprintln!("{name}: {:.2} s, {m:?}", t.elapsed().as_secs_f64());
+        assert_eq!(m.grasp_type, Some(grasp::approach::GraspKind::Pinch), "{name}: {m:?}");
+        assert!(m.thumb_contact && m.fingertip_contacts >= 3, "{name}: {m:?}");
+        assert_eq!(m.object_penetration_pct, 0.0, "{name}: {m:?}");
+        assert!(m.scene_penetration_pct <= 2.0, "{name}: {m:?}");
+        // The thumb and the index tip on opposite sides of the object's centre.
+        let (verts, _) = b.model.forward(&b.shaped, &g.full_pose, g.transl).unwrap();
+        let hand = HandModel::new(&b.model, &b.shaped, &b.parts, Side::Right).unwrap();
+        let tip = |f: usize| {
+            let t = hand.tips(f);
+            t.iter().map(|&i| DVec3::from_slice(&verts[3 * hand.vertex(i) as usize..][..3])).sum::<DVec3>()
+                / t.len() as f64
+        };
+        let (th, ix) = (tip(grasp::hand::THUMB) - obj.center, tip(0) - obj.center);
+        assert!(th.x * ix.x + th.y * ix.y < 0.0, "{name}: thumb {th:?} and index {ix:?} on the same side");
+    }
+    let mut s = GraspSettings::default();
+    s.approach.pinch.enabled = false;
+    let m = geom::shapes::cuboid([-0.045, -0.035, 0.0], [0.045, 0.035, 0.028]);
+    let obj = ObjectGeom::placed(&m.positions, &m.triangles, [cx, cy, top], 0.4).unwrap();
+    let world = World { model: &b.model, shaped: &b.shaped, parts: &b.parts, object: &obj, scene: &scene };
+    if let Outcome::Accepted(g) = synthesize(&world, pose, transl, &s).unwrap() {
+        panic!("the flat box was grasped without pinch candidates: {:?}", g.metrics);
+    }
+}
+
+/// `hand = "either"` picks the hand by reachability from the walk's last pose: a can to the
+/// body's one side is grasped with the hand on that side (the shoulder nearer the object's
+/// surface), and moved to the other side, with the other hand.
+#[test]
+fn either_hand_picks_the_nearer_shoulder() {
+    let b = body();
+    let (pose, transl) = standing(b);
+    let free = |_: [f32; 3]| false;
+    let scene = SceneGeom { occupied: &free, floor: &no_floor_below, sdf: None };
+    let s = GraspSettings { hand: grasp::HandChoice::Either, ..GraspSettings::default() };
+    let kin = b.model.kinematics(&b.shaped, &pose);
+    let shoulder =
+        |side: &str| kin.world_pos[body::joint_index(&format!("{side}_shoulder")).unwrap()] + DVec3::from(transl);
+    let mut sides = Vec::new();
+    for x in [0.22f32, -0.22] {
+        let obj = object("can", [x, -0.4, 0.85]);
+        let world = World { model: &b.model, shaped: &b.shaped, parts: &b.parts, object: &obj, scene: &scene };
+        let g = match synthesize(&world, pose, transl, &s).unwrap() {
+            Outcome::Accepted(g) => g,
+            Outcome::Rejected { reason, .. } => panic!("can at x = {x}: rejected: {reason}"),
+        };
+        let nearer = if shoulder("left").distance(obj.center) < shoulder("right").distance(obj.center) {
+            "left"
+        } else {
+            "right"
+        };
+        assert_eq!(g.side.name(), nearer, "can at x = {x}");
+        sides.push(g.side);
+    }
+    assert_ne!(sides[0], sides[1], "the same hand on both sides");
+}
