@@ -295,12 +295,26 @@ impl HandModel {
                 let mut probe = out.clone();
                 let gap = s.contact_gap_m;
                 let angle = if clearance(start, &mut probe) < 0.0 {
-                    // Open until clear (at most back to a slightly extended finger).
-                    let mut a = start;
+                    // Open until clear (at most back to a slightly extended finger), then
+                    // bisect back toward the penetrating angle, so that the segment ends
+                    // touching rather than a whole step away.
+                    let (mut a, mut inside) = (start, start);
                     while a > -0.3 && clearance(a, &mut probe) < 0.0 {
+                        inside = a;
                         a -= s.step_rad;
                     }
-                    a.max(-0.3)
+                    let mut clear = a.max(-0.3);
+                    if clearance(clear, &mut probe) >= 0.0 {
+                        for _ in 0..6 {
+                            let mid = 0.5 * (clear + inside);
+                            if clearance(mid, &mut probe) >= 0.0 {
+                                clear = mid;
+                            } else {
+                                inside = mid;
+                            }
+                        }
+                    }
+                    clear
                 } else {
                     // March to the first angle within the gap, then bisect the crossing.
                     let (mut lo, mut hi) = (start, f64::NAN);

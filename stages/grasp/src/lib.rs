@@ -5,6 +5,7 @@
 //! ([`solve`]), MOGRAS's post-processing and the grasp-frame metrics ([`synth`]), and the
 //! `grasp` stage kind ([`stage`]).
 pub mod approach;
+pub mod geometry;
 pub mod hand;
 pub mod onnx;
 pub mod pinch;

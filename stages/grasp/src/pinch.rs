@@ -34,7 +34,7 @@
 use glam::{DMat3, DVec3};
 use serde::{Deserialize, Serialize};
 
-use crate::approach::{trace, ObjectGeom, SceneGeom};
+use crate::geometry::{trace, ObjectGeom, SceneGeom};
 use crate::hand::{HandModel, HandPose, THUMB};
 
 #[derive(Clone, Debug, Serialize, Deserialize, PartialEq)]

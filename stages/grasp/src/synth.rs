@@ -225,22 +225,35 @@ fn hand_pose_of(
     HandPose { wrist_rot: kin.world_rot[w], wrist_pos: kin.world_pos[w] + DVec3::from(transl), fingers }
 }
 
-/// Hand vertices within `threshold` of the object (full forward pass).
-fn touching(w: &World<'_>, hand: &HandModel, pose: &[f64; 165], transl: [f64; 3], threshold: f64) -> usize {
+/// How well a pose's hand touches the object (full forward pass), comparable: first whether
+/// it has the thumb's tip, two more fingertips and the palm within `threshold`, then how many
+/// of those six regions it has (the thumb counted twice), then how many hand vertices.
+fn touching(
+    w: &World<'_>,
+    hand: &HandModel,
+    pose: &[f64; 165],
+    transl: [f64; 3],
+    threshold: f64,
+) -> (bool, usize, usize) {
     let World { model, shaped, object, .. } = *w;
-    let Ok((verts, _)) = model.forward(shaped, pose, transl) else { return 0 };
-    (0..hand.len())
-        .filter(|&i| {
+    let Ok((verts, _)) = model.forward(shaped, pose, transl) else { return (false, 0, 0) };
+    let near: Vec<bool> = (0..hand.len())
+        .map(|i| {
             let v = hand.vertex(i) as usize;
             object.distance(DVec3::new(verts[3 * v], verts[3 * v + 1], verts[3 * v + 2]), 0.05).abs() <= threshold
         })
-        .count()
+        .collect();
+    let tips = (0..5).filter(|&f| hand.tips(f).iter().any(|&i| near[i])).count();
+    let thumb = hand.tips(crate::hand::THUMB).iter().any(|&i| near[i]);
+    let palm = hand.palm().iter().any(|&i| near[i]);
+    let regions = tips + usize::from(thumb) + usize::from(palm);
+    (thumb && tips >= 3 && palm, regions, near.iter().filter(|&&n| n).count())
 }
 
 /// MOGRAS post-processing. When the palm does not touch the object, the wrist turns (at most
 /// `wrist_align_max_deg`) so that the palm faces the nearest object point, and the turn is
-/// kept only if the fingers, re-closed, then touch the object with more hand vertices than
-/// without it. Then contact consistency: the fingers re-close from the solved pose
+/// kept only if the fingers, re-closed, then touch the object better than without it (the
+/// contact regions the acceptance needs first, then the hand vertices in contact). Then contact consistency: the fingers re-close from the solved pose
 /// (penetrating segments open, segments short of the surface close), and any finger segment
 /// still inside the object in the full forward pass opens in small steps.
 fn post_process(
@@ -463,7 +476,18 @@ pub fn synthesize_with(
             }
             let sol = best.expect("at least one restart");
             let (mut pose, transl) = problem.full_pose(&sol.x);
+            // The post-processing is kept unless it loses contact regions the acceptance needs
+            // (a finger opened out of a penetration of the full forward pass can end clear of
+            // the object); the solved pose is then kept as it is.
+            let solved_pose = pose;
             post_process(w, hand, &mut pose, transl, cand.kind, s);
+            let key = |p: &[f64; 165]| {
+                let (pass, regions, _) = touching(w, hand, p, transl, s.contact_threshold_m);
+                (pass, regions)
+            };
+            if key(&solved_pose) > key(&pose) {
+                pose = solved_pose;
+            }
             let mut m = evaluate(w, hand, &pose, transl, s)?;
             m.grasp_type = Some(cand.kind);
             let rms = problem.hand_target_rms_at(&pose, transl)?;
