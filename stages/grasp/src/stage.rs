@@ -142,7 +142,7 @@ impl Stage for GraspStage {
     fn info(&self) -> StageInfo {
         StageInfo {
             kind: "grasp",
-            code_version: "17",
+            code_version: "18",
             shape: Shape::Map,
             description: "scene-aware whole-body grasp at the end of each walk (analytic hand candidates, Levenberg-Marquardt body solve)",
             inputs: vec![
