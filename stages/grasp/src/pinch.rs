@@ -250,36 +250,6 @@ impl Residuals<'_> {
     }
 }
 
-fn solve_dense(mut a: Vec<f64>, mut b: Vec<f64>, n: usize) -> Option<Vec<f64>> {
-    for col in 0..n {
-        let piv = (col..n).max_by(|&i, &j| a[i * n + col].abs().total_cmp(&a[j * n + col].abs()))?;
-        if a[piv * n + col].abs() < 1e-14 {
-            return None;
-        }
-        if piv != col {
-            for k in 0..n {
-                a.swap(col * n + k, piv * n + k);
-            }
-            b.swap(col, piv);
-        }
-        for row in col + 1..n {
-            let f = a[row * n + col] / a[col * n + col];
-            if f != 0.0 {
-                for k in col..n {
-                    a[row * n + k] -= f * a[col * n + k];
-                }
-                b[row] -= f * b[col];
-            }
-        }
-    }
-    let mut x = vec![0.0; n];
-    for row in (0..n).rev() {
-        let s: f64 = (row + 1..n).map(|k| a[row * n + k] * x[k]).sum();
-        x[row] = (b[row] - s) / a[row * n + row];
-    }
-    Some(x)
-}
-
 /// Levenberg–Marquardt on the residuals; the final `x` and its tip errors.
 fn lm(res: &Residuals<'_>, iterations: usize) -> ([f64; NX], f64) {
     let mut x = [0.0; NX];
@@ -288,30 +258,18 @@ fn lm(res: &Residuals<'_>, iterations: usize) -> ([f64; NX], f64) {
     let mut c = cost(&r);
     let mut lambda = 1e-3;
     for _ in 0..iterations {
-        let m = r.len();
-        let mut a = vec![0.0; NX * NX];
-        let mut g = vec![0.0; NX];
-        for i in 0..m {
-            let row = &jm[i * NX..(i + 1) * NX];
-            for p in 0..NX {
-                if row[p] == 0.0 {
-                    continue;
-                }
-                g[p] -= row[p] * r[i];
-                for q in 0..NX {
-                    a[p * NX + q] += row[p] * row[q];
-                }
-            }
-        }
+        // The body solve's normal equations and Cholesky (the damped matrix is positive
+        // definite); the step is subtracted.
+        let (a, g) = crate::solve::normal_equations(&r, &jm, NX);
         let mut improved = false;
         for _ in 0..6 {
             let mut damped = a.clone();
             for p in 0..NX {
                 damped[p * NX + p] += lambda * (a[p * NX + p] + 1e-6);
             }
-            let Some(step) = solve_dense(damped, g.clone(), NX) else { break };
+            let Some(step) = crate::solve::cholesky_solve(&mut damped, &g) else { break };
             let mut xn = x;
-            (0..NX).for_each(|k| xn[k] += step[k]);
+            (0..NX).for_each(|k| xn[k] -= step[k]);
             let (rn, _) = res.eval(&xn, false);
             let cn = cost(&rn);
             if cn < c {

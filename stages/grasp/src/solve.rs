@@ -24,7 +24,7 @@ use body::{joint_index, BodyModel, ShapedBody};
 use glam::{DMat3, DQuat, DVec3};
 use serde::{Deserialize, Serialize};
 
-use crate::approach::{ObjectGeom, SceneGeom};
+use crate::geometry::{ObjectGeom, SceneGeom};
 use crate::hand::HandModel;
 use crate::world::World;
 
@@ -547,7 +547,7 @@ impl<'a> Problem<'a> {
         let mut iterations = 0;
         for _ in 0..max_iterations {
             iterations += 1;
-            let (h, g) = normal_equations(&r, &jm);
+            let (h, g) = normal_equations(&r, &jm, NVAR);
             let diag: Vec<f64> = (0..NVAR).map(|k| h[k * NVAR + k].max(1e-9)).collect();
             let mut improved = false;
             for _ in 0..10 {
@@ -677,25 +677,25 @@ impl Rows {
 }
 
 /// J^T J (row-major NVAR x NVAR) and J^T r.
-fn normal_equations(r: &[f64], j: &[f64]) -> (Vec<f64>, Vec<f64>) {
-    let mut h = vec![0.0; NVAR * NVAR];
-    let mut g = vec![0.0; NVAR];
+pub(crate) fn normal_equations(r: &[f64], j: &[f64], n: usize) -> (Vec<f64>, Vec<f64>) {
+    let mut h = vec![0.0; n * n];
+    let mut g = vec![0.0; n];
     for (i, ri) in r.iter().enumerate() {
-        let row = &j[i * NVAR..(i + 1) * NVAR];
+        let row = &j[i * n..(i + 1) * n];
         for (a, &ja) in row.iter().enumerate() {
             if ja == 0.0 {
                 continue;
             }
             g[a] += ja * ri;
-            let ha = &mut h[a * NVAR..a * NVAR + NVAR];
+            let ha = &mut h[a * n..a * n + n];
             for (b, &jb) in row.iter().enumerate().skip(a) {
                 ha[b] += ja * jb;
             }
         }
     }
-    for a in 0..NVAR {
+    for a in 0..n {
         for b in 0..a {
-            h[a * NVAR + b] = h[b * NVAR + a];
+            h[a * n + b] = h[b * n + a];
         }
     }
     (h, g)
@@ -705,7 +705,7 @@ fn normal_equations(r: &[f64], j: &[f64]) -> (Vec<f64>, Vec<f64>) {
 /// `None` when H is not positive definite. The damped normal equations are SPD by
 /// construction, and at this size (114) a direct factorisation is microseconds, so this small
 /// routine is used instead of adding a linear-algebra crate to the build.
-fn cholesky_solve(h: &mut [f64], g: &[f64]) -> Option<Vec<f64>> {
+pub(crate) fn cholesky_solve(h: &mut [f64], g: &[f64]) -> Option<Vec<f64>> {
     let n = g.len();
     for j in 0..n {
         let mut d = h[j * n + j];

@@ -4,7 +4,7 @@
 
 use body::{BodyModel, PartSets, ShapedBody};
 
-use crate::approach::{ObjectGeom, SceneGeom};
+use crate::geometry::{ObjectGeom, SceneGeom};
 
 /// What every step of one grasp reads: the body, its part sets, the object and the scene.
 #[derive(Clone, Copy)]
