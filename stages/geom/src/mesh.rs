@@ -218,6 +218,61 @@ pub(crate) fn weld_map(positions: &[[f32; 3]]) -> Vec<u32> {
         .collect()
 }
 
+/// Edges of a mesh whose coincident vertices (UV or colour seams) are welded first.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Topology {
+    /// Edges with one face: open borders (holes).
+    pub boundary_edges: usize,
+    /// Edges with more than two faces.
+    pub nonmanifold_edges: usize,
+    /// Two-face edges whose faces run the same way along them (flipped faces).
+    pub inconsistent_edges: usize,
+}
+
+impl Topology {
+    /// Closed, manifold and consistently oriented: inside and outside are well defined.
+    pub fn watertight(&self) -> bool {
+        *self == Topology::default()
+    }
+}
+
+/// The topology of a triangle list after welding its vertices by exact position. Faces
+/// with an out-of-range index are skipped.
+pub fn topology(positions: &[[f32; 3]], triangles: &[[u32; 3]]) -> Topology {
+    let weld = weld_map(positions);
+    // Directed edge (a, b) of each face, over welded ids; an edge's two faces run it in
+    // opposite directions when they are consistently oriented.
+    let mut edges: std::collections::HashMap<(u32, u32), (u32, u32)> = std::collections::HashMap::new();
+    for t in triangles {
+        if t.iter().any(|&i| i as usize >= positions.len()) {
+            continue;
+        }
+        let w = t.map(|i| weld[i as usize]);
+        if w[0] == w[1] || w[1] == w[2] || w[0] == w[2] {
+            continue; // a face the weld made degenerate has no edges
+        }
+        for k in 0..3 {
+            let (a, b) = (w[k], w[(k + 1) % 3]);
+            let e = edges.entry((a.min(b), a.max(b))).or_default();
+            if a < b {
+                e.0 += 1;
+            } else {
+                e.1 += 1;
+            }
+        }
+    }
+    let mut t = Topology::default();
+    for &(forward, backward) in edges.values() {
+        match forward + backward {
+            1 => t.boundary_edges += 1,
+            2 if forward != 1 => t.inconsistent_edges += 1,
+            2 => {}
+            _ => t.nonmanifold_edges += 1,
+        }
+    }
+    t
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -282,7 +282,7 @@ impl Examine<'_> {
             return None;
         }
         let start_wrist = start.wrist_pos;
-        let stop = |p: DVec3| object.distance(p, 0.03).min(scene.distance(p, 0.03));
+        let stop = crate::hand::stop_distance(object, scene, &s.close, 0.03);
         let mut pose = start;
         let (mut closed, mut pts, mut dist);
         let mut tries = 0;

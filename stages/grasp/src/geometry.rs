@@ -1,7 +1,7 @@
 //! The object and the scene as every grasp step reads them: signed distances right at any
 //! depth, the object's normal and grasp quality, and sphere tracing onto the object.
 
-use geom::spatial::SignedDistance;
+use geom::spatial::{SdfGrid, SignedDistance};
 use glam::{DMat3, DVec3};
 
 use crate::quality::{Contact, QualitySettings};
@@ -14,7 +14,19 @@ pub struct ObjectGeom {
     pub radius: f64,
     pub min: DVec3,
     pub max: DVec3,
+    /// Exact signed distances at the nodes of a coarse grid over the box grown by
+    /// [`FAR_MARGIN_M`], for a closed mesh only (see [`SdfGrid::interval`]). A query whose
+    /// nearest node proves it farther than its bound, or on a known side, skips the tree
+    /// search: the grasp's queries are mostly of hand vertices centimetres from the object,
+    /// and only those within the bound need the exact value. Results are the same as
+    /// without it.
+    far: Option<SdfGrid>,
 }
+
+/// How far beyond the object's box the far-field grid reaches, m.
+const FAR_MARGIN_M: f64 = 0.03;
+/// Nodes along the grid's longest side (its spacing is at least 4 mm).
+const FAR_NODES: f64 = 20.0;
 
 impl ObjectGeom {
     /// From object-frame vertices and triangles and the placement (translation, yaw about z).
@@ -38,7 +50,13 @@ impl ObjectGeom {
         let center = 0.5 * (min + max);
         let radius = world.iter().map(|p| p.distance(center)).fold(0.0, f64::max);
         let pos32: Vec<[f32; 3]> = world.iter().map(|p| p.as_vec3().to_array()).collect();
-        Ok(ObjectGeom { sdf: SignedDistance::new(&pos32, triangles), center, radius, min, max })
+        let sdf = SignedDistance::new(&pos32, triangles);
+        let far = geom::mesh::topology(&pos32, triangles).watertight().then(|| {
+            let (lo, hi) = (min - FAR_MARGIN_M, max + FAR_MARGIN_M);
+            let spacing = ((hi - lo).max_element() / FAR_NODES).max(0.004);
+            SdfGrid::new(&sdf, lo.as_vec3().to_array(), hi.as_vec3().to_array(), spacing as f32)
+        });
+        Ok(ObjectGeom { sdf, center, radius, min, max, far })
     }
 
     /// Signed distance (negative inside), right at any depth. Within `bound` of the surface it
@@ -53,10 +71,22 @@ impl ObjectGeom {
             return bound;
         }
         let q = p.as_vec3().to_array();
+        // The exact distance lies in [lo, hi].
+        let (lo, hi) = self.far.as_ref().map_or((f64::NEG_INFINITY, f64::INFINITY), |g| g.interval(q));
+        if lo > bound {
+            return bound;
+        }
         match self.sdf.query_within(q, (bound * bound) as f32) {
             Some(c) => c.distance as f64,
+            None if lo > 0.0 => bound,
             None => {
-                let d = self.sdf.distance(q) as f64;
+                // Farther than `bound`: inside (exact depth wanted) or outside. The surface
+                // is within max(|lo|, |hi|), so the search can be bounded by it.
+                let reach = lo.abs().max(hi.abs());
+                let d = match self.sdf.query_within(q, (reach * reach).min(f32::MAX as f64) as f32) {
+                    Some(c) => c.distance as f64,
+                    None => self.sdf.distance(q) as f64,
+                };
                 if d < 0.0 {
                     d
                 } else {
@@ -64,6 +94,11 @@ impl ObjectGeom {
                 }
             }
         }
+    }
+
+    /// Whether the far-field grid is in use (the mesh is closed).
+    pub fn has_far_field(&self) -> bool {
+        self.far.is_some()
     }
 
     /// The Ferrari–Canny ε of `contacts` on this object (`crate::quality`), torques about the
@@ -133,4 +168,60 @@ pub fn trace(object: &ObjectGeom, from: DVec3, to: DVec3) -> Option<DVec3> {
         }
     }
     None
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    /// The far-field grid changes no answer: the same object without it gives bit-identical
+    /// distances at every bound the grasp uses, inside, near and far from the surface.
+    #[test]
+    fn the_far_field_grid_changes_no_distance() {
+        let cup = geom::shapes::uv_sphere(0.04, 12, 18);
+        let mut box_ = geom::shapes::cuboid([-0.05, -0.02, 0.0], [0.05, 0.02, 0.03]);
+        box_.append(&geom::shapes::cuboid([0.06, -0.01, 0.0], [0.08, 0.01, 0.12]));
+        for (mesh, at) in [(cup, [1.5f32, 2.0, 0.8]), (box_, [3.0, -1.0, 0.75])] {
+            let fast = ObjectGeom::placed(&mesh.positions, &mesh.triangles, at, 0.7).unwrap();
+            assert!(fast.has_far_field(), "a closed mesh gets the grid");
+            let mut slow = ObjectGeom::placed(&mesh.positions, &mesh.triangles, at, 0.7).unwrap();
+            slow.far = None;
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+            let (lo, hi) = (fast.min - 0.06, fast.max + 0.06);
+            let mut skipped = 0;
+            for _ in 0..6000 {
+                let p = DVec3::new(
+                    rng.random_range(lo.x..hi.x),
+                    rng.random_range(lo.y..hi.y),
+                    rng.random_range(lo.z..hi.z),
+                );
+                for bound in [0.0011, 0.005, 0.03, 0.05] {
+                    let (a, b) = (fast.distance(p, bound), slow.distance(p, bound));
+                    assert_eq!(a.to_bits(), b.to_bits(), "{p} bound {bound}: {a} vs {b}");
+                }
+                let q = p.as_vec3().to_array();
+                if fast.far.as_ref().unwrap().interval(q).0 > 0.0011 {
+                    skipped += 1;
+                }
+            }
+            // Most points of this sample are answered by the grid at the closing bound.
+            assert!(skipped > 3000, "{skipped}");
+        }
+    }
+
+    /// An open mesh (a box without its top) gets no grid: its sign can flip off the surface.
+    #[test]
+    fn an_open_mesh_has_no_far_field() {
+        let mut m = geom::shapes::cuboid([0.0; 3], [0.1, 0.1, 0.1]);
+        let top: Vec<usize> = (0..m.triangles.len())
+            .filter(|&t| m.triangles[t].iter().all(|&i| m.positions[i as usize][2] > 0.05))
+            .collect();
+        assert!(!top.is_empty());
+        for t in top.into_iter().rev() {
+            m.triangles.remove(t);
+        }
+        let o = ObjectGeom::placed(&m.positions, &m.triangles, [0.0; 3], 0.0).unwrap();
+        assert!(!o.has_far_field());
+    }
 }

@@ -8,6 +8,8 @@
 
 use body::{joint_index, BodyModel, PartSets, ShapedBody};
 use glam::{DMat3, DVec3};
+
+use crate::geometry::{ObjectGeom, SceneGeom};
 use serde::{Deserialize, Serialize};
 
 /// Which hand grasps.
@@ -94,6 +96,22 @@ impl Default for CloseSettings {
     fn default() -> Self {
         CloseSettings { contact_gap_m: 0.001, max_flex_rad: 1.6, step_rad: 0.08 }
     }
+}
+
+/// The distance [`HandModel::close`] stops the fingers at: the nearer of the object and the
+/// scene. `close` only compares it with 0 and the contact gap, so the object's distance is
+/// asked within just beyond the gap (exact below it, the bound above it), which lets the
+/// object's far-field grid answer most vertices without a search. The scene keeps the
+/// caller's `scene_bound`: beyond it the scene's sign comes from the occupancy grid, not the
+/// surface, so the bound is part of its answer.
+pub fn stop_distance<'a>(
+    object: &'a ObjectGeom,
+    scene: &'a SceneGeom<'a>,
+    s: &CloseSettings,
+    scene_bound: f64,
+) -> impl Fn(DVec3) -> f64 + 'a {
+    let near = s.contact_gap_m + 1e-4;
+    move |p: DVec3| object.distance(p, near).min(scene.distance(p, scene_bound))
 }
 
 fn idx(name: &str) -> anyhow::Result<usize> {

@@ -265,7 +265,7 @@ fn post_process(
     s: &GraspSettings,
 ) {
     let World { model, shaped, object, scene, .. } = *w;
-    let stop = |p: DVec3| object.distance(p, 0.05).min(scene.distance(p, 0.05));
+    let stop = crate::hand::stop_distance(object, scene, &s.approach.close, 0.05);
     let o = hand.side.pose_offset();
     let reclose = |pose: &mut [f64; 165]| {
         let hp = hand_pose_of(model, shaped, hand, pose, transl);

@@ -448,6 +448,20 @@ fn sampled_vertices(model: &BodyModel, stride: usize) -> Vec<usize> {
         .collect()
 }
 
+/// Dot product with four partial sums: the factorisation's inner loop, latency-bound as one
+/// running sum (measured: the sum was most of the pass's time in the demo's profile).
+fn dot(a: &[f64], b: &[f64]) -> f64 {
+    let (ca, cb) = (a.chunks_exact(4), b.chunks_exact(4));
+    let tail: f64 = ca.remainder().iter().zip(cb.remainder()).map(|(x, y)| x * y).sum();
+    let mut acc = [0.0f64; 4];
+    for (x, y) in ca.zip(cb) {
+        for t in 0..4 {
+            acc[t] += x[t] * y[t];
+        }
+    }
+    (acc[0] + acc[1]) + (acc[2] + acc[3]) + tail
+}
+
 /// Symmetric positive definite banded matrix (lower band of width `bw`), factorised in place.
 struct Band {
     n: usize,
@@ -473,10 +487,12 @@ impl Band {
         for i in 0..n {
             let lo = i.saturating_sub(bw);
             for j in lo..=i {
-                let mut s = self.get(i, j);
-                for k in lo.max(j.saturating_sub(bw))..j {
-                    s -= self.get(i, k) * self.get(j, k);
-                }
+                // Entries (i, k) and (j, k) for k from j - 1 down to `first` lie contiguous
+                // in rows i and j (a row holds its band from the diagonal leftwards).
+                let first = lo.max(j.saturating_sub(bw));
+                let (ri, rj) = (i * (bw + 1), j * (bw + 1));
+                let s = self.a[ri + i - j]
+                    - dot(&self.a[ri + i - j + 1..=ri + i - first], &self.a[rj + 1..=rj + j - first]);
                 if i == j {
                     if s.is_nan() || s <= 0.0 {
                         return None;

@@ -161,6 +161,29 @@ impl SdfGrid {
         [0, 1, 2].map(|k| self.min[k] + (self.dims[k] - 1) as f32 * self.spacing)
     }
 
+    /// An interval that holds the exact signed distance at `p`, from the nearest node alone:
+    /// `[v - r, v + r]` with `v` the node's value and `r` the distance to the node, widened by
+    /// 0.1 mm plus 1e-6 of the coordinates for the rounding of `f32` queries. It holds
+    /// wherever the signed distance is 1-Lipschitz, which it is for a closed, consistently
+    /// oriented mesh (the unsigned distance always is; on an open mesh the sign can flip
+    /// away from the surface, so callers use this for closed meshes only). Outside the grid
+    /// the interval widens with the distance to it.
+    pub fn interval(&self, p: [f32; 3]) -> (f64, f64) {
+        let mut idx = [0usize; 3];
+        let mut r2 = 0.0f64;
+        for k in 0..3 {
+            let g = ((p[k] - self.min[k]) / self.spacing).round();
+            let i = (g.max(0.0) as usize).min(self.dims[k] - 1);
+            idx[k] = i;
+            let node = self.min[k] as f64 + i as f64 * self.spacing as f64;
+            r2 += (p[k] as f64 - node).powi(2);
+        }
+        let v = self.values[(idx[2] * self.dims[1] + idx[1]) * self.dims[0] + idx[0]] as f64;
+        let slack = 1e-4 + 1e-6 * p.iter().fold(0.0f64, |m, c| m.max(c.abs() as f64));
+        let r = r2.sqrt() + slack;
+        (v - r, v + r)
+    }
+
     /// Trilinear signed distance. Outside the grid the value at the nearest point of the
     /// grid plus the distance to the grid is returned, which never underestimates how far
     /// outside a point is.
@@ -259,6 +282,32 @@ mod tests {
         for p in [[0.0, 0.0, 1.1], [0.0, 0.0, 0.9], [0.5, 0.5, 0.5], [0.9, 0.0, 0.0], [1.1, 0.0, 0.0]] {
             assert_eq!(a.distance(p), b.distance(p), "{p:?}");
         }
+    }
+
+    /// The interval holds the exact signed distance inside and beyond the grid, and is no
+    /// wider than the node spacing requires (a constant interval would hold everywhere too).
+    #[test]
+    fn the_node_interval_holds_the_exact_distance() {
+        let (pos, tris) = sphere(0.05, 16, 24);
+        let sdf = SignedDistance::new(&pos, &tris);
+        let grid = SdfGrid::new(&sdf, [-0.08; 3], [0.08; 3], 0.01);
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        let mut widest = 0.0f64;
+        for _ in 0..4000 {
+            let p: [f32; 3] =
+                [rng.random_range(-0.12..0.12), rng.random_range(-0.12..0.12), rng.random_range(-0.12..0.12)];
+            let exact = sdf.distance(p) as f64;
+            let (lo, hi) = grid.interval(p);
+            assert!(lo <= exact && exact <= hi, "{p:?}: {exact} not in [{lo}, {hi}]");
+            if p.iter().all(|c| c.abs() <= 0.08) {
+                widest = widest.max(hi - lo);
+            }
+        }
+        // Within the grid: at most the node diagonal (0.0173) plus the slack.
+        assert!(widest <= 0.0175, "{widest}");
+        // A deep inside point is known to be inside, a far one outside, without a query.
+        assert!(grid.interval([0.0, 0.0, 0.0]).1 < 0.0);
+        assert!(grid.interval([0.0, 0.0, 0.075]).0 > 0.0);
     }
 
     #[test]
