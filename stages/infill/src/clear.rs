@@ -604,7 +604,10 @@ impl Problem<'_> {
     fn normal(&self, delta: &[f64], points: &[Vec<DVec3>]) -> anyhow::Result<(Band, Vec<f64>)> {
         let b = self.block();
         let n = b * self.vars.len();
-        let mut h = Band::new(n, 3 * b - 1);
+        // Band width 2b: the data terms couple a frame's own block only, the second
+        // difference a dof with itself up to two frames on (offset 2b); Cholesky fills in
+        // nothing outside the band.
+        let mut h = Band::new(n, 2 * b);
         let mut g = vec![0.0; n];
         for k in 0..self.vars.len() {
             let active: Vec<(usize, [(f64, DVec3); 2])> = points[k]
