@@ -142,7 +142,7 @@ impl Stage for GraspStage {
     fn info(&self) -> StageInfo {
         StageInfo {
             kind: "grasp",
-            code_version: "18",
+            code_version: "19",
             shape: Shape::Map,
             description: "scene-aware whole-body grasp at the end of each walk (analytic hand candidates, Levenberg-Marquardt body solve)",
             inputs: vec![
@@ -155,6 +155,8 @@ impl Stage for GraspStage {
             metrics: vec![
                 Metric::new("scene_penetration_pct", MetricType::F64, "%", "body vertices in occupied voxels at the grasp frame"),
                 Metric::new("object_penetration_pct", MetricType::F64, "%", "body vertices inside the object at the grasp frame"),
+                Metric::new("hand_in_object_pct", MetricType::F64, "%", "grasping hand's vertices inside the object at the grasp frame, % of the hand's (the filter's held measure; at most 2)"),
+                Metric::new("object_depth_cm", MetricType::F64, "cm", "deepest body vertex inside the object at the grasp frame (at most 0.5)"),
                 Metric::new("floor_penetration_pct", MetricType::F64, "%", "foot vertices more than 1 cm below the floor at the grasp frame"),
                 Metric::new("fingertip_contacts", MetricType::I64, "", "fingers with a tip vertex within 5 mm of the object"),
                 Metric::new("palm_contact", MetricType::Bool, "", "a palm vertex within 5 mm of the object"),
@@ -268,6 +270,8 @@ impl Stage for GraspStage {
             out = out
                 .metric("scene_penetration_pct", gm.scene_penetration_pct)
                 .metric("object_penetration_pct", gm.object_penetration_pct)
+                .metric("hand_in_object_pct", gm.hand_in_object_pct)
+                .metric("object_depth_cm", gm.object_depth_cm)
                 .metric("floor_penetration_pct", gm.floor_penetration_pct)
                 .metric("fingertip_contacts", gm.fingertip_contacts)
                 .metric("palm_contact", gm.palm_contact)

@@ -5,6 +5,9 @@
 //! Metrics at the grasp frame (the definitions of `pen_filter`, METHOD.md 7):
 //! - `scene_penetration_pct`: body vertices in occupied voxels, % of all vertices;
 //! - `object_penetration_pct`: body vertices with a negative object signed distance, %;
+//! - `hand_in_object_pct`: the grasping hand's vertices with a negative object signed
+//!   distance, % of the hand's (the filter's held-frame measure: the held frames repeat this
+//!   pose relative to the object); `object_depth_cm`: the deepest body vertex in the object;
 //! - `floor_penetration_pct`: foot vertices more than `floor_tolerance_m` below the floor, %;
 //! - `fingertip_contacts`: fingers (of 5) with a tip vertex within `contact_threshold_m` of
 //!   the object's surface; `palm_contact`: a palm vertex within it; `thumb_contact`: the
@@ -46,6 +49,11 @@ pub struct GraspSettings {
     pub good_fit_m: f64,
     pub max_scene_penetration_pct: f64,
     pub max_object_penetration_pct: f64,
+    /// The filter's held-frame thresholds, checked here so that a grasp the filter would
+    /// reject makes way for the next candidate: the grasping hand's share inside the
+    /// object, %, and the deepest vertex in it, cm.
+    pub max_hand_in_object_pct: f64,
+    pub max_object_depth_cm: f64,
     pub max_floor_penetration_pct: f64,
     pub min_fingertip_contacts: usize,
     /// Whether an accepted power grasp must also touch the object with the palm (a pinch
@@ -73,6 +81,8 @@ impl Default for GraspSettings {
             good_fit_m: 0.005,
             max_scene_penetration_pct: 2.0,
             max_object_penetration_pct: 1.5,
+            max_hand_in_object_pct: 2.0,
+            max_object_depth_cm: 0.5,
             max_floor_penetration_pct: 1.0,
             min_fingertip_contacts: 3,
             require_palm_contact: true,
@@ -91,6 +101,8 @@ impl Default for GraspSettings {
 pub struct GraspMetrics {
     pub scene_penetration_pct: f64,
     pub object_penetration_pct: f64,
+    pub hand_in_object_pct: f64,
+    pub object_depth_cm: f64,
     pub floor_penetration_pct: f64,
     pub fingertip_contacts: usize,
     pub palm_contact: bool,
@@ -151,14 +163,16 @@ pub fn evaluate(
     let (verts, _) = model.forward(shaped, full_pose, transl)?;
     let posed = Posed { verts };
     let nv = model.num_vertices();
-    let (mut in_scene, mut in_object) = (0usize, 0usize);
+    let (mut in_scene, mut in_object, mut depth) = (0usize, 0usize, 0.0f64);
     for v in 0..nv as u32 {
         let q = posed.p(v);
         if (scene.occupied)(q.as_vec3().to_array()) {
             in_scene += 1;
         }
-        if object.distance(q, 0.01) < 0.0 {
+        let d = object.distance(q, 0.01);
+        if d < 0.0 {
             in_object += 1;
+            depth = depth.max(-d);
         }
     }
     let (mut below, mut feet) = (0usize, 0usize);
@@ -176,6 +190,8 @@ pub fn evaluate(
     Ok(GraspMetrics {
         scene_penetration_pct: 100.0 * in_scene as f64 / nv as f64,
         object_penetration_pct: 100.0 * in_object as f64 / nv as f64,
+        hand_in_object_pct: 100.0 * dist.iter().filter(|d| **d < 0.0).count() as f64 / dist.len().max(1) as f64,
+        object_depth_cm: 100.0 * depth,
         floor_penetration_pct: 100.0 * below as f64 / feet.max(1) as f64,
         fingertip_contacts: (0..5).filter(|&f| hand.tips(f).iter().any(|&i| touching(i))).count(),
         palm_contact: hand.palm().iter().any(|&i| touching(i)),
@@ -186,11 +202,13 @@ pub fn evaluate(
 }
 
 /// The failing checks of `m`, empty when it passes.
-fn failures(m: &GraspMetrics, s: &GraspSettings) -> Vec<String> {
+pub fn failures(m: &GraspMetrics, s: &GraspSettings) -> Vec<String> {
     let mut f = Vec::new();
     for (name, v, max) in [
         ("scene_penetration_pct", m.scene_penetration_pct, s.max_scene_penetration_pct),
         ("object_penetration_pct", m.object_penetration_pct, s.max_object_penetration_pct),
+        ("hand_in_object_pct", m.hand_in_object_pct, s.max_hand_in_object_pct),
+        ("object_depth_cm", m.object_depth_cm, s.max_object_depth_cm),
         ("floor_penetration_pct", m.floor_penetration_pct, s.max_floor_penetration_pct),
     ] {
         if v > max {

@@ -91,6 +91,7 @@ fn free_space_grasp_reaches_contact_without_penetration() {
         let m = &g.metrics;
         eprintln!("{name}: {m:?}");
         assert_eq!(m.object_penetration_pct, 0.0, "{name}: no body vertex inside the object");
+        assert_eq!((m.hand_in_object_pct, m.object_depth_cm), (0.0, 0.0), "{name}");
         assert!(
             m.fingertip_contacts >= 3 && m.palm_contact,
             "{name}: {} fingertips in contact, palm {}",
@@ -460,6 +461,14 @@ fn the_solver_pushes_a_hand_that_starts_deep_inside_out() {
     let x0 = problem.solve_free(problem.reaching_guess(pos, rot), settings.iterations).unwrap().x;
     let start = deepest(&x0);
     assert!(start < -0.02, "the start puts the hand deep inside: {start}");
+    // The acceptance's held-frame checks trip on that pose: the hand's share and the depth.
+    let (p0, t0) = problem.full_pose(&x0);
+    let m = grasp::synth::evaluate(&world, &hand, &p0, t0, &GraspSettings::default()).unwrap();
+    assert!(m.hand_in_object_pct > 2.0 && m.object_depth_cm > 2.0, "{m:?}");
+    let failed = grasp::synth::failures(&m, &GraspSettings::default());
+    for check in ["hand_in_object_pct", "object_depth_cm"] {
+        assert!(failed.iter().any(|f| f.starts_with(check)), "{check} not among {failed:?}");
+    }
     let sol = problem.solve(x0).unwrap();
     let end = deepest(&sol.x);
     eprintln!("deepest hand vertex: {start:.4} m at the start, {end:.4} m after the solve");
