@@ -175,6 +175,9 @@ fn hermite(u: f64) -> (f64, f64, f64, f64) {
     (2.0 * u3 - 3.0 * u2 + 1.0, u3 - 2.0 * u2 + u, -2.0 * u3 + 3.0 * u2, u3 - u2)
 }
 
+/// The carried angular velocity over a gap (tangent, rad) below which it is never limited.
+const MIN_CARRY_RAD: f64 = 0.35;
+
 /// Root translation and joint rotations of every gap frame, in f64 (no body model needed).
 /// Returns the full poses and translations of the gap frames of each gap, and the root share.
 fn interpolate_gap(
@@ -213,12 +216,41 @@ fn interpolate_gap(
     let q0: Vec<DQuat> = (0..nj).map(|j| joint_quat(&motion.poses[a], j)).collect();
     let q1: Vec<DQuat> = (0..nj).map(|j| joint_quat(&motion.poses[b], j)).collect();
     // Angular velocities per frame in the joint's own frame (right-multiplied).
-    let w0: Vec<DVec3> = (0..nj)
-        .map(|j| if has_prev { log(joint_quat(&motion.poses[a - 1], j).inverse() * q0[j]) } else { DVec3::ZERO })
-        .collect();
-    let w1: Vec<DVec3> = (0..nj)
-        .map(|j| if has_next { log(q1[j].inverse() * joint_quat(&motion.poses[b + 1], j)) } else { DVec3::ZERO })
-        .collect();
+    // Each is limited as the root's tangent is: the eased slerp is the cubic Hermite's h01
+    // in the joint's tangent space, so a carried velocity larger than three times the
+    // gap's rotation makes the joint swing past its end pose and back (Fritsch–Carlson); a
+    // hip swinging at walking speed when the walk ends kicked the leg some 25 degrees on,
+    // into the furniture ahead. Below `MIN_CARRY_RAD` a velocity is never cut (a joint that
+    // hardly turns over the gap may still drift by 0.148 of it, under 3 degrees).
+    let carry = |w: DVec3, j: usize| {
+        let limit = (3.0 * log(q0[j].inverse() * q1[j]).length()).max(MIN_CARRY_RAD);
+        let m = w.length() * n;
+        if m > limit {
+            w * (limit / m)
+        } else {
+            w
+        }
+    };
+    let w0: Vec<DVec3> =
+        (0..nj)
+            .map(|j| {
+                if has_prev {
+                    carry(log(joint_quat(&motion.poses[a - 1], j).inverse() * q0[j]), j)
+                } else {
+                    DVec3::ZERO
+                }
+            })
+            .collect();
+    let w1: Vec<DVec3> =
+        (0..nj)
+            .map(|j| {
+                if has_next {
+                    carry(log(q1[j].inverse() * joint_quat(&motion.poses[b + 1], j)), j)
+                } else {
+                    DVec3::ZERO
+                }
+            })
+            .collect();
     let mut poses = Vec::with_capacity(len);
     let mut transl = Vec::with_capacity(len);
     for i in g.start..g.end {
@@ -508,7 +540,17 @@ fn plan_feet(
 fn land(start: &Ends, end: &Ends, side: usize, len: usize, step: usize, s: &ClassicalSettings) -> FootPlan {
     let ((p0, r0), (p1, r1)) = (start.ankle[side], end.ankle[side]);
     // The step from the previous frame to the start frame, per frame, scaled to the landing.
-    let m0 = -start.ankle_step[side] * step as f64;
+    let mut m0 = -start.ankle_step[side] * step as f64;
+    // The start tangent carries the swing's speed into the landing, but horizontally no more
+    // than three times the chord to the spot: with a zero end tangent a larger one makes the
+    // cubic pass the spot and come back (Fritsch–Carlson). Unclamped, a foot that swings at
+    // walking speed when the walk ends overshot by up to about 18 cm, under the furniture
+    // the person had stopped at.
+    let (chord, along) = ((p1 - p0).truncate().length(), m0.truncate().length());
+    if along > 3.0 * chord {
+        let k = 3.0 * chord / along;
+        m0 = DVec3::new(m0.x * k, m0.y * k, m0.z);
+    }
     let (q0, q1) = (DQuat::from_mat3(&r0), DQuat::from_mat3(&r1));
     (0..len)
         .map(|k| {
@@ -562,6 +604,53 @@ mod tests {
         let poses = (0..n).map(|i| std::array::from_fn(|k| ((i * 7 + k * 13) % 17) as f32 * 0.01)).collect();
         let transl = (0..n).map(|i| [0.04 * i as f32, 0.01, 0.9]).collect();
         Motion { fps: 30.0, poses, transl, betas: [0.0; items::motion::BETAS] }
+    }
+
+    /// A foot swinging fast toward a spot close ahead lands on it without passing it: its
+    /// ankle's distance along the way never exceeds the spot's, and it is on the spot by the
+    /// end of the step. (Without the tangent limit this swing passes the spot by 11 cm.)
+    #[test]
+    fn a_swinging_foot_lands_without_passing_its_spot() {
+        let r = DMat3::IDENTITY;
+        let p0 = DVec3::new(0.0, 0.0, 0.12);
+        let spot = DVec3::new(0.05, 0.0, 0.08);
+        // 0.1 m a frame forward (3 m/s at 30 fps), as a foot in mid-swing.
+        let start = Ends { contact: [false; 2], ankle: [(p0, r); 2], ankle_step: [DVec3::new(-0.1, 0.0, 0.0); 2] };
+        let end = Ends { contact: [true; 2], ankle: [(spot, r); 2], ankle_step: [DVec3::ZERO; 2] };
+        let s = ClassicalSettings::default();
+        let plan = land(&start, &end, 0, 20, s.step_frames, &s);
+        let xs: Vec<f64> = plan.iter().map(|t| t.unwrap().0.x).collect();
+        let furthest = xs.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+        assert!(furthest <= spot.x + 1e-9, "the ankle reaches x = {furthest} past the spot at {}", spot.x);
+        assert!(xs[0] > p0.x, "the foot keeps moving forward at first: {xs:?}");
+        assert_eq!(plan[s.step_frames].unwrap().0, spot);
+    }
+
+    /// A joint that turns fast when the gap starts but hardly at all over the gap (a hip in
+    /// mid-swing, the end pose standing) does not swing past its end pose; one that turns a
+    /// lot over the gap keeps its velocity into the gap.
+    #[test]
+    fn carried_joint_velocities_do_not_swing_past_the_end_pose() {
+        let mut m = motion(40);
+        for (i, p) in m.poses.iter_mut().enumerate() {
+            *p = [0.0; 165];
+            let t = i.min(9) as f32;
+            // Joint 1: 0.1 rad a frame up to frame 9 (0.9), then 1.0 at the end pose.
+            p[3] = if i < 30 { 0.1 * t } else { 1.0 };
+            // Joint 2: the same start, 2.4 at the end pose (a large turn over the gap).
+            p[6] = if i < 30 { 0.1 * t } else { 2.4 };
+        }
+        let mut known = vec![true; 40];
+        for k in known.iter_mut().take(30).skip(10) {
+            *k = false;
+        }
+        let out = interpolate(&m, &known, &ClassicalSettings::default()).unwrap();
+        let angle = |f: usize, j: usize| out.poses[f][3 * j];
+        let peak = (10..30).map(|f| angle(f, 1)).fold(f32::NEG_INFINITY, f32::max);
+        // Unlimited, the carried 0.1 rad a frame takes it to about 1.2.
+        assert!(peak <= 1.01, "joint 1 swings to {peak}, past its end pose at 1.0");
+        let step = angle(10, 2) - angle(9, 2);
+        assert!((step - 0.1).abs() < 0.02, "joint 2 enters the gap at {step} rad a frame, not 0.1");
     }
 
     #[test]

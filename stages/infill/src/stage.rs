@@ -288,7 +288,7 @@ impl Stage for Infill {
         metrics.extend(self.passed.iter().cloned());
         StageInfo {
             kind: "infill",
-            code_version: "7",
+            code_version: "8",
             shape: Shape::Map,
             description: "walk, infilled transition to the grasp pose (classical: Hermite root, eased slerps, foot locking; or diffusion inpainting with an ONNX denoiser), grasp held",
             inputs: vec![
