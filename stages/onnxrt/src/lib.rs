@@ -66,10 +66,12 @@ mod tests {
         assert!(e.contains("not set"), "{e}");
         let e = dylib_path(Some("/nonexistent/libonnxruntime.so.1.20.0")).unwrap_err();
         assert!(e.contains("is not a file") && e.contains("libonnxruntime.so"), "{e}");
-        let here = env!("CARGO_MANIFEST_DIR");
-        assert!(
-            dylib_path(Some(&format!("{here}/Cargo.toml"))).is_ok(),
-            "an existing file passes the check (loading it is the loader's job)"
-        );
+        // A file made now, not one named at compile time: a test binary that a shared target
+        // directory reuses from another checkout must not depend on that checkout's files.
+        let file = std::env::temp_dir().join(format!("mogras-onnxrt-check-{}", std::process::id()));
+        std::fs::write(&file, b"not a library").unwrap();
+        let ok = dylib_path(Some(file.to_str().unwrap())).is_ok();
+        std::fs::remove_file(&file).ok();
+        assert!(ok, "an existing file passes the check (loading it is the loader's job)");
     }
 }
