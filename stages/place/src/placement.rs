@@ -58,7 +58,7 @@ impl Stage for PlacementStage {
     fn info(&self) -> StageInfo {
         StageInfo {
             kind: "placement",
-            code_version: "4",
+            code_version: "5",
             shape: Shape::FanOut,
             description: "objects on receptacle tops: highest support, collision-free, edge margin, reachable",
             inputs: vec![

@@ -5,8 +5,9 @@
 //! the surface under the object's footprint, and the object is set at the highest surface
 //! point there, resting on its lowest points. A candidate is kept when the object does not
 //! intersect the scene (exact signed distance at its vertices), keeps a margin from the
-//! surface edge, and is reachable: its height is within the reach band and there is free floor
-//! next to the receptacle where a person can stand.
+//! surface edge, has free space above it (the support is the highest surface over its
+//! footprint: no lower shelf board under another), and is reachable: its height is within the
+//! reach band and there is free floor next to the receptacle where a person can stand.
 
 use geom::spatial::{PointIndex, SignedDistance, TriangleBvh};
 use geom::Mesh;
@@ -31,6 +32,14 @@ pub struct PlacementSettings {
     pub max_penetration_m: f32,
     /// Gap between the object's lowest point and the support, metres.
     pub rest_gap_m: f32,
+    /// Free space required above the object, metres: the occupancy grid (the filter's
+    /// definition of being in the scene) is empty over the object's footprint from a voxel
+    /// above its top to this height above it (0 turns the check off). With the grid's fill
+    /// below, every voxel under a shelf board is occupied, so an object on a lower board of
+    /// a bookcase sits inside the scene and no hand reaching it passes the filter: on the
+    /// `mogras` preset, 508 of 1991 aligned walks ended at such objects and 17 of them were
+    /// accepted. 25 cm is a hand over the object with room for its approach.
+    pub headroom_m: f32,
     /// Standing spots are looked for at these distances from the object (xy), metres.
     pub stand_min_m: f32,
     pub stand_max_m: f32,
@@ -52,6 +61,7 @@ impl Default for PlacementSettings {
             clearance_m: 0.01,
             max_penetration_m: 0.002,
             rest_gap_m: 0.001,
+            headroom_m: 0.25,
             stand_min_m: 0.35,
             stand_max_m: 0.75,
             stand_radius_m: 0.18,
@@ -152,13 +162,15 @@ pub struct PlacedObjectShape<'a> {
     /// Radius of the footprint in xy about the object's xy origin.
     pub radius: f32,
     pub min_z: f32,
+    pub max_z: f32,
 }
 
 impl<'a> PlacedObjectShape<'a> {
     pub fn new(mesh: &'a Mesh) -> Self {
         let radius = mesh.positions.iter().map(|p| p[0].hypot(p[1])).fold(0.0, f32::max);
         let min_z = mesh.positions.iter().map(|p| p[2]).fold(f32::INFINITY, f32::min);
-        PlacedObjectShape { mesh, radius, min_z }
+        let max_z = mesh.positions.iter().map(|p| p[2]).fold(f32::NEG_INFINITY, f32::max);
+        PlacedObjectShape { mesh, radius, min_z, max_z }
     }
 }
 
@@ -204,6 +216,7 @@ pub struct Rejections {
     pub clearance: usize,
     pub no_stand: usize,
     pub no_support: usize,
+    pub covered: usize,
 }
 
 impl Rejections {
@@ -214,6 +227,7 @@ impl Rejections {
             (self.clearance, "too close to other geometry"),
             (self.no_stand, "no free floor to stand on"),
             (self.no_support, "no surface under the object"),
+            (self.covered, "no free space above the object"),
         ];
         v.sort_by_key(|r| std::cmp::Reverse(r.0));
         format!("no valid placement: {} ({} candidates), then {} ({})", v[0].1, v[0].0, v[1].1, v[1].0)
@@ -262,6 +276,11 @@ pub fn place(
         let edge_margin = edge - object.radius;
         if edge_margin < s.edge_margin_m {
             rej.edge += 1;
+            continue;
+        }
+        let top_z = support - object.min_z + s.rest_gap_m + object.max_z;
+        if covered(q, object, [c[0], c[1]], yaw, top_z, s.headroom_m) {
+            rej.covered += 1;
             continue;
         }
         let p = Placement {
@@ -327,6 +346,31 @@ pub fn others_bvh(scene: &Mesh, tris: &[[u32; 3]], instance: u32) -> TriangleBvh
     TriangleBvh::new(&scene.positions, &others)
 }
 
+/// Whether occupied voxels lie above the object at (x, y) with `yaw` and its top at `top_z`:
+/// over its footprint (its centre and up to 64 of its vertices, in xy), from a voxel above
+/// its top (the support's own voxel reaches up to a voxel above the support) to `headroom`
+/// above it, every voxel.
+fn covered(q: &SceneQueries, object: &PlacedObjectShape, xy: [f32; 2], yaw: f32, top_z: f32, headroom: f32) -> bool {
+    if headroom <= 0.0 {
+        return false;
+    }
+    let (sn, cs) = yaw.sin_cos();
+    let v = &object.mesh.positions;
+    let stride = v.len().div_ceil(64).max(1);
+    let footprint: Vec<[f32; 2]> = std::iter::once(xy)
+        .chain(v.iter().step_by(stride).map(|p| [cs * p[0] - sn * p[1] + xy[0], sn * p[0] + cs * p[1] + xy[1]]))
+        .collect();
+    let step = q.voxel.max(1e-3);
+    let mut z = top_z + step;
+    while z <= top_z + headroom.max(step) {
+        if footprint.iter().any(|p| (q.occupied)([p[0], p[1], z])) {
+            return true;
+        }
+        z += step;
+    }
+    false
+}
+
 /// Free floor at (x, y): floor exists there and a body column above it is unoccupied.
 pub fn standable(q: &SceneQueries, x: f32, y: f32, s: &PlacementSettings) -> bool {
     let Some(h) = q.floor.at(x, y) else { return false };
@@ -357,7 +401,10 @@ mod tests {
 
     /// Runs `f` on the test room's scene queries and its table's clearance BVH.
     fn with_room(f: impl FnOnce(&Mesh, &SceneQueries, &TriangleBvh)) {
-        let m = testscene::room(|_, _| 0.0);
+        with_scene(testscene::room(|_, _| 0.0), f)
+    }
+
+    fn with_scene(m: Mesh, f: impl FnOnce(&Mesh, &SceneQueries, &TriangleBvh)) {
         let d = derive(&m, &GridSettings::default()).unwrap();
         let tris = items::grids::occupying_triangles(&m, &GridSettings::default().free_labels);
         let sdf = SignedDistance::new(&m.positions, &tris);
@@ -392,6 +439,36 @@ mod tests {
             assert!(p.stand_spots > 0);
             assert!(standable(q, p.stand_xy[0], p.stand_xy[1], &s));
         });
+    }
+
+    /// A board 30 cm over the table (a shelf above a lower one) leaves the table's top inside
+    /// the occupied space (the grid's fill below): no placement, and the reason says so; with
+    /// the check off, the same draws place the object there.
+    #[test]
+    fn an_object_is_not_placed_under_a_board() {
+        let mut m = testscene::room(|_, _| 0.0);
+        let mut board = geom::shapes::cuboid([0.55, 0.55, 1.05], [1.45, 1.25, 1.07]);
+        let k = board.positions.len();
+        board.labels = Some(vec![15; k]);
+        board.instances = Some(vec![3; k]);
+        m.append(&board);
+        let mut obj = geom::shapes::uv_sphere(0.04, 8, 12);
+        for p in &mut obj.positions {
+            p[2] += 0.04;
+        }
+        let shape = PlacedObjectShape::new(&obj);
+        with_scene(m, |m, q, others| {
+            let s = PlacementSettings { attempts: 50, ..Default::default() };
+            let top = top_surface(m, 1, &s).expect("the table has a top");
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+            let e = place(q, &top, others, &shape, &s, &mut rng).unwrap_err();
+            assert!(e.reason().starts_with("no valid placement: no free space above the object"), "{}", e.reason());
+            let open = PlacementSettings { headroom_m: 0.0, ..s };
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(1);
+            let p = place(q, &top, others, &shape, &open, &mut rng).expect("placed without the check");
+            assert!((p.surface_height_m - 0.75).abs() < 0.01, "{p:?}");
+        });
+        // Without the board, the default settings place it (the test above).
     }
 
     #[test]
