@@ -28,7 +28,10 @@ fn forward_matches_numpy_reference() {
     let Some(py) = python() else { return };
     let dir = std::env::temp_dir().join(format!("mogras-body-numpy-{}", std::process::id()));
     std::fs::create_dir_all(&dir).unwrap();
-    let script = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/lbs_reference.py");
+    // The package folder as cargo gives it when running the test (the compile-time path can
+    // be another checkout's when a target directory is shared).
+    let root = std::env::var_os("CARGO_MANIFEST_DIR").map_or(PathBuf::from(env!("CARGO_MANIFEST_DIR")), PathBuf::from);
+    let script = root.join("tests/lbs_reference.py");
     let mut worst: f64 = 0.0;
     for (case, dense) in [(0u64, false), (1, true)] {
         let arrays =
