@@ -37,6 +37,8 @@ pub(super) struct Exec<'a> {
     /// Per step, the recorded cost of each lineage root (empty when not sharded).
     pub(super) costs: Vec<HashMap<String, f64>>,
     pub(super) assignment: Mutex<Assignment>,
+    /// Large upstream parts already read and verified in this run ([`super::blobs`]).
+    pub(super) blobs: super::blobs::BlobCache,
 }
 
 /// Which shard runs each lineage root: the roots of a step, heaviest first, each to the shard
@@ -443,6 +445,10 @@ impl<'a> Exec<'a> {
             .ok_or_else(|| anyhow::anyhow!("upstream `{}` item `{key}` is not done", node.name))?;
         let mut parts = BTreeMap::new();
         for (name, part) in &m.parts {
+            if let Some(bytes) = self.blobs.get(&part.digest) {
+                parts.insert(name.clone(), bytes);
+                continue;
+            }
             let bytes = match self.store.read_blob(part) {
                 Ok(b) => b,
                 Err(e @ (StoreError::Corrupt { .. } | StoreError::Missing { .. })) => {
@@ -455,7 +461,9 @@ impl<'a> Exec<'a> {
                 }
                 Err(e) => return Err(e.into()),
             };
-            parts.insert(name.clone(), Arc::new(bytes));
+            let bytes = Arc::new(bytes);
+            self.blobs.insert(&part.digest, &bytes);
+            parts.insert(name.clone(), bytes);
         }
         Ok(ItemData { key: key.to_string(), digest: m.result.clone(), parts, metrics: m.metrics.clone() })
     }

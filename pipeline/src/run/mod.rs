@@ -21,6 +21,7 @@ use crate::hash::Digest;
 use crate::stage::TaskSpec;
 use crate::store::{Manifest, Store, StoreError};
 
+mod blobs;
 mod exec;
 mod explain;
 mod key;
@@ -310,6 +311,7 @@ pub fn run(pipeline: &Pipeline, out: &std::path::Path, opts: &RunOptions) -> Res
         step_of,
         costs,
         assignment: Mutex::new(Assignment::default()),
+        blobs: blobs::BlobCache::new(blobs::BUDGET_BYTES, blobs::MIN_KEPT_BYTES),
     };
     let mut states: Vec<StageState> = Vec::new();
     let mut report = RunReport {
