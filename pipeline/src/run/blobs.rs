@@ -7,8 +7,8 @@
 //! average, each hashed again. Large parts are therefore kept here once read and verified, up
 //! to a byte budget, least recently used out first. On the preset, run side by side, this
 //! halved the engine's and idle core time (115.5 → 57.3 s) and cut the wall time from 776.9
-//! to 746.4 s (docs/engine.md). An artifact's bytes never change under its digest, so a kept copy
-//! is exactly what the store would return; a part that is corrupt or missing on disk is
+//! to 746.4 s (docs/engine.md). An artifact's bytes never change under its digest, so a kept
+//! copy is exactly what the store would return; a part that is corrupt or missing on disk is
 //! never kept (the caller repairs it as before).
 
 use std::collections::HashMap;

@@ -178,6 +178,18 @@ fn hermite(u: f64) -> (f64, f64, f64, f64) {
 /// The carried angular velocity over a gap (tangent, rad) below which it is never limited.
 const MIN_CARRY_RAD: f64 = 0.35;
 
+/// The factor (at most 1) that shortens a cubic Hermite tangent of length `tangent` to
+/// `limit`, three times its chord where it ends at rest: a longer tangent makes the curve
+/// pass its end and come back (Fritsch–Carlson). Every joint and a landing foot are limited
+/// so (the root, by finishing its curve early: `tau` in `interpolate_gap`).
+fn tangent_scale(tangent: f64, limit: f64) -> f64 {
+    if tangent > limit {
+        limit / tangent
+    } else {
+        1.0
+    }
+}
+
 /// Root translation and joint rotations of every gap frame, in f64 (no body model needed).
 /// Returns the full poses and translations of the gap frames of each gap, and the root share.
 fn interpolate_gap(
@@ -222,35 +234,15 @@ fn interpolate_gap(
     // hip swinging at walking speed when the walk ends kicked the leg some 25 degrees on,
     // into the furniture ahead. Below `MIN_CARRY_RAD` a velocity is never cut (a joint that
     // hardly turns over the gap may still drift by 0.148 of it, under 3 degrees).
-    let carry = |w: DVec3, j: usize| {
-        let limit = (3.0 * log(q0[j].inverse() * q1[j]).length()).max(MIN_CARRY_RAD);
-        let m = w.length() * n;
-        if m > limit {
-            w * (limit / m)
-        } else {
-            w
-        }
-    };
-    let w0: Vec<DVec3> =
-        (0..nj)
-            .map(|j| {
-                if has_prev {
-                    carry(log(joint_quat(&motion.poses[a - 1], j).inverse() * q0[j]), j)
-                } else {
-                    DVec3::ZERO
-                }
-            })
-            .collect();
-    let w1: Vec<DVec3> =
-        (0..nj)
-            .map(|j| {
-                if has_next {
-                    carry(log(q1[j].inverse() * joint_quat(&motion.poses[b + 1], j)), j)
-                } else {
-                    DVec3::ZERO
-                }
-            })
-            .collect();
+    // Each joint's limit, from its rotation over the gap (once for both ends).
+    let limit: Vec<f64> = (0..nj).map(|j| (3.0 * log(q0[j].inverse() * q1[j]).length()).max(MIN_CARRY_RAD)).collect();
+    let carry = |w: Option<DVec3>, j: usize| w.map_or(DVec3::ZERO, |w| w * tangent_scale(w.length() * n, limit[j]));
+    let w0: Vec<DVec3> = (0..nj)
+        .map(|j| carry(has_prev.then(|| log(joint_quat(&motion.poses[a - 1], j).inverse() * q0[j])), j))
+        .collect();
+    let w1: Vec<DVec3> = (0..nj)
+        .map(|j| carry(has_next.then(|| log(q1[j].inverse() * joint_quat(&motion.poses[b + 1], j))), j))
+        .collect();
     let mut poses = Vec::with_capacity(len);
     let mut transl = Vec::with_capacity(len);
     for i in g.start..g.end {
@@ -546,11 +538,8 @@ fn land(start: &Ends, end: &Ends, side: usize, len: usize, step: usize, s: &Clas
     // cubic pass the spot and come back (Fritsch–Carlson). Unclamped, a foot that swings at
     // walking speed when the walk ends overshot by up to about 18 cm, under the furniture
     // the person had stopped at.
-    let (chord, along) = ((p1 - p0).truncate().length(), m0.truncate().length());
-    if along > 3.0 * chord {
-        let k = 3.0 * chord / along;
-        m0 = DVec3::new(m0.x * k, m0.y * k, m0.z);
-    }
+    let k = tangent_scale(m0.truncate().length(), 3.0 * (p1 - p0).truncate().length());
+    m0 = DVec3::new(m0.x * k, m0.y * k, m0.z);
     let (q0, q1) = (DQuat::from_mat3(&r0), DQuat::from_mat3(&r1));
     (0..len)
         .map(|k| {

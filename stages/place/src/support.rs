@@ -278,11 +278,6 @@ pub fn place(
             rej.edge += 1;
             continue;
         }
-        let top_z = support - object.min_z + s.rest_gap_m + object.max_z;
-        if covered(q, object, [c[0], c[1]], yaw, top_z, s.headroom_m) {
-            rej.covered += 1;
-            continue;
-        }
         let p = Placement {
             instance: top.instance,
             translation: [c[0], c[1], support - object.min_z + s.rest_gap_m],
@@ -294,6 +289,10 @@ pub fn place(
             stand_xy: [0.0; 2],
             attempts: attempt,
         };
+        if covered(q, object, &p, s.headroom_m) {
+            rej.covered += 1;
+            continue;
+        }
         // Exact signed distance at every object vertex: no penetration anywhere, and a
         // clearance from everything that is not the support.
         let mut min_other = f32::INFINITY;
@@ -346,20 +345,22 @@ pub fn others_bvh(scene: &Mesh, tris: &[[u32; 3]], instance: u32) -> TriangleBvh
     TriangleBvh::new(&scene.positions, &others)
 }
 
-/// Whether occupied voxels lie above the object at (x, y) with `yaw` and its top at `top_z`:
-/// over its footprint (its centre and up to 64 of its vertices, in xy), from a voxel above
-/// its top (the support's own voxel reaches up to a voxel above the support) to `headroom`
-/// above it, every voxel.
-fn covered(q: &SceneQueries, object: &PlacedObjectShape, xy: [f32; 2], yaw: f32, top_z: f32, headroom: f32) -> bool {
+/// Whether occupied voxels lie above the object placed at `p`: over its footprint (its
+/// centre and up to 64 of its vertices, in xy), from a voxel above its top (the support's own
+/// voxel reaches up to a voxel above the support) to `headroom` above it, every voxel.
+fn covered(q: &SceneQueries, object: &PlacedObjectShape, p: &Placement, headroom: f32) -> bool {
     if headroom <= 0.0 {
         return false;
     }
-    let (sn, cs) = yaw.sin_cos();
     let v = &object.mesh.positions;
     let stride = v.len().div_ceil(64).max(1);
-    let footprint: Vec<[f32; 2]> = std::iter::once(xy)
-        .chain(v.iter().step_by(stride).map(|p| [cs * p[0] - sn * p[1] + xy[0], sn * p[0] + cs * p[1] + xy[1]]))
+    let footprint: Vec<[f32; 2]> = std::iter::once([p.translation[0], p.translation[1]])
+        .chain(v.iter().step_by(stride).map(|&v| {
+            let w = p.transform(v);
+            [w[0], w[1]]
+        }))
         .collect();
+    let top_z = p.translation[2] + object.max_z;
     let step = q.voxel.max(1e-3);
     let mut z = top_z + step;
     while z <= top_z + headroom.max(step) {
