@@ -705,8 +705,14 @@ pub(crate) fn normal_equations(r: &[f64], j: &[f64], n: usize) -> (Vec<f64>, Vec
 /// `None` when H is not positive definite. The damped normal equations are SPD by
 /// construction, and at this size (114) a direct factorisation is microseconds, so this small
 /// routine is used instead of adding a linear-algebra crate to the build.
+///
+/// Every entry's sum runs over k in order as one running sum, as in the textbook loop (the
+/// same bits); the rows below the diagonal are taken four at a time, so that four
+/// independent sums are in flight (a single sum is bound by the latency of its additions,
+/// which made this routine a seventh of the grasp's time).
 pub(crate) fn cholesky_solve(h: &mut [f64], g: &[f64]) -> Option<Vec<f64>> {
     let n = g.len();
+    let mut rj = Vec::with_capacity(n);
     for j in 0..n {
         let mut d = h[j * n + j];
         for k in 0..j {
@@ -718,10 +724,35 @@ pub(crate) fn cholesky_solve(h: &mut [f64], g: &[f64]) -> Option<Vec<f64>> {
         }
         let d = d.sqrt();
         h[j * n + j] = d;
-        for i in j + 1..n {
+        rj.clear();
+        rj.extend_from_slice(&h[j * n..j * n + j]);
+        let mut i = j + 1;
+        while i + 4 <= n {
+            let (r0, r1, r2, r3) = (
+                &h[i * n..i * n + j],
+                &h[(i + 1) * n..(i + 1) * n + j],
+                &h[(i + 2) * n..(i + 2) * n + j],
+                &h[(i + 3) * n..(i + 3) * n + j],
+            );
+            let (mut s0, mut s1, mut s2, mut s3) =
+                (h[i * n + j], h[(i + 1) * n + j], h[(i + 2) * n + j], h[(i + 3) * n + j]);
+            for k in 0..j {
+                let b = rj[k];
+                s0 -= r0[k] * b;
+                s1 -= r1[k] * b;
+                s2 -= r2[k] * b;
+                s3 -= r3[k] * b;
+            }
+            h[i * n + j] = s0 / d;
+            h[(i + 1) * n + j] = s1 / d;
+            h[(i + 2) * n + j] = s2 / d;
+            h[(i + 3) * n + j] = s3 / d;
+            i += 4;
+        }
+        for i in i..n {
             let mut s = h[i * n + j];
             for k in 0..j {
-                s -= h[i * n + k] * h[j * n + k];
+                s -= h[i * n + k] * rj[k];
             }
             h[i * n + j] = s / d;
         }
@@ -740,4 +771,90 @@ pub(crate) fn cholesky_solve(h: &mut [f64], g: &[f64]) -> Option<Vec<f64>> {
         y[i] /= h[i * n + i];
     }
     Some(y)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use rand::{Rng, SeedableRng};
+
+    /// The textbook loop (one running sum per entry, rows one at a time).
+    fn cholesky_reference(h: &mut [f64], g: &[f64]) -> Option<Vec<f64>> {
+        let n = g.len();
+        for j in 0..n {
+            let mut d = h[j * n + j];
+            for k in 0..j {
+                d -= h[j * n + k] * h[j * n + k];
+            }
+            if d.is_nan() || d <= 0.0 {
+                return None;
+            }
+            let d = d.sqrt();
+            h[j * n + j] = d;
+            for i in j + 1..n {
+                let mut s = h[i * n + j];
+                for k in 0..j {
+                    s -= h[i * n + k] * h[j * n + k];
+                }
+                h[i * n + j] = s / d;
+            }
+        }
+        let mut y = g.to_vec();
+        for i in 0..n {
+            for k in 0..i {
+                y[i] -= h[i * n + k] * y[k];
+            }
+            y[i] /= h[i * n + i];
+        }
+        for i in (0..n).rev() {
+            for k in i + 1..n {
+                y[i] -= h[k * n + i] * y[k];
+            }
+            y[i] /= h[i * n + i];
+        }
+        Some(y)
+    }
+
+    /// The four-rows-at-a-time factorisation gives the textbook loop's bits on normal
+    /// equations of every size up to the solver's (tails of 0 to 3 rows included), solves the
+    /// system, and refuses an indefinite matrix as it does.
+    #[test]
+    fn the_cholesky_solve_has_the_textbook_bits() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
+        for n in (1..=13).chain([NVAR]) {
+            let rows = n + 7;
+            let j: Vec<f64> = (0..rows * n).map(|_| rng.random_range(-1.0..1.0)).collect();
+            let r: Vec<f64> = (0..rows).map(|_| rng.random_range(-1.0..1.0)).collect();
+            let (mut h, g) = normal_equations(&r, &j, n);
+            for k in 0..n {
+                h[k * n + k] += 1e-3;
+            }
+            let (mut a, mut b) = (h.clone(), h.clone());
+            let x = cholesky_solve(&mut a, &g).expect("SPD");
+            let y = cholesky_reference(&mut b, &g).expect("SPD");
+            assert_eq!(
+                a.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                b.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                "factor, n = {n}"
+            );
+            assert_eq!(
+                x.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                y.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
+                "solution, n = {n}"
+            );
+            // H x = g.
+            for i in 0..n {
+                let hx: f64 = (0..n).map(|k| h[i * n + k] * x[k]).sum();
+                assert!((hx - g[i]).abs() < 1e-6 * (1.0 + g[i].abs()), "n = {n}, row {i}: {hx} vs {}", g[i]);
+            }
+        }
+        // Indefinite: a negative entry on the diagonal after the first pivots.
+        let n = 6;
+        let mut h = vec![0.0; n * n];
+        for k in 0..n {
+            h[k * n + k] = if k == 4 { -1.0 } else { 2.0 };
+        }
+        assert!(cholesky_solve(&mut h.clone(), &[1.0; 6]).is_none());
+        assert!(cholesky_reference(&mut h, &[1.0; 6]).is_none());
+    }
 }
