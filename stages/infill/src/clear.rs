@@ -482,25 +482,31 @@ impl Band {
         self.a[i * (self.bw + 1) + (i - j)]
     }
     /// Solves A x = b by a banded Cholesky factorisation (`None`: not positive definite).
+    ///
+    /// Column by column: the entries below a diagonal use only earlier columns, so their dot
+    /// products are independent and overlap in the processor (row by row, each entry waits
+    /// for the one before it in its row). Every entry is the same dot product of the same
+    /// slices as in the row-by-row order, so the factor has the same bits.
     fn solve(mut self, b: &[f64]) -> Option<Vec<f64>> {
         let (n, bw) = (self.n, self.bw);
-        for i in 0..n {
-            let lo = i.saturating_sub(bw);
-            for j in lo..=i {
-                // Entries (i, k) and (j, k) for k from j - 1 down to `first` lie contiguous
-                // in rows i and j (a row holds its band from the diagonal leftwards).
-                let first = lo.max(j.saturating_sub(bw));
-                let (ri, rj) = (i * (bw + 1), j * (bw + 1));
+        for j in 0..n {
+            // Entries (i, k) and (j, k) for k from j - 1 down to `first` lie contiguous in
+            // rows i and j (a row holds its band from the diagonal leftwards); `first` is the
+            // start of row i's band, the later of the two rows' starts.
+            let rj = j * (bw + 1);
+            let first = j.saturating_sub(bw);
+            let d = self.a[rj] - dot(&self.a[rj + 1..=rj + j - first], &self.a[rj + 1..=rj + j - first]);
+            if d.is_nan() || d <= 0.0 {
+                return None;
+            }
+            let d = d.sqrt();
+            self.a[rj] = d;
+            for i in j + 1..(j + bw + 1).min(n) {
+                let ri = i * (bw + 1);
+                let first = i.saturating_sub(bw);
                 let s = self.a[ri + i - j]
                     - dot(&self.a[ri + i - j + 1..=ri + i - first], &self.a[rj + 1..=rj + j - first]);
-                if i == j {
-                    if s.is_nan() || s <= 0.0 {
-                        return None;
-                    }
-                    *self.at(i, i) = s.sqrt();
-                } else {
-                    *self.at(i, j) = s / self.get(j, j);
-                }
+                self.a[ri + i - j] = s / d;
             }
         }
         let mut y = b.to_vec();
@@ -519,6 +525,9 @@ impl Band {
         Some(y)
     }
 }
+
+/// The sampled points of one frame with a nonzero data term: (sample index, terms).
+type FrameTerms = Vec<(usize, [(f64, DVec3); 2])>;
 
 struct Problem<'a> {
     body: &'a ClearBody<'a>,
@@ -583,25 +592,31 @@ impl Problem<'_> {
         let pose = self.pose_of(k, delta);
         Ok(self.body.model.forward_vertices(self.body.shaped, &pose, self.transl[k], &self.samples)?)
     }
-    /// The cost at `delta`, and the sampled points of every variable frame there (which
-    /// [`Problem::normal`] linearises about, so they are posed once per accepted step).
-    fn cost(&self, delta: &[f64]) -> anyhow::Result<(f64, Vec<Vec<DVec3>>)> {
+    /// The cost at `delta`, and the data terms of every variable frame's sampled points
+    /// there (which [`Problem::normal`] linearises about, so they are posed and looked up
+    /// once per accepted step).
+    fn cost(&self, delta: &[f64]) -> anyhow::Result<(f64, Vec<FrameTerms>)> {
         let mut c = self.regular_cost(delta);
         let mut all = Vec::with_capacity(self.vars.len());
         for k in 0..self.vars.len() {
             let pts = self.points(k, delta)?;
-            for p in &pts {
-                for (r, _) in self.point_terms(*p) {
+            let mut active = Vec::new();
+            for (i, p) in pts.iter().enumerate() {
+                let terms = self.point_terms(*p);
+                for (r, _) in terms {
                     c += r * r;
                 }
+                if terms.iter().any(|(r, _)| *r != 0.0) {
+                    active.push((i, terms));
+                }
             }
-            all.push(pts);
+            all.push(active);
         }
         Ok((c, all))
     }
     /// Gauss–Newton normal equations at `delta`: (J^T J, J^T r) with the band of the chain.
-    /// `points`: the sampled points of every variable frame at `delta` (from [`Problem::cost`]).
-    fn normal(&self, delta: &[f64], points: &[Vec<DVec3>]) -> anyhow::Result<(Band, Vec<f64>)> {
+    /// `terms`: the active data terms of every variable frame at `delta` (from [`Problem::cost`]).
+    fn normal(&self, delta: &[f64], terms: &[FrameTerms]) -> anyhow::Result<(Band, Vec<f64>)> {
         let b = self.block();
         let n = b * self.vars.len();
         // Band width 2b: the data terms couple a frame's own block only, the second
@@ -610,12 +625,7 @@ impl Problem<'_> {
         let mut h = Band::new(n, 2 * b);
         let mut g = vec![0.0; n];
         for k in 0..self.vars.len() {
-            let active: Vec<(usize, [(f64, DVec3); 2])> = points[k]
-                .iter()
-                .enumerate()
-                .map(|(i, p)| (i, self.point_terms(*p)))
-                .filter(|(_, t)| t.iter().any(|(r, _)| *r != 0.0))
-                .collect();
+            let active = &terms[k];
             if active.is_empty() {
                 continue;
             }
@@ -643,8 +653,11 @@ impl Problem<'_> {
                             continue;
                         }
                         g[base + x] += row[x] * r;
-                        for y in 0..=x {
-                            *h.at(base + x, base + y) += row[x] * row[y];
+                        // Entries (base + x, base + y), y = x down to 0, lie contiguous from
+                        // the diagonal leftwards in the band's row.
+                        let at = (base + x) * (h.bw + 1);
+                        for (dst, ry) in h.a[at..=at + x].iter_mut().zip(row[..=x].iter().rev()) {
+                            *dst += row[x] * ry;
                         }
                     }
                 }
@@ -771,14 +784,14 @@ pub fn clear_transition(
     };
     let n = problem.block() * problem.vars.len();
     let mut delta = vec![0.0; n];
-    let (mut cost, mut points) = problem.cost(&delta)?;
+    let (mut cost, mut terms) = problem.cost(&delta)?;
     report.cost_before = cost;
     let mut lambda = 1e-3;
     for _ in 0..s.clear_iterations {
         if cost <= 1e-12 {
             break;
         }
-        let (h, g) = problem.normal(&delta, &points)?;
+        let (h, g) = problem.normal(&delta, &terms)?;
         let mut improved = false;
         for _ in 0..6 {
             let mut damped = Band { n: h.n, bw: h.bw, a: h.a.clone() };
@@ -796,7 +809,7 @@ pub fn clear_transition(
             if c < cost {
                 delta = trial;
                 cost = c;
-                points = at;
+                terms = at;
                 lambda = (lambda / 3.0).max(1e-7);
                 improved = true;
                 break;
@@ -834,7 +847,66 @@ pub fn clear_transition(
 
 #[cfg(test)]
 mod tests {
-    use super::Band;
+    use super::{dot, Band};
+
+    /// The row-by-row factorisation (each entry after the one before it in its row).
+    fn solve_by_rows(mut m: Band, b: &[f64]) -> Option<Vec<f64>> {
+        let (n, bw) = (m.n, m.bw);
+        for i in 0..n {
+            let lo = i.saturating_sub(bw);
+            for j in lo..=i {
+                let first = lo.max(j.saturating_sub(bw));
+                let (ri, rj) = (i * (bw + 1), j * (bw + 1));
+                let s = m.a[ri + i - j] - dot(&m.a[ri + i - j + 1..=ri + i - first], &m.a[rj + 1..=rj + j - first]);
+                if i == j {
+                    if s.is_nan() || s <= 0.0 {
+                        return None;
+                    }
+                    *m.at(i, i) = s.sqrt();
+                } else {
+                    *m.at(i, j) = s / m.get(j, j);
+                }
+            }
+        }
+        let mut y = b.to_vec();
+        for i in 0..n {
+            for k in i.saturating_sub(bw)..i {
+                y[i] -= m.get(i, k) * y[k];
+            }
+            y[i] /= m.get(i, i);
+        }
+        for i in (0..n).rev() {
+            for k in i + 1..(i + bw + 1).min(n) {
+                y[i] -= m.get(k, i) * y[k];
+            }
+            y[i] /= m.get(i, i);
+        }
+        Some(y)
+    }
+
+    /// Column by column gives the row-by-row order's bits, on bands as wide as the pass's
+    /// (138 over 27 frames of 69 offsets) and on narrow and full ones.
+    #[test]
+    fn the_column_order_has_the_row_order_bits() {
+        let mut seed = 7u64;
+        let mut next = move || {
+            seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            ((seed >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
+        };
+        for (n, bw) in [(1usize, 0usize), (5, 4), (9, 2), (40, 39), (27 * 69, 138)] {
+            let mut m = Band::new(n, bw);
+            for i in 0..n {
+                for j in i.saturating_sub(bw)..=i {
+                    *m.at(i, j) = if i == j { 2.0 * bw as f64 + 1.0 + next().abs() } else { next() };
+                }
+            }
+            let b: Vec<f64> = (0..n).map(|_| next()).collect();
+            let copy = Band { n, bw, a: m.a.clone() };
+            let x = m.solve(&b).expect("diagonally dominant");
+            let y = solve_by_rows(copy, &b).expect("diagonally dominant");
+            assert!(x.iter().zip(&y).all(|(p, q)| p.to_bits() == q.to_bits()), "n {n}, bw {bw}");
+        }
+    }
 
     /// The banded factorisation against a dense Gaussian elimination of the same system.
     #[test]
