@@ -75,6 +75,7 @@ pub struct GraspStage;
 
 static OBJECTS: DigestCache<geom::Mesh> = DigestCache::new(16);
 static LOCAL_SCENES: DigestCache<Option<SignedDistance>> = DigestCache::new(8);
+static PLACED_OBJECTS: DigestCache<ObjectGeom> = DigestCache::new(8);
 
 /// The occupying scene triangles (no floor, no ceiling) within `crop` (xy) of `centre`, as
 /// an exact signed distance (`None` when there are none).
@@ -228,8 +229,14 @@ impl Stage for GraspStage {
             };
             &tilted
         };
-        let object = ObjectGeom::placed(&mesh.positions, &mesh.triangles, pl.translation, pl.yaw)
-            .map_err(|e| anyhow::anyhow!("object `{}`: {e}", obj_item.key))?;
+        // The placed object's geometry (its signed distance and far-field grid) depends on the
+        // object and its placement only: one build serves every walk to the same placement.
+        let pl_digest = task.one("placements")?.digest.clone();
+        let object = PLACED_OBJECTS.get_or_try(&format!("{}/{}", obj_item.digest, pl_digest), || {
+            ObjectGeom::placed(&mesh.positions, &mesh.triangles, pl.translation, pl.yaw)
+                .map_err(|e| anyhow::anyhow!("object `{}`: {e}", obj_item.key))
+        })?;
+        let object = &*object;
         let model = body_model(task, &p.model_file)?;
         let parts = body_parts(task, &p.model_file)?;
         let betas: Vec<f64> = walk.betas.iter().map(|&b| b as f64).collect();
@@ -242,7 +249,6 @@ impl Stage for GraspStage {
         let transl = walk.transl[last].map(|v| v as f64);
         // The local scene depends on the scene and where the object is: one build serves every
         // walk to the same placement.
-        let pl_digest = &task.one("placements")?.digest;
         let local_key = format!("{}/{}/{}", scene_item.digest, pl_digest, p.scene_crop_m);
         let local = LOCAL_SCENES
             .get_or_try(&local_key, || Ok::<_, anyhow::Error>(local_scene(ps, object.center, p.scene_crop_m)))?;
@@ -254,8 +260,7 @@ impl Stage for GraspStage {
             CandidateBackend::Onnx => Some(proposals(task, sample_seed, p, mesh, pl.translation, pl.yaw)?),
         };
         let props = proposed.as_ref().map(|poses| crate::synth::Proposals { poses, refine_fingers: p.refine_fingers });
-        let world =
-            crate::world::World { model: &model, shaped: &shaped, parts: &parts, object: &object, scene: &scene };
+        let world = crate::world::World { model: &model, shaped: &shaped, parts: &parts, object, scene: &scene };
         let result = crate::synth::synthesize_with(&world, pose, transl, &p.settings, props)?;
         let gm = match &result {
             crate::synth::Outcome::Accepted(g) => g.metrics.clone(),
