@@ -232,12 +232,18 @@ impl Residuals<'_> {
                 if dv >= margin {
                     continue;
                 }
+                // The distance's gradient (six more queries) only where a Jacobian is asked
+                // for: the trial steps of the solve need the values alone.
                 let e = 1e-4;
-                let grad = DVec3::new(
-                    dist(p + DVec3::X * e) - dist(p - DVec3::X * e),
-                    dist(p + DVec3::Y * e) - dist(p - DVec3::Y * e),
-                    dist(p + DVec3::Z * e) - dist(p - DVec3::Z * e),
-                ) / (2.0 * e);
+                let grad = if jac {
+                    DVec3::new(
+                        dist(p + DVec3::X * e) - dist(p - DVec3::X * e),
+                        dist(p + DVec3::Y * e) - dist(p - DVec3::Y * e),
+                        dist(p + DVec3::Z * e) - dist(p - DVec3::Z * e),
+                    ) / (2.0 * e)
+                } else {
+                    DVec3::ZERO
+                };
                 row(margin - dv, &|k| -grad.dot(d[k][3 + v]), &mut r, &mut j);
             }
         }
