@@ -182,7 +182,14 @@ pub fn measure(
             if (world.occupied)(q) {
                 in_scene += 1;
                 if let Some(s) = world.scene_surface {
-                    scene_depth = scene_depth.max(s.distance(q).abs() as f64);
+                    // Only a vertex farther from the surface than the deepest so far can
+                    // raise the maximum: a search bounded just under it settles the others
+                    // (the same maximum; the bound is shrunk by a part in a million so that
+                    // rounding cannot hide a larger value).
+                    let bound = scene_depth as f32;
+                    if s.query_within(q, bound * bound * (1.0 - 1e-6)).is_none() {
+                        scene_depth = scene_depth.max(s.distance(q).abs() as f64);
+                    }
                 }
             }
             let o = (world.to_object)(q);
@@ -522,5 +529,64 @@ mod tests {
         assert_eq!(Segments::new(30, Some((10, 10, 10))).held, 20..30);
         assert_eq!(Segments::new(30, Some((10, 10, 5))).walk, 0..30, "counts that do not add up");
         assert_eq!(Segments::new(30, None).transition, 30..30);
+    }
+
+    /// The scene depth is the largest distance from an occupied vertex to the scene surface,
+    /// bit for bit as the unbounded queries of every such vertex give it (the bounded search
+    /// only skips vertices that cannot raise it), and 0 without occupied vertices.
+    #[test]
+    fn the_scene_depth_is_the_largest_of_every_occupied_vertex() {
+        // A sphere of furniture, radius 0.3 m about (1, 1, 0.5), occupied inside.
+        let ball = geom::shapes::uv_sphere(0.3, 24, 32);
+        let centre = [1.0f32, 1.0, 0.5];
+        let pos: Vec<[f32; 3]> =
+            ball.positions.iter().map(|p| [p[0] + centre[0], p[1] + centre[1], p[2] + centre[2]]).collect();
+        let scene = SignedDistance::new(&pos, &ball.triangles);
+        let occupied = |q: [f32; 3]| (0..3).map(|k| (q[k] - centre[k]).powi(2)).sum::<f32>() < 0.09;
+        let object = SignedDistance::new(&[[0.0; 3], [0.01, 0.0, 0.0], [0.0, 0.01, 0.0]], &[[0, 1, 2]]);
+        let floor = |_: f32, _: f32| Some(0.0);
+        let to_object = |q: [f32; 3]| [q[0] + 50.0, q[1], q[2]];
+        let (left, right, hand): (Vec<u32>, Vec<u32>, Vec<u32>) =
+            ((0..20).collect(), (20..40).collect(), HAND.collect());
+        let world = World {
+            occupied: &occupied,
+            floor: &floor,
+            scene_surface: Some(&scene),
+            object: &object,
+            object_bounds: ([0.0; 3], [0.01; 3]),
+            to_object: &to_object,
+            feet: [&left, &right],
+            hand: &hand,
+        };
+        // Vertices on a spiral through the ball and outside it, moving with the frame.
+        let vertex = |f: usize, v: usize| {
+            let t = v as f64 * 0.37 + f as f64 * 0.11;
+            let r = 0.45 * ((v * 7919 + f * 104729) % 1000) as f64 / 1000.0;
+            [1.0 + r * t.cos(), 1.0 + r * t.sin(), 0.5 + r * (1.3 * t).sin() * 0.8]
+        };
+        let transl: Vec<[f32; 3]> = vec![[0.0; 3]; 30];
+        let joint = |_: usize, j: usize| [0.0, 0.0, 0.05 * j as f64];
+        let posed =
+            Posed { frames: 30, vertices: NV, vertex: &vertex, transl: &transl, fps: 30.0, joints: 22, joint: &joint };
+        let m = measure(&posed, &world, &Segments::new(30, Some((10, 10, 10))), 0.03, 0.01);
+        let mut want = 0.0f64;
+        let mut inside = 0;
+        for f in 0..30 {
+            for v in 0..NV {
+                let q = vertex(f, v).map(|c| c as f32);
+                if occupied(q) {
+                    inside += 1;
+                    want = want.max(scene.distance(q).abs() as f64);
+                }
+            }
+        }
+        assert!(inside > 1000, "{inside}");
+        assert!(want > 0.2, "{want}");
+        assert_eq!(m.scene_depth_max_cm.to_bits(), (100.0 * want).to_bits());
+        // Nothing occupied: no depth.
+        let nothing = |_: [f32; 3]| false;
+        let world = World { occupied: &nothing, ..world };
+        let m = measure(&posed, &world, &Segments::new(30, Some((10, 10, 10))), 0.03, 0.01);
+        assert_eq!(m.scene_depth_max_cm, 0.0);
     }
 }
