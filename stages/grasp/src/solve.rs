@@ -711,7 +711,12 @@ pub(crate) fn normal_equations(r: &[f64], j: &[f64], n: usize) -> (Vec<f64>, Vec
 /// independent sums are in flight (a single sum is bound by the latency of its additions,
 /// which made this routine a seventh of the grasp's time).
 pub(crate) fn cholesky_solve(h: &mut [f64], g: &[f64]) -> Option<Vec<f64>> {
-    let n = g.len();
+    cholesky_factor(h, g.len())?;
+    Some(cholesky_substitute(h, g))
+}
+
+/// The lower Cholesky factor of the n x n row-major `h`, in place (see [`cholesky_solve`]).
+fn cholesky_factor(h: &mut [f64], n: usize) -> Option<()> {
     let mut rj = Vec::with_capacity(n);
     for j in 0..n {
         let mut d = h[j * n + j];
@@ -757,6 +762,12 @@ pub(crate) fn cholesky_solve(h: &mut [f64], g: &[f64]) -> Option<Vec<f64>> {
             h[i * n + j] = s / d;
         }
     }
+    Some(())
+}
+
+/// Solves L L^T x = g by forward and back substitution with the factor in `h`'s lower half.
+fn cholesky_substitute(h: &[f64], g: &[f64]) -> Vec<f64> {
+    let n = g.len();
     let mut y = g.to_vec();
     for i in 0..n {
         for k in 0..i {
@@ -770,7 +781,7 @@ pub(crate) fn cholesky_solve(h: &mut [f64], g: &[f64]) -> Option<Vec<f64>> {
         }
         y[i] /= h[i * n + i];
     }
-    Some(y)
+    y
 }
 
 #[cfg(test)]
@@ -778,9 +789,8 @@ mod tests {
     use super::*;
     use rand::{Rng, SeedableRng};
 
-    /// The textbook loop (one running sum per entry, rows one at a time).
-    fn cholesky_reference(h: &mut [f64], g: &[f64]) -> Option<Vec<f64>> {
-        let n = g.len();
+    /// The textbook factorisation (one running sum per entry, rows one at a time).
+    fn factor_reference(h: &mut [f64], n: usize) -> Option<()> {
         for j in 0..n {
             let mut d = h[j * n + j];
             for k in 0..j {
@@ -799,20 +809,7 @@ mod tests {
                 h[i * n + j] = s / d;
             }
         }
-        let mut y = g.to_vec();
-        for i in 0..n {
-            for k in 0..i {
-                y[i] -= h[i * n + k] * y[k];
-            }
-            y[i] /= h[i * n + i];
-        }
-        for i in (0..n).rev() {
-            for k in i + 1..n {
-                y[i] -= h[k * n + i] * y[k];
-            }
-            y[i] /= h[i * n + i];
-        }
-        Some(y)
+        Some(())
     }
 
     /// The four-rows-at-a-time factorisation gives the textbook loop's bits on normal
@@ -831,7 +828,8 @@ mod tests {
             }
             let (mut a, mut b) = (h.clone(), h.clone());
             let x = cholesky_solve(&mut a, &g).expect("SPD");
-            let y = cholesky_reference(&mut b, &g).expect("SPD");
+            factor_reference(&mut b, n).expect("SPD");
+            let y = cholesky_substitute(&b, &g);
             assert_eq!(
                 a.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
                 b.iter().map(|v| v.to_bits()).collect::<Vec<_>>(),
@@ -855,6 +853,6 @@ mod tests {
             h[k * n + k] = if k == 4 { -1.0 } else { 2.0 };
         }
         assert!(cholesky_solve(&mut h.clone(), &[1.0; 6]).is_none());
-        assert!(cholesky_reference(&mut h, &[1.0; 6]).is_none());
+        assert!(factor_reference(&mut h, n).is_none());
     }
 }

@@ -488,6 +488,12 @@ impl Band {
     /// for the one before it in its row). Every entry is the same dot product of the same
     /// slices as in the row-by-row order, so the factor has the same bits.
     fn solve(mut self, b: &[f64]) -> Option<Vec<f64>> {
+        self.factor()?;
+        Some(self.substitute(b))
+    }
+
+    /// The lower Cholesky factor in place (see [`Band::solve`]).
+    fn factor(&mut self) -> Option<()> {
         let (n, bw) = (self.n, self.bw);
         for j in 0..n {
             // Entries (i, k) and (j, k) for k from j - 1 down to `first` lie contiguous in
@@ -509,6 +515,12 @@ impl Band {
                 self.a[ri + i - j] = s / d;
             }
         }
+        Some(())
+    }
+
+    /// Solves L L^T x = b by forward and back substitution with the factor.
+    fn substitute(&self, b: &[f64]) -> Vec<f64> {
+        let (n, bw) = (self.n, self.bw);
         let mut y = b.to_vec();
         for i in 0..n {
             for k in i.saturating_sub(bw)..i {
@@ -522,7 +534,7 @@ impl Band {
             }
             y[i] /= self.get(i, i);
         }
-        Some(y)
+        y
     }
 }
 
@@ -850,7 +862,7 @@ mod tests {
     use super::{dot, Band};
 
     /// The row-by-row factorisation (each entry after the one before it in its row).
-    fn solve_by_rows(mut m: Band, b: &[f64]) -> Option<Vec<f64>> {
+    fn factor_by_rows(m: &mut Band) -> Option<()> {
         let (n, bw) = (m.n, m.bw);
         for i in 0..n {
             let lo = i.saturating_sub(bw);
@@ -868,20 +880,7 @@ mod tests {
                 }
             }
         }
-        let mut y = b.to_vec();
-        for i in 0..n {
-            for k in i.saturating_sub(bw)..i {
-                y[i] -= m.get(i, k) * y[k];
-            }
-            y[i] /= m.get(i, i);
-        }
-        for i in (0..n).rev() {
-            for k in i + 1..(i + bw + 1).min(n) {
-                y[i] -= m.get(k, i) * y[k];
-            }
-            y[i] /= m.get(i, i);
-        }
-        Some(y)
+        Some(())
     }
 
     /// Column by column gives the row-by-row order's bits, on bands as wide as the pass's
@@ -901,10 +900,13 @@ mod tests {
                 }
             }
             let b: Vec<f64> = (0..n).map(|_| next()).collect();
-            let copy = Band { n, bw, a: m.a.clone() };
+            let mut rows = Band { n, bw, a: m.a.clone() };
+            factor_by_rows(&mut rows).expect("diagonally dominant");
+            let mut cols = Band { n, bw, a: m.a.clone() };
+            cols.factor().expect("diagonally dominant");
+            assert!(cols.a.iter().zip(&rows.a).all(|(p, q)| p.to_bits() == q.to_bits()), "factor, n {n}, bw {bw}");
             let x = m.solve(&b).expect("diagonally dominant");
-            let y = solve_by_rows(copy, &b).expect("diagonally dominant");
-            assert!(x.iter().zip(&y).all(|(p, q)| p.to_bits() == q.to_bits()), "n {n}, bw {bw}");
+            assert!(x.iter().zip(&cols.substitute(&b)).all(|(p, q)| p.to_bits() == q.to_bits()), "n {n}, bw {bw}");
         }
     }
 
