@@ -61,7 +61,12 @@ fn main() -> anyhow::Result<()> {
     let local = grasp::stage::local_scene(&ps, object.center, 1.2);
     let occupied = |q: [f32; 3]| ps.occupied(q);
     let floor = |x: f32, y: f32| ps.floor.at(x, y);
-    let scene = SceneGeom { occupied: &occupied, floor: &floor, sdf: local.as_ref() };
+    let scene = SceneGeom {
+        occupied: &occupied,
+        floor: &floor,
+        sdf: local.as_ref().map(|l| &l.sdf),
+        far: local.as_ref().map(|l| &l.far),
+    };
     let s = GraspSettings::default();
     let dom = model.dominant_joints();
     let world = grasp::World { model: &model, shaped: &shaped, parts: &parts, object: &object, scene: &scene };

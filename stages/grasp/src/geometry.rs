@@ -1,7 +1,7 @@
 //! The object and the scene as every grasp step reads them: signed distances right at any
 //! depth, the object's normal and grasp quality, and sphere tracing onto the object.
 
-use geom::spatial::{SdfGrid, SignedDistance};
+use geom::spatial::{LazyDistanceBound, SdfGrid, SignedDistance};
 use glam::{DMat3, DVec3};
 
 use crate::quality::{Contact, QualitySettings};
@@ -129,6 +129,10 @@ pub struct SceneGeom<'a> {
     /// Exact signed distance of the occupying geometry near the object (no floor), for the
     /// solver's smooth penetration term.
     pub sdf: Option<&'a SignedDistance>,
+    /// Lower bounds of the distance to `sdf`'s mesh (made for that mesh), which settle most
+    /// bounded queries of points far from the furniture without a tree search. Results are
+    /// the same as without it.
+    pub far: Option<&'a LazyDistanceBound>,
 }
 
 impl SceneGeom<'_> {
@@ -140,7 +144,11 @@ impl SceneGeom<'_> {
     /// surface when there is a local scene, `bound` otherwise), any other point as `bound`.
     pub fn distance(&self, p: DVec3, bound: f64) -> f64 {
         let q = p.as_vec3().to_array();
-        if let Some(c) = self.sdf.and_then(|s| s.query_within(q, (bound * bound) as f32)) {
+        let proven_far = match (self.sdf, self.far) {
+            (Some(s), Some(f)) => f.farther_than(s.bvh(), q, bound),
+            _ => false,
+        };
+        if let Some(c) = self.sdf.filter(|_| !proven_far).and_then(|s| s.query_within(q, (bound * bound) as f32)) {
             return c.distance as f64;
         }
         if !(self.occupied)(q) {
@@ -208,6 +216,49 @@ mod tests {
             // Most points of this sample are answered by the grid at the closing bound.
             assert!(skipped > 3000, "{skipped}");
         }
+    }
+
+    /// The scene's distance bounds change no answer: with and without them, the distances at
+    /// every bound the grasp asks the scene are bit-identical, near the furniture, inside its
+    /// occupied fill and far from it, and the bounds do settle most of the far points.
+    #[test]
+    fn the_scene_distance_bounds_change_no_distance() {
+        // A table top on four legs and a seat, as open furniture scans are.
+        let mut mesh = geom::shapes::cuboid([1.0, 2.0, 0.72], [2.2, 2.8, 0.75]);
+        for (x, y) in [(1.05, 2.05), (2.1, 2.05), (1.05, 2.7), (2.1, 2.7)] {
+            mesh.append(&geom::shapes::cuboid([x, y, 0.0], [x + 0.05, y + 0.05, 0.72]));
+        }
+        mesh.append(&geom::shapes::cuboid([0.4, 2.1, 0.0], [0.8, 2.5, 0.45]));
+        let sdf = SignedDistance::new(&mesh.positions, &mesh.triangles);
+        let far = LazyDistanceBound::new(sdf.bvh(), [0.2, 1.2, -0.05], [2.6, 3.6, 2.45], 0.02, 0.1);
+        // The filter's fill: under the table top and in the seat.
+        let occupied = |q: [f32; 3]| {
+            (q[0] > 1.0 && q[0] < 2.2 && q[1] > 2.0 && q[1] < 2.8 && q[2] < 0.75)
+                || (q[0] > 0.4 && q[0] < 0.8 && q[1] > 2.1 && q[1] < 2.5 && q[2] < 0.45)
+        };
+        let floor = |_: f32, _: f32| Some(0.0f32);
+        let with = SceneGeom { occupied: &occupied, floor: &floor, sdf: Some(&sdf), far: Some(&far) };
+        let without = SceneGeom { occupied: &occupied, floor: &floor, sdf: Some(&sdf), far: None };
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(17);
+        let (mut proven, mut far_points) = (0, 0);
+        for _ in 0..20000 {
+            let p = DVec3::new(rng.random_range(0.0..2.8), rng.random_range(1.0..3.8), rng.random_range(-0.1..2.0));
+            for bound in [0.011, 0.02, 0.025, 0.03, 0.05] {
+                let (a, b) = (with.distance(p, bound), without.distance(p, bound));
+                assert_eq!(a.to_bits(), b.to_bits(), "{p} bound {bound}: {a} vs {b}");
+            }
+            let q = p.as_vec3().to_array();
+            let in_grid = (0.2..=2.6).contains(&p.x) && (1.2..=3.6).contains(&p.y) && (-0.05..=2.45).contains(&p.z);
+            if in_grid && sdf.bvh().distance(q) > 0.1 {
+                far_points += 1;
+                if far.lower_bound(sdf.bvh(), q) > 0.05 {
+                    proven += 1;
+                }
+            }
+        }
+        // Every point 10 cm from the furniture and inside the grid is proven beyond the
+        // largest bound (10 - 2 x 1.74 - 0.01 cm > 5 cm).
+        assert!(far_points > 10000 && proven == far_points, "{proven} of {far_points}");
     }
 
     /// An open mesh (a box without its top) gets no grid: its sign can flip off the surface.

@@ -13,7 +13,7 @@
 
 use std::collections::BTreeMap;
 
-use geom::spatial::SignedDistance;
+use geom::spatial::{LazyDistanceBound, SignedDistance};
 use items::cache::{body_model, body_parts, prepared_scene, DigestCache};
 use items::contacts::write_contacts;
 use items::Motion;
@@ -74,12 +74,29 @@ impl Default for GraspParams {
 pub struct GraspStage;
 
 static OBJECTS: DigestCache<geom::Mesh> = DigestCache::new(16);
-static LOCAL_SCENES: DigestCache<Option<SignedDistance>> = DigestCache::new(8);
+static LOCAL_SCENES: DigestCache<Option<LocalScene>> = DigestCache::new(8);
 static PLACED_OBJECTS: DigestCache<ObjectGeom> = DigestCache::new(8);
 
+/// The occupying scene near an object: its exact signed distance, and lower bounds of the
+/// distance to it that settle the bounded queries of points far from it without a search.
+pub struct LocalScene {
+    pub sdf: SignedDistance,
+    pub far: LazyDistanceBound,
+}
+
+/// Node spacing of [`LocalScene::far`], m: a point is proven farther than a bound when it is
+/// at least the bound plus twice the half-diagonal (1.7 cm) from the mesh.
+const FAR_SPACING_M: f32 = 0.02;
+/// The nodes' distances are searched within this, m: above the largest bound the grasp asks
+/// the scene (5 cm) plus the half-diagonal.
+const FAR_CAP_M: f32 = 0.1;
+/// Height of the bounds' grid above the lowest near vertex, m (a body's height and more).
+const FAR_HEIGHT_M: f32 = 2.5;
+
 /// The occupying scene triangles (no floor, no ceiling) within `crop` (xy) of `centre`, as
-/// an exact signed distance (`None` when there are none).
-pub fn local_scene(ps: &PreparedScene, centre: glam::DVec3, crop: f32) -> Option<SignedDistance> {
+/// an exact signed distance with its distance bounds over the crop (`None` when there are
+/// none).
+pub fn local_scene(ps: &PreparedScene, centre: glam::DVec3, crop: f32) -> Option<LocalScene> {
     let free = items::grids::GridSettings::default().free_labels;
     let tris = items::grids::occupying_triangles(&ps.mesh, &free);
     let p = &ps.mesh.positions;
@@ -97,7 +114,20 @@ pub fn local_scene(ps: &PreparedScene, centre: glam::DVec3, crop: f32) -> Option
             })
         })
         .collect();
-    (!near.is_empty()).then(|| SignedDistance::new(p, &near))
+    if near.is_empty() {
+        return None;
+    }
+    let sdf = SignedDistance::new(p, &near);
+    let z_lo = near.iter().flatten().map(|&i| p[i as usize][2]).fold(f32::INFINITY, f32::min);
+    let z_hi = near.iter().flatten().map(|&i| p[i as usize][2]).fold(f32::NEG_INFINITY, f32::max);
+    let far = LazyDistanceBound::new(
+        sdf.bvh(),
+        [cx - crop, cy - crop, z_lo - 0.05],
+        [cx + crop, cy + crop, z_hi.min(z_lo + FAR_HEIGHT_M) + 0.05],
+        FAR_SPACING_M,
+        FAR_CAP_M,
+    );
+    Some(LocalScene { sdf, far })
 }
 
 static GRASP_MODELS: DigestCache<std::sync::Mutex<crate::onnx::OnnxGraspModel>> = DigestCache::new(2);
@@ -254,7 +284,9 @@ impl Stage for GraspStage {
             .get_or_try(&local_key, || Ok::<_, anyhow::Error>(local_scene(ps, object.center, p.scene_crop_m)))?;
         let occupied = |q: [f32; 3]| ps.occupied(q);
         let floor = |x: f32, y: f32| ps.floor.at(x, y);
-        let scene = SceneGeom { occupied: &occupied, floor: &floor, sdf: local.as_ref().as_ref() };
+        let local = local.as_ref().as_ref();
+        let scene =
+            SceneGeom { occupied: &occupied, floor: &floor, sdf: local.map(|l| &l.sdf), far: local.map(|l| &l.far) };
         let proposed = match p.backend {
             CandidateBackend::Analytic => None,
             CandidateBackend::Onnx => Some(proposals(task, sample_seed, p, mesh, pl.translation, pl.yaw)?),

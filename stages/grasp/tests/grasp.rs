@@ -70,7 +70,7 @@ fn free_space_grasp_reaches_contact_without_penetration() {
     let b = body();
     let (pose, transl) = standing(b);
     let free = |_: [f32; 3]| false;
-    let scene = SceneGeom { occupied: &free, floor: &no_floor_below, sdf: None };
+    let scene = SceneGeom { occupied: &free, floor: &no_floor_below, sdf: None, far: None };
     let s = GraspSettings::default();
     let mut times = Vec::new();
     for (name, at) in [("can", [0.15f32, -0.42, 0.85]), ("bottle", [0.2, -0.4, 0.75]), ("box", [0.1, -0.45, 0.9])] {
@@ -134,7 +134,7 @@ fn a_grasp_whose_only_approach_is_blocked_by_a_shelf_is_rejected() {
     let shelf = boxes(&panels);
     let sdf = SignedDistance::new(&shelf.positions, &shelf.triangles);
     let inside = move |p: [f32; 3]| panels.iter().any(|(lo, hi)| (0..3).all(|k| p[k] >= lo[k] && p[k] <= hi[k]));
-    let scene = SceneGeom { occupied: &inside, floor: &no_floor_below, sdf: Some(&sdf) };
+    let scene = SceneGeom { occupied: &inside, floor: &no_floor_below, sdf: Some(&sdf), far: None };
     let obj = object("can", [cx, cy, z0]);
     let out = grasp_in(b, &obj, &scene, pose, transl);
     match out {
@@ -150,7 +150,7 @@ fn a_grasp_whose_only_approach_is_blocked_by_a_shelf_is_rejected() {
     let open = boxes(&panels[..4]);
     let sdf = SignedDistance::new(&open.positions, &open.triangles);
     let inside = move |p: [f32; 3]| panels[..4].iter().any(|(lo, hi)| (0..3).all(|k| p[k] >= lo[k] && p[k] <= hi[k]));
-    let scene = SceneGeom { occupied: &inside, floor: &no_floor_below, sdf: Some(&sdf) };
+    let scene = SceneGeom { occupied: &inside, floor: &no_floor_below, sdf: Some(&sdf), far: None };
     match grasp_in(b, &obj, &scene, pose, transl) {
         Outcome::Accepted(g) => assert!(g.metrics.scene_penetration_pct <= 3.0, "{:?}", g.metrics),
         Outcome::Rejected { reason, .. } => panic!("the open shelf was rejected: {reason}"),
@@ -166,7 +166,7 @@ fn solver_jacobian_matches_finite_differences() {
     let table = boxes(&[([-0.3, -0.9, 0.6], [0.6, -0.3, 0.85])]);
     let sdf = SignedDistance::new(&table.positions, &table.triangles);
     let free = |_: [f32; 3]| false;
-    let scene = SceneGeom { occupied: &free, floor: &no_floor_below, sdf: Some(&sdf) };
+    let scene = SceneGeom { occupied: &free, floor: &no_floor_below, sdf: Some(&sdf), far: None };
     let hand = HandModel::new(&b.model, &b.shaped, &b.parts, Side::Right).unwrap();
     let settings = SolveSettings { scene_margin_m: 0.3, contact_band_m: 0.0, ..Default::default() };
     // Hand targets and contacts: a hand placed on the can.
@@ -307,7 +307,7 @@ fn onnx_grasp_proposals_follow_the_contract_and_reach_contact() {
         .collect();
     let (pose, transl) = standing(b);
     let free = |_: [f32; 3]| false;
-    let scene = SceneGeom { occupied: &free, floor: &no_floor_below, sdf: None };
+    let scene = SceneGeom { occupied: &free, floor: &no_floor_below, sdf: None, far: None };
     let props = grasp::Proposals { poses: &poses, refine_fingers: true };
     match grasp::synthesize_with(
         &World { model: &b.model, shaped: &b.shaped, parts: &b.parts, object: &obj, scene: &scene },
@@ -356,7 +356,7 @@ fn a_bowl_on_a_table_is_grasped_by_its_rim() {
     let mesh = boxes(&table);
     let sdf = SignedDistance::new(&mesh.positions, &mesh.triangles);
     let inside = move |p: [f32; 3]| table.iter().any(|(lo, hi)| (0..3).all(|k| p[k] >= lo[k] && p[k] <= hi[k]));
-    let scene = SceneGeom { occupied: &inside, floor: &no_floor_below, sdf: Some(&sdf) };
+    let scene = SceneGeom { occupied: &inside, floor: &no_floor_below, sdf: Some(&sdf), far: None };
     let g = match grasp_in(b, &obj, &scene, pose, transl) {
         Outcome::Accepted(g) => g,
         Outcome::Rejected { reason, metrics } => panic!("the bowl was rejected: {reason} ({metrics:?})"),
@@ -380,8 +380,8 @@ fn points_deep_inside_an_object_or_thick_furniture_are_inside() {
     let obj = ObjectGeom::placed(&cube.positions, &cube.triangles, [0.0; 3], 0.0).unwrap();
     let sdf = SignedDistance::new(&cube.positions, &cube.triangles);
     let occupied = move |p: [f32; 3]| (0..3).all(|k| p[k] >= lo[k] && p[k] <= hi[k]);
-    let with_sdf = SceneGeom { occupied: &occupied, floor: &no_floor_below, sdf: Some(&sdf) };
-    let voxels_only = SceneGeom { occupied: &occupied, floor: &no_floor_below, sdf: None };
+    let with_sdf = SceneGeom { occupied: &occupied, floor: &no_floor_below, sdf: Some(&sdf), far: None };
+    let voxels_only = SceneGeom { occupied: &occupied, floor: &no_floor_below, sdf: None, far: None };
     for depth in [0.02, 0.05, 0.10] {
         // In from the +x face at mid height, and the same distance outside it.
         let inside = DVec3::new(0.3 - depth, 0.15, 0.65);
@@ -414,7 +414,7 @@ fn an_approach_through_a_thick_cabinet_is_blocked() {
     let cabinet = boxes(&[(lo, hi)]);
     let sdf = SignedDistance::new(&cabinet.positions, &cabinet.triangles);
     let occupied = move |p: [f32; 3]| (0..3).all(|k| p[k] >= lo[k] && p[k] <= hi[k]);
-    let scene = SceneGeom { occupied: &occupied, floor: &no_floor_below, sdf: Some(&sdf) };
+    let scene = SceneGeom { occupied: &occupied, floor: &no_floor_below, sdf: Some(&sdf), far: None };
     let obj = object("can", c);
     let out = grasp_in(b, &obj, &scene, pose, transl);
     match out {
@@ -431,7 +431,7 @@ fn the_solver_pushes_a_hand_that_starts_deep_inside_out() {
     let (pose, transl) = standing(b);
     let obj = object("box", [0.1, -0.45, 0.9]);
     let free = |_: [f32; 3]| false;
-    let scene = SceneGeom { occupied: &free, floor: &no_floor_below, sdf: None };
+    let scene = SceneGeom { occupied: &free, floor: &no_floor_below, sdf: None, far: None };
     let hand = HandModel::new(&b.model, &b.shaped, &b.parts, Side::Right).unwrap();
     let settings = SolveSettings::default();
     // The palm 3 cm inside the box's face toward the person (+y), fingers straight.
@@ -489,7 +489,7 @@ fn thin_objects_on_a_table_are_pinched() {
     let mesh = boxes(&table);
     let sdf = SignedDistance::new(&mesh.positions, &mesh.triangles);
     let inside = move |p: [f32; 3]| table.iter().any(|(lo, hi)| (0..3).all(|k| p[k] >= lo[k] && p[k] <= hi[k]));
-    let scene = SceneGeom { occupied: &inside, floor: &no_floor_below, sdf: Some(&sdf) };
+    let scene = SceneGeom { occupied: &inside, floor: &no_floor_below, sdf: Some(&sdf), far: None };
     for (name, half) in [("flat box", [0.045f32, 0.035, 0.014]), ("plate", [0.074, 0.036, 0.004])] {
         let m = geom::shapes::cuboid([-half[0], -half[1], 0.0], [half[0], half[1], 2.0 * half[2]]);
         let obj = ObjectGeom::placed(&m.positions, &m.triangles, [cx, cy, top], 0.4).unwrap();
@@ -535,7 +535,7 @@ fn either_hand_picks_the_nearer_shoulder() {
     let b = body();
     let (pose, transl) = standing(b);
     let free = |_: [f32; 3]| false;
-    let scene = SceneGeom { occupied: &free, floor: &no_floor_below, sdf: None };
+    let scene = SceneGeom { occupied: &free, floor: &no_floor_below, sdf: None, far: None };
     let s = GraspSettings { hand: grasp::HandChoice::Either, ..GraspSettings::default() };
     let kin = b.model.kinematics(&b.shaped, &pose);
     let shoulder =
