@@ -219,8 +219,8 @@ impl BodyModel {
 
     /// One frame, a subset of the vertices only (with their pose correctives): the posed
     /// positions of `vertices`, in order. The same values as [`BodyModel::forward`]'s for
-    /// those vertices, at a cost that scales with the subset (for solvers that evaluate a
-    /// sample many times).
+    /// those vertices, bit for bit, at a cost that scales with the subset (for solvers that
+    /// evaluate a sample many times).
     pub fn forward_vertices(
         &self,
         shaped: &ShapedBody,
@@ -228,6 +228,18 @@ impl BodyModel {
         transl: [f64; 3],
         vertices: &[usize],
     ) -> Result<Vec<DVec3>, BodyError> {
+        Ok(self.forward_subset(shaped, full_pose, transl, vertices)?.0)
+    }
+
+    /// [`BodyModel::forward_vertices`] and every joint's world position (with `transl`), as
+    /// [`BodyModel::forward`] returns them: both bit for bit the full pass's values.
+    pub fn forward_subset(
+        &self,
+        shaped: &ShapedBody,
+        full_pose: &[f64],
+        transl: [f64; 3],
+        vertices: &[usize],
+    ) -> Result<(Vec<DVec3>, Vec<DVec3>), BodyError> {
         self.check_pose(full_pose)?;
         let nv = self.num_vertices();
         if let Some(&v) = vertices.iter().find(|&&v| v >= nv) {
@@ -235,7 +247,9 @@ impl BodyModel {
         }
         let kin = self.kinematics(shaped, full_pose);
         let features = self.pose_features(&kin);
-        let transforms = self.skinning_transforms(shaped, &kin, DVec3::from(transl));
+        let t = DVec3::from(transl);
+        let transforms = self.skinning_transforms(shaped, &kin, t);
+        let features_view = ndarray::ArrayView1::from(&features);
         let mut out = Vec::with_capacity(vertices.len());
         for &vi in vertices {
             let v = &shaped.v_shaped[3 * vi..3 * vi + 3];
@@ -243,8 +257,9 @@ impl BodyModel {
                 PoseDirs::Sparse { offsets, blocks, coeffs } => {
                     PoseDirs::sparse_offset(offsets, blocks, coeffs, vi, &features)
                 }
+                // The full pass's matrix product is one ndarray dot per row: the same sums.
                 PoseDirs::Dense(m) => {
-                    let row = |r: usize| m.row(r).iter().zip(&features).map(|(a, b)| a * b).sum::<f64>();
+                    let row = |r: usize| m.row(r).dot(&features_view);
                     [row(3 * vi), row(3 * vi + 1), row(3 * vi + 2)]
                 }
             };
@@ -252,7 +267,7 @@ impl BodyModel {
             self.skin_vertex(&transforms, vi, [v[0] + d[0], v[1] + d[1], v[2] + d[2]], &mut o);
             out.push(DVec3::from(o));
         }
-        Ok(out)
+        Ok((out, kin.world_pos.iter().map(|p| *p + t).collect()))
     }
 
     /// One frame: returns vertices (3V) and joints (world, with `transl`).

@@ -24,6 +24,38 @@ fn layouts_are_chosen_by_density() {
     assert!(!model(300, true).pose_dirs_are_sparse());
 }
 
+/// The subset pass gives the full pass's vertices and joints bit for bit, with sparse and
+/// dense correctives, and refuses a vertex out of range.
+#[test]
+fn the_subset_pass_has_the_full_pass_bits() {
+    for dense in [false, true] {
+        let m = model(700, dense);
+        let shaped = m.shape(&[0.3, -0.2, 0.1], &[]).unwrap();
+        let (poses, transl) = random_poses(3, 0.6, 12);
+        for (pose, t) in poses.outer_iter().zip(transl.outer_iter()) {
+            let pose: Vec<f64> = pose.to_vec();
+            let t = [t[0], t[1], t[2]];
+            let (all, joints) = m.forward(&shaped, &pose, t).unwrap();
+            let pick: Vec<usize> = (0..m.num_vertices()).rev().step_by(7).collect();
+            let (some, sub_joints) = m.forward_subset(&shaped, &pose, t, &pick).unwrap();
+            for (p, &v) in some.iter().zip(&pick) {
+                let bits = |x: f64| x.to_bits();
+                assert_eq!(
+                    [p.x, p.y, p.z].map(bits),
+                    [all[3 * v], all[3 * v + 1], all[3 * v + 2]].map(bits),
+                    "dense {dense}, vertex {v}"
+                );
+            }
+            assert!(joints
+                .iter()
+                .zip(&sub_joints)
+                .all(|(a, b)| a.to_array().map(f64::to_bits) == b.to_array().map(f64::to_bits)));
+            assert_eq!(m.forward_vertices(&shaped, &pose, t, &pick).unwrap(), some);
+        }
+        assert!(m.forward_subset(&shaped, &[0.0; 165], [0.0; 3], &[m.num_vertices()]).is_err());
+    }
+}
+
 #[test]
 fn zero_pose_and_betas_give_the_template() {
     for dense in [false, true] {

@@ -173,6 +173,10 @@ pub struct Problem<'a> {
     /// Sole vertices, their position at the end of the walk and whether they were on the floor.
     pub soles: Vec<(u32, DVec3, bool)>,
     prior: Vec<(f64, f64)>,
+    /// The vertices [`Problem::select_phase`] poses (checked, contacts, soles and hand
+    /// targets, ascending) and, per model vertex, its place among them (`u32::MAX`: not posed).
+    posed: Vec<usize>,
+    slot: Vec<u32>,
     head: usize,
     eyes: [usize; 2],
 }
@@ -187,10 +191,10 @@ pub struct Active {
     pub limits: Vec<usize>,
     /// The gaze target direction for the head's forward axis (world).
     pub gaze_dir: DVec3,
-    /// Where the sets were chosen, and the body's vertices there (3V): residual values at
-    /// that point reuse them instead of another pass.
+    /// Where the sets were chosen, and the posed vertices there (those the problem poses, in
+    /// its order): residual values at that point reuse them instead of another pass.
     pub at: Vec<f64>,
-    pub verts: Vec<f64>,
+    pub verts: Vec<DVec3>,
 }
 
 /// Result of one solve.
@@ -238,6 +242,16 @@ impl<'a> Problem<'a> {
         let prior_pose = relaxed_free_arm(model, shaped, &walk_pose, hand.side)?;
         let prior = (1..22).map(|j| joint_prior(body::SMPLX_JOINT_NAMES[j], grasp_side)).collect();
         let j = |n: &str| joint_index(n).ok_or_else(|| anyhow::anyhow!("no joint {n}"));
+        let mut posed: Vec<usize> = checked.iter().chain(&contacts).map(|&v| v as usize).collect();
+        posed.extend(soles.iter().map(|s| s.0 as usize));
+        posed.extend(hand_targets.iter().map(|t| t.0 as usize));
+        posed.sort_unstable();
+        posed.dedup();
+        let mut slot = vec![u32::MAX; nv];
+        for (k, &v) in posed.iter().enumerate() {
+            anyhow::ensure!(v < nv, "vertex {v} out of range for {nv} vertices");
+            slot[v] = k as u32;
+        }
         Ok(Problem {
             model,
             shaped,
@@ -254,6 +268,8 @@ impl<'a> Problem<'a> {
             checked,
             soles,
             prior,
+            posed,
+            slot,
             head: j("head")?,
             eyes: [j("left_eye_smplhf")?, j("right_eye_smplhf")?],
         })
@@ -339,8 +355,10 @@ impl<'a> Problem<'a> {
     /// terms stay inactive (the first phase of [`Problem::solve`]).
     pub fn select_phase(&self, x: &[f64], object_terms: bool) -> anyhow::Result<Active> {
         let (pose, transl) = self.full_pose(x);
-        let (verts, joints) = self.model.forward(self.shaped, &pose, transl)?;
-        let p = |v: u32| v3(&verts[3 * v as usize..]);
+        // Only the vertices tested below (and the residuals' vertices) are posed: the same
+        // values as the full pass's, bit for bit, at the cost of those vertices alone.
+        let (verts, joints) = self.model.forward_subset(self.shaped, &pose, transl, &self.posed)?;
+        let p = |v: u32| verts[self.slot[v as usize] as usize];
         let s = self.settings;
         let mut a = Active::default();
         for &v in &self.checked {
@@ -408,7 +426,7 @@ impl<'a> Problem<'a> {
         };
         let points: Vec<DVec3> = match &vj {
             Some(vj) => vj.points.clone(),
-            None => used.iter().map(|&v| v3(&a.verts[3 * v as usize..])).collect(),
+            None => used.iter().map(|&v| a.verts[self.slot[v as usize] as usize]).collect(),
         };
         let row_of = |v: u32| used.binary_search(&v).expect("vertex listed above");
         let vjm = vj.as_ref().map(|v| &v.jacobian);
