@@ -306,26 +306,53 @@ impl HandModel {
                 if moving.is_empty() {
                     continue;
                 }
-                let clearance = |angle: f64, p: &mut HandPose| -> f64 {
+                // Whether a vertex of the moving segments at `angle` is nearer than `limit` (or
+                // at it, with `or_at`): the only questions the closing asks of the segments'
+                // clearance, their least distance. The answer is the same as comparing that
+                // least distance, but the search stops at the first such vertex, and starts at
+                // the vertex found last time (it is usually the one that touches again).
+                let found = std::cell::Cell::new(0usize);
+                let touches = |angle: f64, p: &mut HandPose, limit: f64, or_at: bool| -> bool {
                     Self::set_flex(&mut p.fingers, axis, slot, angle);
-                    self.positions(p, moving.iter().copied()).into_iter().map(distance).fold(f64::INFINITY, f64::min)
+                    let pts = self.positions(p, moving.iter().copied());
+                    let hit = |q: DVec3| {
+                        let d = distance(q);
+                        if or_at {
+                            d <= limit
+                        } else {
+                            d < limit
+                        }
+                    };
+                    let first = found.get();
+                    if hit(pts[first]) {
+                        return true;
+                    }
+                    match (0..pts.len()).find(|&i| i != first && hit(pts[i])) {
+                        Some(i) => {
+                            found.set(i);
+                            true
+                        }
+                        None => false,
+                    }
                 };
+                let penetrates = |angle: f64, p: &mut HandPose| touches(angle, p, 0.0, false);
                 let mut probe = out.clone();
                 let gap = s.contact_gap_m;
-                let angle = if clearance(start, &mut probe) < 0.0 {
+                let within_gap = |angle: f64, p: &mut HandPose| touches(angle, p, gap, true);
+                let angle = if penetrates(start, &mut probe) {
                     // Open until clear (at most back to a slightly extended finger), then
                     // bisect back toward the penetrating angle, so that the segment ends
                     // touching rather than a whole step away.
                     let (mut a, mut inside) = (start, start);
-                    while a > -0.3 && clearance(a, &mut probe) < 0.0 {
+                    while a > -0.3 && penetrates(a, &mut probe) {
                         inside = a;
                         a -= s.step_rad;
                     }
                     let mut clear = a.max(-0.3);
-                    if clearance(clear, &mut probe) >= 0.0 {
+                    if !penetrates(clear, &mut probe) {
                         for _ in 0..6 {
                             let mid = 0.5 * (clear + inside);
-                            if clearance(mid, &mut probe) >= 0.0 {
+                            if !penetrates(mid, &mut probe) {
                                 clear = mid;
                             } else {
                                 inside = mid;
@@ -339,7 +366,7 @@ impl HandModel {
                     let mut a = start;
                     while a < s.max_flex_rad {
                         let next = (a + s.step_rad).min(s.max_flex_rad);
-                        if clearance(next, &mut probe) <= gap {
+                        if within_gap(next, &mut probe) {
                             hi = next;
                             break;
                         }
@@ -351,7 +378,7 @@ impl HandModel {
                     } else {
                         for _ in 0..6 {
                             let mid = 0.5 * (lo + hi);
-                            if clearance(mid, &mut probe) <= gap {
+                            if within_gap(mid, &mut probe) {
                                 hi = mid;
                             } else {
                                 lo = mid;
