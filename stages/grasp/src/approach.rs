@@ -289,7 +289,10 @@ impl Examine<'_> {
         loop {
             closed = if close { hand.close(&pose, &stop, &s.close) } else { pose.clone() };
             pts = hand.positions(&closed, all.clone());
-            dist = pts.iter().map(|p| object.distance(*p, 0.05)).collect::<Vec<f64>>();
+            // Only compared with the contact threshold and, where negative (exact at any
+            // bound), with the penetration limit: a bound just above the threshold gives the
+            // same answers as any larger one and lets the far-field grid settle most vertices.
+            dist = pts.iter().map(|p| object.distance(*p, CANDIDATE_CONTACT_M + 1e-4)).collect::<Vec<f64>>();
             let deepest = dist.iter().copied().fold(f64::INFINITY, f64::min);
             if deepest >= -s.max_hand_penetration_m || tries == 2 {
                 break;

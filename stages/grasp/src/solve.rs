@@ -363,8 +363,11 @@ impl<'a> Problem<'a> {
         let mut a = Active::default();
         for &v in &self.checked {
             let q = p(v);
-            // Bounded queries: only whether a vertex is within the margin matters here.
-            if object_terms && self.object.distance(q, s.object_margin_m + 0.005) < s.object_margin_m {
+            // Bounded queries: only whether a vertex is within the margin matters here. The
+            // object's bound only has to exceed the margin (a distance beyond the bound reads
+            // as the bound, or exactly where negative); the scene's is part of its answer
+            // (beyond it the occupancy grid decides), so it stays.
+            if object_terms && self.object.distance(q, s.object_margin_m + 1e-4) < s.object_margin_m {
                 a.object.push(v);
             }
             if self.scene.distance(q, s.scene_margin_m + 0.01) < s.scene_margin_m {
@@ -372,7 +375,7 @@ impl<'a> Problem<'a> {
             }
         }
         for &v in self.contacts.iter().filter(|_| object_terms) {
-            if self.object.distance(p(v), s.contact_band_m + 0.005) > s.contact_band_m {
+            if self.object.distance(p(v), s.contact_band_m + 1e-4) > s.contact_band_m {
                 a.contact.push(v);
             }
         }
