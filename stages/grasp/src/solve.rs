@@ -701,15 +701,19 @@ impl Rows {
 pub(crate) fn normal_equations(r: &[f64], j: &[f64], n: usize) -> (Vec<f64>, Vec<f64>) {
     let mut h = vec![0.0; n * n];
     let mut g = vec![0.0; n];
+    // A row's nonzero columns (a vertex's residual depends on the joints above it only: about
+    // a third of the columns). Leaving out the products with a zero entry changes no sum of
+    // a finite Jacobian: such a product is +-0, each sum starts at +0 and so is never -0, and
+    // x + (+-0) = x for every x but -0.
+    let mut nz: Vec<(usize, f64)> = Vec::with_capacity(n);
     for (i, ri) in r.iter().enumerate() {
         let row = &j[i * n..(i + 1) * n];
-        for (a, &ja) in row.iter().enumerate() {
-            if ja == 0.0 {
-                continue;
-            }
+        nz.clear();
+        nz.extend(row.iter().enumerate().filter(|(_, &x)| x != 0.0).map(|(a, &x)| (a, x)));
+        for (k, &(a, ja)) in nz.iter().enumerate() {
             g[a] += ja * ri;
             let ha = &mut h[a * n..a * n + n];
-            for (b, &jb) in row.iter().enumerate().skip(a) {
+            for &(b, jb) in &nz[k..] {
                 ha[b] += ja * jb;
             }
         }
@@ -836,6 +840,44 @@ mod tests {
     /// The four-rows-at-a-time factorisation gives the textbook loop's bits on normal
     /// equations of every size up to the solver's (tails of 0 to 3 rows included), solves the
     /// system, and refuses an indefinite matrix as it does.
+    /// The normal equations from the rows' nonzero entries have the bits of the dense loop
+    /// over every product, on Jacobians with the solver's sparsity (whole zero column blocks,
+    /// scattered zeros, negative zeros and rows of zeros).
+    #[test]
+    fn the_normal_equations_have_the_dense_loop_bits() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(8);
+        for n in [1, 5, 17, NVAR] {
+            let rows = 2 * n + 3;
+            let j: Vec<f64> = (0..rows * n)
+                .map(|e| match (e / n % 5, rng.random_range(0..4)) {
+                    (0, _) => 0.0,
+                    (_, 0) => -0.0,
+                    (_, 1) => 0.0,
+                    _ => rng.random_range(-1.0..1.0),
+                })
+                .collect();
+            let r: Vec<f64> = (0..rows).map(|_| rng.random_range(-1.0..1.0)).collect();
+            let (h, g) = normal_equations(&r, &j, n);
+            let (mut h_ref, mut g_ref) = (vec![0.0f64; n * n], vec![0.0f64; n]);
+            for i in 0..rows {
+                for a in 0..n {
+                    g_ref[a] += j[i * n + a] * r[i];
+                    for b in a..n {
+                        h_ref[a * n + b] += j[i * n + a] * j[i * n + b];
+                    }
+                }
+            }
+            for a in 0..n {
+                for b in 0..a {
+                    h_ref[a * n + b] = h_ref[b * n + a];
+                }
+            }
+            let bits = |v: &[f64]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            assert_eq!(bits(&h), bits(&h_ref), "n = {n}");
+            assert_eq!(bits(&g), bits(&g_ref), "n = {n}");
+        }
+    }
+
     #[test]
     fn the_cholesky_solve_has_the_textbook_bits() {
         let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(5);
