@@ -178,36 +178,52 @@ fn edt_line(f: &[f64], out: &mut [f64], v: &mut [usize], z: &mut [f64]) {
     }
 }
 
-/// Squared distance (voxels) from every voxel centre to the nearest centre where `site` holds.
+/// Squared distance (voxels) from every voxel centre to the nearest centre where `site` holds
+/// (`FAR` where no voxel is a site). Exact: every value is an integer, whatever the order of
+/// the passes' arithmetic.
 fn edt(site: &[bool], dims: [usize; 3]) -> Vec<f64> {
-    let mut g: Vec<f64> = site.iter().map(|&s| if s { 0.0 } else { FAR }).collect();
-    let n = dims.iter().copied().max().unwrap_or(1);
-    let (mut line, mut out, mut v, mut z) = (vec![0.0; n], vec![0.0; n], vec![0usize; n], vec![0.0; n + 1]);
-    let idx = |i: usize, j: usize, k: usize| (k * dims[1] + j) * dims[0] + i;
-    for axis in 0..3 {
-        let len = dims[axis];
-        let (a, b) = match axis {
-            0 => (dims[1], dims[2]),
-            1 => (dims[0], dims[2]),
-            _ => (dims[0], dims[1]),
-        };
-        for x in 0..a {
-            for y in 0..b {
-                let at = |t: usize| match axis {
-                    0 => idx(t, x, y),
-                    1 => idx(x, t, y),
-                    _ => idx(x, y, t),
-                };
-                for t in 0..len {
-                    line[t] = g[at(t)];
-                }
-                edt_line(&line[..len], &mut out[..len], &mut v, &mut z);
-                for t in 0..len {
-                    g[at(t)] = out[t].min(FAR);
-                }
+    let [nx, ny, nz] = dims;
+    let mut g = vec![FAR; site.len()];
+    // Along x, the distance to the nearest site of the line by a scan each way (the lower
+    // envelope of the later passes gives the same squares on a 0 / FAR line, at several
+    // times the cost).
+    for (line, out) in site.chunks_exact(nx.max(1)).zip(g.chunks_exact_mut(nx.max(1))) {
+        let mut last: Option<usize> = None;
+        for (i, (&s, o)) in line.iter().zip(out.iter_mut()).enumerate() {
+            if s {
+                last = Some(i);
+            }
+            if let Some(l) = last {
+                *o = ((i - l) as f64).powi(2);
+            }
+        }
+        let mut next: Option<usize> = None;
+        for (i, (&s, o)) in line.iter().zip(out.iter_mut()).enumerate().rev() {
+            if s {
+                next = Some(i);
+            }
+            if let Some(n) = next {
+                *o = o.min(((n - i) as f64).powi(2));
             }
         }
     }
+    let n = nx.max(ny).max(nz).max(1);
+    let (mut line, mut out, mut v, mut z) = (vec![0.0; n], vec![0.0; n], vec![0usize; n], vec![0.0; n + 1]);
+    // Along y, then z: the lines are taken with x innermost, so that consecutive lines share
+    // their cache lines (x is the contiguous axis).
+    let mut pass = |len: usize, stride: usize, starts: &mut dyn Iterator<Item = usize>| {
+        for base in starts {
+            for t in 0..len {
+                line[t] = g[base + t * stride];
+            }
+            edt_line(&line[..len], &mut out[..len], &mut v, &mut z);
+            for t in 0..len {
+                g[base + t * stride] = out[t].min(FAR);
+            }
+        }
+    };
+    pass(ny, nx, &mut (0..nz).flat_map(|k| (0..nx).map(move |i| k * nx * ny + i)));
+    pass(nz, nx * ny, &mut (0..ny).flat_map(|j| (0..nx).map(move |i| j * nx + i)));
     g
 }
 
@@ -859,7 +875,8 @@ pub fn clear_transition(
 
 #[cfg(test)]
 mod tests {
-    use super::{dot, Band};
+    use super::{dot, edt, Band, FAR};
+    use rand::{Rng, SeedableRng};
 
     /// The row-by-row factorisation (each entry after the one before it in its row).
     fn factor_by_rows(m: &mut Band) -> Option<()> {
@@ -881,6 +898,32 @@ mod tests {
             }
         }
         Some(())
+    }
+
+    /// The distance transform's squares are the brute-force minimum over every site, bit for
+    /// bit (FAR without a site), on grids with lines of one voxel and without any site.
+    #[test]
+    fn the_distance_transform_is_the_brute_force_minimum() {
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(3);
+        for (dims, density) in
+            [([7, 5, 6], 0.05), ([1, 9, 4], 0.2), ([12, 1, 1], 0.1), ([6, 6, 6], 0.0), ([9, 4, 11], 0.6)]
+        {
+            let n = dims[0] * dims[1] * dims[2];
+            let site: Vec<bool> = (0..n).map(|_| rng.random_range(0.0..1.0) < density).collect();
+            let at = |c: usize| [c % dims[0], c / dims[0] % dims[1], c / (dims[0] * dims[1])];
+            let fast = edt(&site, dims);
+            for c in 0..n {
+                let p = at(c);
+                let brute = (0..n)
+                    .filter(|&s| site[s])
+                    .map(|s| {
+                        let q = at(s);
+                        (0..3).map(|k| (p[k] as f64 - q[k] as f64).powi(2)).sum::<f64>()
+                    })
+                    .fold(FAR, f64::min);
+                assert_eq!(fast[c].to_bits(), brute.to_bits(), "{dims:?} voxel {p:?}: {} vs {brute}", fast[c]);
+            }
+        }
     }
 
     /// Column by column gives the row-by-row order's bits, on bands as wide as the pass's
