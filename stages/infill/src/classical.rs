@@ -28,7 +28,7 @@ use glam::{DMat3, DQuat, DVec3};
 use items::Motion;
 use serde::{Deserialize, Serialize};
 
-use crate::legs::{foot_state, joint_world, solve_leg, LEGS};
+use crate::legs::{foot_state_of, joint_world, solve_leg, LEGS};
 use crate::rot::{exp, log, quat_from_aa, slerp, smoothstep};
 
 /// Settings of the classical infill.
@@ -114,6 +114,15 @@ pub struct BodyContext<'a> {
 }
 
 impl BodyContext<'_> {
+    /// The posed sole vertices of the left and right foot at `pose`: the full forward pass's
+    /// values bit for bit, at the cost of the soles alone.
+    fn posed_soles(&self, pose: &[f64], transl: [f64; 3]) -> anyhow::Result<[Vec<DVec3>; 2]> {
+        let both: Vec<usize> = self.soles.iter().flat_map(|s| s.iter().map(|&v| v as usize)).collect();
+        let (mut left, _) = self.model.forward_subset(self.shaped, pose, transl, &both)?;
+        let right = left.split_off(self.soles[0].len());
+        Ok([left, right])
+    }
+
     /// What the body-aware parts rely on: the SMPL-X joint layout and sole vertices.
     fn check(&self) -> anyhow::Result<()> {
         ensure!(
@@ -289,10 +298,10 @@ fn ends(
     s: &ClassicalSettings,
 ) -> anyhow::Result<Ends> {
     let pose = |f: usize| -> Vec<f64> { motion.poses[f].iter().map(|&x| x as f64).collect() };
-    let (verts, _) = body.model.forward(body.shaped, &pose(k), v3(motion.transl[k]).to_array())?;
+    let soles = body.posed_soles(&pose(k), v3(motion.transl[k]).to_array())?;
     let other = other.filter(|&o| o < known.len() && known[o]);
-    let other_verts = match other {
-        Some(o) => Some(body.model.forward(body.shaped, &pose(o), v3(motion.transl[o]).to_array())?.0),
+    let other_soles = match other {
+        Some(o) => Some(body.posed_soles(&pose(o), v3(motion.transl[o]).to_array())?),
         None => None,
     };
     let kin = body.model.kinematics(body.shaped, &pose(k));
@@ -302,9 +311,9 @@ fn ends(
     let mut ankle = [(DVec3::ZERO, DMat3::IDENTITY); 2];
     let mut ankle_step = [DVec3::ZERO; 2];
     for side in 0..2 {
-        let (low, centre) = foot_state(&verts, body.soles[side], body.floor);
-        let speed = match &other_verts {
-            Some(ov) => (foot_state(ov, body.soles[side], body.floor).1 - centre).length() * fps,
+        let (low, centre) = foot_state_of(&soles[side], body.floor);
+        let speed = match &other_soles {
+            Some(os) => (foot_state_of(&os[side], body.floor).1 - centre).length() * fps,
             None => 0.0,
         };
         let sliding = at_start && s.lock_sliding_feet;
@@ -567,11 +576,11 @@ fn floor_guard(
     report: &mut ClassicalReport,
 ) -> anyhow::Result<()> {
     for (k, pose) in poses.iter_mut().enumerate() {
-        let (verts, _) = body.model.forward(body.shaped, pose, transl[k].to_array())?;
+        let soles = body.posed_soles(pose, transl[k].to_array())?;
         let kin = body.model.kinematics(body.shaped, pose);
         let mut lifted = false;
         for side in 0..2 {
-            let (low, _) = foot_state(&verts, body.soles[side], body.floor);
+            let (low, _) = foot_state_of(&soles[side], body.floor);
             if low < -FLOOR_TOLERANCE_M {
                 report.max_floor_depth_m = report.max_floor_depth_m.max(-low);
                 let leg = LEGS[side];

@@ -92,14 +92,22 @@ pub fn solve_leg(
 /// Per foot: the lowest vertex of `verts` (indices into a 3V vertex-major buffer) above the
 /// floor, and the centre of those vertices.
 pub fn foot_state(vertices: &[f64], verts: &[u32], floor: &dyn Fn(f64, f64) -> f64) -> (f64, DVec3) {
+    let points: Vec<DVec3> = verts
+        .iter()
+        .map(|&v| DVec3::new(vertices[3 * v as usize], vertices[3 * v as usize + 1], vertices[3 * v as usize + 2]))
+        .collect();
+    foot_state_of(&points, floor)
+}
+
+/// [`foot_state`] of a foot's posed vertices themselves, in order.
+pub fn foot_state_of(points: &[DVec3], floor: &dyn Fn(f64, f64) -> f64) -> (f64, DVec3) {
     let mut low = f64::INFINITY;
     let mut c = DVec3::ZERO;
-    for &v in verts {
-        let p = DVec3::new(vertices[3 * v as usize], vertices[3 * v as usize + 1], vertices[3 * v as usize + 2]);
+    for p in points {
         low = low.min(p.z - floor(p.x, p.y));
-        c += p;
+        c += *p;
     }
-    (low, c / verts.len().max(1) as f64)
+    (low, c / points.len().max(1) as f64)
 }
 
 #[cfg(test)]
