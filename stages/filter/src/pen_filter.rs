@@ -260,7 +260,6 @@ impl Stage for PenFilter {
         let parts = body_parts(task, &p.model_file)?;
         let feet = [&parts.left_foot, &parts.right_foot];
         let posed = motion.pose(&model)?.1;
-        let src = source.pose(&model)?.1;
         let (n, nv) = (motion.frames(), model.num_vertices());
         let (sy, cy) = pl.yaw.sin_cos();
         let to_object = |v: [f32; 3]| {
@@ -333,18 +332,44 @@ impl Stage for PenFilter {
         let scene_max = m.scene_share.iter().copied().fold(0.0, f64::max);
         let obj_sum: f64 = m.object_share.iter().sum();
         let (foot_below, foot_total) = (m.feet_below, m.feet_total);
-        // The reference: the source clip's own contacts (floor at z = 0 of its frame).
+        // The reference: the source clip's own contacts (floor at z = 0 of its frame), from its
+        // feet alone. With sparse correctives only the feet are posed (the batch's values bit
+        // for bit); dense ones keep the batch's matrix product (whose sums a per-vertex pass
+        // would not repeat bit for bit).
+        anyhow::ensure!(source.frames() > 0, "the source clip has no frames");
+        let foot_ids: Vec<usize> = feet.iter().flat_map(|f| f.iter().map(|&v| v as usize)).collect();
+        let src_feet: Vec<Vec<[f64; 3]>> = if model.pose_dirs_are_sparse() {
+            let betas: Vec<f64> = source.betas.iter().map(|&b| b as f64).collect();
+            let shaped = model.shape(&betas, &[])?;
+            (0..source.frames())
+                .map(|f| -> anyhow::Result<Vec<[f64; 3]>> {
+                    let pose: Vec<f64> = source.poses[f].iter().map(|&x| x as f64).collect();
+                    let t = source.transl[f].map(f64::from);
+                    Ok(model
+                        .forward_subset(&shaped, &pose, t, &foot_ids)?
+                        .0
+                        .into_iter()
+                        .map(|p| p.to_array())
+                        .collect())
+                })
+                .collect::<anyhow::Result<_>>()?
+        } else {
+            let src = source.pose(&model)?.1;
+            (0..source.frames())
+                .map(|f| foot_ids.iter().map(|&v| [0, 1, 2].map(|c| src.vertices[[f, v, c]])).collect())
+                .collect()
+        };
         let mut src_lowest = vec![[0f64; 2]; n];
         let mut src_centre = vec![[[0f64; 3]; 2]; n];
         // Past the end of the source clip (transition, held grasp) the reference keeps the
         // clip's last frame.
         for f in 0..n {
             let f_src = f.min(source.frames().saturating_sub(1));
+            let mut first = 0;
             for (k, foot) in feet.iter().enumerate() {
                 let mut low = f64::INFINITY;
                 let mut c = [0f64; 3];
-                for &v in foot.iter() {
-                    let q = [0, 1, 2].map(|cc| src.vertices[[f_src, v as usize, cc]]);
+                for q in &src_feet[f_src][first..first + foot.len()] {
                     low = low.min(q[2]);
                     for cc in 0..3 {
                         c[cc] += q[cc] / foot.len().max(1) as f64;
@@ -352,6 +377,7 @@ impl Stage for PenFilter {
                 }
                 src_lowest[f][k] = low;
                 src_centre[f][k] = c;
+                first += foot.len();
             }
         }
         let pred = contacts(lowest, centre, motion.fps, p);
