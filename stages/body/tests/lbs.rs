@@ -56,6 +56,37 @@ fn the_subset_pass_has_the_full_pass_bits() {
     }
 }
 
+/// With sparse correctives the subset pass also has the batch's bits (the stages that pose a
+/// clip's subsample frame by frame rely on it); with dense ones the batch's matrix product
+/// sums in another order, so only closeness holds (and those stages keep the batch).
+#[test]
+fn the_subset_pass_has_the_batch_bits_with_sparse_correctives() {
+    for dense in [false, true] {
+        let m = model(600, dense);
+        let shaped = m.shape(&[-0.4, 0.2], &[]).unwrap();
+        let (poses, transl) = random_poses(4, 0.5, 31);
+        let batch = m.forward_batch(&shaped, poses.view(), transl.view()).unwrap();
+        let pick: Vec<usize> = (0..m.num_vertices()).step_by(5).collect();
+        for f in 0..4 {
+            let pose: Vec<f64> = poses.row(f).to_vec();
+            let t = [transl[[f, 0]], transl[[f, 1]], transl[[f, 2]]];
+            let (some, joints) = m.forward_subset(&shaped, &pose, t, &pick).unwrap();
+            for (p, &v) in some.iter().zip(&pick) {
+                let b = [batch.vertices[[f, v, 0]], batch.vertices[[f, v, 1]], batch.vertices[[f, v, 2]]];
+                if dense {
+                    assert!((*p - DVec3::from(b)).length() < 1e-12, "frame {f}, vertex {v}");
+                } else {
+                    assert_eq!(p.to_array().map(f64::to_bits), b.map(f64::to_bits), "frame {f}, vertex {v}");
+                }
+            }
+            for (j, q) in joints.iter().enumerate() {
+                let b = [batch.joints[[f, j, 0]], batch.joints[[f, j, 1]], batch.joints[[f, j, 2]]];
+                assert_eq!(q.to_array().map(f64::to_bits), b.map(f64::to_bits), "frame {f}, joint {j}");
+            }
+        }
+    }
+}
+
 #[test]
 fn zero_pose_and_betas_give_the_template() {
     for dense in [false, true] {
