@@ -287,6 +287,49 @@ impl BodyModel {
         Ok((out, kin.world_pos.iter().map(|p| *p + t).collect()))
     }
 
+    /// [`BodyModel::forward_batch`] for a subset of the vertices: per frame, the posed
+    /// positions of `vertices` in order and every joint, bit for bit the batch's values.
+    /// With sparse correctives only the subset is posed, frame by frame (the same sums as
+    /// the batch's); dense ones run the batch's one matrix product for all frames, whose sums
+    /// a per-vertex pass would not repeat bit for bit, and pick the subset from it.
+    #[allow(clippy::type_complexity)]
+    pub fn forward_batch_subset(
+        &self,
+        shaped: &ShapedBody,
+        poses: ArrayView2<f64>,
+        transl: ArrayView2<f64>,
+        vertices: &[usize],
+    ) -> Result<Vec<(Vec<DVec3>, Vec<DVec3>)>, BodyError> {
+        let n = poses.nrows();
+        if transl.shape() != [n, 3] {
+            return Err(BodyError::Params(format!("transl has shape {:?}, expected {n} x 3", transl.shape())));
+        }
+        if let Some(x) = transl.iter().find(|x| !x.is_finite()) {
+            return Err(BodyError::Params(format!("transl contains {x}")));
+        }
+        if let PoseDirs::Dense(_) = &self.pose_dirs {
+            let nv = self.num_vertices();
+            if let Some(&v) = vertices.iter().find(|&&v| v >= nv) {
+                return Err(BodyError::Params(format!("vertex {v} out of range for {nv} vertices")));
+            }
+            let posed = self.forward_batch(shaped, poses, transl)?;
+            let at = |a: &Array3<f64>, f: usize, i: usize| DVec3::new(a[[f, i, 0]], a[[f, i, 1]], a[[f, i, 2]]);
+            return Ok((0..n)
+                .map(|f| {
+                    let v = vertices.iter().map(|&i| at(&posed.vertices, f, i)).collect();
+                    (v, (0..self.num_joints()).map(|j| at(&posed.joints, f, j)).collect())
+                })
+                .collect());
+        }
+        (0..n)
+            .into_par_iter()
+            .map(|f| {
+                let t = [transl[[f, 0]], transl[[f, 1]], transl[[f, 2]]];
+                self.forward_subset(shaped, &poses.row(f).to_vec(), t, vertices)
+            })
+            .collect()
+    }
+
     /// All frames of a sequence with one shape: `poses` N x 3J (full pose), `transl` N x 3.
     /// Frames run in parallel on the current rayon pool.
     pub fn forward_batch(

@@ -56,9 +56,9 @@ fn the_subset_pass_has_the_full_pass_bits() {
     }
 }
 
-/// With sparse correctives the subset pass also has the batch's bits (the stages that pose a
-/// clip's subsample frame by frame rely on it); with dense ones the batch's matrix product
-/// sums in another order, so only closeness holds (and those stages keep the batch).
+/// With sparse correctives the subset pass also has the batch's bits; with dense ones the
+/// batch's matrix product sums in another order, so only closeness holds. The batch subset
+/// pass (which the stages that pose a clip's subsample use) has the batch's bits with both.
 #[test]
 fn the_subset_pass_has_the_batch_bits_with_sparse_correctives() {
     for dense in [false, true] {
@@ -84,6 +84,22 @@ fn the_subset_pass_has_the_batch_bits_with_sparse_correctives() {
                 assert_eq!(q.to_array().map(f64::to_bits), b.map(f64::to_bits), "frame {f}, joint {j}");
             }
         }
+        let subset = m.forward_batch_subset(&shaped, poses.view(), transl.view(), &pick).unwrap();
+        assert_eq!(subset.len(), 4);
+        for (f, (verts, joints)) in subset.iter().enumerate() {
+            for (p, &v) in verts.iter().zip(&pick) {
+                let b = [batch.vertices[[f, v, 0]], batch.vertices[[f, v, 1]], batch.vertices[[f, v, 2]]];
+                assert_eq!(p.to_array().map(f64::to_bits), b.map(f64::to_bits), "dense {dense}, frame {f}, vertex {v}");
+            }
+            for (j, q) in joints.iter().enumerate() {
+                let b = [batch.joints[[f, j, 0]], batch.joints[[f, j, 1]], batch.joints[[f, j, 2]]];
+                assert_eq!(q.to_array().map(f64::to_bits), b.map(f64::to_bits), "dense {dense}, frame {f}, joint {j}");
+            }
+        }
+        let mut bad = transl.clone();
+        bad[[1, 2]] = f64::NAN;
+        assert!(m.forward_batch_subset(&shaped, poses.view(), bad.view(), &pick).is_err());
+        assert!(m.forward_batch_subset(&shaped, poses.view(), transl.view(), &[m.num_vertices()]).is_err());
     }
 }
 

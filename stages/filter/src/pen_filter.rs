@@ -333,32 +333,11 @@ impl Stage for PenFilter {
         let obj_sum: f64 = m.object_share.iter().sum();
         let (foot_below, foot_total) = (m.feet_below, m.feet_total);
         // The reference: the source clip's own contacts (floor at z = 0 of its frame), from its
-        // feet alone. With sparse correctives only the feet are posed (the batch's values bit
-        // for bit); dense ones keep the batch's matrix product (whose sums a per-vertex pass
-        // would not repeat bit for bit).
+        // feet alone (only they are posed: the full pass's bits).
         anyhow::ensure!(source.frames() > 0, "the source clip has no frames");
         let foot_ids: Vec<usize> = feet.iter().flat_map(|f| f.iter().map(|&v| v as usize)).collect();
-        let src_feet: Vec<Vec<[f64; 3]>> = if model.pose_dirs_are_sparse() {
-            let betas: Vec<f64> = source.betas.iter().map(|&b| b as f64).collect();
-            let shaped = model.shape(&betas, &[])?;
-            (0..source.frames())
-                .map(|f| -> anyhow::Result<Vec<[f64; 3]>> {
-                    let pose: Vec<f64> = source.poses[f].iter().map(|&x| x as f64).collect();
-                    let t = source.transl[f].map(f64::from);
-                    Ok(model
-                        .forward_subset(&shaped, &pose, t, &foot_ids)?
-                        .0
-                        .into_iter()
-                        .map(|p| p.to_array())
-                        .collect())
-                })
-                .collect::<anyhow::Result<_>>()?
-        } else {
-            let src = source.pose(&model)?.1;
-            (0..source.frames())
-                .map(|f| foot_ids.iter().map(|&v| [0, 1, 2].map(|c| src.vertices[[f, v, c]])).collect())
-                .collect()
-        };
+        let src_feet: Vec<Vec<glam::DVec3>> =
+            source.pose_subset(&model, &foot_ids)?.1.into_iter().map(|(v, _)| v).collect();
         let mut src_lowest = vec![[0f64; 2]; n];
         let mut src_centre = vec![[[0f64; 3]; 2]; n];
         // Past the end of the source clip (transition, held grasp) the reference keeps the

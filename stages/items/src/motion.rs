@@ -74,13 +74,36 @@ impl Motion {
 
     /// The body's vertices and joints in every frame (and the shaped body, for its pelvis).
     pub fn pose(&self, model: &body::BodyModel) -> anyhow::Result<(body::ShapedBody, body::PosedBatch)> {
+        let (shaped, poses, transl) = self.batch_inputs(model)?;
+        let posed = model.forward_batch(&shaped, poses.view(), transl.view())?;
+        Ok((shaped, posed))
+    }
+
+    /// [`Motion::pose`] for a subset of the vertices (`BodyModel::forward_batch_subset`): per
+    /// frame, the positions of `vertices` in order and every joint, the full pass's bits.
+    #[allow(clippy::type_complexity)]
+    pub fn pose_subset(
+        &self,
+        model: &body::BodyModel,
+        vertices: &[usize],
+    ) -> anyhow::Result<(body::ShapedBody, Vec<(Vec<glam::DVec3>, Vec<glam::DVec3>)>)> {
+        let (shaped, poses, transl) = self.batch_inputs(model)?;
+        let posed = model.forward_batch_subset(&shaped, poses.view(), transl.view(), vertices)?;
+        Ok((shaped, posed))
+    }
+
+    /// The shaped body and the frames' full poses and translations, as the batch passes take them.
+    #[allow(clippy::type_complexity)]
+    fn batch_inputs(
+        &self,
+        model: &body::BodyModel,
+    ) -> anyhow::Result<(body::ShapedBody, ndarray::Array2<f64>, ndarray::Array2<f64>)> {
         let betas: Vec<f64> = self.betas.iter().map(|&b| b as f64).collect();
         let shaped = model.shape(&betas, &[])?;
         let n = self.frames();
         let poses = ndarray::Array2::from_shape_fn((n, 165), |(i, k)| self.poses[i][k] as f64);
         let transl = ndarray::Array2::from_shape_fn((n, 3), |(i, k)| self.transl[i][k] as f64);
-        let posed = model.forward_batch(&shaped, poses.view(), transl.view())?;
-        Ok((shaped, posed))
+        Ok((shaped, poses, transl))
     }
 
     pub fn to_parquet(&self) -> anyhow::Result<Vec<u8>> {

@@ -120,35 +120,16 @@ impl Stage for WalkAlign {
         let step = (nv / p.body_samples.max(1)).max(1);
         let samples: Vec<usize> = (0..nv).step_by(step).collect();
         let mut geo = ClipGeometry { joints: Vec::with_capacity(n), body: Vec::with_capacity(n) };
-        let f32s = |p: glam::DVec3| [p.x as f32, p.y as f32, p.z as f32];
-        let betas: Vec<f64> = clip.betas.iter().map(|&b| b as f64).collect();
-        let shaped = model.shape(&betas, &[])?;
-        if model.pose_dirs_are_sparse() {
-            // Only the subsample is posed: the batch's values bit for bit (its sparse
-            // correctives are the same sums), at a few per cent of its cost.
-            for f in 0..n {
-                let pose: Vec<f64> = clip.poses[f].iter().map(|&x| x as f64).collect();
-                let transl = clip.transl[f].map(f64::from);
-                let (verts, joints_world) = model.forward_subset(&shaped, &pose, transl, &samples)?;
-                let mut j = [[0f32; 3]; joints::BODY];
-                for (jj, w) in j.iter_mut().zip(&joints_world) {
-                    *jj = f32s(*w);
-                }
-                geo.joints.push(j);
-                geo.body.push(verts.into_iter().map(f32s).collect());
+        let f32s = |p: &glam::DVec3| [p.x as f32, p.y as f32, p.z as f32];
+        // Only the subsample is posed (the full pass's bits).
+        let (shaped, posed) = clip.pose_subset(&model, &samples)?;
+        for (verts, joints_world) in &posed {
+            let mut j = [[0f32; 3]; joints::BODY];
+            for (jj, w) in j.iter_mut().zip(joints_world) {
+                *jj = f32s(w);
             }
-        } else {
-            // Dense correctives: the batch's one matrix product for all frames (whose sums a
-            // per-vertex pass would not repeat bit for bit).
-            let (_, posed) = clip.pose(&model)?;
-            for f in 0..n {
-                let mut j = [[0f32; 3]; joints::BODY];
-                for (k, jj) in j.iter_mut().enumerate() {
-                    *jj = [0, 1, 2].map(|c| posed.joints[[f, k, c]] as f32);
-                }
-                geo.joints.push(j);
-                geo.body.push(samples.iter().map(|&v| [0, 1, 2].map(|c| posed.vertices[[f, v, c]] as f32)).collect());
-            }
+            geo.joints.push(j);
+            geo.body.push(verts.iter().map(f32s).collect());
         }
         let occupied = |q: [f32; 3]| ps.occupied(q);
         let view = SceneView { floor: &ps.floor, walls, occupied: &occupied };
