@@ -1,9 +1,10 @@
 //! The transition's clearance pass (run after the interpolation of either backend): the arms
 //! and the grasping hand's fingers of every unknown transition frame are bent, by an offset
 //! that is smooth over the frames, so that arms and hands keep out of the scene's occupying
-//! geometry and out of the object until the grasp closes. The root, the spine, the head and
-//! the legs are not touched, so the feet stay exactly where the foot locking put them (no new
-//! skate, no change at the floor).
+//! geometry and out of the object until the grasp closes; where the legs pass through the
+//! scene, the hips, knees, ankles and feet are bent too, about feet held where the foot locking
+//! put them (no new skate, no change at the floor). The root, the spine and the head are not
+//! touched.
 //!
 //! Why a pass after the interpolation: the eased joint slerps know nothing of the furniture.
 //! On the demo world the transitions the filter rejected were, frame by frame, a reaching hand
@@ -13,13 +14,19 @@
 //!
 //! Variables: per unknown frame f of the transition, an additive axis-angle offset δ_f of the
 //! eight arm joints (collars, shoulders, elbows, wrists) and, when the grasping hand is known,
-//! its fifteen finger joints. Known frames (the last walk frame, a pre-grasp waypoint, the held
-//! grasp) keep δ = 0. Residuals, minimised by Levenberg–Marquardt on the body model's analytic
+//! its fifteen finger joints; and, in a transition that puts sampled leg vertices in occupied
+//! voxels as interpolated, in a second problem of the same form, of the eight leg joints
+//! (hips, knees, ankles, feet), whose residuals are the leg vertices' scene term and the sole
+//! samples' displacement from their interpolated positions (`clear_lock_weight`). With the
+//! root and the spine fixed, no arm vertex depends on a leg joint and no leg vertex on an arm
+//! joint: the two problems share no variable and no residual, so solving them apart is exact.
+//! Known frames (the last walk frame, a pre-grasp waypoint, the held grasp) keep δ = 0. Residuals, minimised by Levenberg–Marquardt on the body model's analytic
 //! vertex Jacobians, with a banded Cholesky factorisation (the smoothness couples a frame only
 //! with its two neighbours on each side):
-//! - scene: each sampled arm or hand vertex whose signed distance d to the occupying scene
-//!   geometry is below `clear_scene_margin_m`: `clear_scene_weight · (margin − d)`;
-//! - object: the same against the placed object and `clear_object_margin_m`;
+//! - scene: each sampled arm, hand (or leg) vertex whose signed distance d to the occupying
+//!   scene geometry is below `clear_scene_margin_m`: `clear_scene_weight · (margin − d)`;
+//! - object: the same against the placed object and `clear_object_margin_m` (arms and hand);
+//! - feet (legs): each sole sample's displacement, `clear_lock_weight · (p − p_interpolated)`;
 //! - smoothness: `clear_smooth_weight · (δ_{f−1} − 2 δ_f + δ_{f+1})` over the whole transition
 //!   and one frame on either side, so the offset starts and ends at rest (no new jerk at the
 //!   joins);
@@ -28,8 +35,10 @@
 //! The result is kept only when it lowers the transition's score, the largest of its worst
 //! frame's body share in occupied voxels over `clear_scene_pct`, its worst frame's grasping
 //! hand share inside the object over `clear_hand_pct` and its deepest body vertex inside the
-//! object over `clear_depth_cm` (the filter's measures and default thresholds), and does not
-//! raise any of the three: the pass never makes a sequence worse by the filter's measures.
+//! object over `clear_depth_cm` (the filter's measures and default thresholds), and raises
+//! none of the three past its threshold (nor further past it, where it was already beyond):
+//! the pass never makes a measure fail the filter that passed it, nor fail it by more
+//! ([`ClearMeasures::keeps_over`]).
 
 use std::ops::Range;
 
@@ -63,6 +72,13 @@ pub struct ClearSettings {
     pub clear_prior_weight: f64,
     /// Every `clear_vertex_stride`-th arm and hand vertex is sampled.
     pub clear_vertex_stride: usize,
+    /// Whether the legs (hips, knees, ankles, feet) join the pass in a transition that puts
+    /// sampled leg vertices in occupied voxels before it. The feet are held where the foot
+    /// locking put them (see `clear_lock_weight`), so the legs bend about them.
+    pub clear_legs: bool,
+    /// With the legs in the pass: weight of the sole samples' displacement from their
+    /// interpolated positions, m (high: the feet stay, no new skate and no floor contact moves).
+    pub clear_lock_weight: f64,
     /// Normalisers of the keep rule (the filter's default thresholds): scene share %, hand
     /// share %, depth cm.
     pub clear_scene_pct: f64,
@@ -83,6 +99,8 @@ impl Default for ClearSettings {
             clear_smooth_weight: 0.3,
             clear_prior_weight: 0.02,
             clear_vertex_stride: 5,
+            clear_legs: true,
+            clear_lock_weight: 10.0,
             clear_scene_pct: 2.0,
             clear_hand_pct: 2.0,
             clear_depth_cm: 0.5,
@@ -94,7 +112,13 @@ impl ClearSettings {
     pub fn check(&self) -> anyhow::Result<()> {
         ensure!(self.clear_vertex_stride >= 1, "clear_vertex_stride must be at least 1");
         ensure!(self.clear_min_score >= 0.0, "clear_min_score must not be negative");
-        let w = [self.clear_scene_weight, self.clear_object_weight, self.clear_smooth_weight, self.clear_prior_weight];
+        let w = [
+            self.clear_scene_weight,
+            self.clear_object_weight,
+            self.clear_smooth_weight,
+            self.clear_prior_weight,
+            self.clear_lock_weight,
+        ];
         ensure!(
             w.iter().all(|x| x.is_finite() && *x >= 0.0),
             "the clear_*_weight params must be finite and not negative"
@@ -107,6 +131,7 @@ impl ClearSettings {
             self.clear_scene_margin_m >= 0.0 && self.clear_object_margin_m >= 0.0,
             "the clear_*_margin_m params must not be negative"
         );
+
         ensure!(
             self.clear_scene_pct > 0.0 && self.clear_hand_pct > 0.0 && self.clear_depth_cm > 0.0,
             "clear_scene_pct, clear_hand_pct and clear_depth_cm must be positive"
@@ -383,6 +408,8 @@ pub struct ClearBody<'a> {
     pub hand: Option<(&'a [u32], Side)>,
     /// Both hands' vertices, for the hand share when the side is unknown.
     pub hands: [&'a [u32]; 2],
+    /// The left and right sole vertices (held where they are when the legs move).
+    pub soles: [&'a [u32]; 2],
 }
 
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -407,6 +434,21 @@ impl ClearMeasures {
         (self.scene_max_pct / s.clear_scene_pct)
             .max(self.hand_max_pct / s.clear_hand_pct)
             .max(self.depth_max_cm / s.clear_depth_cm)
+    }
+
+    /// The keep rule: these measures (after the pass) replace `before` when they lower the
+    /// score and no measure rises past its threshold, or further past it when it was already
+    /// beyond. A measure may rise within its threshold: bending an arm out of a table top
+    /// brings the hand nearer the object it reaches for, and refusing any rise at all threw
+    /// away transitions cleared from a third of the body in the scene to none because the
+    /// hand's share in the object went from 0 to 1 % (threshold 2 %).
+    pub fn keeps_over(&self, before: &ClearMeasures, s: &ClearSettings) -> bool {
+        let pairs = [
+            (self.scene_max_pct, before.scene_max_pct, s.clear_scene_pct),
+            (self.hand_max_pct, before.hand_max_pct, s.clear_hand_pct),
+            (self.depth_max_cm, before.depth_max_cm, s.clear_depth_cm),
+        ];
+        self.score(s) < before.score(s) && pairs.iter().all(|&(a, b, limit)| a <= b.max(limit) + 1e-9)
     }
 }
 
@@ -435,7 +477,10 @@ const ARM_JOINTS: [&str; 8] = [
     "right_wrist",
 ];
 
-/// The joints the pass moves: the arms, then the grasping hand's fingers.
+/// Hips, knees, ankles and feet (SMPL-X joints 1, 2, 4, 5, 7, 8, 10, 11).
+const LEG_JOINTS: [usize; 8] = [1, 2, 4, 5, 7, 8, 10, 11];
+
+/// The joints the arms' problem moves: the arms, then the grasping hand's fingers.
 fn moved_joints(side: Option<Side>) -> Vec<usize> {
     let mut js: Vec<usize> = ARM_JOINTS.iter().map(|n| joint_index(n).expect("SMPL-X joint name")).collect();
     let first = match side {
@@ -447,6 +492,19 @@ fn moved_joints(side: Option<Side>) -> Vec<usize> {
         js.extend(f..f + 15);
     }
     js
+}
+
+/// The leg vertices the scene term samples: vertices whose largest skinning weight is a leg
+/// joint, but the soles (sampled apart: they hold the feet), every `stride`-th.
+fn leg_vertices(model: &BodyModel, soles: [&[u32]; 2], stride: usize) -> Vec<usize> {
+    model
+        .dominant_joints()
+        .iter()
+        .enumerate()
+        .filter(|(v, j)| LEG_JOINTS.contains(j) && !soles.iter().any(|s| s.contains(&(*v as u32))))
+        .map(|(v, _)| v)
+        .step_by(stride.max(1))
+        .collect()
 }
 
 /// The arm and hand vertices the residuals sample: vertices whose largest skinning weight is a
@@ -554,8 +612,13 @@ impl Band {
     }
 }
 
-/// The sampled points of one frame with a nonzero data term: (sample index, terms).
-type FrameTerms = Vec<(usize, [(f64, DVec3); 2])>;
+/// Data terms of one sampled point, each (residual, its gradient in the point): the scene and
+/// the object, or for a sole sample its displacement (x, y, z) from where it was interpolated.
+const TERMS: usize = 5;
+type Terms = [(f64, DVec3); TERMS];
+
+/// The sampled points of one frame with a data term: (sample index, terms).
+type FrameTerms = Vec<(usize, Terms)>;
 
 struct Problem<'a> {
     body: &'a ClearBody<'a>,
@@ -568,6 +631,11 @@ struct Problem<'a> {
     chain: Vec<Option<usize>>,
     joints: Vec<usize>,
     samples: Vec<usize>,
+    /// Per sample: whether it is a sole sample (held where it was interpolated).
+    sole: Vec<bool>,
+    /// Per variable frame: the samples' positions as interpolated (the soles' targets; empty
+    /// without the legs).
+    rest: Vec<Vec<DVec3>>,
     poses: Vec<[f64; 165]>,
     transl: Vec<[f64; 3]>,
 }
@@ -586,9 +654,17 @@ impl Problem<'_> {
         }
         p
     }
-    /// Data residuals of one sampled point: (residual, gradient of the distance, weight).
-    fn point_terms(&self, p: DVec3) -> [(f64, DVec3); 2] {
-        let mut out = [(0.0, DVec3::ZERO); 2];
+    /// Data terms of sample `i` of variable frame `k` at `p` (see [`Terms`]).
+    fn point_terms(&self, k: usize, i: usize, p: DVec3) -> Terms {
+        let mut out = [(0.0, DVec3::ZERO); TERMS];
+        if self.sole[i] {
+            // A held foot: the scene may not push it (that would be skate).
+            let (w, d) = (self.s.clear_lock_weight, p - self.rest[k][i]);
+            out[2] = (w * d.x, DVec3::new(w, 0.0, 0.0));
+            out[3] = (w * d.y, DVec3::new(0.0, w, 0.0));
+            out[4] = (w * d.z, DVec3::new(0.0, 0.0, w));
+            return out;
+        }
         if let Some((d, g)) = self.geo.scene(p) {
             if d < self.s.clear_scene_margin_m {
                 out[0] =
@@ -630,11 +706,12 @@ impl Problem<'_> {
             let pts = self.points(k, delta)?;
             let mut active = Vec::new();
             for (i, p) in pts.iter().enumerate() {
-                let terms = self.point_terms(*p);
+                let terms = self.point_terms(k, i, *p);
                 for (r, _) in terms {
                     c += r * r;
                 }
-                if terms.iter().any(|(r, _)| *r != 0.0) {
+                // A sole's terms count at a zero residual too: they hold the foot.
+                if terms.iter().any(|(r, g)| *r != 0.0 || *g != DVec3::ZERO) {
                     active.push((i, terms));
                 }
             }
@@ -663,7 +740,7 @@ impl Problem<'_> {
             let mut row = vec![0.0; b];
             for (a, (_, terms)) in active.iter().enumerate() {
                 for (r, grad) in terms {
-                    if *r == 0.0 {
+                    if *r == 0.0 && *grad == DVec3::ZERO {
                         continue;
                     }
                     // d r / d delta = grad_r^T d p / d delta (grad_r already carries -w grad_d).
@@ -717,6 +794,53 @@ impl Problem<'_> {
         }
         Ok((h, g))
     }
+}
+
+/// Levenberg–Marquardt over one problem's offsets from zero: (offsets, steps that lowered the
+/// cost, cost before, cost after).
+fn solve(problem: &Problem) -> anyhow::Result<(Vec<f64>, usize, f64, f64)> {
+    let s = problem.s;
+    let n = problem.block() * problem.vars.len();
+    let mut delta = vec![0.0; n];
+    let (mut cost, mut terms) = problem.cost(&delta)?;
+    let cost_before = cost;
+    let mut steps = 0usize;
+    let mut lambda = 1e-3;
+    for _ in 0..s.clear_iterations {
+        if cost <= 1e-12 {
+            break;
+        }
+        let (h, g) = problem.normal(&delta, &terms)?;
+        let mut improved = false;
+        for _ in 0..6 {
+            let mut damped = Band { n: h.n, bw: h.bw, a: h.a.clone() };
+            for i in 0..n {
+                let d = damped.get(i, i);
+                *damped.at(i, i) = d + lambda * d.max(1e-6);
+            }
+            let rhs: Vec<f64> = g.iter().map(|x| -x).collect();
+            let Some(step) = damped.solve(&rhs) else {
+                lambda *= 10.0;
+                continue;
+            };
+            let trial: Vec<f64> = delta.iter().zip(&step).map(|(a, b)| a + b).collect();
+            let (c, at) = problem.cost(&trial)?;
+            if c < cost {
+                delta = trial;
+                cost = c;
+                terms = at;
+                lambda = (lambda / 3.0).max(1e-7);
+                improved = true;
+                break;
+            }
+            lambda *= 10.0;
+        }
+        if !improved {
+            break;
+        }
+        steps += 1;
+    }
+    Ok((delta, steps, cost_before, cost))
 }
 
 /// The filter's measures over `frames` of `motion`.
@@ -799,72 +923,88 @@ pub fn clear_transition(
             slot += 1;
         }
     }
-    let problem = Problem {
+    let poses: Vec<[f64; 165]> = vars.iter().map(|&f| std::array::from_fn(|i| motion.poses[f][i] as f64)).collect();
+    let transl: Vec<[f64; 3]> = vars.iter().map(|&f| motion.transl[f].map(f64::from)).collect();
+    let arm_samples = sampled_vertices(body.model, s.clear_vertex_stride);
+    let arms = Problem {
         body,
         geo,
         s,
         joints: moved_joints(body.hand.map(|(_, side)| side)),
-        samples: sampled_vertices(body.model, s.clear_vertex_stride),
-        poses: vars.iter().map(|&f| std::array::from_fn(|i| motion.poses[f][i] as f64)).collect(),
-        transl: vars.iter().map(|&f| motion.transl[f].map(f64::from)).collect(),
-        vars,
-        chain,
+        sole: vec![false; arm_samples.len()],
+        samples: arm_samples,
+        rest: Vec::new(),
+        poses: poses.clone(),
+        transl: transl.clone(),
+        vars: vars.clone(),
+        chain: chain.clone(),
     };
-    let n = problem.block() * problem.vars.len();
-    let mut delta = vec![0.0; n];
-    let (mut cost, mut terms) = problem.cost(&delta)?;
-    report.cost_before = cost;
-    let mut lambda = 1e-3;
-    for _ in 0..s.clear_iterations {
-        if cost <= 1e-12 {
-            break;
-        }
-        let (h, g) = problem.normal(&delta, &terms)?;
-        let mut improved = false;
-        for _ in 0..6 {
-            let mut damped = Band { n: h.n, bw: h.bw, a: h.a.clone() };
-            for i in 0..n {
-                let d = damped.get(i, i);
-                *damped.at(i, i) = d + lambda * d.max(1e-6);
-            }
-            let rhs: Vec<f64> = g.iter().map(|x| -x).collect();
-            let Some(step) = damped.solve(&rhs) else {
-                lambda *= 10.0;
-                continue;
-            };
-            let trial: Vec<f64> = delta.iter().zip(&step).map(|(a, b)| a + b).collect();
-            let (c, at) = problem.cost(&trial)?;
-            if c < cost {
-                delta = trial;
-                cost = c;
-                terms = at;
-                lambda = (lambda / 3.0).max(1e-7);
-                improved = true;
+    // The legs join when any of their samples is in an occupied voxel as interpolated, as a
+    // problem of their own: with the root and the spine fixed, no arm vertex depends on a leg
+    // joint nor a leg vertex on an arm joint, so the two sets of offsets do not interact and
+    // solving them apart is exact (and a band of 24 offsets a frame beside the arms' 69 costs
+    // far less than one of 93).
+    let stride = s.clear_vertex_stride.max(1);
+    let leg_samples: Vec<usize> = leg_vertices(body.model, body.soles, stride);
+    let mut with_legs = false;
+    if s.clear_legs && !leg_samples.is_empty() {
+        for k in 0..vars.len() {
+            let pts = body.model.forward_vertices(body.shaped, &poses[k], transl[k], &leg_samples)?;
+            if pts.iter().any(|&p| geo.occupied(p)) {
+                with_legs = true;
                 break;
             }
-            lambda *= 10.0;
         }
-        if !improved {
-            break;
-        }
-        report.steps += 1;
     }
-    report.cost_after = cost;
+    let mut problems = vec![arms];
+    if with_legs {
+        let mut samples = leg_samples;
+        let mut sole = vec![false; samples.len()];
+        for v in body.soles.iter().flat_map(|f| f.iter().step_by(stride)) {
+            samples.push(*v as usize);
+            sole.push(true);
+        }
+        let mut legs = Problem {
+            body,
+            geo,
+            s,
+            joints: LEG_JOINTS.to_vec(),
+            samples,
+            sole,
+            rest: Vec::new(),
+            poses,
+            transl,
+            vars,
+            chain,
+        };
+        let zero = vec![0.0; legs.block() * legs.vars.len()];
+        legs.rest = (0..legs.vars.len()).map(|k| legs.points(k, &zero)).collect::<anyhow::Result<_>>()?;
+        problems.push(legs);
+    }
+    let mut out = motion.clone();
+    for problem in &problems {
+        let (delta, steps, cost_before, cost_after) = solve(problem)?;
+        report.steps += steps;
+        report.cost_before += cost_before;
+        report.cost_after += cost_after;
+        if steps == 0 {
+            continue;
+        }
+        // The problems move disjoint joints: each writes its own.
+        let b = problem.block();
+        for (k, &f) in problem.vars.iter().enumerate() {
+            for (i, &j) in problem.joints.iter().enumerate() {
+                for c in 0..3 {
+                    out.poses[f][3 * j + c] = (problem.poses[k][3 * j + c] + delta[k * b + 3 * i + c]) as f32;
+                }
+            }
+        }
+    }
     if report.steps == 0 {
         return Ok((motion.clone(), report));
     }
-    let mut out = motion.clone();
-    for (k, &f) in problem.vars.iter().enumerate() {
-        let pose = problem.pose_of(k, &delta);
-        for (dst, src) in out.poses[f].iter_mut().zip(pose.iter()) {
-            *dst = *src as f32;
-        }
-    }
     let after = measure(&out, transition, body, geo)?;
-    let no_worse = after.scene_max_pct <= before.scene_max_pct + 1e-9
-        && after.hand_max_pct <= before.hand_max_pct + 1e-9
-        && after.depth_max_cm <= before.depth_max_cm + 1e-9;
-    if no_worse && after.score(s) < before.score(s) {
+    if after.keeps_over(&before, s) {
         report.after = after;
         report.kept = true;
         Ok((out, report))
@@ -875,7 +1015,7 @@ pub fn clear_transition(
 
 #[cfg(test)]
 mod tests {
-    use super::{dot, edt, Band, FAR};
+    use super::{dot, edt, Band, ClearMeasures, ClearSettings, FAR};
     use rand::{Rng, SeedableRng};
 
     /// The row-by-row factorisation (each entry after the one before it in its row).
@@ -898,6 +1038,27 @@ mod tests {
             }
         }
         Some(())
+    }
+
+    /// The keep rule: a lower score, and no measure raised past its threshold (scene 2 %, hand
+    /// 2 %, depth 0.5 cm by default), nor further past it where it was already beyond.
+    #[test]
+    fn the_keep_rule_allows_rises_within_the_thresholds_only() {
+        let s = ClearSettings::default();
+        let m = |scene, hand, depth| ClearMeasures { scene_max_pct: scene, hand_max_pct: hand, depth_max_cm: depth };
+        // A third of the body in the table top cleared, the hand nearer the object: kept.
+        assert!(m(0.6, 0.8, 0.3).keeps_over(&m(30.2, 0.0, 0.0), &s));
+        // ...but not when the hand goes past its threshold, or the depth past its own.
+        assert!(!m(0.6, 2.1, 0.3).keeps_over(&m(30.2, 0.0, 0.0), &s));
+        assert!(!m(0.6, 0.8, 0.86).keeps_over(&m(30.2, 0.0, 0.0), &s));
+        // A measure already beyond its threshold may fall, not rise.
+        assert!(m(1.0, 2.5, 0.0).keeps_over(&m(30.2, 3.0, 0.0), &s));
+        assert!(!m(1.0, 3.1, 0.0).keeps_over(&m(30.2, 3.0, 0.0), &s));
+        // No lower score, nothing kept, even with every measure within its threshold.
+        assert!(!m(1.0, 0.5, 0.1).keeps_over(&m(1.0, 0.5, 0.1), &s));
+        assert!(!m(1.5, 0.1, 0.1).keeps_over(&m(1.2, 0.5, 0.1), &s));
+        // The score is the largest measure over its threshold: lowered from 2.0 to 1.5 here.
+        assert!(m(3.0, 0.1, 0.1).keeps_over(&m(4.0, 0.1, 0.1), &s));
     }
 
     /// The distance transform's squares are the brute-force minimum over every site, bit for

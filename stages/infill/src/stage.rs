@@ -161,9 +161,9 @@ fn own_metrics() -> Vec<Metric> {
             "clear_kept",
             MetricType::Bool,
             "",
-            "whether the clearance pass's transition was kept (it lowered the worst frame's score and raised no measure)",
+            "whether the clearance pass's transition was kept (it lowered the worst frame's score and raised no measure past its threshold)",
         ),
-        Metric::new("clear_steps", MetricType::I64, "", "clearance pass: Levenberg-Marquardt steps that lowered its cost"),
+        Metric::new("clear_steps", MetricType::I64, "", "clearance pass: Levenberg-Marquardt steps that lowered its cost (the arms' and, where the legs joined, the legs' problem together)"),
         Metric::new(
             "clear_scene_before_pct",
             MetricType::F64,
@@ -288,7 +288,7 @@ impl Stage for Infill {
         metrics.extend(self.passed.iter().cloned());
         StageInfo {
             kind: "infill",
-            code_version: "8",
+            code_version: "9",
             shape: Shape::Map,
             description: "walk, infilled transition to the grasp pose (classical: Hermite root, eased slerps, foot locking; or diffusion inpainting with an ONNX denoiser), grasp held",
             inputs: vec![
@@ -428,6 +428,7 @@ impl Stage for Infill {
                 shaped: &shaped,
                 hand,
                 hands: [parts.left_hand.as_slice(), parts.right_hand.as_slice()],
+                soles,
             };
             // The occupancy grid's signed distance over a window about the object: 1.3 m each
             // way in x and y (farther than an arm reaches from a walk that ended in reach), all

@@ -51,6 +51,7 @@ fn run_with_box(w: &World, c: DVec3, s: &ClearSettings) -> (Motion, infill::clea
         shaped: &shaped,
         hand: Some((&w.parts.right_hand, Side::Right)),
         hands: [&w.parts.left_hand, &w.parts.right_hand],
+        soles: [&w.parts.left_sole, &w.parts.right_sole],
     };
     let n = w.walk_frames;
     clear_transition(&w.motion, &w.known, n..n + 30, &body, &geo, s).unwrap()
@@ -94,19 +95,69 @@ fn an_obstacle_in_the_reaching_hands_path_is_avoided_smoothly_with_the_legs_unto
     assert!(worst_after < worst_before + 0.15, "largest per-frame joint change {worst_before} -> {worst_after} rad");
 }
 
+/// Largest distance between the sole vertices of `a` and `b` over the frames.
+fn sole_shift(w: &World, a: &Motion, b: &Motion) -> f64 {
+    let shaped = w.model.shape(&[], &[]).unwrap();
+    let soles: Vec<usize> = w.parts.left_sole.iter().chain(&w.parts.right_sole).map(|&v| v as usize).collect();
+    let mut worst = 0.0f64;
+    for f in 0..a.frames() {
+        let pose = |m: &Motion| -> [f64; 165] { std::array::from_fn(|i| m.poses[f][i] as f64) };
+        let t = a.transl[f].map(f64::from);
+        let pa = w.model.forward_vertices(&shaped, &pose(a), t, &soles).unwrap();
+        let pb = w.model.forward_vertices(&shaped, &pose(b), t, &soles).unwrap();
+        worst = pa.iter().zip(&pb).map(|(p, q)| p.distance(*q)).fold(worst, f64::max);
+    }
+    worst
+}
+
 #[test]
-fn an_obstacle_only_the_legs_pass_through_is_left_as_it_is() {
+fn an_obstacle_the_legs_pass_through_is_avoided_by_the_legs_about_held_feet() {
     let w = world();
     let n = w.walk_frames;
     // Around a vertex of the left knee (joint 4) early in the transition: no arm joint moves it.
     let dom = w.model.dominant_joints();
     let v = (0..w.model.num_vertices()).find(|&v| dom[v] == 4).unwrap();
-    let at = vertex(&w, n + 2, v);
-    let (out, report) = run_with_box(&w, at, &ClearSettings::default());
+    // In front of the knee, off the line from the hip to the ankle: with the root fixed and
+    // the feet held, a leg can swing its knee about that line (a box around the whole knee
+    // it could not leave).
+    let first = |j: usize| (0..w.model.num_vertices()).find(|&v| dom[v] == j).unwrap();
+    let (knee, hip, ankle) = (vertex(&w, n + 2, v), vertex(&w, n + 2, first(1)), vertex(&w, n + 2, first(7)));
+    let at = knee + (knee - 0.5 * (hip + ankle)).normalize() * 0.06;
+    // The knee's box holds under a quarter of the threshold: run the pass whatever the score.
+    let s = ClearSettings { clear_min_score: 0.0, ..Default::default() };
+    let (out, report) = run_with_box(&w, at, &s);
     assert!(report.before.scene_max_pct > 0.0, "{report:?}");
-    assert!(!report.kept, "{report:?}");
-    assert_eq!(out.poses, w.motion.poses);
-    assert_eq!(out.transl, w.motion.transl);
+    assert!(report.kept, "{report:?}");
+    assert!(
+        report.after.scene_max_pct < report.before.scene_max_pct,
+        "the worst frame's share went from {} to {} %",
+        report.before.scene_max_pct,
+        report.after.scene_max_pct
+    );
+    // Only the leg joints of unknown frames moved, the root not at all, and the feet stayed.
+    let legs = [1, 4, 7, 10, 2, 5, 8, 11];
+    for f in 0..out.frames() {
+        assert_eq!(out.transl[f], w.motion.transl[f]);
+        for j in 0..55 {
+            if w.known[f] || !legs.contains(&j) {
+                assert_eq!(out.poses[f][3 * j..3 * j + 3], w.motion.poses[f][3 * j..3 * j + 3], "frame {f} joint {j}");
+            }
+        }
+    }
+    assert!(out.poses != w.motion.poses);
+    let shift = sole_shift(&w, &out, &w.motion);
+    assert!(shift < 0.003, "the soles moved by up to {shift} m");
+    // With the legs left out, the same obstacle stays where the legs pass.
+    let (same, unmoved) = run_with_box(&w, at, &ClearSettings { clear_legs: false, ..s.clone() });
+    assert!(!unmoved.kept, "{unmoved:?}");
+    assert_eq!(same.poses, w.motion.poses);
+    // Without the hold the legs clear the box further, by moving the feet: the hold is what
+    // keeps them.
+    let (loose, free) = run_with_box(&w, at, &ClearSettings { clear_lock_weight: 0.0, ..s.clone() });
+    let loose_shift = sole_shift(&w, &loose, &w.motion);
+    eprintln!("held: {report:?}, soles {shift} m; not held: {free:?}, soles {loose_shift} m");
+    assert!(free.kept && free.after.scene_max_pct < report.after.scene_max_pct, "{free:?}");
+    assert!(loose_shift > 3.0 * shift.max(1e-4), "soles held {shift} m, not held {loose_shift} m");
 }
 
 #[test]
@@ -133,8 +184,13 @@ fn the_pass_switched_off_or_without_geometry_changes_nothing() {
     // Bad settings are errors.
     let bad = ClearSettings { clear_smooth_weight: 0.0, clear_prior_weight: 0.0, ..Default::default() };
     let shaped = w.model.shape(&[], &[]).unwrap();
-    let body =
-        ClearBody { model: &w.model, shaped: &shaped, hand: None, hands: [&w.parts.left_hand, &w.parts.right_hand] };
+    let body = ClearBody {
+        model: &w.model,
+        shaped: &shaped,
+        hand: None,
+        hands: [&w.parts.left_hand, &w.parts.right_hand],
+        soles: [&w.parts.left_sole, &w.parts.right_sole],
+    };
     let occupied = |_: [f32; 3]| false;
     let geo = MeshClearance { grid: None, scene: None, occupied: &occupied, object: None, reach_m: 0.05 };
     assert!(clear_transition(&w.motion, &w.known, n..n + 30, &body, &geo, &bad).is_err());
