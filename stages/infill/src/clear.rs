@@ -32,6 +32,10 @@
 //!   joins);
 //! - prior: `clear_prior_weight · δ_f`.
 //!
+//! `clear_iterations` steps, then, for a transition whose result still fails a threshold (score
+//! at least 1) with a problem that used every step, up to `clear_extra_iterations` more from
+//! where it stopped; the longer run replaces the first where it scores lower.
+//!
 //! The result is kept only when it lowers the transition's score, the largest of its worst
 //! frame's body share in occupied voxels over `clear_scene_pct`, its worst frame's grasping
 //! hand share inside the object over `clear_hand_pct` and its deepest body vertex inside the
@@ -62,6 +66,9 @@ pub struct ClearSettings {
     pub clear_min_score: f64,
     /// Levenberg–Marquardt iterations (each one Jacobian per frame with active residuals).
     pub clear_iterations: usize,
+    /// A transition whose result still fails a threshold after `clear_iterations` (score at
+    /// least 1), with a problem that used every iteration, goes on for up to this many more.
+    pub clear_extra_iterations: usize,
     /// Arm and hand vertices are pushed to at least this distance from the scene, m.
     pub clear_scene_margin_m: f64,
     /// ...and from the object, m.
@@ -92,6 +99,7 @@ impl Default for ClearSettings {
             clear_transition: true,
             clear_min_score: 0.5,
             clear_iterations: 6,
+            clear_extra_iterations: 6,
             clear_scene_margin_m: 0.015,
             clear_object_margin_m: 0.003,
             clear_scene_weight: 1.0,
@@ -796,17 +804,28 @@ impl Problem<'_> {
     }
 }
 
-/// Levenberg–Marquardt over one problem's offsets from zero: (offsets, steps that lowered the
-/// cost, cost before, cost after).
-fn solve(problem: &Problem) -> anyhow::Result<(Vec<f64>, usize, f64, f64)> {
-    let s = problem.s;
+/// Where a Levenberg–Marquardt run stopped: the offsets, the damping, steps that lowered the
+/// cost, the cost before and after.
+struct Solved {
+    delta: Vec<f64>,
+    lambda: f64,
+    steps: usize,
+    cost_before: f64,
+    cost_after: f64,
+}
+
+/// Levenberg–Marquardt over one problem's offsets, `iterations` at most, from zero or from
+/// where an earlier run stopped.
+fn solve(problem: &Problem, from: Option<&Solved>, iterations: usize) -> anyhow::Result<Solved> {
     let n = problem.block() * problem.vars.len();
-    let mut delta = vec![0.0; n];
+    let (mut delta, mut lambda) = match from {
+        Some(f) => (f.delta.clone(), f.lambda),
+        None => (vec![0.0; n], 1e-3),
+    };
     let (mut cost, mut terms) = problem.cost(&delta)?;
     let cost_before = cost;
     let mut steps = 0usize;
-    let mut lambda = 1e-3;
-    for _ in 0..s.clear_iterations {
+    for _ in 0..iterations {
         if cost <= 1e-12 {
             break;
         }
@@ -840,7 +859,24 @@ fn solve(problem: &Problem) -> anyhow::Result<(Vec<f64>, usize, f64, f64)> {
         }
         steps += 1;
     }
-    Ok((delta, steps, cost_before, cost))
+    Ok(Solved { delta, lambda, steps, cost_before, cost_after: cost })
+}
+
+/// `motion` with each problem's offsets added to its joints (the problems move disjoint
+/// joints) in its variable frames.
+fn apply(motion: &Motion, problems: &[Problem], solved: &[Solved]) -> Motion {
+    let mut out = motion.clone();
+    for (problem, r) in problems.iter().zip(solved) {
+        let b = problem.block();
+        for (k, &f) in problem.vars.iter().enumerate() {
+            for (i, &j) in problem.joints.iter().enumerate() {
+                for c in 0..3 {
+                    out.poses[f][3 * j + c] = (problem.poses[k][3 * j + c] + r.delta[k * b + 3 * i + c]) as f32;
+                }
+            }
+        }
+    }
+    out
 }
 
 /// The filter's measures over `frames` of `motion`.
@@ -981,29 +1017,50 @@ pub fn clear_transition(
         legs.rest = (0..legs.vars.len()).map(|k| legs.points(k, &zero)).collect::<anyhow::Result<_>>()?;
         problems.push(legs);
     }
-    let mut out = motion.clone();
+    let mut solved = Vec::with_capacity(problems.len());
     for problem in &problems {
-        let (delta, steps, cost_before, cost_after) = solve(problem)?;
-        report.steps += steps;
-        report.cost_before += cost_before;
-        report.cost_after += cost_after;
-        if steps == 0 {
-            continue;
-        }
-        // The problems move disjoint joints: each writes its own.
-        let b = problem.block();
-        for (k, &f) in problem.vars.iter().enumerate() {
-            for (i, &j) in problem.joints.iter().enumerate() {
-                for c in 0..3 {
-                    out.poses[f][3 * j + c] = (problem.poses[k][3 * j + c] + delta[k * b + 3 * i + c]) as f32;
-                }
-            }
-        }
+        let r = solve(problem, None, s.clear_iterations)?;
+        report.steps += r.steps;
+        report.cost_before += r.cost_before;
+        report.cost_after += r.cost_after;
+        solved.push(r);
     }
     if report.steps == 0 {
         return Ok((motion.clone(), report));
     }
-    let after = measure(&out, transition, body, geo)?;
+    let mut out = apply(motion, &problems, &solved);
+    let mut after = measure(&out, transition.clone(), body, geo)?;
+    // Still failing a threshold, with a problem that used every iteration: it goes on from
+    // where it stopped, and the longer run replaces the first where it scores lower. Most
+    // transitions are cleared in the first iterations; this spends more only on the few an
+    // arm is still deep in.
+    if s.clear_extra_iterations > 0 && after.score(s) >= 1.0 && solved.iter().any(|r| r.steps == s.clear_iterations) {
+        let mut more = Vec::with_capacity(problems.len());
+        let mut extra_steps = 0;
+        for (problem, r) in problems.iter().zip(&solved) {
+            if r.steps == s.clear_iterations {
+                let m = solve(problem, Some(r), s.clear_extra_iterations)?;
+                extra_steps += m.steps;
+                more.push(Solved {
+                    delta: m.delta,
+                    lambda: m.lambda,
+                    steps: m.steps,
+                    cost_before: r.cost_before,
+                    cost_after: m.cost_after,
+                });
+            } else {
+                more.push(Solved { delta: r.delta.clone(), ..*r });
+            }
+        }
+        let longer = apply(motion, &problems, &more);
+        let measured = measure(&longer, transition.clone(), body, geo)?;
+        if measured.score(s) < after.score(s) {
+            report.steps += extra_steps;
+            report.cost_after = more.iter().map(|r| r.cost_after).sum();
+            out = longer;
+            after = measured;
+        }
+    }
     if after.keeps_over(&before, s) {
         report.after = after;
         report.kept = true;

@@ -160,6 +160,27 @@ fn an_obstacle_the_legs_pass_through_is_avoided_by_the_legs_about_held_feet() {
     assert!(loose_shift > 3.0 * shift.max(1e-4), "soles held {shift} m, not held {loose_shift} m");
 }
 
+/// A transition still failing after `clear_iterations` goes on for `clear_extra_iterations`;
+/// one cleared in the first round does not.
+#[test]
+fn only_a_transition_still_failing_gets_more_iterations() {
+    let w = world();
+    let n = w.walk_frames;
+    let hand = &w.parts.right_hand;
+    let centre = hand.iter().map(|&v| vertex(&w, n + 15, v as usize)).sum::<DVec3>() / hand.len() as f64;
+    let short = ClearSettings { clear_iterations: 1, clear_extra_iterations: 0, ..Default::default() };
+    let (_, one) = run_with_box(&w, centre, &short);
+    assert!(one.steps == 1 && one.after.scene_max_pct >= 2.0, "one iteration must leave it failing: {one:?}");
+    let (_, more) = run_with_box(&w, centre, &ClearSettings { clear_extra_iterations: 5, ..short.clone() });
+    assert!(more.steps > 1 && more.kept, "{more:?}");
+    assert!(more.after.scene_max_pct < one.after.scene_max_pct, "{one:?} vs {more:?}");
+    // Cleared in the first round: the extra iterations change nothing.
+    let (a, ra) = run_with_box(&w, centre, &ClearSettings::default());
+    let (b, rb) = run_with_box(&w, centre, &ClearSettings { clear_extra_iterations: 0, ..Default::default() });
+    assert!(ra.after.scene_max_pct < 2.0, "{ra:?}");
+    assert_eq!((a.poses, ra.steps), (b.poses, rb.steps));
+}
+
 #[test]
 fn the_pass_switched_off_or_without_geometry_changes_nothing() {
     let w = world();
