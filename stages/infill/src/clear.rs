@@ -469,6 +469,8 @@ pub struct ClearReport {
     pub kept: bool,
     /// Levenberg–Marquardt iterations that lowered the cost.
     pub steps: usize,
+    /// Whether the legs joined the pass (a sampled leg vertex in an occupied voxel).
+    pub legs: bool,
     /// Cost before and after.
     pub cost_before: f64,
     pub cost_after: f64,
@@ -993,6 +995,7 @@ pub fn clear_transition(
         }
     }
     let mut problems = vec![arms];
+    report.legs = with_legs;
     if with_legs {
         let mut samples = leg_samples;
         let mut sole = vec![false; samples.len()];

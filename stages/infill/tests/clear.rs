@@ -68,7 +68,7 @@ fn an_obstacle_in_the_reaching_hands_path_is_avoided_smoothly_with_the_legs_unto
     let (out, report) = run_with_box(&w, centre, &ClearSettings::default());
     eprintln!("{report:?}");
     assert!(report.before.scene_max_pct > 2.0, "the obstacle must hold the hand at first: {:?}", report.before);
-    assert!(report.kept, "{report:?}");
+    assert!(report.kept && !report.legs, "{report:?}");
     assert!(
         report.after.scene_max_pct < 0.25 * report.before.scene_max_pct,
         "the worst frame's share went from {} to {} %",
@@ -127,7 +127,7 @@ fn an_obstacle_the_legs_pass_through_is_avoided_by_the_legs_about_held_feet() {
     let s = ClearSettings { clear_min_score: 0.0, ..Default::default() };
     let (out, report) = run_with_box(&w, at, &s);
     assert!(report.before.scene_max_pct > 0.0, "{report:?}");
-    assert!(report.kept, "{report:?}");
+    assert!(report.kept && report.legs, "{report:?}");
     assert!(
         report.after.scene_max_pct < report.before.scene_max_pct,
         "the worst frame's share went from {} to {} %",
