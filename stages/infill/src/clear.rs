@@ -20,9 +20,10 @@
 //! samples' displacement from their interpolated positions (`clear_lock_weight`). With the
 //! root and the spine fixed, no arm vertex depends on a leg joint and no leg vertex on an arm
 //! joint: the two problems share no variable and no residual, so solving them apart is exact.
-//! Known frames (the last walk frame, a pre-grasp waypoint, the held grasp) keep δ = 0. Residuals, minimised by Levenberg–Marquardt on the body model's analytic
-//! vertex Jacobians, with a banded Cholesky factorisation (the smoothness couples a frame only
-//! with its two neighbours on each side):
+//! Known frames (the last walk frame, a pre-grasp waypoint, the held grasp) keep δ = 0.
+//! Residuals, minimised by Levenberg–Marquardt on the body model's analytic vertex Jacobians,
+//! with a banded Cholesky factorisation (the smoothness couples a frame only with its two
+//! neighbours on each side):
 //! - scene: each sampled arm, hand (or leg) vertex whose signed distance d to the occupying
 //!   scene geometry is below `clear_scene_margin_m`: `clear_scene_weight · (margin − d)`;
 //! - object: the same against the placed object and `clear_object_margin_m` (arms and hand);
@@ -139,7 +140,6 @@ impl ClearSettings {
             self.clear_scene_margin_m >= 0.0 && self.clear_object_margin_m >= 0.0,
             "the clear_*_margin_m params must not be negative"
         );
-
         ensure!(
             self.clear_scene_pct > 0.0 && self.clear_hand_pct > 0.0 && self.clear_depth_cm > 0.0,
             "clear_scene_pct, clear_hand_pct and clear_depth_cm must be positive"
