@@ -3,8 +3,8 @@
 //! that is smooth over the frames, so that arms and hands keep out of the scene's occupying
 //! geometry and out of the object until the grasp closes; where the legs pass through the
 //! scene, the hips, knees, ankles and feet are bent too, about feet held where the foot locking
-//! put them (no new skate, no change at the floor). The root, the spine and the head are not
-//! touched.
+//! put them (no new skate, no change at the floor); and, with `clear_torso`, where the torso
+//! does, the spine, the neck and the head. The root is not touched.
 //!
 //! Why a pass after the interpolation: the eased joint slerps know nothing of the furniture.
 //! On the demo world the transitions the filter rejected were, frame by frame, a reaching hand
@@ -20,6 +20,10 @@
 //! samples' displacement from their interpolated positions (`clear_lock_weight`). With the
 //! root and the spine fixed, no arm vertex depends on a leg joint and no leg vertex on an arm
 //! joint: the two problems share no variable and no residual, so solving them apart is exact.
+//! With `clear_torso` (off by default), in a transition that puts sampled spine, neck or head
+//! vertices in occupied voxels, those five joints join the arms' problem (they move the arms too), with the legs' joints and
+//! residuals when the legs join as well (leg vertices at the waist carry some of the spine's
+//! skinning weight, so the problems no longer separate). The root never moves.
 //! Known frames (the last walk frame, a pre-grasp waypoint, the held grasp) keep δ = 0.
 //! Residuals, minimised by Levenberg–Marquardt on the body model's analytic vertex Jacobians,
 //! with a banded Cholesky factorisation (the smoothness couples a frame only with its two
@@ -84,6 +88,12 @@ pub struct ClearSettings {
     /// sampled leg vertices in occupied voxels before it. The feet are held where the foot
     /// locking put them (see `clear_lock_weight`), so the legs bend about them.
     pub clear_legs: bool,
+    /// Whether the spine, neck and head join the pass (in the arms' problem, with the legs
+    /// when they join too) in a transition that puts sampled torso vertices in occupied voxels
+    /// before it. The root never moves. Off by default: on a quarter of the preset the torso
+    /// joined in 32 transitions, and no more sequences passed the filter, for 11 % more infill
+    /// time (docs/objects.md).
+    pub clear_torso: bool,
     /// With the legs in the pass: weight of the sole samples' displacement from their
     /// interpolated positions, m (high: the feet stay, no new skate and no floor contact moves).
     pub clear_lock_weight: f64,
@@ -109,6 +119,7 @@ impl Default for ClearSettings {
             clear_prior_weight: 0.02,
             clear_vertex_stride: 5,
             clear_legs: true,
+            clear_torso: false,
             clear_lock_weight: 10.0,
             clear_scene_pct: 2.0,
             clear_hand_pct: 2.0,
@@ -471,6 +482,9 @@ pub struct ClearReport {
     pub steps: usize,
     /// Whether the legs joined the pass (a sampled leg vertex in an occupied voxel).
     pub legs: bool,
+    /// Whether the torso joined the pass (a sampled spine, neck or head vertex in an occupied
+    /// voxel).
+    pub torso: bool,
     /// Cost before and after.
     pub cost_before: f64,
     pub cost_after: f64,
@@ -489,6 +503,9 @@ const ARM_JOINTS: [&str; 8] = [
 
 /// Hips, knees, ankles and feet (SMPL-X joints 1, 2, 4, 5, 7, 8, 10, 11).
 const LEG_JOINTS: [usize; 8] = [1, 2, 4, 5, 7, 8, 10, 11];
+
+/// The three spine joints, the neck and the head (SMPL-X joints 3, 6, 9, 12, 15).
+const TORSO_JOINTS: [usize; 5] = [3, 6, 9, 12, 15];
 
 /// The joints the arms' problem moves: the arms, then the grasping hand's fingers.
 fn moved_joints(side: Option<Side>) -> Vec<usize> {
@@ -512,6 +529,19 @@ fn leg_vertices(model: &BodyModel, soles: [&[u32]; 2], stride: usize) -> Vec<usi
         .iter()
         .enumerate()
         .filter(|(v, j)| LEG_JOINTS.contains(j) && !soles.iter().any(|s| s.contains(&(*v as u32))))
+        .map(|(v, _)| v)
+        .step_by(stride.max(1))
+        .collect()
+}
+
+/// The torso's vertices the scene term samples: vertices whose largest skinning weight is a
+/// spine, neck or head joint (not the pelvis, which no offset moves), every `stride`-th.
+fn torso_vertices(model: &BodyModel, stride: usize) -> Vec<usize> {
+    model
+        .dominant_joints()
+        .iter()
+        .enumerate()
+        .filter(|(_, j)| TORSO_JOINTS.contains(j))
         .map(|(v, _)| v)
         .step_by(stride.max(1))
         .collect()
@@ -963,62 +993,81 @@ pub fn clear_transition(
     }
     let poses: Vec<[f64; 165]> = vars.iter().map(|&f| std::array::from_fn(|i| motion.poses[f][i] as f64)).collect();
     let transl: Vec<[f64; 3]> = vars.iter().map(|&f| motion.transl[f].map(f64::from)).collect();
-    let arm_samples = sampled_vertices(body.model, s.clear_vertex_stride);
-    let arms = Problem {
-        body,
-        geo,
-        s,
-        joints: moved_joints(body.hand.map(|(_, side)| side)),
-        sole: vec![false; arm_samples.len()],
-        samples: arm_samples,
-        rest: Vec::new(),
-        poses: poses.clone(),
-        transl: transl.clone(),
-        vars: vars.clone(),
-        chain: chain.clone(),
-    };
-    // The legs join when any of their samples is in an occupied voxel as interpolated, as a
-    // problem of their own: with the root and the spine fixed, no arm vertex depends on a leg
-    // joint nor a leg vertex on an arm joint, so the two sets of offsets do not interact and
-    // solving them apart is exact (and a band of 24 offsets a frame beside the arms' 69 costs
-    // far less than one of 93).
+    // The legs and the torso each join when any of their samples is in an occupied voxel as
+    // interpolated.
     let stride = s.clear_vertex_stride.max(1);
-    let leg_samples: Vec<usize> = leg_vertices(body.model, body.soles, stride);
-    let mut with_legs = false;
-    if s.clear_legs && !leg_samples.is_empty() {
+    let in_scene = |samples: &[usize]| -> anyhow::Result<bool> {
         for k in 0..vars.len() {
-            let pts = body.model.forward_vertices(body.shaped, &poses[k], transl[k], &leg_samples)?;
+            let pts = body.model.forward_vertices(body.shaped, &poses[k], transl[k], samples)?;
             if pts.iter().any(|&p| geo.occupied(p)) {
-                with_legs = true;
-                break;
+                return Ok(true);
             }
         }
-    }
-    let mut problems = vec![arms];
+        Ok(false)
+    };
+    let leg_samples: Vec<usize> = leg_vertices(body.model, body.soles, stride);
+    let torso_samples: Vec<usize> = torso_vertices(body.model, stride);
+    let with_legs = s.clear_legs && !leg_samples.is_empty() && in_scene(&leg_samples)?;
+    let with_torso = s.clear_torso && !torso_samples.is_empty() && in_scene(&torso_samples)?;
     report.legs = with_legs;
-    if with_legs {
-        let mut samples = leg_samples;
+    report.torso = with_torso;
+    let problem = |joints: Vec<usize>, samples: Vec<usize>, sole: Vec<bool>| -> anyhow::Result<Problem> {
+        let mut p = Problem {
+            body,
+            geo,
+            s,
+            joints,
+            samples,
+            sole,
+            rest: Vec::new(),
+            poses: poses.clone(),
+            transl: transl.clone(),
+            vars: vars.clone(),
+            chain: chain.clone(),
+        };
+        if p.sole.iter().any(|&x| x) {
+            let zero = vec![0.0; p.block() * p.vars.len()];
+            p.rest = (0..p.vars.len()).map(|k| p.points(k, &zero)).collect::<anyhow::Result<_>>()?;
+        }
+        Ok(p)
+    };
+    // The legs' samples, then the soles' (which hold the feet).
+    let legs = || {
+        let mut samples = leg_samples.clone();
         let mut sole = vec![false; samples.len()];
         for v in body.soles.iter().flat_map(|f| f.iter().step_by(stride)) {
             samples.push(*v as usize);
             sole.push(true);
         }
-        let mut legs = Problem {
-            body,
-            geo,
-            s,
-            joints: LEG_JOINTS.to_vec(),
-            samples,
-            sole,
-            rest: Vec::new(),
-            poses,
-            transl,
-            vars,
-            chain,
-        };
-        let zero = vec![0.0; legs.block() * legs.vars.len()];
-        legs.rest = (0..legs.vars.len()).map(|k| legs.points(k, &zero)).collect::<anyhow::Result<_>>()?;
-        problems.push(legs);
+        (samples, sole)
+    };
+    let mut arm_joints = moved_joints(body.hand.map(|(_, side)| side));
+    let mut arm_samples = sampled_vertices(body.model, s.clear_vertex_stride);
+    let mut problems = Vec::with_capacity(2);
+    if with_torso {
+        // The spine, neck and head move the arms too, and leg vertices near the waist carry
+        // some of the spine's skinning weight: one problem over every joint that joined.
+        arm_joints.extend(TORSO_JOINTS);
+        arm_samples.extend(&torso_samples);
+        let mut sole = vec![false; arm_samples.len()];
+        if with_legs {
+            let (ls, lsole) = legs();
+            arm_joints.extend(LEG_JOINTS);
+            arm_samples.extend(ls);
+            sole.extend(lsole);
+        }
+        problems.push(problem(arm_joints, arm_samples, sole)?);
+    } else {
+        // With the root and the spine fixed, no arm vertex depends on a leg joint nor a leg
+        // vertex on an arm joint, so the two sets of offsets do not interact: solving them
+        // apart is exact (and a band of 24 offsets a frame beside the arms' 69 costs far less
+        // than one of 93).
+        let n = arm_samples.len();
+        problems.push(problem(arm_joints, arm_samples, vec![false; n])?);
+        if with_legs {
+            let (ls, lsole) = legs();
+            problems.push(problem(LEG_JOINTS.to_vec(), ls, lsole)?);
+        }
     }
     let mut solved = Vec::with_capacity(problems.len());
     for problem in &problems {

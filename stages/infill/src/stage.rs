@@ -169,6 +169,12 @@ fn own_metrics() -> Vec<Metric> {
             "",
             "whether the legs joined the clearance pass (a sampled leg vertex in an occupied voxel as interpolated; the feet held)",
         ),
+        Metric::new(
+            "clear_torso",
+            MetricType::Bool,
+            "",
+            "whether the spine, neck and head joined the clearance pass (a sampled torso vertex in an occupied voxel as interpolated; the root fixed)",
+        ),
         Metric::new("clear_steps", MetricType::I64, "", "clearance pass: Levenberg-Marquardt steps that lowered its cost (the arms' and, where the legs joined, the legs' problem together)"),
         Metric::new(
             "clear_scene_before_pct",
@@ -494,6 +500,7 @@ fn clear_metrics(outcome: Outcome, r: &ClearReport) -> Outcome {
         .metric("clear_kept", r.kept)
         .metric("clear_steps", r.steps)
         .metric("clear_legs", r.legs)
+        .metric("clear_torso", r.torso)
         .metric("clear_scene_before_pct", r.before.scene_max_pct)
         .metric("clear_scene_after_pct", r.after.scene_max_pct)
         .metric("clear_hand_before_pct", r.before.hand_max_pct)

@@ -182,6 +182,37 @@ fn only_a_transition_still_failing_gets_more_iterations() {
 }
 
 #[test]
+fn an_obstacle_at_the_chest_is_avoided_by_the_spine_with_the_root_and_legs_untouched() {
+    let w = world();
+    let n = w.walk_frames;
+    // Around a vertex of the chest (spine3, joint 9) in the middle of the transition.
+    let dom = w.model.dominant_joints();
+    let v = (0..w.model.num_vertices()).find(|&v| dom[v] == 9).unwrap();
+    let at = vertex(&w, n + 15, v);
+    let s = ClearSettings { clear_min_score: 0.0, clear_torso: true, ..Default::default() };
+    let (out, report) = run_with_box(&w, at, &s);
+    assert!(report.before.scene_max_pct > 0.0, "{report:?}");
+    assert!(report.kept && report.torso && !report.legs, "{report:?}");
+    assert!(report.after.scene_max_pct < report.before.scene_max_pct, "{report:?}");
+    // The root and the legs are as they were; a spine joint moved.
+    for f in 0..out.frames() {
+        assert_eq!(out.transl[f], w.motion.transl[f]);
+        for j in [0, 1, 2, 4, 5, 7, 8, 10, 11] {
+            assert_eq!(out.poses[f][3 * j..3 * j + 3], w.motion.poses[f][3 * j..3 * j + 3], "frame {f} joint {j}");
+        }
+    }
+    assert!((0..out.frames()).any(|f| out.poses[f][27..30] != w.motion.poses[f][27..30]), "spine3 never moved");
+    // Without the torso, the arms alone leave the chest where it was.
+    let (same, arms_only) = run_with_box(&w, at, &ClearSettings { clear_torso: false, ..s.clone() });
+    assert!(!arms_only.torso, "{arms_only:?}");
+    if arms_only.kept {
+        assert!(arms_only.after.scene_max_pct > report.after.scene_max_pct, "{arms_only:?} vs {report:?}");
+    } else {
+        assert_eq!(same.poses, w.motion.poses);
+    }
+}
+
+#[test]
 fn the_pass_switched_off_or_without_geometry_changes_nothing() {
     let w = world();
     let n = w.walk_frames;
