@@ -521,30 +521,35 @@ fn moved_joints(side: Option<Side>) -> Vec<usize> {
     js
 }
 
-/// The leg vertices the scene term samples: vertices whose largest skinning weight is a leg
-/// joint, but the soles (sampled apart: they hold the feet), every `stride`-th.
-fn leg_vertices(model: &BodyModel, soles: [&[u32]; 2], stride: usize) -> Vec<usize> {
+/// Every `stride`-th vertex whose largest skinning weight is a joint `keep` accepts (and that
+/// `keep` accepts itself): the samples of each body part's residuals.
+fn part_vertices(model: &BodyModel, stride: usize, keep: impl Fn(usize, usize) -> bool) -> Vec<usize> {
     model
         .dominant_joints()
         .iter()
         .enumerate()
-        .filter(|(v, j)| LEG_JOINTS.contains(j) && !soles.iter().any(|s| s.contains(&(*v as u32))))
+        .filter(|&(v, &j)| keep(v, j))
         .map(|(v, _)| v)
         .step_by(stride.max(1))
         .collect()
 }
 
+/// The leg vertices the scene term samples: vertices whose largest skinning weight is a leg
+/// joint, but the soles (sampled apart: they hold the feet), every `stride`-th.
+fn leg_vertices(model: &BodyModel, soles: [&[u32]; 2], stride: usize) -> Vec<usize> {
+    let mut sole = vec![false; model.num_vertices()];
+    for &v in soles.iter().flat_map(|s| s.iter()) {
+        if let Some(x) = sole.get_mut(v as usize) {
+            *x = true;
+        }
+    }
+    part_vertices(model, stride, |v, j| LEG_JOINTS.contains(&j) && !sole[v])
+}
+
 /// The torso's vertices the scene term samples: vertices whose largest skinning weight is a
 /// spine, neck or head joint (not the pelvis, which no offset moves), every `stride`-th.
 fn torso_vertices(model: &BodyModel, stride: usize) -> Vec<usize> {
-    model
-        .dominant_joints()
-        .iter()
-        .enumerate()
-        .filter(|(_, j)| TORSO_JOINTS.contains(j))
-        .map(|(v, _)| v)
-        .step_by(stride.max(1))
-        .collect()
+    part_vertices(model, stride, |_, j| TORSO_JOINTS.contains(&j))
 }
 
 /// The arm and hand vertices the residuals sample: vertices whose largest skinning weight is a
@@ -552,14 +557,7 @@ fn torso_vertices(model: &BodyModel, stride: usize) -> Vec<usize> {
 fn sampled_vertices(model: &BodyModel, stride: usize) -> Vec<usize> {
     // The arm joints but the collars.
     let arm: Vec<usize> = ARM_JOINTS[2..].iter().map(|n| joint_index(n).expect("SMPL-X joint name")).collect();
-    model
-        .dominant_joints()
-        .iter()
-        .enumerate()
-        .filter(|(_, j)| arm.contains(j) || (25..55).contains(*j))
-        .map(|(v, _)| v)
-        .step_by(stride.max(1))
-        .collect()
+    part_vertices(model, stride, |_, j| arm.contains(&j) || (25..55).contains(&j))
 }
 
 /// Dot product with four partial sums: the factorisation's inner loop, latency-bound as one
@@ -1093,13 +1091,7 @@ pub fn clear_transition(
             if r.steps == s.clear_iterations {
                 let m = solve(problem, Some(r), s.clear_extra_iterations)?;
                 extra_steps += m.steps;
-                more.push(Solved {
-                    delta: m.delta,
-                    lambda: m.lambda,
-                    steps: m.steps,
-                    cost_before: r.cost_before,
-                    cost_after: m.cost_after,
-                });
+                more.push(Solved { cost_before: r.cost_before, ..m });
             } else {
                 more.push(Solved { delta: r.delta.clone(), ..*r });
             }

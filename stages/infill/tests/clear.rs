@@ -37,6 +37,12 @@ fn vertex(w: &World, f: usize, v: usize) -> DVec3 {
     DVec3::new(verts[3 * v], verts[3 * v + 1], verts[3 * v + 2])
 }
 
+/// The first vertex whose largest skinning weight is joint `j`.
+fn first_vertex_of(w: &World, j: usize) -> usize {
+    let dom = w.model.dominant_joints();
+    (0..w.model.num_vertices()).find(|&v| dom[v] == j).unwrap()
+}
+
 /// Runs the pass with a 14 cm box obstacle (occupied inside) centred at `c`.
 fn run_with_box(w: &World, c: DVec3, s: &ClearSettings) -> (Motion, infill::clear::ClearReport) {
     let h = 0.07f32;
@@ -115,13 +121,11 @@ fn an_obstacle_the_legs_pass_through_is_avoided_by_the_legs_about_held_feet() {
     let w = world();
     let n = w.walk_frames;
     // Around a vertex of the left knee (joint 4) early in the transition: no arm joint moves it.
-    let dom = w.model.dominant_joints();
-    let v = (0..w.model.num_vertices()).find(|&v| dom[v] == 4).unwrap();
     // In front of the knee, off the line from the hip to the ankle: with the root fixed and
     // the feet held, a leg can swing its knee about that line (a box around the whole knee
     // it could not leave).
-    let first = |j: usize| (0..w.model.num_vertices()).find(|&v| dom[v] == j).unwrap();
-    let (knee, hip, ankle) = (vertex(&w, n + 2, v), vertex(&w, n + 2, first(1)), vertex(&w, n + 2, first(7)));
+    let posed = |j: usize| vertex(&w, n + 2, first_vertex_of(&w, j));
+    let (knee, hip, ankle) = (posed(4), posed(1), posed(7));
     let at = knee + (knee - 0.5 * (hip + ankle)).normalize() * 0.06;
     // The knee's box holds under a quarter of the threshold: run the pass whatever the score.
     let s = ClearSettings { clear_min_score: 0.0, ..Default::default() };
@@ -186,9 +190,7 @@ fn an_obstacle_at_the_chest_is_avoided_by_the_spine_with_the_root_and_legs_untou
     let w = world();
     let n = w.walk_frames;
     // Around a vertex of the chest (spine3, joint 9) in the middle of the transition.
-    let dom = w.model.dominant_joints();
-    let v = (0..w.model.num_vertices()).find(|&v| dom[v] == 9).unwrap();
-    let at = vertex(&w, n + 15, v);
+    let at = vertex(&w, n + 15, first_vertex_of(&w, 9));
     let s = ClearSettings { clear_min_score: 0.0, clear_torso: true, ..Default::default() };
     let (out, report) = run_with_box(&w, at, &s);
     assert!(report.before.scene_max_pct > 0.0, "{report:?}");
