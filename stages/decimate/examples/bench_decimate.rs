@@ -5,7 +5,9 @@
 //! Env: `MOGRAS_SHARED_MESHES` (default `../shared/data/meshes` beside the repository),
 //! `BENCH_RUNS` (timed runs per method, median reported; default 5), `BENCH_SAMPLES` (surface
 //! samples per direction for the metrics; default 200000), `BENCH_OUT` (folder for the two
-//! files; default `docs/`), `BENCH_PROFILE=N` (FA-QEM alone, N runs, no metrics), `BENCH_ONLY`
+//! files; default `docs/`), `BENCH_PROFILE=N` (FA-QEM alone, N runs, no metrics), `BENCH_SPEED=N`
+//! (FA-QEM and meshopt `simplify` alternated N times on one thread, wall-time medians, no
+//! metrics), `BENCH_ONLY`
 //! (comma-separated mesh-name parts to keep), `BENCH_MESHLAB=0` (skip MeshLab), `BENCH_WEIGHTS`
 //! (FA-QEM weights over the defaults, `area=..,boundary=..`), `BENCH_RATIOS` (default `0.1,0.01`),
 //! `BENCH_ABLATION=0` (skip the ablation), `BENCH_MESHLAB_PYTHON` (the Python with pymeshlab;
@@ -435,6 +437,80 @@ fn main() {
         }
         return;
     }
+    if let Ok(n) = std::env::var("BENCH_SPEED") {
+        // Time alone, FA-QEM and meshopt `simplify` taking turns on one thread (wall time,
+        // medians): the quick loop for speed work, with a fingerprint of each output.
+        let n: usize = n.parse().unwrap_or(9);
+        println!("speed: FA-QEM vs meshopt simplify, wall ms on one thread, median of {n} alternated runs");
+        let mut ratios = Vec::new();
+        let one = rayon::ThreadPoolBuilder::new().num_threads(1).build().expect("pool");
+        one.install(|| {
+            for mesh in &meshes {
+                let indices = flat(&mesh.triangles);
+                let adapter =
+                    meshopt::VertexDataAdapter::new(meshopt::typed_to_bytes(&mesh.positions), 12, 0).expect("adapter");
+                for ratio in [0.1, 0.01] {
+                    let target = (ratio * mesh.triangles.len() as f64).round() as usize;
+                    let (mut tf, mut tm) = (Vec::new(), Vec::new());
+                    let mut phases: Vec<[f64; 7]> = Vec::new();
+                    let mut out = None;
+                    for _ in 0..n {
+                        decimate::simplify::take_phase_times();
+                        let c0 = Instant::now();
+                        out = Some(run_fa(mesh, ratio, fa_weights()));
+                        let c1 = Instant::now();
+                        phases.push(decimate::simplify::take_phase_times());
+                        let mo = meshopt::simplify(
+                            &indices,
+                            &adapter,
+                            target * 3,
+                            1.0,
+                            meshopt::SimplifyOptions::None,
+                            None,
+                        );
+                        let c2 = Instant::now();
+                        std::hint::black_box(mo);
+                        tf.push((c1 - c0).as_secs_f64() * 1e3);
+                        tm.push((c2 - c1).as_secs_f64() * 1e3);
+                    }
+                    let out = out.expect("runs >= 1");
+                    let mut h = blake3::Hasher::new();
+                    out.positions.iter().flatten().for_each(|x| _ = h.update(&x.to_le_bytes()));
+                    out.triangles.iter().flatten().for_each(|x| _ = h.update(&x.to_le_bytes()));
+                    let (f, m) = (median(tf), median(tm));
+                    if !mesh.name.starts_with("synthetic") {
+                        ratios.push(f / m);
+                    }
+                    let phase: Vec<String> = decimate::simplify::Phase::ALL
+                        .iter()
+                        .enumerate()
+                        .map(|(k, p)| format!("{} {:.3}", p.name(), median(phases.iter().map(|x| x[k] * 1e3).collect())))
+                        .collect();
+                    println!(
+                        "speed {} {:.0}%: {} faces, FA {:.2} ms, meshopt {:.2} ms, ratio {:.2}, output {}; FA phases ms: {}",
+                        mesh.name,
+                        ratio * 100.0,
+                        out.triangles.len(),
+                        f,
+                        m,
+                        f / m,
+                        &h.finalize().to_hex()[..12],
+                        phase.join(", ")
+                    );
+                }
+            }
+        });
+        if !ratios.is_empty() {
+            let worst = ratios.iter().copied().fold(0.0, f64::max);
+            println!(
+                "speed summary (shared meshes): median ratio {:.2}, worst {:.2}, {} cases",
+                median(ratios.clone()),
+                worst,
+                ratios.len()
+            );
+        }
+        return;
+    }
     let meshlab = if std::env::var("BENCH_MESHLAB").is_ok_and(|v| v == "0") {
         Default::default()
     } else {
@@ -785,7 +861,10 @@ A short-edge tie-break (10⁻⁶ · |e|² · area) spreads collapses over exactl
 
 Records: one 128-byte record per vertex (position, face-list range, label, flags, quadric: two
 cache lines) and one 32-byte record per face (vertices, wedges, input normal quantised to
-1/32767), so that a collapse reads each neighbour in one or two accesses.
+1/32767), so that a collapse reads each neighbour in one or two accesses; gathering a star
+prefetches the records of its vertices, which the checks and the re-planning read next. On
+x86-64 CPUs with AVX2 the whole greedy pass runs compiled for AVX2 (chosen at run time; the
+same results bit for bit, tested).
 
 Tiles (meshes of 131 072 faces or more, when the target is at most half of the input): the
 greedy loop visits collapses in cost order, which jumps across the mesh, so once its working
