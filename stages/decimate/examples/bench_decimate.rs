@@ -363,6 +363,21 @@ fn run_fa(mesh: &Mesh, ratio: f64, weights: Weights) -> Output {
     Output { positions: d.positions, triangles: d.triangles, colors: d.colors, uvs: d.uvs, note }
 }
 
+/// meshoptimizer's `simplify` down to `target` faces (target_error 1.0, so only the face count
+/// stops it), on positions only.
+fn meshopt_simplify(indices: &[u32], adapter: &meshopt::VertexDataAdapter, target: usize) -> Vec<u32> {
+    meshopt::simplify(indices, adapter, target * 3, 1.0, meshopt::SimplifyOptions::None, None)
+}
+
+/// A short fingerprint of an output's positions and triangles, so that a change meant to keep
+/// the results can be seen to keep them bit for bit.
+fn fingerprint(out: &Output) -> String {
+    let mut h = blake3::Hasher::new();
+    out.positions.iter().flatten().for_each(|x| _ = h.update(&x.to_le_bytes()));
+    out.triangles.iter().flatten().for_each(|x| _ = h.update(&x.to_le_bytes()));
+    h.finalize().to_hex()[..12].to_string()
+}
+
 fn flat(t: &[[u32; 3]]) -> Vec<u32> {
     t.iter().flatten().copied().collect()
 }
@@ -427,12 +442,7 @@ fn main() {
                     o
                 });
                 let c = median(cpu);
-                // A fingerprint of the output, so that a change meant to keep the results can be
-                // seen to keep them bit for bit.
-                let mut h = blake3::Hasher::new();
-                out.positions.iter().flatten().for_each(|x| _ = h.update(&x.to_le_bytes()));
-                out.triangles.iter().flatten().for_each(|x| _ = h.update(&x.to_le_bytes()));
-                println!("profile {} {:.0}%: {} -> {} faces, median {:.2} ms wall, {:.2} ms cpu of {n}, {:.2} Mtri/s (cpu), output {}", mesh.name, ratio * 100.0, mesh.triangles.len(), out.triangles.len(), t, c, mesh.triangles.len() as f64 / c / 1e3, &h.finalize().to_hex()[..12]);
+                println!("profile {} {:.0}%: {} -> {} faces, median {:.2} ms wall, {:.2} ms cpu of {n}, {:.2} Mtri/s (cpu), output {}", mesh.name, ratio * 100.0, mesh.triangles.len(), out.triangles.len(), t, c, mesh.triangles.len() as f64 / c / 1e3, fingerprint(&out));
             }
         }
         return;
@@ -460,23 +470,13 @@ fn main() {
                         out = Some(run_fa(mesh, ratio, fa_weights()));
                         let c1 = Instant::now();
                         phases.push(decimate::simplify::take_phase_times());
-                        let mo = meshopt::simplify(
-                            &indices,
-                            &adapter,
-                            target * 3,
-                            1.0,
-                            meshopt::SimplifyOptions::None,
-                            None,
-                        );
+                        let mo = meshopt_simplify(&indices, &adapter, target);
                         let c2 = Instant::now();
                         std::hint::black_box(mo);
                         tf.push((c1 - c0).as_secs_f64() * 1e3);
                         tm.push((c2 - c1).as_secs_f64() * 1e3);
                     }
                     let out = out.expect("runs >= 1");
-                    let mut h = blake3::Hasher::new();
-                    out.positions.iter().flatten().for_each(|x| _ = h.update(&x.to_le_bytes()));
-                    out.triangles.iter().flatten().for_each(|x| _ = h.update(&x.to_le_bytes()));
                     let (f, m) = (median(tf), median(tm));
                     if !mesh.name.starts_with("synthetic") {
                         ratios.push(f / m);
@@ -494,7 +494,7 @@ fn main() {
                         f,
                         m,
                         f / m,
-                        &h.finalize().to_hex()[..12],
+                        fingerprint(&out),
                         phase.join(", ")
                     );
                 }
@@ -582,16 +582,7 @@ fn main() {
                     // On the same thread as FA-QEM: a rayon worker allocates from its own
                     // malloc arena, which returns freed memory to the system more eagerly than
                     // the main thread's, so each run there pays its page faults again.
-                    timed(&mut times[2], &mut || {
-                        mo = Some(meshopt::simplify(
-                            &indices,
-                            &adapter,
-                            target * 3,
-                            1.0,
-                            meshopt::SimplifyOptions::None,
-                            None,
-                        ))
-                    });
+                    timed(&mut times[2], &mut || mo = Some(meshopt_simplify(&indices, &adapter, target)));
                     let (mut idx, mut pos) = (indices.clone(), mesh.positions.clone());
                     timed(&mut times[3], &mut || {
                         let n = meshopt::simplify_with_update(
