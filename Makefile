@@ -135,8 +135,17 @@ bench-engine:
 bench-scale:
 	$(CARGO) run --profile $(PROFILE) --example bench_scale
 
-bench-decimate:
-	MOGRAS_SHARED_MESHES=$(SHARED_MESHES) $(CARGO) run --profile $(PROFILE) -p mogras-decimate --example bench_decimate
+# MeshLab's quadric edge collapse (pymeshlab) for the decimation benchmark, in a venv of its own
+# so that it cannot move the test venv's packages; without it (offline) the MeshLab rows are
+# skipped. BENCH_MESHLAB_PYTHON names another Python with pymeshlab.
+MESHLAB_VENV := .venv-meshlab
+$(MESHLAB_VENV)/.installed:
+	python3 -m venv $(MESHLAB_VENV) && $(MESHLAB_VENV)/bin/python -m pip install --quiet --disable-pip-version-check pymeshlab numpy && touch $@ \
+		|| echo "pymeshlab could not be installed into $(MESHLAB_VENV): bench-decimate runs without the MeshLab rows"
+
+bench-decimate: $(MESHLAB_VENV)/.installed
+	MOGRAS_SHARED_MESHES=$(SHARED_MESHES) BENCH_MESHLAB_PYTHON=$${BENCH_MESHLAB_PYTHON:-$(CURDIR)/$(MESHLAB_VENV)/bin/python} \
+		$(CARGO) run --profile $(PROFILE) -p mogras-decimate --example bench_decimate
 	$(MAKE) bench-interaction
 
 # Writes its section of docs/decimation.md (between the interaction markers), so it runs
@@ -170,4 +179,4 @@ schemas: build
 	$(BIN) schemas --out schemas
 
 clean:
-	rm -rf out $(VENV) tools/gltf/node_modules tools/report/node_modules tools/report/dist
+	rm -rf out $(VENV) $(MESHLAB_VENV) tools/gltf/node_modules tools/report/node_modules tools/report/dist

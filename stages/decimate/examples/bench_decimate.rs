@@ -11,7 +11,8 @@
 //! (comma-separated mesh-name parts to keep), `BENCH_MESHLAB=0` (skip MeshLab), `BENCH_WEIGHTS`
 //! (FA-QEM weights over the defaults, `area=..,boundary=..`), `BENCH_RATIOS` (default `0.1,0.01`),
 //! `BENCH_ABLATION=0` (skip the ablation), `BENCH_MESHLAB_PYTHON` (the Python with pymeshlab;
-//! default `python3`; e.g. a venv made with `python3 -m venv V && V/bin/pip install pymeshlab`).
+//! default `python3`; `make bench-decimate` installs pymeshlab into `.venv-meshlab` and passes
+//! that venv's Python).
 //!
 //! MeshLab's quadric edge collapse runs through tools/bench_meshlab.py (pymeshlab) on the same
 //! files (the synthetic rooms exported as OBJ); its outputs are measured here like the rest.
