@@ -46,15 +46,19 @@ pub(crate) fn decimate_validated(mesh: &MeshView, settings: &Settings, tile: boo
     decimate_validated_body(mesh, settings, tile)
 }
 
-/// [`decimate_validated`] compiled for AVX2 (three-operand, 256-bit instructions: 4-6 % less
-/// time on the shared meshes, `make bench-decimate`). Floating-point results are the same bit
-/// for bit: the compiler never fuses or reorders float operations, whatever the target.
+/// [`decimate_validated`] compiled for AVX2 (three-operand, 256-bit instructions: about 4 %
+/// less time over the shared meshes, docs/decimation.md "Speed"). Floating-point results are
+/// the same bit for bit: the compiler never fuses or reorders float operations, whatever the
+/// target (tested below).
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 fn decimate_validated_avx2(mesh: &MeshView, settings: &Settings, tile: bool) -> Decimated {
     decimate_validated_body(mesh, settings, tile)
 }
 
+/// The pass itself. It and the phase functions it calls are `#[inline(always)]` so that each of
+/// the two copies above holds the whole pass: a phase left out of line would be compiled once,
+/// for the baseline target, and the AVX2 copy would call it.
 #[inline(always)]
 fn decimate_validated_body(mesh: &MeshView, settings: &Settings, tile: bool) -> Decimated {
     let mut work = Work::new(mesh, settings);
@@ -1052,10 +1056,11 @@ fn prefetch_vert(work: &Work, v: u32) {
     #[cfg(target_arch = "x86_64")]
     if let Some(r) = work.v.get(v as usize) {
         let p = r as *const Vert as *const i8;
-        // SAFETY: a prefetch reads nothing and cannot fault; `p` points into `work.v`.
+        // SAFETY: a prefetch reads nothing and cannot fault, whatever the address; `p` points
+        // at a record in `work.v` and the second line is the record's second half.
         unsafe {
             std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(p);
-            std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(p.add(64));
+            std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(p.wrapping_add(64));
         }
     }
 }
