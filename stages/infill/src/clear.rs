@@ -21,8 +21,8 @@
 //! root and the spine fixed, no arm vertex depends on a leg joint and no leg vertex on an arm
 //! joint: the two problems share no variable and no residual, so solving them apart is exact.
 //! With `clear_torso` (off by default), in a transition that puts sampled spine, neck or head
-//! vertices in occupied voxels, those five joints join the arms' problem (they move the arms too), with the legs' joints and
-//! residuals when the legs join as well (leg vertices at the waist carry some of the spine's
+//! vertices in occupied voxels, those five joints join the arms' problem (they move the arms
+//! too), with the legs' joints and residuals when the legs join as well (leg vertices at the waist carry some of the spine's
 //! skinning weight, so the problems no longer separate). The root never moves.
 //! Known frames (the last walk frame, a pre-grasp waypoint, the held grasp) keep δ = 0.
 //! Residuals, minimised by Levenberg–Marquardt on the body model's analytic vertex Jacobians,
@@ -894,7 +894,7 @@ fn solve(problem: &Problem, from: Option<&Solved>, iterations: usize) -> anyhow:
 
 /// `motion` with each problem's offsets added to its joints (the problems move disjoint
 /// joints) in its variable frames.
-fn apply(motion: &Motion, problems: &[Problem], solved: &[Solved]) -> Motion {
+fn apply<'a>(motion: &Motion, problems: &[Problem], solved: impl IntoIterator<Item = &'a Solved>) -> Motion {
     let mut out = motion.clone();
     for (problem, r) in problems.iter().zip(solved) {
         let b = problem.block();
@@ -1085,22 +1085,24 @@ pub fn clear_transition(
     // transitions are cleared in the first iterations; this spends more only on the few an
     // arm is still deep in.
     if s.clear_extra_iterations > 0 && after.score(s) >= 1.0 && solved.iter().any(|r| r.steps == s.clear_iterations) {
-        let mut more = Vec::with_capacity(problems.len());
+        // The longer run of each problem that used every iteration; the others stay as solved.
+        let mut more: Vec<Option<Solved>> = Vec::with_capacity(problems.len());
         let mut extra_steps = 0;
         for (problem, r) in problems.iter().zip(&solved) {
-            if r.steps == s.clear_iterations {
+            more.push(if r.steps == s.clear_iterations {
                 let m = solve(problem, Some(r), s.clear_extra_iterations)?;
                 extra_steps += m.steps;
-                more.push(Solved { cost_before: r.cost_before, ..m });
+                Some(m)
             } else {
-                more.push(Solved { delta: r.delta.clone(), ..*r });
-            }
+                None
+            });
         }
-        let longer = apply(motion, &problems, &more);
+        let latest = || more.iter().zip(&solved).map(|(m, r)| m.as_ref().unwrap_or(r));
+        let longer = apply(motion, &problems, latest());
         let measured = measure(&longer, transition.clone(), body, geo)?;
         if measured.score(s) < after.score(s) {
             report.steps += extra_steps;
-            report.cost_after = more.iter().map(|r| r.cost_after).sum();
+            report.cost_after = latest().map(|r| r.cost_after).sum();
             out = longer;
             after = measured;
         }
