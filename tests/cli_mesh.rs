@@ -150,6 +150,9 @@ fn mesh_metrics_measures_and_prints_its_settings() {
     let (h, c) = (j["hausdorff"].as_f64().unwrap(), j["chamfer"].as_f64().unwrap());
     assert!(h > 0.0 && c > 0.0 && c < h && h < 0.1, "hausdorff {h}, chamfer {c}");
     assert!(h >= j["hausdorff_ab"].as_f64().unwrap() && h >= j["hausdorff_ba"].as_f64().unwrap());
+    // A unit-scale mesh: the f32 spacing is about 10⁻⁷ of the diagonal, far below a real error.
+    let res = j["f32_resolution"].as_f64().unwrap();
+    assert!(res > 1e-8 && res < 1e-6 && res < c, "f32 resolution {res}");
     let nc = j["normal_consistency"].as_f64().unwrap();
     assert!(nc > 0.9 && nc <= 1.0, "normal consistency {nc}");
     assert!(j["color_error"].as_f64().is_some() && j["uv_error"].as_f64().is_some(), "{j}");

@@ -305,6 +305,7 @@ fn run_metrics(a: &MeshMetricsArgs) -> Result<()> {
             "color_error": m.color_error,
             "uv_error": m.uv_error,
             "diagonal": m.diagonal,
+            "f32_resolution": m.resolution,
             "points_ab": m.points_ab,
             "points_ba": m.points_ba,
             "settings": { "samples": a.samples, "seed": a.seed, "normalised_by": "bounding-box diagonal of a", "chamfer": "mean of the two one-sided mean distances, not squared", "color_scale": "0-255" },
@@ -323,6 +324,10 @@ fn run_metrics(a: &MeshMetricsArgs) -> Result<()> {
         println!(
             "chamfer   {:.6e} (A→B {:.6e}, B→A {:.6e}; mean of one-sided means, not squared)",
             m.chamfer, m.chamfer_ab, m.chamfer_ba
+        );
+        println!(
+            "f32 resolution {:.2e} (f32 epsilon x largest |coordinate| of A / diagonal: figures at or below it are rounding)",
+            m.resolution
         );
         println!("normal consistency {:.5}", m.normal_consistency);
         if let Some(c) = m.color_error {

@@ -283,6 +283,8 @@ struct Row {
     threads: usize,
     hausdorff: f64,
     chamfer: f64,
+    /// The f32 resolution of the input over its diagonal ([`decimate::MeshMetrics::resolution`]).
+    resolution: f64,
     normal_consistency: f64,
     uv_error: Option<f64>,
     color_error: Option<f64>,
@@ -299,6 +301,22 @@ struct Output {
     colors: Option<Vec<[f32; 4]>>,
     uvs: Option<Vec<[f32; 2]>>,
     note: String,
+}
+
+/// FA-QEM's error over another method's, each taken as at least the input's f32 resolution;
+/// `None` when both are at or below it: both outputs are exact as far as f32 positions can
+/// tell, and their ratio would compare rounding (such a case counts for no error target).
+fn error_ratio(fa: f64, other: f64, resolution: f64) -> Option<f64> {
+    (fa > resolution || other > resolution).then(|| fa.max(resolution) / other.max(resolution))
+}
+
+/// An error ratio in a table cell, with its verdict against `limit` when one is given.
+fn error_cell(r: Option<f64>, limit: Option<f64>) -> String {
+    match (r, limit) {
+        (None, _) => "both exact (≤ f32 resolution)".into(),
+        (Some(r), Some(l)) => format!("{r:.3} {}", if r <= l { "met" } else { "**missed**" }),
+        (Some(r), None) => format!("{r:.3}"),
+    }
 }
 
 fn ratio_of(a: f64, b: f64) -> f64 {
@@ -338,6 +356,7 @@ fn measure(
         threads,
         hausdorff: m.hausdorff,
         chamfer: m.chamfer,
+        resolution: m.resolution,
         normal_consistency: m.normal_consistency,
         uv_error: m.uv_error,
         color_error: m.color_error,
@@ -906,11 +925,11 @@ fn write_outputs(
     parallel: &[String],
     phase_rows: &[PhaseRow],
 ) {
-    let mut csv = String::from("mesh,input_faces,method,ratio,target_faces,output_faces,time_ms,threads,input_mtris_per_s,hausdorff,chamfer,normal_consistency,uv_error,color_error,boundary_length_kept,sharp_length_kept,sharp_edges,peak_bytes_per_input_tri,note\n");
+    let mut csv = String::from("mesh,input_faces,method,ratio,target_faces,output_faces,time_ms,threads,input_mtris_per_s,hausdorff,chamfer,f32_resolution,normal_consistency,uv_error,color_error,boundary_length_kept,sharp_length_kept,sharp_edges,peak_bytes_per_input_tri,note\n");
     for r in rows {
         let _ = writeln!(
             csv,
-            "{},{},{},{},{},{},{:.3},{},{:.3},{:.4e},{:.4e},{:.5},{},{},{:.4},{:.4},{},{},{}",
+            "{},{},{},{},{},{},{:.3},{},{:.3},{:.4e},{:.4e},{:.2e},{:.5},{},{},{:.4},{:.4},{},{},{}",
             r.mesh,
             r.input_faces,
             r.method,
@@ -922,6 +941,7 @@ fn write_outputs(
             r.input_faces as f64 / r.time_ms / 1e3,
             r.hausdorff,
             r.chamfer,
+            r.resolution,
             r.normal_consistency,
             opt(r.uv_error, 6),
             opt(r.color_error, 6),
@@ -936,7 +956,7 @@ fn write_outputs(
     md.push_str(DOC_HEAD);
     let load = std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
     let load = load.split_whitespace().take(3).collect::<Vec<_>>().join(" ");
-    let _ = writeln!(md, "## Measurements\n\nMachine: {cpu}, {cores} cores, shared with other work (load average at the end of the run: {load}; wall times include waiting for a core). Times: the decimation call alone, median of {runs}, the methods taking turns within each round, one thread (rayon pool of 1) unless stated; meshoptimizer through the `meshopt` crate in the same process on the same loaded arrays (target_error 1.0, so only the face count stops it; `simplify_with_update` on positions only). Metrics: symmetric Hausdorff and Chamfer (mean of the two one-sided mean distances, not squared), normalised by the input's bounding-box diagonal, from {samples} area-uniform samples per direction plus the vertices, exact point–triangle distances (geom's BVH), sampling seed 7; NC = mean |cos| normal consistency. Boundary / sharp kept = total length of open-border edges / of edges with dihedral > 30° in the output over the input's.\n");
+    let _ = writeln!(md, "## Measurements\n\nMachine: {cpu}, {cores} cores, shared with other work (load average at the end of the run: {load}; wall times include waiting for a core). Times: the decimation call alone, median of {runs}, the methods taking turns within each round, one thread (rayon pool of 1) unless stated; meshoptimizer through the `meshopt` crate in the same process on the same loaded arrays (target_error 1.0, so only the face count stops it; `simplify_with_update` on positions only). Metrics: symmetric Hausdorff and Chamfer (mean of the two one-sided mean distances, not squared), normalised by the input's bounding-box diagonal, from {samples} area-uniform samples per direction plus the vertices, exact point–triangle distances in f64 (geom's BVH), sampling seed 7; where FA-QEM's and the other method's error are both at or below the input's f32 resolution (f32 epsilon × largest |coordinate| / diagonal, the column `f32_resolution` of the CSV) the two outputs agree with the input as far as f32 positions can tell, and the target tables list the case as both exact, with no ratio; NC = mean |cos| normal consistency. Boundary / sharp kept = total length of open-border edges / of edges with dihedral > 30° in the output over the input's.\n");
     for ratio in [0.1, 0.01] {
         let _ = writeln!(md, "## {:.0} % of the input faces\n", ratio * 100.0);
         let _ = writeln!(md, "| mesh | input tris | method | output faces | time ms | Mtri/s | Hausdorff | Chamfer | NC | boundary kept | sharp kept | UV err | colour err |");
@@ -975,17 +995,17 @@ fn write_outputs(
         for ratio in [0.1, 0.01] {
             let find = |method: &str| rows.iter().find(|r| r.mesh == *m && r.ratio == ratio && r.method == method);
             if let (Some(fa), Some(qem), Some(mo)) = (find("FA-QEM"), find("plain QEM"), find("meshopt simplify")) {
-                let best_c = qem.chamfer.min(mo.chamfer);
-                let best_h = qem.hausdorff.min(mo.hausdorff);
+                let best_c = error_ratio(fa.chamfer, qem.chamfer.min(mo.chamfer), fa.resolution);
+                let best_h = error_ratio(fa.hausdorff, qem.hausdorff.min(mo.hausdorff), fa.resolution);
+                // "Below both": strictly, so a ratio of 1 misses.
+                let below = |r: Option<f64>| error_cell(r, Some(1.0 - 1e-12));
                 let _ = writeln!(
                     md,
-                    "| {} | {:.0} % | {:.3} {} | {:.3} {} | {:.2} {} | {:.2} | {} |",
+                    "| {} | {:.0} % | {} | {} | {:.2} {} | {:.2} | {} |",
                     m,
                     ratio * 100.0,
-                    fa.chamfer / best_c,
-                    if fa.chamfer < best_c { "met" } else { "**missed**" },
-                    fa.hausdorff / best_h,
-                    if fa.hausdorff < best_h { "met" } else { "**missed**" },
+                    below(best_c),
+                    below(best_h),
                     fa.time_ms / mo.time_ms,
                     if fa.time_ms <= 2.0 * mo.time_ms { "met" } else { "**missed**" },
                     fa.input_faces as f64 / fa.time_ms / 1e3,
@@ -995,20 +1015,24 @@ fn write_outputs(
         }
     }
     {
-        let (mut n, mut c, mut h, mut t, mut mem) = (0, 0, 0, 0, 0);
+        let (mut n, mut c, mut h, mut t, mut mem, mut exact) = (0, 0, 0, 0, 0, 0);
         for m in &meshes {
             for ratio in [0.1, 0.01] {
                 let find = |method: &str| rows.iter().find(|r| r.mesh == *m && r.ratio == ratio && r.method == method);
                 if let (Some(fa), Some(qem), Some(mo)) = (find("FA-QEM"), find("plain QEM"), find("meshopt simplify")) {
                     n += 1;
-                    c += (fa.chamfer < qem.chamfer.min(mo.chamfer)) as usize;
-                    h += (fa.hausdorff < qem.hausdorff.min(mo.hausdorff)) as usize;
+                    let res = fa.resolution;
+                    let best_c = error_ratio(fa.chamfer, qem.chamfer.min(mo.chamfer), res);
+                    let best_h = error_ratio(fa.hausdorff, qem.hausdorff.min(mo.hausdorff), res);
+                    exact += (best_c.is_none() || best_h.is_none()) as usize;
+                    c += best_c.is_some_and(|r| r < 1.0) as usize;
+                    h += best_h.is_some_and(|r| r < 1.0) as usize;
                     t += (fa.time_ms <= 2.0 * mo.time_ms) as usize;
                     mem += fa.peak_bytes_per_tri.is_some_and(|b| b <= 300.0) as usize;
                 }
             }
         }
-        let _ = writeln!(md, "\nOf {n} mesh × ratio cases: Chamfer below both baselines in {c}, Hausdorff below both in {h}, time at most 2× meshopt `simplify` in {t}, peak at most 300 bytes per input triangle in {mem}.");
+        let _ = writeln!(md, "\nOf {n} mesh × ratio cases: Chamfer below both baselines in {c}, Hausdorff below both in {h}, time at most 2× meshopt `simplify` in {t}, peak at most 300 bytes per input triangle in {mem}; in {exact} an error of FA-QEM and of the best baseline are both within the input's f32 resolution (no ratio, counted as neither).");
     }
     // The targets against meshoptimizer alone, over the shared (public) meshes: median time
     // ratio <= 1.5 and none above 2 (10 % and 1 %), Hausdorff <= meshopt's at 1 %, Chamfer
@@ -1024,7 +1048,9 @@ fn write_outputs(
             for ratio in [0.1, 0.01] {
                 let find = |method: &str| rows.iter().find(|r| r.mesh == *m && r.ratio == ratio && r.method == method);
                 let (Some(fa), Some(mo)) = (find("FA-QEM"), find("meshopt simplify")) else { continue };
-                let (t, h, c) = (fa.time_ms / mo.time_ms, fa.hausdorff / mo.hausdorff, fa.chamfer / mo.chamfer);
+                let t = fa.time_ms / mo.time_ms;
+                let h = error_ratio(fa.hausdorff, mo.hausdorff, fa.resolution);
+                let c = error_ratio(fa.chamfer, mo.chamfer, fa.resolution);
                 let shared = !m.starts_with("synthetic-");
                 if shared {
                     times.push(t);
@@ -1033,14 +1059,14 @@ fn write_outputs(
                         h1.push(h);
                     }
                 }
-                let h_text = if ratio == 0.01 { format!("{h:.3} {}", mark(h <= 1.0)) } else { format!("{h:.3}") };
                 let _ = writeln!(
                     md,
-                    "| {m}{} | {:.0} % | {t:.2} {} | {h_text} | {c:.3} {} |",
+                    "| {m}{} | {:.0} % | {t:.2} {} | {} | {} |",
                     if shared { "" } else { " (not shared)" },
                     ratio * 100.0,
                     mark(t <= 2.0),
-                    mark(c <= 0.9)
+                    error_cell(h, (ratio == 0.01).then_some(1.0)),
+                    error_cell(c, Some(0.9))
                 );
             }
         }
@@ -1054,8 +1080,16 @@ fn write_outputs(
             }
         };
         let max = |v: &[f64]| v.iter().copied().fold(f64::NAN, f64::max);
+        // Cases where both errors are within the f32 resolution have no ratio: counted apart.
+        let exact = |v: &[Option<f64>]| match v.iter().filter(|r| r.is_none()).count() {
+            0 => String::new(),
+            k => format!(", {k} more with both exact to f32 resolution"),
+        };
+        let (h_exact, c_exact) = (exact(&h1), exact(&c_all));
+        let h1: Vec<f64> = h1.into_iter().flatten().collect();
+        let c_all: Vec<f64> = c_all.into_iter().flatten().collect();
         let summary = format!(
-            "Shared meshes, {} cases: time FA / meshopt median {:.2} (target ≤ 1.5: {}), worst {:.2} (≤ 2: {}, {} of {} within); Hausdorff at 1 % ≤ meshopt on {} of {} (worst {:.3}); Chamfer ≤ 0.9× on {} of {} (worst {:.3}).",
+            "Shared meshes, {} cases: time FA / meshopt median {:.2} (target ≤ 1.5: {}), worst {:.2} (≤ 2: {}, {} of {} within); Hausdorff at 1 % ≤ meshopt on {} of {}{h_exact} (worst {:.3}); Chamfer ≤ 0.9× on {} of {}{c_exact} (worst {:.3}).",
             times.len(),
             med(&times),
             mark(med(&times) <= 1.5),

@@ -2,7 +2,10 @@
 //! symmetric Hausdorff and Chamfer distances from area-uniform surface samples plus the
 //! vertices, each to the exact closest point on the other surface, normalised by the
 //! bounding-box diagonal of `a`; normal consistency; colour and UV error. Closest points come
-//! from `geom`'s triangle BVH.
+//! from `geom`'s triangle BVH, in f64 ([`TriangleBvh::closest_f64`]): the f32 query's rounding
+//! at coordinates far from the origin reported errors of 10⁻⁶ of the diagonal between meshes
+//! that agree exactly (a planar scan at 1000 units), which hid which of two exact results
+//! was better. Figures at or below [`MeshMetrics::resolution`] are f32 rounding.
 
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
@@ -10,7 +13,7 @@ use rayon::prelude::*;
 
 use crate::quadric::{cross, norm, sub};
 use crate::MeshView;
-use geom::spatial::{Closest, TriangleBvh};
+use geom::spatial::{Closest64, TriangleBvh};
 
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct MetricsSettings {
@@ -45,6 +48,11 @@ pub struct MeshMetrics {
     pub uv_error: Option<f64>,
     /// Bounding-box diagonal of `a`, the normaliser.
     pub diagonal: f64,
+    /// The f32 spacing of `a`'s coordinates over the diagonal: `f32::EPSILON · max |x| /
+    /// diagonal`. Vertices stored as f32 can be off by up to half of it, so a Hausdorff or
+    /// Chamfer figure at or below it says the meshes agree as far as f32 can tell, and the
+    /// ratio of two such figures measures rounding, not the method.
+    pub resolution: f64,
     /// Points measured in each direction (samples + vertices of the source mesh).
     pub points_ab: usize,
     pub points_ba: usize,
@@ -159,10 +167,8 @@ fn one_sided(from: &Side, to: &Side, samples: &[Sample]) -> OneSided {
         .par_chunks(4096)
         .map(|chunk| {
             chunk.iter().fold(OneSided::default(), |mut acc, s| {
-                let q = [s.p[0] as f32, s.p[1] as f32, s.p[2] as f32];
-                let Some(Closest { dist_sq, triangle, bary, .. }) = to.bvh.closest(q) else { return acc };
-                let bary = bary.map(|x| x as f64);
-                let d = (dist_sq as f64).sqrt();
+                let Some(Closest64 { dist_sq, triangle, bary, .. }) = to.bvh.closest_f64(s.p) else { return acc };
+                let d = dist_sq.sqrt();
                 acc.max = acc.max.max(d);
                 acc.sum += d;
                 let (n0, n1) = (from.normals[s.face as usize], to.normals[triangle as usize]);
@@ -215,6 +221,7 @@ pub fn mesh_metrics(a: &MeshView, b: &MeshView, settings: &MetricsSettings) -> R
         }
     }
     let diagonal = norm(sub(hi, lo)).max(f64::MIN_POSITIVE);
+    let extent = lo.iter().chain(&hi).fold(0.0f64, |m, x| m.max(x.abs()));
     let n = (ab.n + ba.n).max(1) as f64;
     let mean = |x: &OneSided| if x.n > 0 { x.sum / x.n as f64 } else { 0.0 };
     let (cab, cba) = (mean(&ab) / diagonal, mean(&ba) / diagonal);
@@ -229,6 +236,7 @@ pub fn mesh_metrics(a: &MeshView, b: &MeshView, settings: &MetricsSettings) -> R
         color_error: (a.colors.is_some() && b.colors.is_some()).then(|| (ab.color + ba.color) / n),
         uv_error: (a.uvs.is_some() && b.uvs.is_some()).then(|| (ab.uv + ba.uv) / n),
         diagonal,
+        resolution: f32::EPSILON as f64 * extent / diagonal,
         points_ab: ab.n,
         points_ba: ba.n,
     })
@@ -354,6 +362,40 @@ mod tests {
             assert_eq!(r.hausdorff.to_bits(), one.hausdorff.to_bits());
             assert_eq!(r.normal_consistency.to_bits(), one.normal_consistency.to_bits());
         }
+    }
+
+    /// A 1000 × 1 strip 1000 units from the origin, as a fine grid and as two long slivers:
+    /// the same surface. Returns (grid, slivers) with the slivers' far corner raised by `lift`.
+    fn far_strip(lift: f32) -> ((Vec<[f32; 3]>, Vec<[u32; 3]>), (Vec<[f32; 3]>, Vec<[u32; 3]>)) {
+        let (mut p, t) = grid(40, |_, _| 0.0);
+        for q in &mut p {
+            *q = [1000.0 + 1000.0 * q[0], 1000.0 + q[1], 0.0];
+        }
+        let corners = vec![[1000.0, 1000.0, 0.0], [2000.0, 1000.0, 0.0], [2000.0, 1001.0, lift], [1000.0, 1001.0, 0.0]];
+        ((p, t), (corners, vec![[0, 1, 2], [0, 2, 3]]))
+    }
+
+    #[test]
+    fn the_same_surface_far_from_the_origin_measures_zero_and_a_lift_is_seen() {
+        let ((p, t), (q, u)) = far_strip(0.0);
+        let (a, b) = (MeshView::new(&p, &t), MeshView::new(&q, &u));
+        let settings = MetricsSettings { samples: 20_000, seed: 3 };
+        let r = mesh_metrics(&a, &b, &settings).expect("metrics");
+        assert!(r.resolution > 1e-7 && r.resolution < 3e-7, "{}", r.resolution);
+        assert!(r.hausdorff <= r.resolution && r.chamfer <= r.resolution, "{r:?}");
+        // The f32 query on the same samples is far off: the reason the metric asks in f64.
+        let bvh = TriangleBvh::new(&q, &u);
+        let f32_worst = sample_surface(&a, 20_000, 3)
+            .iter()
+            .map(|s| bvh.closest(s.p.map(|x| x as f32)).expect("closest").dist_sq.sqrt() as f64)
+            .fold(0.0, f64::max);
+        assert!(f32_worst / r.diagonal > 10.0 * r.resolution, "f32 worst {f32_worst}");
+        // A real difference, 0.01 units at one corner (7 × 10⁻⁶ of the diagonal), is measured.
+        let ((p, t), (q, u)) = far_strip(0.01);
+        let r = mesh_metrics(&MeshView::new(&p, &t), &MeshView::new(&q, &u), &settings).expect("metrics");
+        let h = 0.01 / r.diagonal;
+        assert!((r.hausdorff - h).abs() < 0.05 * h, "{} vs {h}", r.hausdorff);
+        assert!(r.chamfer > 10.0 * r.resolution, "{r:?}");
     }
 
     #[test]

@@ -5,7 +5,7 @@
 //! and a flat binned-SAH tree over `f32` arrays is small enough to own and to tune for the
 //! one query the project needs millions of times (Hausdorff sampling, contact tests).
 
-use glam::{Vec3A, Vec4};
+use glam::{DVec3, Vec3A, Vec4};
 
 /// The closest point on a mesh to a query point.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -18,6 +18,15 @@ pub struct Closest {
     pub point: [f32; 3],
     /// Barycentric coordinates of `point` in the triangle, w.r.t. its corners in order.
     pub bary: [f32; 3],
+}
+
+/// [`Closest`] in f64, from [`TriangleBvh::closest_f64`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Closest64 {
+    pub dist_sq: f64,
+    pub triangle: u32,
+    pub point: [f64; 3],
+    pub bary: [f64; 3],
 }
 
 #[derive(Debug, Clone, Copy)]
@@ -49,6 +58,26 @@ struct Node4 {
 }
 
 const EMPTY: u32 = u32::MAX;
+
+/// The scalar of a squared distance in [`TriangleBvh::walk`].
+trait Dist: Copy + PartialOrd {
+    const ZERO: Self;
+    fn total_cmp(&self, other: &Self) -> std::cmp::Ordering;
+}
+
+impl Dist for f32 {
+    const ZERO: f32 = 0.0;
+    fn total_cmp(&self, other: &f32) -> std::cmp::Ordering {
+        f32::total_cmp(self, other)
+    }
+}
+
+impl Dist for f64 {
+    const ZERO: f64 = 0.0;
+    fn total_cmp(&self, other: &f64) -> std::cmp::Ordering {
+        f64::total_cmp(self, other)
+    }
+}
 
 /// A triangle BVH (binned surface-area heuristic, up to 4 triangles a leaf), built as a
 /// binary tree and collapsed into a 4-wide one for queries.
@@ -132,37 +161,107 @@ impl TriangleBvh {
     /// The closest point if it is nearer than `sqrt(max_dist_sq)`; pruning by the bound
     /// makes far-away queries cheap (for example contact tests).
     pub fn closest_within(&self, p: [f32; 3], max_dist_sq: f32) -> Option<Closest> {
-        if self.order.is_empty() {
-            return None;
-        }
         let q = Vec3A::from(p);
-        let mut best = max_dist_sq;
-        let mut best_entry = u32::MAX;
+        let (qx, qy, qz) = (Vec4::splat(q.x), Vec4::splat(q.y), Vec4::splat(q.z));
         let mut best_point = Vec3A::ZERO;
         let mut best_bary = [0.0f32; 3];
-        // A fixed array covers every tree the SAH builds in practice; a degenerate tree
-        // deeper than that gets a heap stack instead of a wrong answer.
-        let mut small = [(0u32, 0f32); 96];
-        let mut large = Vec::new();
-        let stack: &mut [(u32, f32)] = if 3 * self.depth + 4 < small.len() {
-            &mut small
-        } else {
-            large.resize(3 * self.depth + 4, (0, 0.0));
-            &mut large
-        };
-        let mut sp = 0usize;
-        let (qx, qy, qz) = (Vec4::splat(q.x), Vec4::splat(q.y), Vec4::splat(q.z));
-        let mut node_idx = 0u32;
-        loop {
-            let node = &self.nodes4[node_idx as usize];
+        let boxes = |node: &Node4| {
             let dx = (node.min_x - qx).max(qx - node.max_x).max(Vec4::ZERO);
             let dy = (node.min_y - qy).max(qy - node.max_y).max(Vec4::ZERO);
             let dz = (node.min_z - qz).max(qz - node.max_z).max(Vec4::ZERO);
-            let d = (dx * dx + dy * dy + dz * dz).to_array();
+            (dx * dx + dy * dy + dz * dz).to_array()
+        };
+        let leaf = |[a, b, c]: [Vec3A; 3], best: f32, first: bool| {
+            // A triangle whose box is already farther than the best cannot win; this cheap
+            // test skips most exact tests near the surface.
+            let lo = a.min(b).min(c);
+            let hi = a.max(b).max(c);
+            let gap = (lo - q).max(q - hi).max(Vec3A::ZERO);
+            if gap.length_squared() > best {
+                return None;
+            }
+            let (cp, bary) = closest_on_triangle(q, a, b, c);
+            let dist = (cp - q).length_squared();
+            (dist < best || (dist == best && first)).then(|| {
+                best_point = cp;
+                best_bary = bary;
+                dist
+            })
+        };
+        let (dist_sq, entry) = self.walk(max_dist_sq, boxes, leaf)?;
+        Some(Closest { dist_sq, triangle: self.order[entry], point: best_point.to_array(), bary: best_bary })
+    }
+
+    /// The closest point computed in f64 throughout: the same tree, with each triangle's
+    /// test done on its corners widened to f64 and the box distances in f64. The f32 query
+    /// loses about 10⁻⁷ of the coordinates' magnitude in its dot products, which on long
+    /// thin triangles far from the origin can misplace the point by far more (a point inside
+    /// a triangle reported at a distance from it); measures of near-exact geometry (the
+    /// decimation metrics) need this one.
+    pub fn closest_f64(&self, p: [f64; 3]) -> Option<Closest64> {
+        let q = DVec3::from(p);
+        let mut best_point = DVec3::ZERO;
+        let mut best_bary = [0.0f64; 3];
+        let boxes = |node: &Node4| {
+            let lanes = |v: Vec4| v.to_array().map(|x| x as f64);
+            let (lx, ly, lz) = (lanes(node.min_x), lanes(node.min_y), lanes(node.min_z));
+            let (hx, hy, hz) = (lanes(node.max_x), lanes(node.max_y), lanes(node.max_z));
+            std::array::from_fn(|k| {
+                let dx = (lx[k] - q.x).max(q.x - hx[k]).max(0.0);
+                let dy = (ly[k] - q.y).max(q.y - hy[k]).max(0.0);
+                let dz = (lz[k] - q.z).max(q.z - hz[k]).max(0.0);
+                dx * dx + dy * dy + dz * dz
+            })
+        };
+        let leaf = |t: [Vec3A; 3], best: f64, first: bool| {
+            let [a, b, c] = t.map(|x| x.as_dvec3());
+            let (cp, bary) = closest_on_triangle_f64(q, a, b, c);
+            let dist = (cp - q).length_squared();
+            (dist < best || (dist == best && first)).then(|| {
+                best_point = cp;
+                best_bary = bary;
+                dist
+            })
+        };
+        let (dist_sq, entry) = self.walk(f64::INFINITY, boxes, leaf)?;
+        Some(Closest64 { dist_sq, triangle: self.order[entry], point: best_point.to_array(), bary: best_bary })
+    }
+
+    /// The nearest-first walk of both queries: `boxes` gives the squared distances of the
+    /// query to a node's four child boxes, `leaf(corners, best, first)` tests one triangle
+    /// against the best squared distance so far (`first`: none found yet) and returns its
+    /// own when it takes the lead. Returns the best distance and its entry in `corners`.
+    #[inline(always)]
+    fn walk<D: Dist>(
+        &self,
+        bound: D,
+        boxes: impl Fn(&Node4) -> [D; 4],
+        mut leaf: impl FnMut([Vec3A; 3], D, bool) -> Option<D>,
+    ) -> Option<(D, usize)> {
+        if self.order.is_empty() {
+            return None;
+        }
+        let mut best = bound;
+        let mut best_entry = u32::MAX;
+        // A fixed array covers every tree the SAH builds in practice; a degenerate tree
+        // deeper than that gets a heap stack instead of a wrong answer.
+        let mut small = [(0u32, D::ZERO); 96];
+        let mut large = Vec::new();
+        let stack: &mut [(u32, D)] = if 3 * self.depth + 4 < small.len() {
+            &mut small
+        } else {
+            large.resize(3 * self.depth + 4, (0, D::ZERO));
+            &mut large
+        };
+        let mut sp = 0usize;
+        let mut node_idx = 0u32;
+        loop {
+            let node = &self.nodes4[node_idx as usize];
+            let d = boxes(node);
             // Leaves are tested at once (they tighten `best`), inner children kept for
             // descending nearest first. Sorting the four slots by distance first was
             // measured slower than this.
-            let mut inner = [(0u32, 0f32); 4];
+            let mut inner = [(0u32, D::ZERO); 4];
             let mut n_inner = 0;
             for k in 0..4 {
                 if !(d[k] <= best) || node.count[k] == EMPTY {
@@ -175,22 +274,9 @@ impl TriangleBvh {
                 }
                 let s = node.child[k] as usize;
                 for e in s..s + node.count[k] as usize {
-                    let [a, b, c] = self.corners[e];
-                    // A triangle whose box is already farther than the best cannot win;
-                    // this cheap test skips most exact tests near the surface.
-                    let lo = a.min(b).min(c);
-                    let hi = a.max(b).max(c);
-                    let gap = (lo - q).max(q - hi).max(Vec3A::ZERO);
-                    if gap.length_squared() > best {
-                        continue;
-                    }
-                    let (cp, bary) = closest_on_triangle(q, a, b, c);
-                    let dist = (cp - q).length_squared();
-                    if dist < best || (dist == best && best_entry == u32::MAX) {
+                    if let Some(dist) = leaf(self.corners[e], best, best_entry == u32::MAX) {
                         best = dist;
                         best_entry = e as u32;
-                        best_point = cp;
-                        best_bary = bary;
                     }
                 }
             }
@@ -216,12 +302,7 @@ impl TriangleBvh {
             // Pop the next subtree that can still hold something nearer.
             loop {
                 if sp == 0 {
-                    return (best_entry != u32::MAX).then(|| Closest {
-                        dist_sq: best,
-                        triangle: self.order[best_entry as usize],
-                        point: best_point.to_array(),
-                        bary: best_bary,
-                    });
+                    return (best_entry != u32::MAX).then_some((best, best_entry as usize));
                 }
                 sp -= 1;
                 // The box distance was computed when the node was pushed; `best` can only
@@ -379,78 +460,99 @@ fn sah_split(ids: &mut [u32], centroids: &[Vec3A], boxes: &[(Vec3A, Vec3A)]) -> 
     (i > 0 && i < ids.len()).then_some(i)
 }
 
-/// Closest point on triangle `abc` to `p` and its barycentrics (Ericson, Real-Time
-/// Collision Detection, 5.1.5). A vertex region returns an exact unit barycentric and an
-/// edge region an exact zero, which the signed-distance code relies on to pick the
-/// pseudo-normal of the feature.
-#[inline]
-pub fn closest_on_triangle(p: Vec3A, a: Vec3A, b: Vec3A, c: Vec3A) -> (Vec3A, [f32; 3]) {
-    let ab = b - a;
-    let ac = c - a;
-    let ap = p - a;
-    let d1 = ab.dot(ap);
-    let d2 = ac.dot(ap);
-    if d1 <= 0.0 && d2 <= 0.0 {
-        return (a, [1.0, 0.0, 0.0]);
-    }
-    let bp = p - b;
-    let d3 = ab.dot(bp);
-    let d4 = ac.dot(bp);
-    if d3 >= 0.0 && d4 <= d3 {
-        return (b, [0.0, 1.0, 0.0]);
-    }
-    let vc = d1 * d4 - d3 * d2;
-    if vc <= 0.0 && d1 >= 0.0 && d3 <= 0.0 {
-        let v = d1 / (d1 - d3);
-        return (a + ab * v, [1.0 - v, v, 0.0]);
-    }
-    let cp = p - c;
-    let d5 = ab.dot(cp);
-    let d6 = ac.dot(cp);
-    if d6 >= 0.0 && d5 <= d6 {
-        return (c, [0.0, 0.0, 1.0]);
-    }
-    let vb = d5 * d2 - d1 * d6;
-    if vb <= 0.0 && d2 >= 0.0 && d6 <= 0.0 {
-        let w = d2 / (d2 - d6);
-        return (a + ac * w, [1.0 - w, 0.0, w]);
-    }
-    let va = d3 * d6 - d5 * d4;
-    if va <= 0.0 && (d4 - d3) >= 0.0 && (d5 - d6) >= 0.0 {
-        let w = (d4 - d3) / ((d4 - d3) + (d5 - d6));
-        return (b + (c - b) * w, [0.0, 1.0 - w, w]);
-    }
-    let sum = va + vb + vc;
-    if sum.abs() <= f32::MIN_POSITIVE || !sum.is_finite() {
-        // Degenerate (zero-area) triangle that slipped past the region tests: take the best
-        // of its edges.
-        return closest_on_degenerate(p, a, b, c);
-    }
-    let denom = 1.0 / sum;
-    let v = vb * denom;
-    let w = vc * denom;
-    (a + ab * v + ac * w, [1.0 - v - w, v, w])
+/// The triangle test in both precisions, one body: `$V` the vector type, `$S` its scalar.
+macro_rules! closest_on_triangle_in {
+    ($(#[$doc:meta])* $name:ident, $degenerate:ident, $V:ty, $S:ty) => {
+        $(#[$doc])*
+        #[inline]
+        pub fn $name(p: $V, a: $V, b: $V, c: $V) -> ($V, [$S; 3]) {
+            let ab = b - a;
+            let ac = c - a;
+            let ap = p - a;
+            let d1 = ab.dot(ap);
+            let d2 = ac.dot(ap);
+            if d1 <= 0.0 && d2 <= 0.0 {
+                return (a, [1.0, 0.0, 0.0]);
+            }
+            let bp = p - b;
+            let d3 = ab.dot(bp);
+            let d4 = ac.dot(bp);
+            if d3 >= 0.0 && d4 <= d3 {
+                return (b, [0.0, 1.0, 0.0]);
+            }
+            let vc = d1 * d4 - d3 * d2;
+            if vc <= 0.0 && d1 >= 0.0 && d3 <= 0.0 {
+                let v = d1 / (d1 - d3);
+                return (a + ab * v, [1.0 - v, v, 0.0]);
+            }
+            let cp = p - c;
+            let d5 = ab.dot(cp);
+            let d6 = ac.dot(cp);
+            if d6 >= 0.0 && d5 <= d6 {
+                return (c, [0.0, 0.0, 1.0]);
+            }
+            let vb = d5 * d2 - d1 * d6;
+            if vb <= 0.0 && d2 >= 0.0 && d6 <= 0.0 {
+                let w = d2 / (d2 - d6);
+                return (a + ac * w, [1.0 - w, 0.0, w]);
+            }
+            let va = d3 * d6 - d5 * d4;
+            if va <= 0.0 && (d4 - d3) >= 0.0 && (d5 - d6) >= 0.0 {
+                let w = (d4 - d3) / ((d4 - d3) + (d5 - d6));
+                return (b + (c - b) * w, [0.0, 1.0 - w, w]);
+            }
+            let sum = va + vb + vc;
+            if sum.abs() <= <$S>::MIN_POSITIVE || !sum.is_finite() {
+                // Degenerate (zero-area) triangle that slipped past the region tests: take the best
+                // of its edges.
+                return $degenerate(p, a, b, c);
+            }
+            let denom = 1.0 / sum;
+            let v = vb * denom;
+            let w = vc * denom;
+            (a + ab * v + ac * w, [1.0 - v - w, v, w])
+        }
+
+        fn $degenerate(p: $V, a: $V, b: $V, c: $V) -> ($V, [$S; 3]) {
+            let seg = |x: $V, y: $V| {
+                let d = y - x;
+                let len = d.length_squared();
+                let t = if len > 0.0 { ((p - x).dot(d) / len).clamp(0.0, 1.0) } else { 0.0 };
+                (x + d * t, t)
+            };
+            let (p_ab, t_ab) = seg(a, b);
+            let (p_bc, t_bc) = seg(b, c);
+            let (p_ca, t_ca) = seg(c, a);
+            let cands = [(p_ab, [1.0 - t_ab, t_ab, 0.0]), (p_bc, [0.0, 1.0 - t_bc, t_bc]), (p_ca, [t_ca, 0.0, 1.0 - t_ca])];
+            let mut best = cands[0];
+            for c in &cands[1..] {
+                if (c.0 - p).length_squared() < (best.0 - p).length_squared() {
+                    best = *c;
+                }
+            }
+            best
+        }
+    };
 }
 
-fn closest_on_degenerate(p: Vec3A, a: Vec3A, b: Vec3A, c: Vec3A) -> (Vec3A, [f32; 3]) {
-    let seg = |x: Vec3A, y: Vec3A| {
-        let d = y - x;
-        let len = d.length_squared();
-        let t = if len > 0.0 { ((p - x).dot(d) / len).clamp(0.0, 1.0) } else { 0.0 };
-        (x + d * t, t)
-    };
-    let (p_ab, t_ab) = seg(a, b);
-    let (p_bc, t_bc) = seg(b, c);
-    let (p_ca, t_ca) = seg(c, a);
-    let cands = [(p_ab, [1.0 - t_ab, t_ab, 0.0]), (p_bc, [0.0, 1.0 - t_bc, t_bc]), (p_ca, [t_ca, 0.0, 1.0 - t_ca])];
-    let mut best = cands[0];
-    for c in &cands[1..] {
-        if (c.0 - p).length_squared() < (best.0 - p).length_squared() {
-            best = *c;
-        }
-    }
-    best
-}
+closest_on_triangle_in!(
+    /// Closest point on triangle `abc` to `p` and its barycentrics (Ericson, Real-Time
+    /// Collision Detection, 5.1.5). A vertex region returns an exact unit barycentric and an
+    /// edge region an exact zero, which the signed-distance code relies on to pick the
+    /// pseudo-normal of the feature.
+    closest_on_triangle,
+    closest_on_degenerate,
+    Vec3A,
+    f32
+);
+
+closest_on_triangle_in!(
+    /// [`closest_on_triangle`] in f64 (see [`TriangleBvh::closest_f64`]).
+    closest_on_triangle_f64,
+    closest_on_degenerate_f64,
+    DVec3,
+    f64
+);
 
 #[cfg(test)]
 pub(crate) mod tests {
@@ -511,6 +613,35 @@ pub(crate) mod tests {
                 assert!(((Vec3A::from(c.point) - Vec3A::from(p)).length_squared() - c.dist_sq).abs() < 1e-5);
             }
         }
+    }
+
+    #[test]
+    fn closest_f64_matches_brute_force_in_f64_and_the_f32_query() {
+        for seed in 0..3 {
+            let (pos, tris) = random_mesh(seed, 300 + 200 * seed as usize);
+            let bvh = TriangleBvh::new(&pos, &tris);
+            let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(200 + seed);
+            for _ in 0..300 {
+                let p: [f64; 3] =
+                    [rng.random_range(-2.0..2.0), rng.random_range(-2.0..2.0), rng.random_range(-2.0..2.0)];
+                let c = bvh.closest_f64(p).unwrap();
+                let q = glam::DVec3::from(p);
+                let bf = tris
+                    .iter()
+                    .map(|t| {
+                        let [a, b, cc] = t.map(|i| Vec3A::from(pos[i as usize]).as_dvec3());
+                        (closest_on_triangle_f64(q, a, b, cc).0 - q).length_squared()
+                    })
+                    .fold(f64::INFINITY, f64::min);
+                assert_eq!(c.dist_sq, bf, "seed {seed} query {p:?}");
+                let [a, b, cc] = tris[c.triangle as usize].map(|i| Vec3A::from(pos[i as usize]).as_dvec3());
+                let from_bary = a * c.bary[0] + b * c.bary[1] + cc * c.bary[2];
+                assert!((from_bary - glam::DVec3::from(c.point)).length() < 1e-12);
+                let f = bvh.closest(p.map(|x| x as f32)).unwrap();
+                assert!((f.dist_sq as f64 - c.dist_sq).abs() < 1e-5, "f32 {} f64 {}", f.dist_sq, c.dist_sq);
+            }
+        }
+        assert!(TriangleBvh::new(&[[0.0; 3]], &[]).closest_f64([1.0, 0.0, 0.0]).is_none());
     }
 
     #[test]

@@ -8,7 +8,7 @@ pub mod knn;
 pub mod occupancy;
 pub mod signed;
 
-pub use bvh::{closest_on_triangle, Closest, TriangleBvh};
+pub use bvh::{closest_on_triangle, closest_on_triangle_f64, Closest, Closest64, TriangleBvh};
 pub use far::LazyDistanceBound;
 pub use knn::{Neighbour, PointIndex, PointIndexError};
 pub use occupancy::{occupancy, OccupancyGrid, OccupancySettings};
