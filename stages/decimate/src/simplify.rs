@@ -1004,6 +1004,7 @@ fn collapse_edges(
 ) -> (Stop, usize) {
     let mut collapses = 0usize;
     let mut maps: [(u32, u32); 2] = [(NONE, NONE); 2];
+    let lookahead = work.v.len() >= LOOKAHEAD_MIN_VERTICES;
     loop {
         let round_start = collapses;
         while work.alive_faces > target_faces {
@@ -1024,6 +1025,9 @@ fn collapse_edges(
             work.max_error_done = work.max_error_done.max(error);
             collapses += 1;
             push_edges_of(work, &plan, &mut heap);
+            if lookahead {
+                prefetch_ahead(work, &heap);
+            }
             if heap.len > 3 * work.alive_faces + 4096 {
                 heap.compact(&work.stamp);
             }
@@ -1048,6 +1052,66 @@ struct StarFace {
     geo: [u32; 3],
     /// Corner of the star's centre.
     corner: u8,
+}
+
+/// Asks the cache for the line holding `x`.
+#[inline(always)]
+fn prefetch<T>(x: &T) {
+    #[cfg(target_arch = "x86_64")]
+    // SAFETY: a prefetch reads nothing and cannot fault; `x` is a live reference.
+    unsafe {
+        std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(x as *const T as *const i8);
+    }
+}
+
+/// The vertex count from which [`prefetch_ahead`] runs: 2 MiB of vertex records, beyond the
+/// L2 cache. Measured (BENCH_SPEED, two sets of four alternated rounds): the bunny (35k
+/// vertices) at 10 % and 1 %, FA-QEM / meshopt 2.32–2.43 → 2.01–2.18. On the shared meshes of
+/// 3k–10k vertices, whose records stay in the cache, the lookahead has nothing to hide, and
+/// run on them it measured 3–7 % slower in one set (about this machine's noise).
+const LOOKAHEAD_MIN_VERTICES: usize = 16_384;
+
+/// Software pipelining of the next collapses' first reads, which otherwise miss the cache one
+/// after the other (a popped edge lies anywhere in the mesh: its vertex records, then its face
+/// lists, then its faces). The next three fresh entries at the queue's front are each one step
+/// further along: the third's vertex records are asked for, the second's face lists (its
+/// records were asked for one collapse ago), the next one's faces. Entries pushed since the
+/// front was sorted are the survivor's, whose records are in the cache already. Hints only:
+/// it holds shared references and issues prefetches, so it cannot change a result (the test
+/// `avx2_build_matches_the_baseline_build_bit_for_bit` runs it, at 16386 vertices).
+#[inline(always)]
+fn prefetch_ahead(work: &Work, heap: &CollapseQueue) {
+    let mut step = 0;
+    for &item in heap.sorted.iter().rev().take(24) {
+        let (u, v) = ((item >> 64) as u32, (item >> 32) as u32);
+        let fresh = work.stamp.get(u as usize).is_some_and(|&s| s as u32 == (item as u32) >> 16)
+            && work.stamp.get(v as usize).is_some_and(|&s| s as u32 == item as u32 & 0xffff);
+        if !fresh {
+            continue;
+        }
+        for x in [u, v] {
+            let r = &work.v[x as usize];
+            match step {
+                0 => {
+                    for &f in work.refs.get(r.first as usize..(r.first + r.count) as usize).unwrap_or(&[]) {
+                        if let Some(face) = work.faces.get(f as usize) {
+                            prefetch(face);
+                        }
+                    }
+                }
+                1 => {
+                    if let Some(first) = work.refs.get(r.first as usize) {
+                        prefetch(first);
+                    }
+                }
+                _ => prefetch_vert(work, x),
+            }
+        }
+        step += 1;
+        if step == 3 {
+            break;
+        }
+    }
 }
 
 /// Asks the cache for both lines of vertex `v`'s record ahead of its use.
