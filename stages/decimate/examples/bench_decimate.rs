@@ -310,11 +310,23 @@ fn error_ratio(fa: f64, other: f64, resolution: f64) -> Option<f64> {
     (fa > resolution || other > resolution).then(|| fa.max(resolution) / other.max(resolution))
 }
 
-/// An error ratio in a table cell, with its verdict against `limit` when one is given.
-fn error_cell(r: Option<f64>, limit: Option<f64>) -> String {
-    match (r, limit) {
+/// The error targets, each a test of an [`error_ratio`]: below both baselines (strictly) in the
+/// per-mesh table; against meshopt, Hausdorff at most 1× at 1 % and Chamfer at most 0.9×.
+fn below_both(r: f64) -> bool {
+    r < 1.0
+}
+fn hausdorff_met(r: f64) -> bool {
+    r <= 1.0
+}
+fn chamfer_met(r: f64) -> bool {
+    r <= 0.9
+}
+
+/// An error ratio in a table cell, with its verdict when a target applies.
+fn error_cell(r: Option<f64>, target: Option<fn(f64) -> bool>) -> String {
+    match (r, target) {
         (None, _) => "both exact (≤ f32 resolution)".into(),
-        (Some(r), Some(l)) => format!("{r:.3} {}", if r <= l { "met" } else { "**missed**" }),
+        (Some(r), Some(met)) => format!("{r:.3} {}", if met(r) { "met" } else { "**missed**" }),
         (Some(r), None) => format!("{r:.3}"),
     }
 }
@@ -991,45 +1003,36 @@ fn write_outputs(
         v.dedup();
         v
     };
-    for m in &meshes {
-        for ratio in [0.1, 0.01] {
-            let find = |method: &str| rows.iter().find(|r| r.mesh == *m && r.ratio == ratio && r.method == method);
-            if let (Some(fa), Some(qem), Some(mo)) = (find("FA-QEM"), find("plain QEM"), find("meshopt simplify")) {
-                let best_c = error_ratio(fa.chamfer, qem.chamfer.min(mo.chamfer), fa.resolution);
-                let best_h = error_ratio(fa.hausdorff, qem.hausdorff.min(mo.hausdorff), fa.resolution);
-                // "Below both": strictly, so a ratio of 1 misses.
-                let below = |r: Option<f64>| error_cell(r, Some(1.0 - 1e-12));
-                let _ = writeln!(
-                    md,
-                    "| {} | {:.0} % | {} | {} | {:.2} {} | {:.2} | {} |",
-                    m,
-                    ratio * 100.0,
-                    below(best_c),
-                    below(best_h),
-                    fa.time_ms / mo.time_ms,
-                    if fa.time_ms <= 2.0 * mo.time_ms { "met" } else { "**missed**" },
-                    fa.input_faces as f64 / fa.time_ms / 1e3,
-                    opt(fa.peak_bytes_per_tri, 0)
-                );
-            }
-        }
-    }
     {
         let (mut n, mut c, mut h, mut t, mut mem, mut exact) = (0, 0, 0, 0, 0, 0);
         for m in &meshes {
             for ratio in [0.1, 0.01] {
                 let find = |method: &str| rows.iter().find(|r| r.mesh == *m && r.ratio == ratio && r.method == method);
-                if let (Some(fa), Some(qem), Some(mo)) = (find("FA-QEM"), find("plain QEM"), find("meshopt simplify")) {
-                    n += 1;
-                    let res = fa.resolution;
-                    let best_c = error_ratio(fa.chamfer, qem.chamfer.min(mo.chamfer), res);
-                    let best_h = error_ratio(fa.hausdorff, qem.hausdorff.min(mo.hausdorff), res);
-                    exact += (best_c.is_none() || best_h.is_none()) as usize;
-                    c += best_c.is_some_and(|r| r < 1.0) as usize;
-                    h += best_h.is_some_and(|r| r < 1.0) as usize;
-                    t += (fa.time_ms <= 2.0 * mo.time_ms) as usize;
-                    mem += fa.peak_bytes_per_tri.is_some_and(|b| b <= 300.0) as usize;
-                }
+                let (Some(fa), Some(qem), Some(mo)) = (find("FA-QEM"), find("plain QEM"), find("meshopt simplify"))
+                else {
+                    continue;
+                };
+                let best_c = error_ratio(fa.chamfer, qem.chamfer.min(mo.chamfer), fa.resolution);
+                let best_h = error_ratio(fa.hausdorff, qem.hausdorff.min(mo.hausdorff), fa.resolution);
+                let fast = fa.time_ms <= 2.0 * mo.time_ms;
+                n += 1;
+                exact += (best_c.is_none() || best_h.is_none()) as usize;
+                c += best_c.is_some_and(below_both) as usize;
+                h += best_h.is_some_and(below_both) as usize;
+                t += fast as usize;
+                mem += fa.peak_bytes_per_tri.is_some_and(|b| b <= 300.0) as usize;
+                let _ = writeln!(
+                    md,
+                    "| {} | {:.0} % | {} | {} | {:.2} {} | {:.2} | {} |",
+                    m,
+                    ratio * 100.0,
+                    error_cell(best_c, Some(below_both)),
+                    error_cell(best_h, Some(below_both)),
+                    fa.time_ms / mo.time_ms,
+                    if fast { "met" } else { "**missed**" },
+                    fa.input_faces as f64 / fa.time_ms / 1e3,
+                    opt(fa.peak_bytes_per_tri, 0)
+                );
             }
         }
         let _ = writeln!(md, "\nOf {n} mesh × ratio cases: Chamfer below both baselines in {c}, Hausdorff below both in {h}, time at most 2× meshopt `simplify` in {t}, peak at most 300 bytes per input triangle in {mem}; in {exact} an error of FA-QEM and of the best baseline are both within the input's f32 resolution (no ratio, counted as neither).");
@@ -1065,8 +1068,8 @@ fn write_outputs(
                     if shared { "" } else { " (not shared)" },
                     ratio * 100.0,
                     mark(t <= 2.0),
-                    error_cell(h, (ratio == 0.01).then_some(1.0)),
-                    error_cell(c, Some(0.9))
+                    error_cell(h, (ratio == 0.01).then_some(hausdorff_met as fn(f64) -> bool)),
+                    error_cell(c, Some(chamfer_met))
                 );
             }
         }
@@ -1097,10 +1100,10 @@ fn write_outputs(
             mark(max(&times) <= 2.0),
             times.iter().filter(|&&t| t <= 2.0).count(),
             times.len(),
-            h1.iter().filter(|&&h| h <= 1.0).count(),
+            h1.iter().filter(|&&h| hausdorff_met(h)).count(),
             h1.len(),
             max(&h1),
-            c_all.iter().filter(|&&c| c <= 0.9).count(),
+            c_all.iter().filter(|&&c| chamfer_met(c)).count(),
             c_all.len(),
             max(&c_all)
         );

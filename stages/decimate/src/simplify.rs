@@ -936,17 +936,14 @@ impl CollapseQueue {
         }?;
         self.len -= 1;
         self.last = (item >> 96) as u32;
-        Some([(item >> 64) as u32, (item >> 32) as u32, (item as u32) >> 16, item as u32 & 0xffff])
+        Some(unpack(item))
     }
 
     /// Drops the entries that stale stamps have invalidated, so that the queue shrinks with
     /// the mesh instead of keeping every superseded cost.
     #[inline(always)]
     fn compact(&mut self, stamp: &[u16]) {
-        let fresh = |e: &u128| {
-            stamp[(*e >> 64) as u32 as usize] as u32 == (*e as u32) >> 16
-                && stamp[(*e >> 32) as u32 as usize] as u32 == *e as u32 & 0xffff
-        };
+        let fresh = |e: &u128| is_fresh(stamp, *e);
         let mut len = 0;
         for b in &mut self.buckets {
             b.retain(fresh);
@@ -960,6 +957,19 @@ impl CollapseQueue {
         self.late.retain(|e| fresh(&e.0));
         self.len = len + self.sorted.len() + self.late.len();
     }
+}
+
+/// A queue entry's (u, v, stamp_u mod 2¹⁶, stamp_v mod 2¹⁶).
+#[inline(always)]
+fn unpack(item: u128) -> [u32; 4] {
+    [(item >> 64) as u32, (item >> 32) as u32, (item as u32) >> 16, item as u32 & 0xffff]
+}
+
+/// Whether both ends of a queue entry still carry the stamps it was pushed with.
+#[inline(always)]
+fn is_fresh(stamp: &[u16], item: u128) -> bool {
+    let [u, v, su, sv] = unpack(item);
+    stamp[u as usize] as u32 == su && stamp[v as usize] as u32 == sv
 }
 
 #[inline]
@@ -1054,13 +1064,15 @@ struct StarFace {
     corner: u8,
 }
 
-/// Asks the cache for the line holding `x`.
+/// Asks the cache for the line holding `p`.
 #[inline(always)]
-fn prefetch<T>(x: &T) {
+fn prefetch<T>(p: *const T) {
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = p;
     #[cfg(target_arch = "x86_64")]
-    // SAFETY: a prefetch reads nothing and cannot fault; `x` is a live reference.
+    // SAFETY: a prefetch reads nothing and cannot fault, whatever the address.
     unsafe {
-        std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(x as *const T as *const i8);
+        std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(p as *const i8);
     }
 }
 
@@ -1083,12 +1095,10 @@ const LOOKAHEAD_MIN_VERTICES: usize = 16_384;
 fn prefetch_ahead(work: &Work, heap: &CollapseQueue) {
     let mut step = 0;
     for &item in heap.sorted.iter().rev().take(24) {
-        let (u, v) = ((item >> 64) as u32, (item >> 32) as u32);
-        let fresh = work.stamp.get(u as usize).is_some_and(|&s| s as u32 == (item as u32) >> 16)
-            && work.stamp.get(v as usize).is_some_and(|&s| s as u32 == item as u32 & 0xffff);
-        if !fresh {
+        if !is_fresh(&work.stamp, item) {
             continue;
         }
+        let [u, v, _, _] = unpack(item);
         for x in [u, v] {
             let r = &work.v[x as usize];
             match step {
@@ -1117,15 +1127,11 @@ fn prefetch_ahead(work: &Work, heap: &CollapseQueue) {
 /// Asks the cache for both lines of vertex `v`'s record ahead of its use.
 #[inline(always)]
 fn prefetch_vert(work: &Work, v: u32) {
-    #[cfg(target_arch = "x86_64")]
     if let Some(r) = work.v.get(v as usize) {
-        let p = r as *const Vert as *const i8;
-        // SAFETY: a prefetch reads nothing and cannot fault, whatever the address; `p` points
-        // at a record in `work.v` and the second line is the record's second half.
-        unsafe {
-            std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(p);
-            std::arch::x86_64::_mm_prefetch::<{ std::arch::x86_64::_MM_HINT_T0 }>(p.wrapping_add(64));
-        }
+        // The record's two lines (the second address by `wrapping_add`: no in-bounds claim).
+        let p = r as *const Vert as *const u8;
+        prefetch(p);
+        prefetch(p.wrapping_add(64));
     }
 }
 
