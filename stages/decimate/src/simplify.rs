@@ -268,6 +268,9 @@ pub(crate) struct Work {
     mark: Vec<u32>,
     mark_counter: u32,
     refs: Vec<u32>,
+    /// Every edge once as (lower end, higher end), listed by [`classify_vertices`] for the
+    /// first [`rank_edges`], which takes it: that scan of every vertex's faces is then done once.
+    edges: Vec<[u32; 2]>,
     // Per face.
     faces: Vec<Face>,
     /// Scratch buffers for the stars of a collapse's two ends.
@@ -397,6 +400,7 @@ fn weld_wedges(mesh: &MeshView, settings: &Settings) -> Work {
         mark: vec![0; g],
         mark_counter: 0,
         refs: Vec::new(),
+        edges: Vec::new(),
         faces: Vec::new(),
         star_remove: Vec::with_capacity(64),
         star_keep: Vec::with_capacity(64),
@@ -473,7 +477,8 @@ struct EdgeScan {
     w: u32,
     faces: u32,
     out: u32,
-    f: [u32; 2],
+    /// The first two faces; the third slot takes the writes of later ones.
+    f: [u32; 3],
 }
 
 /// Phase 4: per vertex, scan its edges: 1 face = border, > 2 faces or inconsistent orientation
@@ -498,12 +503,19 @@ fn classify_vertices(work: &mut Work) -> Features {
     let mut feature_nb = vec![[NONE; 2]; g];
     let mut feature_nb_count = vec![0u8; g];
     let mut feature_edges = Vec::new();
-    let mut scan: Vec<EdgeScan> = Vec::with_capacity(64);
+    // Written without branches on whether an edge is new (half of the visits, unpredictable):
+    // every visit writes a fresh entry at `len` and counts it only when the edge is new.
+    let blank = EdgeScan { w: NONE, faces: 0, out: 0, f: [NONE; 3] };
+    let mut scan: Vec<EdgeScan> = vec![blank; 64];
     let mut slot = vec![0u32; g];
+    let mut edges = Vec::with_capacity(3 * g + 16);
     let has_labels = work.has_labels;
     for v in 0..g as u32 {
         let m = work.next_mark();
-        scan.clear();
+        let mut len = 0usize;
+        if scan.len() < 2 * work.v[v as usize].count as usize + 1 {
+            scan.resize(2 * work.v[v as usize].count as usize + 1, blank);
+        }
         for r in work.faces_of(v) {
             let f = work.refs[r] as usize;
             let k = work.corner(f, v);
@@ -512,15 +524,14 @@ fn classify_vertices(work: &mut Work) -> Features {
             let prev = fg[(k + 2) % 3];
             for (w, out) in [(next, 1u32), (prev, 0u32)] {
                 let wi = w as usize;
-                if work.mark[wi] != m {
-                    work.mark[wi] = m;
-                    slot[wi] = scan.len() as u32;
-                    scan.push(EdgeScan { w, faces: 0, out: 0, f: [NONE; 2] });
-                }
-                let e = &mut scan[slot[wi] as usize];
-                if e.faces < 2 {
-                    e.f[e.faces as usize] = f as u32;
-                }
+                let new = work.mark[wi] != m;
+                work.mark[wi] = m;
+                scan[len] = EdgeScan { w, ..blank };
+                let at = if new { len } else { slot[wi] as usize };
+                slot[wi] = at as u32;
+                len += new as usize;
+                let e = &mut scan[at];
+                e.f[e.faces.min(2) as usize] = f as u32;
                 e.faces += 1;
                 e.out += out;
             }
@@ -529,8 +540,9 @@ fn classify_vertices(work: &mut Work) -> Features {
         // symmetric in the two (orientation: each end counts the faces it leads into, and both
         // counts are 1 exactly when the edge is consistently oriented).
         let mut fl = work.v[v as usize].flags;
-        for e in scan.iter().filter(|e| e.w > v) {
+        for e in scan[..len].iter().filter(|e| e.w > v) {
             let (w, wi) = (e.w, e.w as usize);
+            edges.push([v, w]);
             let mut bits = 0u8;
             let mut edge_feature = false;
             if e.faces == 1 {
@@ -583,6 +595,7 @@ fn classify_vertices(work: &mut Work) -> Features {
         }
         work.v[v as usize].flags = fl;
     }
+    work.edges = edges;
     let turning = (0..g)
         .map(|v| {
             if feature_nb_count[v] == 2 {
@@ -919,14 +932,20 @@ impl CollapseQueue {
         self.len += 1;
     }
 
-    /// The cheapest entry as (u, v, stamp_u mod 2¹⁶, stamp_v mod 2¹⁶).
+    /// The cheapest entry as (u, v, stamp_u mod 2¹⁶, stamp_v mod 2¹⁶). A bucket's entries that
+    /// are already stale when it becomes the lowest are dropped before it is sorted (most of
+    /// them are: a collapse invalidates the survivor's edges long before their turn); popping
+    /// them would only have been skipped, so the fresh entries come out in the same order.
     #[inline(always)]
-    fn pop(&mut self) -> Option<[u32; 4]> {
+    fn pop(&mut self, stamp: &[u16]) -> Option<[u32; 4]> {
         while self.sorted.is_empty() && self.late.is_empty() {
             let next = (self.current + 1..QUEUE_BUCKETS).find(|&b| !self.buckets[b].is_empty())?;
             self.current = next;
             // The emptied bucket keeps the previous front's allocation for its next entries.
             std::mem::swap(&mut self.sorted, &mut self.buckets[next]);
+            let before = self.sorted.len();
+            self.sorted.retain(|e| is_fresh(stamp, *e));
+            self.len -= before - self.sorted.len();
             self.sorted.sort_unstable_by(|a, b| b.cmp(a));
         }
         let item = match (self.sorted.last(), self.late.peek()) {
@@ -977,11 +996,22 @@ fn entry(work: &Work, u: u32, v: u32) -> [u32; 4] {
     [u, v, work.stamp[u as usize] as u32, work.stamp[v as usize] as u32]
 }
 
-/// Phase 6: every edge once, with its cost.
+/// Phase 6: every edge once, with its cost: from [`Work::edges`] the first time, by a scan of
+/// every vertex's alive faces when the loop ranks again. The order of the pushes does not
+/// matter: the queue orders its entries completely (key, then ends and stamps).
 #[inline(always)]
 fn rank_edges(work: &mut Work) -> CollapseQueue {
     let g = work.v.len();
     let mut queue = CollapseQueue::new();
+    let edges = std::mem::take(&mut work.edges);
+    if !edges.is_empty() {
+        for &[v, w] in &edges {
+            if let Some(plan) = plan_collapse(work, v, w) {
+                queue.push(plan.priority, entry(work, v, w));
+            }
+        }
+        return queue;
+    }
     for v in 0..g as u32 {
         let m = work.next_mark();
         for r in work.faces_of(v) {
@@ -1018,7 +1048,7 @@ fn collapse_edges(
     loop {
         let round_start = collapses;
         while work.alive_faces > target_faces {
-            let Some([u, v, su, sv]) = heap.pop() else { break };
+            let Some([u, v, su, sv]) = heap.pop(&work.stamp) else { break };
             if work.stamp[u as usize] as u32 != su || work.stamp[v as usize] as u32 != sv {
                 continue;
             }
