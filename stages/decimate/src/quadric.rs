@@ -5,6 +5,8 @@
 //! Kept in f64: the area weights of a 10⁶-triangle scan span many decades, and summing
 //! thousands of plane quadrics in f32 loses the small ones that hold flat regions in place.
 
+/// `repr(C)`: the eleven f64 in this order, which the four-lane planner reads as rows.
+#[repr(C)]
 #[derive(Clone, Copy, Debug, Default, PartialEq)]
 pub struct Quadric {
     pub a00: f64,

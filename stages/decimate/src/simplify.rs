@@ -18,6 +18,9 @@
 
 use crate::quadric::{cross, dot, norm, normalize, sub, Quadric};
 use crate::terms;
+
+#[cfg(target_arch = "x86_64")]
+mod lanes;
 use crate::{DecimateError, Decimated, MeshView, Report, Settings, Stop, Target, Weights};
 
 const BORDER: u8 = 1;
@@ -43,7 +46,7 @@ pub(crate) fn decimate_validated(mesh: &MeshView, settings: &Settings, tile: boo
         // SAFETY: the CPU has AVX2, checked just above.
         return unsafe { decimate_validated_avx2(mesh, settings, tile) };
     }
-    decimate_validated_body(mesh, settings, tile)
+    decimate_validated_body(mesh, settings, tile, false)
 }
 
 /// [`decimate_validated`] compiled for AVX2 (three-operand, 256-bit instructions: about 4 %
@@ -53,16 +56,20 @@ pub(crate) fn decimate_validated(mesh: &MeshView, settings: &Settings, tile: boo
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
 fn decimate_validated_avx2(mesh: &MeshView, settings: &Settings, tile: bool) -> Decimated {
-    decimate_validated_body(mesh, settings, tile)
+    decimate_validated_body(mesh, settings, tile, true)
 }
 
 /// The pass itself. It and the phase functions it calls are `#[inline(always)]` so that each of
 /// the two copies above holds the whole pass: a phase left out of line would be compiled once,
 /// for the baseline target, and the AVX2 copy would call it.
 #[inline(always)]
-fn decimate_validated_body(mesh: &MeshView, settings: &Settings, tile: bool) -> Decimated {
+///
+/// `lanes`: the CPU has AVX2 and the edges' plans may be computed four at a time
+/// ([`lanes::plan_both_ways`]); a constant in each copy.
+fn decimate_validated_body(mesh: &MeshView, settings: &Settings, tile: bool, lanes: bool) -> Decimated {
     let mut work = Work::new(mesh, settings);
     work.tile = tile;
+    work.lanes = lanes;
     let target_faces = work.target_faces(settings.target, mesh.triangles.len());
     let max_error = match settings.target {
         Target::MaxError(e) => Some(e),
@@ -259,6 +266,8 @@ pub(crate) struct Work {
     /// This mesh is one tile of a larger one ([`crate::parallel`]): its locked vertices may
     /// have faces in the neighbouring tiles, which the link condition must allow for.
     tile: bool,
+    /// Set only by the AVX2 copy of the pass: plans may use [`lanes::plan_both_ways`].
+    lanes: bool,
     // Per geometric vertex.
     rep: Vec<u32>,
     v: Vec<Vert>,
@@ -394,6 +403,7 @@ fn weld_wedges(mesh: &MeshView, settings: &Settings) -> Work {
         wedged,
         has_labels: labels.is_some(),
         tile: false,
+        lanes: false,
         rep,
         v,
         stamp: vec![0; g],
@@ -874,6 +884,68 @@ fn plan_collapse(work: &Work, u: u32, v: u32) -> Option<Plan> {
     })
 }
 
+/// Whether the edge (u, v) may collapse either way (neither end dead or locked, the same
+/// features at both ends, labels alike): the case of [`plan_collapse`] that places the
+/// survivor optimally, which most edges are.
+#[inline(always)]
+fn both_ways(work: &Work, u: u32, v: u32) -> bool {
+    let (fu, fv) = (work.v[u as usize].flags, work.v[v as usize].flags);
+    (fu | fv) & (DEAD | LOCKED) == 0
+        && fu & FEATURE == fv & FEATURE
+        && (!work.has_labels || work.v[u as usize].label == work.v[v as usize].label)
+}
+
+/// Plans edges and pushes the plans. With AVX2, the both-ways edges wait until four are
+/// there and are planned together ([`lanes::plan_both_ways`]); the others, and every edge
+/// without AVX2, by [`plan_collapse`]. The order of pushes does not matter (the queue
+/// orders its entries completely).
+struct PlanBatch {
+    pairs: [(u32, u32); 4],
+    n: usize,
+}
+
+impl PlanBatch {
+    fn new() -> Self {
+        PlanBatch { pairs: [(0, 0); 4], n: 0 }
+    }
+
+    #[inline(always)]
+    fn add(&mut self, work: &Work, heap: &mut CollapseQueue, u: u32, v: u32) {
+        if !(work.lanes && both_ways(work, u, v)) {
+            if let Some(plan) = plan_collapse(work, u, v) {
+                heap.push(plan.priority, entry(work, u, v));
+            }
+            return;
+        }
+        self.pairs[self.n] = (u, v);
+        self.n += 1;
+        if self.n == 4 {
+            self.flush(work, heap);
+        }
+    }
+
+    /// Plans the waiting edges (the unused lanes repeat the first) and pushes them.
+    #[inline(always)]
+    fn flush(&mut self, work: &Work, heap: &mut CollapseQueue) {
+        if self.n == 0 {
+            return;
+        }
+        for l in self.n..4 {
+            self.pairs[l] = self.pairs[0];
+        }
+        #[cfg(target_arch = "x86_64")]
+        {
+            // SAFETY: `work.lanes` is set only by the AVX2 copy of the pass, which runs only
+            // on CPUs with AVX2, and pairs wait here only when it is set.
+            let plans = unsafe { lanes::plan_both_ways(work, self.pairs) };
+            for (plan, &(u, v)) in plans.iter().zip(&self.pairs).take(self.n) {
+                heap.push(plan.priority, entry(work, u, v));
+            }
+        }
+        self.n = 0;
+    }
+}
+
 /// The collapse queue: a min-queue with lazy invalidation over the f32 bit patterns of the
 /// costs (non-negative finite floats order like their bits). Entries wait in 4096 buckets by
 /// the top 12 bits of their key (a sixteenth of an octave of cost each), an append; the lowest
@@ -1003,32 +1075,30 @@ fn entry(work: &Work, u: u32, v: u32) -> [u32; 4] {
 fn rank_edges(work: &mut Work) -> CollapseQueue {
     let g = work.v.len();
     let mut queue = CollapseQueue::new();
+    let mut batch = PlanBatch::new();
     let edges = std::mem::take(&mut work.edges);
     if !edges.is_empty() {
         for &[v, w] in &edges {
-            if let Some(plan) = plan_collapse(work, v, w) {
-                queue.push(plan.priority, entry(work, v, w));
-            }
+            batch.add(work, &mut queue, v, w);
         }
-        return queue;
-    }
-    for v in 0..g as u32 {
-        let m = work.next_mark();
-        for r in work.faces_of(v) {
-            let f = work.refs[r] as usize;
-            if !work.face_alive(f) {
-                continue;
-            }
-            for w in work.face_geo(f) {
-                if w > v && work.mark[w as usize] != m {
-                    work.mark[w as usize] = m;
-                    if let Some(plan) = plan_collapse(work, v, w) {
-                        queue.push(plan.priority, entry(work, v, w));
+    } else {
+        for v in 0..g as u32 {
+            let m = work.next_mark();
+            for r in work.faces_of(v) {
+                let f = work.refs[r] as usize;
+                if !work.face_alive(f) {
+                    continue;
+                }
+                for w in work.face_geo(f) {
+                    if w > v && work.mark[w as usize] != m {
+                        work.mark[w as usize] = m;
+                        batch.add(work, &mut queue, v, w);
                     }
                 }
             }
         }
     }
+    batch.flush(work, &mut queue);
     queue
 }
 
@@ -1489,18 +1559,18 @@ fn push_edges_of(work: &mut Work, plan: &Plan, heap: &mut CollapseQueue) {
     work.mark[v as usize] = m;
     work.mark[removed as usize] = m;
     let stars = [std::mem::take(&mut work.star_remove), std::mem::take(&mut work.star_keep)];
+    let mut batch = PlanBatch::new();
     for star in &stars {
         for s in star {
             for w in s.geo {
                 if work.mark[w as usize] != m {
                     work.mark[w as usize] = m;
-                    if let Some(plan) = plan_collapse(work, v, w) {
-                        heap.push(plan.priority, entry(work, v, w));
-                    }
+                    batch.add(work, heap, v, w);
                 }
             }
         }
     }
+    batch.flush(work, heap);
     let [a, b] = stars;
     work.star_remove = a;
     work.star_keep = b;
@@ -1860,6 +1930,80 @@ pub(crate) mod tests {
         }
     }
 
+    /// Four-lane plans against [`plan_collapse`], bit for bit, on well-conditioned quadrics
+    /// (a noisy sphere: the minimiser), singular ones (a flat grid: endpoints and midpoint) and
+    /// scrambled ones (coefficients over 600 decades, zeros, infinities and NaN).
+    #[test]
+    fn lane_plans_equal_the_scalar_plans() {
+        #[cfg(target_arch = "x86_64")]
+        {
+            if !std::arch::is_x86_feature_detected!("avx2") {
+                eprintln!("skipping: this CPU has no AVX2, so the four-lane planner never runs");
+                return;
+            }
+            let same = |a: &Plan, b: &Plan| {
+                a.keep == b.keep
+                    && a.remove == b.remove
+                    && a.pos.map(f64::to_bits) == b.pos.map(f64::to_bits)
+                    && a.cost.to_bits() == b.cost.to_bits()
+                    && a.priority.to_bits() == b.priority.to_bits()
+            };
+            // Returns how many plans placed the survivor inside the edge (neither end).
+            let check = |work: &Work, what: &str| -> usize {
+                let pairs: Vec<(u32, u32)> =
+                    work.edges.iter().map(|&[u, v]| (u, v)).filter(|&(u, v)| both_ways(work, u, v)).collect();
+                assert!(pairs.len() > 400, "{what}: only {} edges to plan", pairs.len());
+                let mut inside = 0;
+                for c in pairs.chunks_exact(4) {
+                    // SAFETY: the CPU has AVX2 (checked above).
+                    let lanes = unsafe { lanes::plan_both_ways(work, [c[0], c[1], c[2], c[3]]) };
+                    for (plan, &(u, v)) in lanes.iter().zip(c) {
+                        let scalar = plan_collapse(work, u, v).expect("a both-ways edge has a plan");
+                        assert!(same(plan, &scalar), "{what}: edge ({u}, {v}): lanes {plan:?}, scalar {scalar:?}");
+                        inside += (plan.pos != work.v[u as usize].pos && plan.pos != work.v[v as usize].pos) as usize;
+                    }
+                }
+                inside
+            };
+            let s = settings(Target::Ratio(0.1));
+            let (p, t) = noisy_sphere(4, 0.05, 3);
+            let mut work = Work::new(&MeshView::new(&p, &t), &s);
+            assert!(check(&work, "sphere") > 100, "the sphere should place most survivors at the minimiser");
+            let (gp, gt) = grid(24, |_, _| 0.0);
+            let flat = Work::new(&MeshView::new(&gp, &gt), &s);
+            check(&flat, "flat grid");
+            let mut z = 7u64;
+            let mut next = || {
+                z = mix64(z.wrapping_add(0x9e3779b97f4a7c15));
+                z
+            };
+            for x in work.v.iter_mut() {
+                let q = &mut x.q;
+                for c in [
+                    &mut q.a00, &mut q.a01, &mut q.a02, &mut q.a11, &mut q.a12, &mut q.a22, &mut q.b0, &mut q.b1,
+                    &mut q.b2, &mut q.c, &mut q.w,
+                ] {
+                    let r = next();
+                    *c = match r % 16 {
+                        0 => 0.0,
+                        1 => f64::INFINITY,
+                        2 => f64::NAN,
+                        3 => -0.0,
+                        _ => {
+                            let mag = 10f64.powi((r >> 8) as i32 % 600 - 300);
+                            if r & 16 != 0 {
+                                -mag
+                            } else {
+                                mag
+                            }
+                        }
+                    };
+                }
+            }
+            check(&work, "scrambled quadrics");
+        }
+    }
+
     #[test]
     fn avx2_build_matches_the_baseline_build_bit_for_bit() {
         #[cfg(target_arch = "x86_64")]
@@ -1877,7 +2021,7 @@ pub(crate) mod tests {
         for (ratio, tile) in [(0.1, false), (0.01, false), (0.1, true)] {
             let s = settings(Target::Ratio(ratio));
             let fast = decimate_validated(&mesh, &s, tile);
-            let base = decimate_validated_body(&mesh, &s, tile);
+            let base = decimate_validated_body(&mesh, &s, tile, false);
             let bits = |d: &Decimated| -> Vec<u32> { d.positions.iter().flatten().map(|x| x.to_bits()).collect() };
             assert_eq!(bits(&fast), bits(&base), "ratio {ratio}: positions differ");
             assert_eq!(fast.triangles, base.triangles, "ratio {ratio}");
