@@ -7,7 +7,8 @@
 //! 4. [`classify_vertices`]: border, seam, label-boundary and locked (non-manifold) vertices,
 //!    the feature edges and the per-vertex curvature (dihedral angles, feature-line turning);
 //! 5. [`fill_quadrics`]: the composite `Q_gf + w_area·Q^A` of each vertex from the terms;
-//! 6. [`rank_edges`]: the cost and placement of every edge into a min-heap;
+//! 6. [`rank_edges`]: the cost and placement of every edge into a min-heap (with AVX2, four
+//!    edges at a time: [`lanes`]);
 //! 7. [`collapse_edges`]: pop, re-check the constraints (link condition, feature edges,
 //!    labels, wedge mapping, normal rotation), collapse, update the survivor's quadric and the
 //!    costs of its edges; stale entries are skipped by version stamps (lazy invalidation);
@@ -2004,6 +2005,8 @@ pub(crate) mod tests {
         }
     }
 
+    /// The AVX2 copy of the pass (with the four-lane plans) against the baseline copy (scalar
+    /// plans) on a mesh with every kind of vertex: the same outputs bit for bit.
     #[test]
     fn avx2_build_matches_the_baseline_build_bit_for_bit() {
         #[cfg(target_arch = "x86_64")]
