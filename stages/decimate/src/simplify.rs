@@ -934,14 +934,15 @@ impl PlanBatch {
         for l in self.n..4 {
             self.pairs[l] = self.pairs[0];
         }
+        // SAFETY: `work.lanes` is set only by the AVX2 copy of the pass, which runs only on
+        // CPUs with AVX2, and pairs wait here only when it is set.
         #[cfg(target_arch = "x86_64")]
-        {
-            // SAFETY: `work.lanes` is set only by the AVX2 copy of the pass, which runs only
-            // on CPUs with AVX2, and pairs wait here only when it is set.
-            let plans = unsafe { lanes::plan_both_ways(work, self.pairs) };
-            for (plan, &(u, v)) in plans.iter().zip(&self.pairs).take(self.n) {
-                heap.push(plan.priority, entry(work, u, v));
-            }
+        let plans = unsafe { lanes::plan_both_ways(work, self.pairs) };
+        // Never reached (no lanes off x86-64), but planned correctly all the same.
+        #[cfg(not(target_arch = "x86_64"))]
+        let plans = self.pairs.map(|(u, v)| plan_collapse(work, u, v).expect("a both-ways edge has a plan"));
+        for (plan, &(u, v)) in plans.iter().zip(&self.pairs).take(self.n) {
+            heap.push(plan.priority, entry(work, u, v));
         }
         self.n = 0;
     }
