@@ -8,7 +8,7 @@
 //!    the feature edges and the per-vertex curvature (dihedral angles, feature-line turning);
 //! 5. [`fill_quadrics`]: the composite `Q_gf + w_area·Q^A` of each vertex from the terms;
 //! 6. [`rank_edges`]: the cost and placement of every edge into a min-heap (with AVX2, four
-//!    edges at a time: [`lanes`]);
+//!    edges at a time: `simplify/lanes.rs`);
 //! 7. [`collapse_edges`]: pop, re-check the constraints (link condition, feature edges,
 //!    labels, wedge mapping, normal rotation), collapse, update the survivor's quadric and the
 //!    costs of its edges; stale entries are skipped by version stamps (lazy invalidation);
@@ -65,12 +65,17 @@ fn decimate_validated_avx2(mesh: &MeshView, settings: &Settings, tile: bool) -> 
 /// for the baseline target, and the AVX2 copy would call it.
 #[inline(always)]
 ///
-/// `lanes`: the CPU has AVX2 and the edges' plans may be computed four at a time
-/// ([`lanes::plan_both_ways`]); a constant in each copy.
+/// `lanes`: plan the edges four at a time (`lanes::plan_both_ways`) when the CPU has AVX2
+/// (checked here, whoever asks).
 fn decimate_validated_body(mesh: &MeshView, settings: &Settings, tile: bool, lanes: bool) -> Decimated {
     let mut work = Work::new(mesh, settings);
     work.tile = tile;
-    work.lanes = lanes;
+    #[cfg(target_arch = "x86_64")]
+    {
+        work.lanes = lanes && std::arch::is_x86_feature_detected!("avx2");
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    let _ = lanes;
     let target_faces = work.target_faces(settings.target, mesh.triangles.len());
     let max_error = match settings.target {
         Target::MaxError(e) => Some(e),
@@ -267,7 +272,7 @@ pub(crate) struct Work {
     /// This mesh is one tile of a larger one ([`crate::parallel`]): its locked vertices may
     /// have faces in the neighbouring tiles, which the link condition must allow for.
     tile: bool,
-    /// Set only by the AVX2 copy of the pass: plans may use [`lanes::plan_both_ways`].
+    /// Plans may use `lanes::plan_both_ways`: set only where the CPU has AVX2.
     lanes: bool,
     // Per geometric vertex.
     rep: Vec<u32>,
@@ -897,7 +902,7 @@ fn both_ways(work: &Work, u: u32, v: u32) -> bool {
 }
 
 /// Plans edges and pushes the plans. With AVX2, the both-ways edges wait until four are
-/// there and are planned together ([`lanes::plan_both_ways`]); the others, and every edge
+/// there and are planned together (`lanes::plan_both_ways`); the others, and every edge
 /// without AVX2, by [`plan_collapse`]. The order of pushes does not matter (the queue
 /// orders its entries completely).
 struct PlanBatch {
@@ -934,8 +939,8 @@ impl PlanBatch {
         for l in self.n..4 {
             self.pairs[l] = self.pairs[0];
         }
-        // SAFETY: `work.lanes` is set only by the AVX2 copy of the pass, which runs only on
-        // CPUs with AVX2, and pairs wait here only when it is set.
+        // SAFETY: `work.lanes` is set only where the CPU has AVX2 (`decimate_validated_body`
+        // checks), and pairs wait here only when it is set.
         #[cfg(target_arch = "x86_64")]
         let plans = unsafe { lanes::plan_both_ways(work, self.pairs) };
         // Never reached (no lanes off x86-64), but planned correctly all the same.
@@ -1009,7 +1014,9 @@ impl CollapseQueue {
     /// The cheapest entry as (u, v, stamp_u mod 2¹⁶, stamp_v mod 2¹⁶). A bucket's entries that
     /// are already stale when it becomes the lowest are dropped before it is sorted (most of
     /// them are: a collapse invalidates the survivor's edges long before their turn); popping
-    /// them would only have been skipped, so the fresh entries come out in the same order.
+    /// them would only have been skipped, so the fresh entries come out in the same order
+    /// (short of a 16-bit stamp wrapping back to an entry's value while it waits, 65536
+    /// changes of one vertex, which [`CollapseQueue::compact`] already accepts).
     #[inline(always)]
     fn pop(&mut self, stamp: &[u16]) -> Option<[u32; 4]> {
         while self.sorted.is_empty() && self.late.is_empty() {

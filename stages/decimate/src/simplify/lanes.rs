@@ -9,13 +9,13 @@
 //! loop, where the seven plans of a collapse overlap with its memory waits, the time is the same
 //! within the noise.
 //!
-//! Hand-written intrinsics, not a SIMD crate or arrays left to the auto-vectoriser: written as
-//! `[f64; 4]` lanes the compiler kept every operation scalar (4× the work, 30 % slower), and
-//! the crates pick their instruction set at build time, which would leave the baseline build
-//! (no AVX) as the only one. The lanes do exactly the operations of [`Quadric::sum`],
-//! [`Quadric::eval`], [`Quadric::minimizer`] and [`Quadric::eval_at_minimizer`], in their order
-//! and without fusing (IEEE add, sub, mul, div and max give the same bits in a vector lane as
-//! in a scalar register), so every plan equals the scalar one bit for bit (tests
+//! Hand-written intrinsics rather than arrays left to the auto-vectoriser: written as
+//! `[f64; 4]` lanes, the compiler kept every operation scalar (4× the work, 30 % slower). The
+//! lanes do exactly the operations of [`Quadric::sum`], [`Quadric::eval`],
+//! [`Quadric::minimizer`] and [`Quadric::eval_at_minimizer`], in their order and without fusing:
+//! IEEE add, sub, mul and div give the same bits in a vector lane as in a scalar register. The
+//! one operation that could differ is `max(x, 0)`, in the sign of a zero result (see [`max0`]),
+//! which the costs never have. So every plan equals the scalar one bit for bit (tests
 //! `lane_plans_equal_the_scalar_plans` and `avx2_build_matches_the_baseline_build_bit_for_bit`).
 //!
 //! [`Quadric::sum`]: crate::quadric::Quadric::sum
@@ -24,6 +24,7 @@
 //! [`Quadric::eval_at_minimizer`]: crate::quadric::Quadric::eval_at_minimizer
 
 use super::{Plan, Vert, Work, TIE_BREAK};
+use crate::quadric::Quadric;
 use std::arch::x86_64::{
     __m256d, _mm256_add_pd, _mm256_and_pd, _mm256_andnot_pd, _mm256_blendv_pd, _mm256_cmp_pd, _mm256_div_pd,
     _mm256_loadu_pd, _mm256_max_pd, _mm256_movemask_pd, _mm256_mul_pd, _mm256_permute2f128_pd, _mm256_set1_pd,
@@ -61,7 +62,9 @@ fn mul(a: X, b: X) -> X {
 }
 
 /// `max(e, 0)` as `f64::max(e, 0.0)`: a NaN lane gives 0 (the instruction returns its second
-/// operand when either is NaN).
+/// operand when either is NaN, or when both are zeros). For `e = −0` it gives +0, where Rust
+/// leaves the sign of `f64::max`'s zero unspecified; a cost is never −0 (its constant term is a
+/// sum of `w·d²` with `w ≥ 0`, at least +0, and `−0 + +0 = +0`).
 #[inline]
 #[target_feature(enable = "avx2")]
 fn max0(e: X) -> X {
@@ -104,15 +107,41 @@ fn transpose(r: [X; 4]) -> [X; 4] {
     ]
 }
 
-/// Four consecutive f64 of a vertex record from `at` (an f64 index into it).
+// The layout `load_record` relies on (`Vert` and `Quadric` are `repr(C)`): `pos` at 0, the
+// u32 pair `first, count` filling bytes 24–32, and the quadric's eleven f64 ending the record.
+const _: () = {
+    use std::mem::{offset_of, size_of};
+    assert!(offset_of!(Vert, pos) == 0 && offset_of!(Vert, first) == 24 && offset_of!(Vert, count) == 28);
+    assert!(offset_of!(Vert, q) == 8 * Q && size_of::<Quadric>() == 88);
+    assert!(offset_of!(Vert, q) + size_of::<Quadric>() == size_of::<Vert>());
+};
+
+/// The f64 index of the quadric in a vertex record.
+const Q: usize = 5;
+
+/// Four consecutive f64 of a vertex record: from `pos` (which reads `pos` and the u32 pair
+/// `first, count`: initialised bytes, never used as numbers) or from the quadric's
+/// coefficient `k` (`k ≤ 7`). No read covers the padding after `flags`.
 #[inline]
 #[target_feature(enable = "avx2")]
-fn load_record(v: &Vert, at: usize) -> X {
-    assert!(at + 4 <= std::mem::size_of::<Vert>() / 8);
-    // SAFETY: in bounds of the record (asserted); every f64 read is initialised: the
-    // record is `repr(C)` and these reads cover only `pos`, the u32 pair `first, count`
-    // and the quadric, whose f64 fields are contiguous (`repr(C)`).
+fn load_record(v: &Vert, row: Row) -> X {
+    let at = match row {
+        Row::Pos => 0,
+        Row::Quadric(k) => {
+            assert!(k <= 7, "a read from coefficient {k} would pass the record's end");
+            Q + k
+        }
+    };
+    // SAFETY: `at` is 0 (bytes 0–32: `pos`, `first`, `count`) or within the quadric with four
+    // coefficients left (asserted), by the layout checked above; `loadu` needs no alignment.
     unsafe { _mm256_loadu_pd((v as *const Vert as *const f64).add(at)) }
+}
+
+/// What [`load_record`] reads.
+#[derive(Clone, Copy)]
+enum Row {
+    Pos,
+    Quadric(usize),
 }
 
 /// The plans of four edges whose ends may each go into the other ([`super::both_ways`]),
@@ -120,20 +149,17 @@ fn load_record(v: &Vert, at: usize) -> X {
 #[inline]
 #[target_feature(enable = "avx2")]
 pub(super) fn plan_both_ways(work: &Work, pairs: [(u32, u32); 4]) -> [Plan; 4] {
-    const Q: usize = std::mem::offset_of!(Vert, q) / 8;
-    const _: () = assert!(std::mem::offset_of!(Vert, q).is_multiple_of(8) && std::mem::offset_of!(Vert, pos) == 0);
     let ends = pairs.map(|(u, v)| (&work.v[u as usize], &work.v[v as usize]));
     // Rows per lane: the summed quadric in three overlapping quarters (coefficients 0–3, 4–7
     // and 7–10, so no read passes its end) and both positions (the fourth element of a
     // position row is not a coordinate and is never used).
-    let qa = ends.map(|(a, b)| add(load_record(a, Q), load_record(b, Q)));
-    let qb = ends.map(|(a, b)| add(load_record(a, Q + 4), load_record(b, Q + 4)));
-    let qc = ends.map(|(a, b)| add(load_record(a, Q + 7), load_record(b, Q + 7)));
+    let quarter = |k| ends.map(|(a, b)| add(load_record(a, Row::Quadric(k)), load_record(b, Row::Quadric(k))));
+    let (qa, qb, qc) = (quarter(0), quarter(4), quarter(7));
     let [a00, a01, a02, a11] = transpose(qa);
     let [a12, a22, b0, b1] = transpose(qb);
     let [_, b2, c, w] = transpose(qc);
-    let [pux, puy, puz, _] = transpose(ends.map(|(a, _)| load_record(a, 0)));
-    let [pvx, pvy, pvz, _] = transpose(ends.map(|(_, b)| load_record(b, 0)));
+    let [pux, puy, puz, _] = transpose(ends.map(|(a, _)| load_record(a, Row::Pos)));
+    let [pvx, pvy, pvz, _] = transpose(ends.map(|(_, b)| load_record(b, Row::Pos)));
     let (pu, pv) = ([pux, puy, puz], [pvx, pvy, pvz]);
     let (a, b) = ([a00, a01, a02, a11, a12, a22], [b0, b1, b2]);
     let e = [sub(pv[0], pu[0]), sub(pv[1], pu[1]), sub(pv[2], pu[2])];
