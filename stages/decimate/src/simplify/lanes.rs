@@ -1,13 +1,13 @@
 //! [`plan_both_ways`]: [`super::plan_collapse`] for four edges at once in AVX registers.
 //!
-//! Planning is the largest single cost of the pass: every edge once at the ranking, then about
+//! Planning is a large share of the pass: every edge once at the ranking, then about
 //! seven edges per collapse (the survivor's), each a quadric sum, three evaluations and a 3×3
 //! solve. Doubling every plan (a probe, the second result discarded) raised the time of the
 //! whole call by about 30 % over the shared meshes. Here each arithmetic step runs on four
 //! edges in one instruction. Measured (BENCH_SPEED, alternated rounds, shared meshes): the
 //! ranking phase takes about 25 % less time and the whole call about 3 % less; in the collapse
-//! loop, where the seven plans of a collapse overlap with its memory waits, the time is the same
-//! within the noise.
+//! loop, where the seven plans of a collapse overlap with the rest of its work, the time is the
+//! same within the noise.
 //!
 //! Hand-written intrinsics rather than arrays left to the auto-vectoriser: written as
 //! `[f64; 4]` lanes, the compiler kept every operation scalar (4× the work, 30 % slower). The
