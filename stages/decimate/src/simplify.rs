@@ -63,10 +63,10 @@ fn decimate_validated_avx2(mesh: &MeshView, settings: &Settings, tile: bool) -> 
 /// The pass itself. It and the phase functions it calls are `#[inline(always)]` so that each of
 /// the two copies above holds the whole pass: a phase left out of line would be compiled once,
 /// for the baseline target, and the AVX2 copy would call it.
-#[inline(always)]
 ///
 /// `lanes`: plan the edges four at a time (`lanes::plan_both_ways`) when the CPU has AVX2
 /// (checked here, whoever asks).
+#[inline(always)]
 fn decimate_validated_body(mesh: &MeshView, settings: &Settings, tile: bool, lanes: bool) -> Decimated {
     let mut work = Work::new(mesh, settings);
     work.tile = tile;
@@ -529,8 +529,10 @@ fn classify_vertices(work: &mut Work) -> Features {
     for v in 0..g as u32 {
         let m = work.next_mark();
         let mut len = 0usize;
-        if scan.len() < 2 * work.v[v as usize].count as usize + 1 {
-            scan.resize(2 * work.v[v as usize].count as usize + 1, blank);
+        // Two visits per face, each writing at most one entry past the live ones.
+        let room = 2 * work.v[v as usize].count as usize + 1;
+        if scan.len() < room {
+            scan.resize(room, blank);
         }
         for r in work.faces_of(v) {
             let f = work.refs[r] as usize;
@@ -1942,12 +1944,21 @@ pub(crate) mod tests {
     /// Four-lane plans against [`plan_collapse`], bit for bit, on well-conditioned quadrics
     /// (a noisy sphere: the minimiser), singular ones (a flat grid: endpoints and midpoint) and
     /// scrambled ones (coefficients over 600 decades, zeros, infinities and NaN).
+    /// Whether the CPU has AVX2; says why the test is skipped when not.
+    #[cfg(target_arch = "x86_64")]
+    fn has_avx2(skipped: &str) -> bool {
+        let yes = std::arch::is_x86_feature_detected!("avx2");
+        if !yes {
+            eprintln!("skipping: this CPU has no AVX2, so {skipped}");
+        }
+        yes
+    }
+
     #[test]
     fn lane_plans_equal_the_scalar_plans() {
         #[cfg(target_arch = "x86_64")]
         {
-            if !std::arch::is_x86_feature_detected!("avx2") {
-                eprintln!("skipping: this CPU has no AVX2, so the four-lane planner never runs");
+            if !has_avx2("the four-lane planner never runs") {
                 return;
             }
             let same = |a: &Plan, b: &Plan| {
@@ -1999,7 +2010,7 @@ pub(crate) mod tests {
                         2 => f64::NAN,
                         3 => -0.0,
                         _ => {
-                            let mag = 10f64.powi((r >> 8) as i32 % 600 - 300);
+                            let mag = 10f64.powi(((r >> 8) % 600) as i32 - 300);
                             if r & 16 != 0 {
                                 -mag
                             } else {
@@ -2018,8 +2029,7 @@ pub(crate) mod tests {
     #[test]
     fn avx2_build_matches_the_baseline_build_bit_for_bit() {
         #[cfg(target_arch = "x86_64")]
-        if !std::arch::is_x86_feature_detected!("avx2") {
-            eprintln!("skipping: this CPU has no AVX2, so only the baseline build runs");
+        if !has_avx2("only the baseline build runs") {
             return;
         }
         // Colours, labels and the tiles' locked borders, so that every branch of the loop runs.
