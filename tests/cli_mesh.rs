@@ -6,6 +6,8 @@ use std::process::{Command, Output};
 
 use geom::Mesh;
 
+mod support;
+
 fn mogras(args: &[&str]) -> Output {
     Command::new(env!("CARGO_BIN_EXE_mogras")).args(args).output().expect("runs mogras")
 }
@@ -26,10 +28,7 @@ fn json(o: &Output) -> serde_json::Value {
 }
 
 fn dir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("mogras-cli-mesh-{}-{name}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+    support::scratch(&format!("cli-mesh-{name}"))
 }
 
 /// A UV sphere of `2 n (n - 1)` triangles with a colour ramp from bottom to top and a UV

@@ -34,8 +34,7 @@ fn world() -> (PathBuf, PathBuf) {
     static WORLD: std::sync::OnceLock<(PathBuf, PathBuf)> = std::sync::OnceLock::new();
     WORLD
         .get_or_init(|| {
-            let d = std::env::temp_dir().join(format!("mogras-pipeline-{}", std::process::id()));
-            let _ = std::fs::remove_dir_all(&d);
+            let d = support::scratch("pipeline");
             let cfg_path = support::demo_world(bin(), &d);
             (d, cfg_path)
         })

@@ -29,8 +29,7 @@ fn world() -> (PathBuf, PathBuf, PathBuf) {
     static WORLD: std::sync::OnceLock<(PathBuf, PathBuf, PathBuf)> = std::sync::OnceLock::new();
     WORLD
         .get_or_init(|| {
-            let d = std::env::temp_dir().join(format!("mogras-report-{}", std::process::id()));
-            let _ = std::fs::remove_dir_all(&d);
+            let d = support::scratch("report");
             let cfg = support::demo_world(bin(), &d);
             let run = d.join("run");
             ok(mogras(&["run", s(&cfg), "--out", s(&run), "-q", "--jobs", "2"]));

@@ -23,6 +23,36 @@ pub fn tool(var: &str, skipped: &str) -> Option<String> {
     }
 }
 
+/// A fresh, empty folder `name` for this test process: `<temp>/mogras-tests-<pid>/<name>`.
+/// The shared worlds live for the whole process (statics are not dropped), so nothing removes
+/// them at its end; instead the first call of each process removes the folders of processes
+/// that have ended (on Linux, where `/proc` tells), so a run leaves at most its own behind
+/// instead of the demo worlds of every earlier run (about 1 GB each).
+pub fn scratch(name: &str) -> PathBuf {
+    static SWEPT: std::sync::Once = std::sync::Once::new();
+    let temp = std::env::temp_dir();
+    SWEPT.call_once(|| sweep_ended(&temp));
+    let d = temp.join(format!("mogras-tests-{}", std::process::id())).join(name);
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap_or_else(|e| panic!("creating {}: {e}", d.display()));
+    d
+}
+
+/// Removes `temp/mogras-tests-<pid>` for every `pid` that is no longer running.
+fn sweep_ended(temp: &Path) {
+    if !Path::new("/proc/self").exists() {
+        return;
+    }
+    let Ok(entries) = std::fs::read_dir(temp) else { return };
+    for e in entries.flatten() {
+        let name = e.file_name();
+        let Some(pid) = name.to_str().and_then(|n| n.strip_prefix("mogras-tests-")) else { continue };
+        if pid.parse::<u32>().is_ok() && !Path::new("/proc").join(pid).exists() {
+            let _ = std::fs::remove_dir_all(e.path());
+        }
+    }
+}
+
 /// Runs the Khronos glTF-Validator (`MOGRAS_GLTF_VALIDATOR`, tools/gltf/validate.mjs) on
 /// `bytes`, written to a temporary `label.glb`; skipped with a message when the tool is not
 /// set (failing under `MOGRAS_REQUIRE_TOOLS=1`).
@@ -30,14 +60,13 @@ pub fn khronos_validate(bytes: &[u8], label: &str) {
     let Some(script) = tool("MOGRAS_GLTF_VALIDATOR", &format!("Khronos validation of {label}")) else {
         return;
     };
-    let dir = std::env::temp_dir().join(format!("mogras-gltf-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let dir = scratch(&format!("gltf-{label}"));
     let file = dir.join(format!("{label}.glb"));
     std::fs::write(&file, bytes).unwrap();
     let out = std::process::Command::new("node").arg(&script).arg(&file).output().expect("node runs");
     let report = format!("{}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
     assert!(out.status.success(), "glTF-Validator found errors in {label}:\n{report}");
-    let _ = std::fs::remove_file(&file);
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// The small synthetic world of the end-to-end tests (2 scenes, 24 clips, 4 objects, seed 3)
