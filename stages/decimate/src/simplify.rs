@@ -340,14 +340,7 @@ impl Work {
     /// The corner of face `f` at geometric vertex `v`.
     #[inline]
     fn corner(&self, f: usize, v: u32) -> usize {
-        let t = self.faces[f].geo;
-        if t[0] == v {
-            0
-        } else if t[1] == v {
-            1
-        } else {
-            2
-        }
+        corner_of(self.faces[f].geo, v)
     }
 
     #[inline]
@@ -358,6 +351,18 @@ impl Work {
     #[inline]
     fn face_alive(&self, f: usize) -> bool {
         self.faces[f].geo[0] != NONE
+    }
+}
+
+/// The corner of a face (its geometric vertices `fg`) at vertex `v`.
+#[inline(always)]
+fn corner_of(fg: [u32; 3], v: u32) -> usize {
+    if fg[0] == v {
+        0
+    } else if fg[1] == v {
+        1
+    } else {
+        2
     }
 }
 
@@ -497,6 +502,51 @@ struct EdgeScan {
     f: [u32; 3],
 }
 
+impl EdgeScan {
+    const BLANK: EdgeScan = EdgeScan { w: NONE, faces: 0, out: 0, f: [NONE; 3] };
+}
+
+/// The edges of vertex `v` from its faces (`faces_of_v`) into `scan`, one entry per neighbour
+/// with its face count, up to three faces and how many of them lead out of `v`; returns the
+/// entry count. A function of its own over plain slices (inlined all the same): with the
+/// arrays reached through `Work`, the compiler reloaded their addresses at every visit, since
+/// the writes into `scan` might have changed them as far as it could tell.
+#[inline(always)]
+fn scan_edges(
+    v: u32,
+    m: u32,
+    faces_of_v: &[u32],
+    faces: &[Face],
+    mark: &mut [u32],
+    slot: &mut [u32],
+    scan: &mut [EdgeScan],
+) -> usize {
+    let blank = EdgeScan::BLANK;
+    let mut len = 0usize;
+    for &f in faces_of_v {
+        let fg = faces[f as usize].geo;
+        let k = corner_of(fg, v);
+        let next = fg[(k + 1) % 3];
+        let prev = fg[(k + 2) % 3];
+        for (w, out) in [(next, 1u32), (prev, 0u32)] {
+            let wi = w as usize;
+            let new = mark[wi] != m;
+            mark[wi] = m;
+            scan[len] = EdgeScan { w, ..blank };
+            // Loaded whether or not it is used, so that the choice is a select, not a branch.
+            let old = slot[wi] as usize;
+            let at = if new { len } else { old };
+            slot[wi] = at as u32;
+            len += new as usize;
+            let e = &mut scan[at];
+            e.f[e.faces.min(2) as usize] = f;
+            e.faces += 1;
+            e.out += out;
+        }
+    }
+    len
+}
+
 /// Phase 4: per vertex, scan its edges: 1 face = border, > 2 faces or inconsistent orientation
 /// = non-manifold (locked), 2 faces with different wedges = seam, an edge between same-label
 /// vertices facing a differently labelled vertex = label boundary.
@@ -521,39 +571,20 @@ fn classify_vertices(work: &mut Work) -> Features {
     let mut feature_edges = Vec::new();
     // Written without branches on whether an edge is new (half of the visits, unpredictable):
     // every visit writes a fresh entry at `len` and counts it only when the edge is new.
-    let blank = EdgeScan { w: NONE, faces: 0, out: 0, f: [NONE; 3] };
+    let blank = EdgeScan::BLANK;
     let mut scan: Vec<EdgeScan> = vec![blank; 64];
     let mut slot = vec![0u32; g];
     let mut edges = Vec::with_capacity(3 * g + 16);
     let has_labels = work.has_labels;
     for v in 0..g as u32 {
         let m = work.next_mark();
-        let mut len = 0usize;
         // Two visits per face, each writing at most one entry past the live ones.
         let room = 2 * work.v[v as usize].count as usize + 1;
         if scan.len() < room {
             scan.resize(room, blank);
         }
-        for r in work.faces_of(v) {
-            let f = work.refs[r] as usize;
-            let k = work.corner(f, v);
-            let fg = work.face_geo(f);
-            let next = fg[(k + 1) % 3];
-            let prev = fg[(k + 2) % 3];
-            for (w, out) in [(next, 1u32), (prev, 0u32)] {
-                let wi = w as usize;
-                let new = work.mark[wi] != m;
-                work.mark[wi] = m;
-                scan[len] = EdgeScan { w, ..blank };
-                let at = if new { len } else { slot[wi] as usize };
-                slot[wi] = at as u32;
-                len += new as usize;
-                let e = &mut scan[at];
-                e.f[e.faces.min(2) as usize] = f as u32;
-                e.faces += 1;
-                e.out += out;
-            }
-        }
+        let faces_of_v = &work.refs[work.faces_of(v)];
+        let len = scan_edges(v, m, faces_of_v, &work.faces, &mut work.mark, &mut slot, &mut scan);
         // Each edge is classified once, from its lower end, for both ends: every test below is
         // symmetric in the two (orientation: each end counts the faces it leads into, and both
         // counts are 1 exactly when the edge is consistently oriented).
@@ -1258,13 +1289,7 @@ fn gather_star(work: &Work, v: u32, star: &mut Vec<StarFace>) {
         for x in fg {
             prefetch_vert(work, x);
         }
-        let corner = if fg[0] == v {
-            0
-        } else if fg[1] == v {
-            1
-        } else {
-            2
-        };
+        let corner = corner_of(fg, v) as u8;
         star.push(StarFace { face: f as u32, geo: fg, corner });
     }
 }
