@@ -30,10 +30,7 @@ fn ok(o: Output) -> Output {
 }
 
 fn tmp(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("mogras-faults-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
+    support::scratch(&format!("faults-{name}"))
 }
 
 fn run(cfg: &Path, out: &Path, extra: &[&str]) -> Output {

@@ -3,6 +3,8 @@
 //! and the fingers curled, as a one-row grasp), so that what is checked is the infill's
 //! contract with the engine (slots, types, params, declared metrics, file dependencies).
 
+mod support;
+
 use std::collections::BTreeMap;
 use std::path::Path;
 
@@ -90,8 +92,7 @@ fn items(out: &Path, stage: &str) -> Vec<(String, BTreeMap<String, Vec<u8>>)> {
 
 #[test]
 fn infill_runs_in_the_engine_after_the_scene_stages() {
-    let d = std::env::temp_dir().join(format!("mogras-infill-pipeline-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
+    let d = support::scratch("infill-pipeline");
     let world = d.join("world");
     synth::generate(
         &synth::SynthOptions { preset: synth::Preset::Demo, scenes: 1, clips: 8, objects: 2, seed: 5 },

@@ -246,7 +246,7 @@ fn submit(slurm: &Slurm, cfg: &Path, out: &Path) -> String {
 
 #[test]
 fn demo_chain_on_a_real_slurm_controller() {
-    let d = std::env::temp_dir().join(format!("mogras-slurm-{}", std::process::id()));
+    let d = support::scratch("slurm");
     let slurm = match Slurm::start(&d.join("cluster")) {
         Ok(s) => s,
         Err(why) => return skip(&why),
@@ -353,8 +353,7 @@ fn demo_chain_on_a_real_slurm_controller() {
 /// The step table needs no controller: the demo cut at its global stages, and with extra cuts.
 #[test]
 fn the_demo_plan_cuts_at_the_global_stages() {
-    let d = std::env::temp_dir().join(format!("mogras-slurm-plan-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
+    let d = support::scratch("slurm-plan");
     let w = d.join("world");
     let args = ["synth", "--out", w.to_str().unwrap(), "--scenes", "1", "--clips", "4", "--objects", "2"];
     ok(mogras(&args), "mogras synth");

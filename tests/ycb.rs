@@ -55,8 +55,7 @@ fn quat_matrix(q: [f32; 4]) -> glam::DMat3 {
 #[test]
 fn ycb_scans_are_welded_laid_on_a_stable_pose_and_run_through_the_pipeline() {
     let Some(objects) = objects_dir() else { return };
-    let d = std::env::temp_dir().join(format!("mogras-ycb-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
+    let d = support::scratch("ycb");
     let demo_cfg = support::demo_world(bin(), &d);
     let world = demo_cfg.parent().unwrap().join("world");
     let ycb = std::fs::read_to_string(Path::new(env!("CARGO_MANIFEST_DIR")).join("configs/ycb.toml")).unwrap();
