@@ -521,7 +521,8 @@ fn scan_edges(
     slot: &mut [u32],
     scan: &mut [EdgeScan],
 ) -> usize {
-    let blank = EdgeScan::BLANK;
+    // Written without branches on whether an edge is new (half of the visits, unpredictable):
+    // every visit writes a fresh entry at `len` and counts it only when the edge is new.
     let mut len = 0usize;
     for &f in faces_of_v {
         let fg = faces[f as usize].geo;
@@ -532,7 +533,7 @@ fn scan_edges(
             let wi = w as usize;
             let new = mark[wi] != m;
             mark[wi] = m;
-            scan[len] = EdgeScan { w, ..blank };
+            scan[len] = EdgeScan { w, ..EdgeScan::BLANK };
             // Loaded whether or not it is used, so that the choice is a select, not a branch.
             let old = slot[wi] as usize;
             let at = if new { len } else { old };
@@ -569,8 +570,6 @@ fn classify_vertices(work: &mut Work) -> Features {
     let mut feature_nb = vec![[NONE; 2]; g];
     let mut feature_nb_count = vec![0u8; g];
     let mut feature_edges = Vec::new();
-    // Written without branches on whether an edge is new (half of the visits, unpredictable):
-    // every visit writes a fresh entry at `len` and counts it only when the edge is new.
     let blank = EdgeScan::BLANK;
     let mut scan: Vec<EdgeScan> = vec![blank; 64];
     let mut slot = vec![0u32; g];
@@ -1966,9 +1965,6 @@ pub(crate) mod tests {
         }
     }
 
-    /// Four-lane plans against [`plan_collapse`], bit for bit, on well-conditioned quadrics
-    /// (a noisy sphere: the minimiser), singular ones (a flat grid: endpoints and midpoint) and
-    /// scrambled ones (coefficients over 600 decades, zeros, infinities and NaN).
     /// Whether the CPU has AVX2; says why the test is skipped when not.
     #[cfg(target_arch = "x86_64")]
     fn has_avx2(skipped: &str) -> bool {
@@ -1979,6 +1975,9 @@ pub(crate) mod tests {
         yes
     }
 
+    /// Four-lane plans against [`plan_collapse`], bit for bit, on well-conditioned quadrics
+    /// (a noisy sphere: the minimiser), singular ones (a flat grid: endpoints and midpoint) and
+    /// scrambled ones (coefficients over 600 decades, zeros, infinities and NaN).
     #[test]
     fn lane_plans_equal_the_scalar_plans() {
         #[cfg(target_arch = "x86_64")]
