@@ -288,9 +288,16 @@ pub(crate) struct Work {
     edges: Vec<[u32; 2]>,
     // Per face.
     faces: Vec<Face>,
-    /// Scratch buffers for the stars of a collapse's two ends.
+    /// Scratch buffers for the stars of a collapse's two ends, less the faces on the edge:
+    /// the first `n_remove` / `n_keep` entries ([`gather_star`]).
     star_remove: Vec<StarFace>,
     star_keep: Vec<StarFace>,
+    n_remove: usize,
+    n_keep: usize,
+    /// The neighbours of a collapse's two ends, each once (neither end itself): the first
+    /// `ring_len` entries, listed by [`check_stars`] for [`push_edges_of`].
+    ring: Vec<u32>,
+    ring_len: usize,
     alive_faces: usize,
     degenerate_dropped: usize,
     diagonal: f64,
@@ -425,6 +432,10 @@ fn weld_wedges(mesh: &MeshView, settings: &Settings) -> Work {
         faces: Vec::new(),
         star_remove: Vec::with_capacity(64),
         star_keep: Vec::with_capacity(64),
+        n_remove: 0,
+        n_keep: 0,
+        ring: Vec::new(),
+        ring_len: 0,
         alive_faces: 0,
         degenerate_dropped: 0,
         diagonal,
@@ -1205,6 +1216,10 @@ struct StarFace {
     corner: u8,
 }
 
+impl StarFace {
+    const BLANK: StarFace = StarFace { face: NONE, geo: [NONE; 3], corner: 0 };
+}
+
 /// Asks the cache for the line holding `p`.
 #[inline(always)]
 fn prefetch<T>(p: *const T) {
@@ -1276,10 +1291,26 @@ fn prefetch_vert(work: &Work, v: u32) {
     }
 }
 
+/// The alive faces of `v` into `star`, those that also hold `other` (the faces on the edge)
+/// apart into `on_edge`: returns how many of each. Every face is written to both places and
+/// counted in one (a select, not a branch: a star's faces on the edge come at unpredictable
+/// places), so that the checks and the collapse then walk the two lists without asking each
+/// face again whether it holds the other end. `on_edge` keeps the first three; more than two
+/// is a non-manifold edge, which the checks reject.
 #[inline(always)]
-fn gather_star(work: &Work, v: u32, star: &mut Vec<StarFace>) {
-    star.clear();
-    for r in work.faces_of(v) {
+fn gather_star(
+    work: &Work,
+    v: u32,
+    other: u32,
+    star: &mut Vec<StarFace>,
+    on_edge: &mut [StarFace; 3],
+) -> (usize, usize) {
+    let range = work.faces_of(v);
+    if star.len() < range.len() + 1 {
+        star.resize(range.len() + 1, StarFace::BLANK);
+    }
+    let (mut n, mut ne) = (0usize, 0usize);
+    for r in range {
         let f = work.refs[r] as usize;
         if !work.face_alive(f) {
             continue;
@@ -1289,25 +1320,42 @@ fn gather_star(work: &Work, v: u32, star: &mut Vec<StarFace>) {
             prefetch_vert(work, x);
         }
         let corner = corner_of(fg, v) as u8;
-        star.push(StarFace { face: f as u32, geo: fg, corner });
+        let face = StarFace { face: f as u32, geo: fg, corner };
+        let edge = (fg[0] == other) | (fg[1] == other) | (fg[2] == other);
+        star[n] = face;
+        on_edge[ne.min(2)] = face;
+        n += !edge as usize;
+        ne += edge as usize;
     }
+    (n, ne)
 }
 
 /// The constraints of thesis §5.3.5, on the current topology (the stars of both ends in
-/// `work.star_remove` / `work.star_keep`). Returns the faces the collapse removes and the
-/// wedge mapping (removed wedge → kept wedge) for attribute transfer.
+/// `work.star_remove` / `work.star_keep`, less the faces on the edge). Returns
+/// the faces the collapse removes and the wedge mapping (removed wedge → kept wedge) for
+/// attribute transfer.
 #[inline(always)]
 fn check_collapse(work: &mut Work, plan: &Plan, maps: &mut [(u32, u32); 2]) -> Option<([u32; 2], usize)> {
     let mut star_r = std::mem::take(&mut work.star_remove);
     let mut star_k = std::mem::take(&mut work.star_keep);
-    gather_star(work, plan.remove, &mut star_r);
-    gather_star(work, plan.keep, &mut star_k);
-    let result = check_stars(work, plan, maps, &star_r, &star_k, plan.keep, plan.remove);
+    let mut on_edge = [StarFace::BLANK; 3];
+    let mut unused = [StarFace::BLANK; 3];
+    let (nr, ne) = gather_star(work, plan.remove, plan.keep, &mut star_r, &mut on_edge);
+    let (nk, _) = gather_star(work, plan.keep, plan.remove, &mut star_k, &mut unused);
+    (work.n_remove, work.n_keep) = (nr, nk);
+    let result = if (1..=2).contains(&ne) {
+        check_stars(work, plan, maps, &star_r[..nr], &star_k[..nk], &on_edge[..ne], plan.keep, plan.remove)
+    } else {
+        None // no face on the edge, or a non-manifold edge
+    };
     work.star_remove = star_r;
     work.star_keep = star_k;
     result
 }
 
+/// [`check_collapse`] over the stars less the edge's faces (`star_r`, `star_k`) and those
+/// faces (`on_edge`, one or two).
+#[allow(clippy::too_many_arguments)]
 #[inline(always)]
 fn check_stars(
     work: &mut Work,
@@ -1315,27 +1363,19 @@ fn check_stars(
     maps: &mut [(u32, u32); 2],
     star_r: &[StarFace],
     star_k: &[StarFace],
+    on_edge: &[StarFace],
     keep: u32,
     remove: u32,
 ) -> Option<([u32; 2], usize)> {
     // Faces on the edge, and their third vertices.
     let mut shared = [NONE; 2];
     let mut opp = [NONE; 2];
-    let mut nshared = 0usize;
-    for s in star_r {
-        if s.geo.contains(&keep) {
-            if nshared == 2 {
-                return None; // non-manifold edge
-            }
-            shared[nshared] = s.face;
-            opp[nshared] = s.geo.iter().copied().find(|&x| x != keep && x != remove).unwrap_or(NONE);
-            nshared += 1;
-        }
+    let nshared = on_edge.len();
+    for (i, s) in on_edge.iter().enumerate() {
+        shared[i] = s.face;
+        opp[i] = s.geo.iter().copied().find(|&x| x != keep && x != remove).unwrap_or(NONE);
     }
-    if nshared == 0 {
-        return None;
-    }
-    let others = star_r.len() - nshared;
+    let others = star_r.len();
     // Feature edges: two border vertices may only merge along a border edge (else the mesh
     // pinches), two seam vertices along a seam, two label-boundary vertices along their line.
     let required = work.v[keep as usize].flags & work.v[remove as usize].flags & FEATURE;
@@ -1387,29 +1427,47 @@ fn check_stars(
         }
     }
     // Link condition: the only common neighbours of the two ends are the third vertices of the
-    // faces on the edge; anything else would make the result non-manifold.
+    // faces on the edge; anything else would make the result non-manifold. The same visits
+    // list the neighbours of both ends once each for `push_edges_of` (which had marked them
+    // all again): `m` marks the remove side's vertices, `mk` the keep side's others, and every
+    // visit writes its vertex at `len`, counted only when new (a select, not a branch: half of
+    // the visits find a vertex already seen, unpredictably).
     let m = work.next_mark();
-    for s in star_r {
+    let mk = work.next_mark();
+    let need = 3 * (star_r.len() + star_k.len());
+    if work.ring.len() < need {
+        work.ring.resize(need, NONE);
+    }
+    let (mark, ring) = (&mut work.mark, &mut work.ring);
+    mark[keep as usize] = m;
+    mark[remove as usize] = m;
+    let mut len = 0usize;
+    for s in star_r.iter().chain(on_edge) {
         for x in s.geo {
-            work.mark[x as usize] = m;
+            let old = mark[x as usize];
+            mark[x as usize] = m;
+            ring[len] = x;
+            len += (old != m) as usize;
         }
     }
     let mut keep_others = 0usize;
     let mut duplicate_risk = false;
     for s in star_k {
-        if s.geo.contains(&remove) {
-            continue;
-        }
         keep_others += 1;
         for x in s.geo {
-            if x != keep && work.mark[x as usize] == m && !opp[..nshared].contains(&x) {
+            let old = mark[x as usize];
+            if x != keep && old == m && !opp[..nshared].contains(&x) {
                 return None;
             }
+            mark[x as usize] = if old == m { m } else { mk };
+            ring[len] = x;
+            len += (old != m && old != mk) as usize;
         }
         if nshared == 2 && s.geo.contains(&opp[0]) && s.geo.contains(&opp[1]) {
             duplicate_risk = true;
         }
     }
+    work.ring_len = len;
     if others == 0 && keep_others == 0 {
         return None; // the collapse would delete a whole component
     }
@@ -1421,15 +1479,12 @@ fn check_stars(
         // would then have four faces), or turns a face (remove, a, b) of locked a, b into
         // (keep, a, b), which may already exist next door (the tetrahedron case across tiles).
         let mk = work.next_mark();
-        for s in star_k {
+        for s in star_k.iter().chain(on_edge) {
             for x in s.geo {
                 work.mark[x as usize] = mk;
             }
         }
         for s in star_r {
-            if s.geo.contains(&keep) {
-                continue;
-            }
             let locked = |x: u32| work.v[x as usize].flags & LOCKED != 0;
             let k = s.corner as usize;
             let (a, b) = (s.geo[(k + 1) % 3], s.geo[(k + 2) % 3]);
@@ -1445,7 +1500,7 @@ fn check_stars(
         // The keep side already has the face (keep, a, b); a remove-side face (remove, a, b)
         // would become its twin (the tetrahedron case).
         for s in star_r {
-            if !s.geo.contains(&keep) && s.geo.contains(&opp[0]) && s.geo.contains(&opp[1]) {
+            if s.geo.contains(&opp[0]) && s.geo.contains(&opp[1]) {
                 return None;
             }
         }
@@ -1454,15 +1509,12 @@ fn check_stars(
     // input normal (so that rotations cannot add up over successive collapses).
     let cos2 = work.cos_max_rotation * work.cos_max_rotation;
     let keep_moves = work.v[keep as usize].pos != plan.pos;
-    for (star, vertex, other) in [(star_r, remove, keep), (star_k, keep, remove)] {
+    for (star, vertex) in [(star_r, remove), (star_k, keep)] {
         if vertex == keep && !keep_moves {
             continue;
         }
         let pv = work.v[vertex as usize].pos;
         for s in star {
-            if s.geo.contains(&other) {
-                continue;
-            }
             let k = s.corner as usize;
             let p1 = work.v[s.geo[(k + 1) % 3] as usize].pos;
             let p2 = work.v[s.geo[(k + 2) % 3] as usize].pos;
@@ -1519,17 +1571,14 @@ fn perform_collapse(work: &mut Work, plan: &Plan, shared: [u32; 2], maps: &[(u32
         }
     }
     let keep_wedge = work.rep[keep];
-    let needed = work.star_remove.len() + work.star_keep.len();
+    let needed = work.n_remove + work.n_keep;
     if work.refs.len() + needed > work.refs.capacity() {
         compact_refs(work);
     }
     let start = work.refs.len() as u32;
     let star_r = std::mem::take(&mut work.star_remove);
-    for s in &star_r {
+    for s in &star_r[..work.n_remove] {
         let f = s.face as usize;
-        if !work.face_alive(f) {
-            continue;
-        }
         let k = s.corner as usize;
         let wr = work.faces[f].wedge[k];
         work.faces[f].wedge[k] =
@@ -1539,10 +1588,8 @@ fn perform_collapse(work: &mut Work, plan: &Plan, shared: [u32; 2], maps: &[(u32
     }
     work.star_remove = star_r;
     let star_k = std::mem::take(&mut work.star_keep);
-    for s in &star_k {
-        if work.face_alive(s.face as usize) {
-            work.refs.push(s.face);
-        }
+    for s in &star_k[..work.n_keep] {
+        work.refs.push(s.face);
     }
     work.star_keep = star_k;
     if work.wedged {
@@ -1586,29 +1633,17 @@ fn compact_refs(work: &mut Work) {
     work.refs.truncate(at);
 }
 
-/// Re-ranks the edges of a collapse's survivor: its neighbours are those of the two stars.
+/// Re-ranks the edges of a collapse's survivor: its neighbours are those of the two stars,
+/// which [`check_stars`] listed.
 #[inline(always)]
 fn push_edges_of(work: &mut Work, plan: &Plan, heap: &mut CollapseQueue) {
-    let (v, removed) = (plan.keep, plan.remove);
-    let m = work.next_mark();
-    work.mark[v as usize] = m;
-    work.mark[removed as usize] = m;
-    let stars = [std::mem::take(&mut work.star_remove), std::mem::take(&mut work.star_keep)];
+    let ring = std::mem::take(&mut work.ring);
     let mut batch = PlanBatch::new();
-    for star in &stars {
-        for s in star {
-            for w in s.geo {
-                if work.mark[w as usize] != m {
-                    work.mark[w as usize] = m;
-                    batch.add(work, heap, v, w);
-                }
-            }
-        }
+    for &w in &ring[..work.ring_len] {
+        batch.add(work, heap, plan.keep, w);
     }
     batch.flush(work, heap);
-    let [a, b] = stars;
-    work.star_remove = a;
-    work.star_keep = b;
+    work.ring = ring;
 }
 
 /// Phase 8: the surviving faces over renumbered wedges.
