@@ -1450,24 +1450,27 @@ fn check_stars(
             len += (old != m) as usize;
         }
     }
-    let mut keep_others = 0usize;
+    // Without branches as well (where `keep` sits in a face varies unpredictably): a shared
+    // neighbour is noted and the collapse refused after the loop. With one face on the edge
+    // `opp[1]` is `NONE`, which no face holds.
+    let mut foreign = false;
     let mut duplicate_risk = false;
+    let holds = |g: [u32; 3], x: u32| (g[0] == x) | (g[1] == x) | (g[2] == x);
     for s in star_k {
-        keep_others += 1;
         for x in s.geo {
             let old = mark[x as usize];
-            if x != keep && old == m && !opp[..nshared].contains(&x) {
-                return None;
-            }
+            foreign |= (x != keep) & (old == m) & (x != opp[0]) & (x != opp[1]);
             mark[x as usize] = if old == m { m } else { mk };
             ring[len] = x;
-            len += (old != m && old != mk) as usize;
+            len += ((old != m) & (old != mk)) as usize;
         }
-        if nshared == 2 && s.geo.contains(&opp[0]) && s.geo.contains(&opp[1]) {
-            duplicate_risk = true;
-        }
+        duplicate_risk |= holds(s.geo, opp[0]) & holds(s.geo, opp[1]);
+    }
+    if foreign {
+        return None;
     }
     work.ring_len = len;
+    let keep_others = star_k.len();
     if others == 0 && keep_others == 0 {
         return None; // the collapse would delete a whole component
     }
