@@ -1280,15 +1280,14 @@ fn prefetch_ahead(work: &Work, heap: &CollapseQueue) {
     }
 }
 
-/// Asks the cache for both lines of vertex `v`'s record ahead of its use.
+/// Asks the cache for both lines of vertex `v`'s record ahead of its use. The addresses come
+/// by `wrapping_add`, which makes no in-bounds claim, so that `v` may be anything (`NONE` for
+/// a dead face's corner) without a branch: a prefetch of any address reads nothing.
 #[inline(always)]
 fn prefetch_vert(work: &Work, v: u32) {
-    if let Some(r) = work.v.get(v as usize) {
-        // The record's two lines (the second address by `wrapping_add`: no in-bounds claim).
-        let p = r as *const Vert as *const u8;
-        prefetch(p);
-        prefetch(p.wrapping_add(64));
-    }
+    let p = work.v.as_ptr().wrapping_add(v as usize) as *const u8;
+    prefetch(p);
+    prefetch(p.wrapping_add(64));
 }
 
 /// The alive faces of `v` into `star`, those that also hold `other` (the faces on the edge)
@@ -1296,7 +1295,8 @@ fn prefetch_vert(work: &Work, v: u32) {
 /// counted in one (a select, not a branch: a star's faces on the edge come at unpredictable
 /// places), so that the checks and the collapse then walk the two lists without asking each
 /// face again whether it holds the other end. `on_edge` keeps the first three; more than two
-/// is a non-manifold edge, which the checks reject.
+/// is a non-manifold edge, which the checks reject. Dead faces (two are left in the lists of
+/// each collapse's third vertices) are written and not counted, for the same reason.
 #[inline(always)]
 fn gather_star(
     work: &Work,
@@ -1312,10 +1312,8 @@ fn gather_star(
     let (mut n, mut ne) = (0usize, 0usize);
     for r in range {
         let f = work.refs[r] as usize;
-        if !work.face_alive(f) {
-            continue;
-        }
         let fg = work.face_geo(f);
+        let alive = fg[0] != NONE;
         for x in fg {
             prefetch_vert(work, x);
         }
@@ -1324,8 +1322,8 @@ fn gather_star(
         let edge = (fg[0] == other) | (fg[1] == other) | (fg[2] == other);
         star[n] = face;
         on_edge[ne.min(2)] = face;
-        n += !edge as usize;
-        ne += edge as usize;
+        n += (alive & !edge) as usize;
+        ne += (alive & edge) as usize;
     }
     (n, ne)
 }
