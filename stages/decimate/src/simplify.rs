@@ -985,12 +985,12 @@ impl PlanBatch {
         // SAFETY: `work.lanes` is set only where the CPU has AVX2 (`decimate_validated_body`
         // checks), and pairs wait here only when it is set.
         #[cfg(target_arch = "x86_64")]
-        let plans = unsafe { lanes::plan_both_ways(work, self.pairs) };
+        let keys = unsafe { lanes::priorities_both_ways(work, self.pairs) };
         // Never reached (no lanes off x86-64), but planned correctly all the same.
         #[cfg(not(target_arch = "x86_64"))]
-        let plans = self.pairs.map(|(u, v)| plan_collapse(work, u, v).expect("a both-ways edge has a plan"));
-        for (plan, &(u, v)) in plans.iter().zip(&self.pairs).take(self.n) {
-            heap.push(plan.priority, entry(work, u, v));
+        let keys = self.pairs.map(|(u, v)| plan_collapse(work, u, v).expect("a both-ways edge has a plan").priority);
+        for (&key, &(u, v)) in keys.iter().zip(&self.pairs).take(self.n) {
+            heap.push(key, entry(work, u, v));
         }
         self.n = 0;
     }
@@ -2037,7 +2037,10 @@ pub(crate) mod tests {
                 for c in pairs.chunks_exact(4) {
                     // SAFETY: the CPU has AVX2 (checked above).
                     let lanes = unsafe { lanes::plan_both_ways(work, [c[0], c[1], c[2], c[3]]) };
-                    for (plan, &(u, v)) in lanes.iter().zip(c) {
+                    // SAFETY: as above.
+                    let keys = unsafe { lanes::priorities_both_ways(work, [c[0], c[1], c[2], c[3]]) };
+                    for ((plan, &(u, v)), key) in lanes.iter().zip(c).zip(keys) {
+                        assert_eq!(key.to_bits(), plan.priority.to_bits(), "{what}: edge ({u}, {v}): the keys alone");
                         let scalar = plan_collapse(work, u, v).expect("a both-ways edge has a plan");
                         assert!(same(plan, &scalar), "{what}: edge ({u}, {v}): lanes {plan:?}, scalar {scalar:?}");
                         inside += (plan.pos != work.v[u as usize].pos && plan.pos != work.v[v as usize].pos) as usize;

@@ -1,4 +1,5 @@
-//! [`plan_both_ways`]: [`super::plan_collapse`] for four edges at once in AVX registers.
+//! [`priorities_both_ways`] (and [`plan_both_ways`] for the tests): [`super::plan_collapse`] for
+//! four edges at once in AVX registers.
 //!
 //! Planning is a large share of the pass: every edge once at the ranking, then about
 //! seven edges per collapse (the survivor's), each a quadric sum, three evaluations and a 3×3
@@ -145,10 +146,29 @@ enum Row {
 }
 
 /// The plans of four edges whose ends may each go into the other ([`super::both_ways`]),
-/// equal bit for bit to [`super::plan_collapse`]'s.
+/// equal bit for bit to [`super::plan_collapse`]'s (the tests compare them; the loop needs
+/// only [`priorities_both_ways`]).
+#[cfg(test)]
 #[inline]
 #[target_feature(enable = "avx2")]
 pub(super) fn plan_both_ways(work: &Work, pairs: [(u32, u32); 4]) -> [Plan; 4] {
+    plan_lanes::<true>(work, pairs)
+}
+
+/// The heap keys alone of [`plan_both_ways`]'s plans, which is all that ranking an edge needs
+/// (the popped edge is planned again): a copy of its own without the placement's selection
+/// and the unpacking of the plans.
+#[inline]
+#[target_feature(enable = "avx2")]
+pub(super) fn priorities_both_ways(work: &Work, pairs: [(u32, u32); 4]) -> [f64; 4] {
+    plan_lanes::<false>(work, pairs).map(|p| p.priority)
+}
+
+/// [`plan_both_ways`], with the placements (and the ends' order) only where `FULL`; else
+/// their fields are zero.
+#[inline]
+#[target_feature(enable = "avx2")]
+fn plan_lanes<const FULL: bool>(work: &Work, pairs: [(u32, u32); 4]) -> [Plan; 4] {
     let ends = pairs.map(|(u, v)| (&work.v[u as usize], &work.v[v as usize]));
     // Rows per lane: the summed quadric in three overlapping quarters (coefficients 0–3, 4–7
     // and 7–10, so no read passes its end) and both positions (the fourth element of a
@@ -203,7 +223,17 @@ pub(super) fn plan_both_ways(work: &Work, pairs: [(u32, u32); 4]) -> [Plan; 4] {
     let cost = _mm256_blendv_pd(best_cost, cand_cost, better);
     let pos: [X; 3] = std::array::from_fn(|k| _mm256_blendv_pd(best_pos[k], cand_pos[k], better));
     let priority = add(cost, mul(mul(_mm256_set1_pd(TIE_BREAK), len2), w));
-    let (cost, priority, u_keeps) = (lanes(cost), lanes(priority), _mm256_movemask_pd(u_keeps));
+    let (cost, priority) = (lanes(cost), lanes(priority));
+    if !FULL {
+        return std::array::from_fn(|l| Plan {
+            keep: 0,
+            remove: 0,
+            pos: [0.0; 3],
+            cost: cost[l],
+            priority: priority[l],
+        });
+    }
+    let u_keeps = _mm256_movemask_pd(u_keeps);
     let pos = pos.map(|x| lanes(x));
     std::array::from_fn(|l| {
         let (u, v) = pairs[l];
