@@ -506,15 +506,24 @@ pub(crate) struct Features {
 
 #[derive(Clone, Copy)]
 struct EdgeScan {
+    /// The faces on the edge (low half) and how many of them lead out of `v` (high half): one
+    /// counter, so that a visit updates both in one store.
+    counts: u64,
     w: u32,
-    faces: u32,
-    out: u32,
     /// The first two faces; the third slot takes the writes of later ones.
     f: [u32; 3],
 }
 
 impl EdgeScan {
-    const BLANK: EdgeScan = EdgeScan { w: NONE, faces: 0, out: 0, f: [NONE; 3] };
+    const BLANK: EdgeScan = EdgeScan { counts: 0, w: NONE, f: [NONE; 3] };
+
+    fn faces(&self) -> u32 {
+        self.counts as u32
+    }
+
+    fn out(&self) -> u32 {
+        (self.counts >> 32) as u32
+    }
 }
 
 /// The edges of vertex `v` from its faces (`faces_of_v`) into `scan`, one entry per neighbour
@@ -522,38 +531,35 @@ impl EdgeScan {
 /// entry count. A function of its own over plain slices (inlined all the same): with the
 /// arrays reached through `Work`, the compiler reloaded their addresses at every visit, since
 /// the writes into `scan` might have changed them as far as it could tell.
+///
+/// `tag[w]` holds `(v + 1) << 32 | entry` once `v` has seen `w`: the mark and the entry's
+/// index in one word, one load and one store per visit where a mark array and a slot array
+/// took two of each (a visit is mostly stores: the counters, the face and the tag, four in
+/// all, where it had been eight; this loop is most of the classification's time).
 #[inline(always)]
-fn scan_edges(
-    v: u32,
-    m: u32,
-    faces_of_v: &[u32],
-    faces: &[Face],
-    mark: &mut [u32],
-    slot: &mut [u32],
-    scan: &mut [EdgeScan],
-) -> usize {
+fn scan_edges(v: u32, faces_of_v: &[u32], faces: &[Face], tag: &mut [u64], scan: &mut [EdgeScan]) -> usize {
     // Written without branches on whether an edge is new (half of the visits, unpredictable):
-    // every visit writes a fresh entry at `len` and counts it only when the edge is new.
+    // every visit starts a fresh entry at `len` and counts it only when the edge is new.
+    let key = v + 1;
     let mut len = 0usize;
     for &f in faces_of_v {
         let fg = faces[f as usize].geo;
         let k = corner_of(fg, v);
         let next = fg[(k + 1) % 3];
         let prev = fg[(k + 2) % 3];
-        for (w, out) in [(next, 1u32), (prev, 0u32)] {
+        for (w, out) in [(next, 1u64), (prev, 0u64)] {
             let wi = w as usize;
-            let new = mark[wi] != m;
-            mark[wi] = m;
-            scan[len] = EdgeScan { w, ..EdgeScan::BLANK };
-            // Loaded whether or not it is used, so that the choice is a select, not a branch.
-            let old = slot[wi] as usize;
-            let at = if new { len } else { old };
-            slot[wi] = at as u32;
+            let t = tag[wi];
+            let new = (t >> 32) as u32 != key;
+            scan[len].counts = 0;
+            scan[len].w = w;
+            let at = if new { len } else { t as u32 as usize };
+            tag[wi] = (key as u64) << 32 | at as u64;
             len += new as usize;
             let e = &mut scan[at];
-            e.f[e.faces.min(2) as usize] = f;
-            e.faces += 1;
-            e.out += out;
+            let c = e.counts;
+            e.f[(c as u32).min(2) as usize] = f;
+            e.counts = c + (1 | out << 32);
         }
     }
     len
@@ -583,18 +589,17 @@ fn classify_vertices(work: &mut Work) -> Features {
     let mut feature_edges = Vec::new();
     let blank = EdgeScan::BLANK;
     let mut scan: Vec<EdgeScan> = vec![blank; 64];
-    let mut slot = vec![0u32; g];
+    let mut tag = vec![0u64; g];
     let mut edges = Vec::with_capacity(3 * g + 16);
     let has_labels = work.has_labels;
     for v in 0..g as u32 {
-        let m = work.next_mark();
         // Two visits per face, each writing at most one entry past the live ones.
         let room = 2 * work.v[v as usize].count as usize + 1;
         if scan.len() < room {
             scan.resize(room, blank);
         }
         let faces_of_v = &work.refs[work.faces_of(v)];
-        let len = scan_edges(v, m, faces_of_v, &work.faces, &mut work.mark, &mut slot, &mut scan);
+        let len = scan_edges(v, faces_of_v, &work.faces, &mut tag, &mut scan);
         // Each edge is classified once, from its lower end, for both ends: every test below is
         // symmetric in the two (orientation: each end counts the faces it leads into, and both
         // counts are 1 exactly when the edge is consistently oriented).
@@ -604,10 +609,10 @@ fn classify_vertices(work: &mut Work) -> Features {
             edges.push([v, w]);
             let mut bits = 0u8;
             let mut edge_feature = false;
-            if e.faces == 1 {
+            if e.faces() == 1 {
                 bits |= BORDER;
                 edge_feature = true;
-            } else if e.faces > 2 || e.out != 1 {
+            } else if e.faces() > 2 || e.out() != 1 {
                 bits |= LOCKED;
             } else {
                 let (f0, f1) = (e.f[0] as usize, e.f[1] as usize);
@@ -627,8 +632,8 @@ fn classify_vertices(work: &mut Work) -> Features {
                     }
                 }
             }
-            if has_labels && e.faces <= 2 && work.v[v as usize].label == work.v[wi].label {
-                for &f in &e.f[..e.faces.min(2) as usize] {
+            if has_labels && e.faces() <= 2 && work.v[v as usize].label == work.v[wi].label {
+                for &f in &e.f[..e.faces().min(2) as usize] {
                     let fg = work.face_geo(f as usize);
                     let third = fg.iter().copied().find(|&x| x != v && x != w).unwrap_or(v);
                     if work.v[third as usize].label != work.v[v as usize].label {
@@ -647,8 +652,8 @@ fn classify_vertices(work: &mut Work) -> Features {
                     }
                     feature_nb_count[a] = c.saturating_add(1);
                 }
-                for &f in &e.f[..e.faces.min(2) as usize] {
-                    feature_edges.push((v, w, f, e.faces == 1));
+                for &f in &e.f[..e.faces().min(2) as usize] {
+                    feature_edges.push((v, w, f, e.faces() == 1));
                 }
             }
         }

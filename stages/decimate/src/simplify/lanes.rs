@@ -1,4 +1,4 @@
-//! [`priorities_both_ways`] (and [`plan_both_ways`] for the tests): [`super::plan_collapse`] for
+//! [`priorities_both_ways`] (and `plan_both_ways` for the tests): [`super::plan_collapse`] for
 //! four edges at once in AVX registers.
 //!
 //! Planning is a large share of the pass: every edge once at the ranking, then about
@@ -155,7 +155,7 @@ pub(super) fn plan_both_ways(work: &Work, pairs: [(u32, u32); 4]) -> [Plan; 4] {
     plan_lanes::<true>(work, pairs)
 }
 
-/// The heap keys alone of [`plan_both_ways`]'s plans, which is all that ranking an edge needs
+/// The heap keys alone of `plan_both_ways`'s plans, which is all that ranking an edge needs
 /// (the popped edge is planned again): a copy of its own without the placement's selection
 /// and the unpacking of the plans.
 #[inline]
@@ -164,7 +164,7 @@ pub(super) fn priorities_both_ways(work: &Work, pairs: [(u32, u32); 4]) -> [f64;
     plan_lanes::<false>(work, pairs).map(|p| p.priority)
 }
 
-/// [`plan_both_ways`], with the placements (and the ends' order) only where `FULL`; else
+/// `plan_both_ways`, with the placements (and the ends' order) only where `FULL`; else
 /// their fields are zero.
 #[inline]
 #[target_feature(enable = "avx2")]
