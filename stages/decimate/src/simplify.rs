@@ -964,7 +964,7 @@ impl PlanBatch {
     }
 
     #[inline(always)]
-    fn add(&mut self, work: &Work, heap: &mut CollapseQueue, u: u32, v: u32) {
+    fn add<S: Sink>(&mut self, work: &Work, heap: &mut S, u: u32, v: u32) {
         if !(work.lanes && both_ways(work, u, v)) {
             if let Some(plan) = plan_collapse(work, u, v) {
                 heap.push(plan.priority, entry(work, u, v));
@@ -980,7 +980,7 @@ impl PlanBatch {
 
     /// Plans the waiting edges (the unused lanes repeat the first) and pushes them.
     #[inline(always)]
-    fn flush(&mut self, work: &Work, heap: &mut CollapseQueue) {
+    fn flush<S: Sink>(&mut self, work: &Work, heap: &mut S) {
         if self.n == 0 {
             return;
         }
@@ -1015,6 +1015,46 @@ impl PlanBatch {
 /// An entry is the key, the endpoints and their version stamps at push time (low 16 bits: a
 /// wrapped stamp only lets a stale entry through, which is harmless since every popped
 /// collapse is re-planned and re-checked), packed into a u128 that orders by key first.
+/// Where planned edges go: the queue, or the first ranking's list ([`Ranked`]).
+trait Sink {
+    fn push(&mut self, cost: f64, e: [u32; 4]);
+}
+
+/// The entries of a ranking, gathered in one list and then dealt into the queue's buckets
+/// at their final sizes ([`CollapseQueue::from_ranked`]): pushed one by one, the buckets grew
+/// by doubling, a reallocation and copy each time, for every one of the few hundred in use.
+struct Ranked(Vec<u128>);
+
+impl Sink for Ranked {
+    #[inline(always)]
+    fn push(&mut self, cost: f64, e: [u32; 4]) {
+        // A new queue's last key is 0.
+        self.0.push(pack(cost_key(cost, 0), e));
+    }
+}
+
+impl Sink for CollapseQueue {
+    #[inline(always)]
+    fn push(&mut self, cost: f64, e: [u32; 4]) {
+        CollapseQueue::push(self, cost, e)
+    }
+}
+
+/// The queue key of a cost: its f32 bit pattern, clamped to the last popped key.
+#[inline(always)]
+fn cost_key(cost: f64, last: u32) -> u32 {
+    ((cost as f32).min(f32::MAX).to_bits()).max(last)
+}
+
+/// A queue entry: the key, then the ends and their stamps (low 16 bits).
+#[inline(always)]
+fn pack(key: u32, e: [u32; 4]) -> u128 {
+    (key as u128) << 96
+        | (e[0] as u128) << 64
+        | (e[1] as u128) << 32
+        | ((e[2] & 0xffff) << 16 | (e[3] & 0xffff)) as u128
+}
+
 struct CollapseQueue {
     buckets: Vec<Vec<u128>>,
     /// The entries of bucket `current` at the time it became the lowest, sorted descending.
@@ -1042,13 +1082,38 @@ impl CollapseQueue {
         }
     }
 
+    /// A new queue holding `ranked`'s entries, in buckets allocated at their sizes with half
+    /// as much room again for the loop's pushes. The entries are those that pushing them one
+    /// by one would have left (bucket 0, the current one, takes its entries into `late`), so
+    /// the pops come out the same.
+    fn from_ranked(ranked: Ranked) -> Self {
+        let items = ranked.0;
+        let mut count = vec![0usize; QUEUE_BUCKETS];
+        for &item in &items {
+            count[(item >> (96 + BUCKET_SHIFT)) as usize] += 1;
+        }
+        let mut queue = CollapseQueue::new();
+        for (bucket, &n) in queue.buckets.iter_mut().zip(&count).skip(1) {
+            if n > 0 {
+                *bucket = Vec::with_capacity(n + n / 2);
+            }
+        }
+        for &item in &items {
+            let b = (item >> (96 + BUCKET_SHIFT)) as usize;
+            if b == 0 {
+                queue.late.push(std::cmp::Reverse(item));
+            } else {
+                queue.buckets[b].push(item);
+            }
+        }
+        queue.len = items.len();
+        queue
+    }
+
     #[inline(always)]
     fn push(&mut self, cost: f64, e: [u32; 4]) {
-        let key = ((cost as f32).min(f32::MAX).to_bits()).max(self.last);
-        let item = (key as u128) << 96
-            | (e[0] as u128) << 64
-            | (e[1] as u128) << 32
-            | ((e[2] & 0xffff) << 16 | (e[3] & 0xffff)) as u128;
+        let key = cost_key(cost, self.last);
+        let item = pack(key, e);
         let b = (key >> BUCKET_SHIFT) as usize;
         // `key >= last`, whose bucket is `current`, so `b >= current`.
         if b == self.current {
@@ -1131,7 +1196,7 @@ fn entry(work: &Work, u: u32, v: u32) -> [u32; 4] {
 #[inline(always)]
 fn rank_edges(work: &mut Work) -> CollapseQueue {
     let g = work.v.len();
-    let mut queue = CollapseQueue::new();
+    let mut queue = Ranked(Vec::with_capacity(3 * work.alive_faces / 2 + 16));
     let mut batch = PlanBatch::new();
     let edges = std::mem::take(&mut work.edges);
     if !edges.is_empty() {
@@ -1156,7 +1221,7 @@ fn rank_edges(work: &mut Work) -> CollapseQueue {
         }
     }
     batch.flush(work, &mut queue);
-    queue
+    CollapseQueue::from_ranked(queue)
 }
 
 /// Phase 7: the collapse loop. When the heap runs dry before the target, the edges are ranked
