@@ -1280,14 +1280,21 @@ fn collapse_edges(
 #[derive(Clone, Copy)]
 struct StarFace {
     face: u32,
-    /// Geometric vertices of the face.
-    geo: [u32; 3],
+    /// The face's other two vertices, in its order after the star's centre (so that no
+    /// consumer asks again which is which).
+    next: u32,
+    prev: u32,
     /// Corner of the star's centre.
     corner: u8,
 }
 
 impl StarFace {
-    const BLANK: StarFace = StarFace { face: NONE, geo: [NONE; 3], corner: 0 };
+    const BLANK: StarFace = StarFace { face: NONE, next: NONE, prev: NONE, corner: 0 };
+
+    #[inline(always)]
+    fn holds(&self, x: u32) -> bool {
+        (self.next == x) | (self.prev == x)
+    }
 }
 
 /// Asks the cache for the line holding `p`.
@@ -1387,8 +1394,8 @@ fn gather_star(
         for x in fg {
             prefetch_vert(work, x);
         }
-        let corner = corner_of(fg, v) as u8;
-        let face = StarFace { face: f as u32, geo: fg, corner };
+        let k = corner_of(fg, v);
+        let face = StarFace { face: f as u32, next: fg[(k + 1) % 3], prev: fg[(k + 2) % 3], corner: k as u8 };
         let edge = (fg[0] == other) | (fg[1] == other) | (fg[2] == other);
         star[n] = face;
         on_edge[ne.min(2)] = face;
@@ -1441,7 +1448,7 @@ fn check_stars(
     let nshared = on_edge.len();
     for (i, s) in on_edge.iter().enumerate() {
         shared[i] = s.face;
-        opp[i] = s.geo.iter().copied().find(|&x| x != keep && x != remove).unwrap_or(NONE);
+        opp[i] = if s.next == keep { s.prev } else { s.next };
     }
     let others = star_r.len();
     // Feature edges: two border vertices may only merge along a border edge (else the mesh
@@ -1511,7 +1518,7 @@ fn check_stars(
     mark[remove as usize] = m;
     let mut len = 0usize;
     for s in star_r.iter().chain(on_edge) {
-        for x in s.geo {
+        for x in [s.next, s.prev] {
             let old = mark[x as usize];
             mark[x as usize] = m;
             ring[len] = x;
@@ -1523,16 +1530,15 @@ fn check_stars(
     // `opp[1]` is `NONE`, which no face holds.
     let mut foreign = false;
     let mut duplicate_risk = false;
-    let holds = |g: [u32; 3], x: u32| (g[0] == x) | (g[1] == x) | (g[2] == x);
     for s in star_k {
-        for x in s.geo {
+        for x in [s.next, s.prev] {
             let old = mark[x as usize];
-            foreign |= (x != keep) & (old == m) & (x != opp[0]) & (x != opp[1]);
+            foreign |= (old == m) & (x != opp[0]) & (x != opp[1]);
             mark[x as usize] = if old == m { m } else { mk };
             ring[len] = x;
             len += ((old != m) & (old != mk)) as usize;
         }
-        duplicate_risk |= holds(s.geo, opp[0]) & holds(s.geo, opp[1]);
+        duplicate_risk |= s.holds(opp[0]) & s.holds(opp[1]);
     }
     if foreign {
         return None;
@@ -1551,14 +1557,13 @@ fn check_stars(
         // (keep, a, b), which may already exist next door (the tetrahedron case across tiles).
         let mk = work.next_mark();
         for s in star_k.iter().chain(on_edge) {
-            for x in s.geo {
+            for x in [s.next, s.prev] {
                 work.mark[x as usize] = mk;
             }
         }
         for s in star_r {
             let locked = |x: u32| work.v[x as usize].flags & LOCKED != 0;
-            let k = s.corner as usize;
-            let (a, b) = (s.geo[(k + 1) % 3], s.geo[(k + 2) % 3]);
+            let (a, b) = (s.next, s.prev);
             if (locked(a) && work.mark[a as usize] != mk) || (locked(b) && work.mark[b as usize] != mk) {
                 return None;
             }
@@ -1571,7 +1576,7 @@ fn check_stars(
         // The keep side already has the face (keep, a, b); a remove-side face (remove, a, b)
         // would become its twin (the tetrahedron case).
         for s in star_r {
-            if s.geo.contains(&opp[0]) && s.geo.contains(&opp[1]) {
+            if s.holds(opp[0]) && s.holds(opp[1]) {
                 return None;
             }
         }
@@ -1586,9 +1591,8 @@ fn check_stars(
         }
         let pv = work.v[vertex as usize].pos;
         for s in star {
-            let k = s.corner as usize;
-            let p1 = work.v[s.geo[(k + 1) % 3] as usize].pos;
-            let p2 = work.v[s.geo[(k + 2) % 3] as usize].pos;
+            let p1 = work.v[s.next as usize].pos;
+            let p2 = work.v[s.prev as usize].pos;
             let old = cross(sub(p1, pv), sub(p2, pv));
             let new = cross(sub(p1, plan.pos), sub(p2, plan.pos));
             let (lo, ln) = (dot(old, old), dot(new, new));
