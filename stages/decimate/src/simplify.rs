@@ -1181,8 +1181,9 @@ fn unpack(item: u128) -> [u32; 4] {
 /// Whether both ends of a queue entry still carry the stamps it was pushed with.
 #[inline(always)]
 fn is_fresh(stamp: &[u16], item: u128) -> bool {
-    let [u, v, su, sv] = unpack(item);
-    stamp[u as usize] as u32 == su && stamp[v as usize] as u32 == sv
+    // Both stamps against the entry's low word in one comparison (no branch between the two).
+    let (u, v) = ((item >> 64) as u32, (item >> 32) as u32);
+    ((stamp[u as usize] as u32) << 16 | stamp[v as usize] as u32) == item as u32
 }
 
 #[inline]
