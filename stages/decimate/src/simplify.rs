@@ -1510,7 +1510,8 @@ fn check_stars(
     // the visits find a vertex already seen, unpredictably).
     let m = work.next_mark();
     let mk = work.next_mark();
-    let need = 3 * (star_r.len() + star_k.len());
+    // Each face's two visits write at the current end: at most as many writes as visits.
+    let need = 2 * (star_r.len() + on_edge.len() + star_k.len());
     if work.ring.len() < need {
         work.ring.resize(need, NONE);
     }
@@ -1985,6 +1986,47 @@ pub(crate) mod tests {
 
     fn settings(target: Target) -> Settings {
         Settings::new(target)
+    }
+
+    #[test]
+    fn lone_triangles_are_kept_whole() {
+        // A collapse in a lone triangle would delete its component, so none is done; the
+        // checks still run on it first (a triangle's star has no faces but the one on the
+        // edge). Alone, two apart, and beside a grid that does decimate; with and without
+        // the vector lanes.
+        let lone = |x: f32| [[x, 0.0, 0.0], [x + 1.0, 0.0, 0.0], [x, 1.0, 0.0]];
+        let (mut gp, mut gt) = grid(8, |x, y| 0.1 * (3.0 * x).sin() * y);
+        let base = gp.len() as u32;
+        gp.extend(lone(5.0));
+        gt.push([base, base + 1, base + 2]);
+        let one: Vec<[f32; 3]> = lone(0.0).to_vec();
+        let two: Vec<[f32; 3]> = lone(0.0).into_iter().chain(lone(3.0)).collect();
+        let cases: [(&[[f32; 3]], Vec<[u32; 3]>, usize); 3] =
+            [(&one, vec![[0, 1, 2]], 1), (&two, vec![[0, 1, 2], [3, 4, 5]], 2), (&gp, gt.clone(), 1)];
+        for (p, t, lone_count) in cases {
+            for target in [Target::Faces(0), Target::Ratio(0.01)] {
+                for lanes in [false, true] {
+                    let out = decimate_validated_body(&MeshView::new(p, &t), &settings(target), false, lanes);
+                    // The lone triangles' corners all lie at y ≤ 1 with x ≥ 0 (one, two) or x ≥ 5
+                    // (beside the grid, which spans [0, 1]²).
+                    let lone_x = if lone_count == 1 && p.len() > 3 { 5.0 } else { 0.0 };
+                    let kept = out
+                        .triangles
+                        .iter()
+                        .filter(|tri| tri.iter().all(|&i| out.positions[i as usize][0] >= lone_x))
+                        .count();
+                    assert_eq!(
+                        kept,
+                        if lone_x > 0.0 { 1 } else { lone_count },
+                        "{target:?}, lanes {lanes}: {:?}",
+                        out.report
+                    );
+                    if p.len() > 6 {
+                        assert!(out.triangles.len() < t.len() / 4, "the grid beside it was not decimated");
+                    }
+                }
+            }
+        }
     }
 
     #[test]
