@@ -534,8 +534,9 @@ impl EdgeScan {
 ///
 /// `tag[w]` holds `(v + 1) << 32 | entry` once `v` has seen `w`: the mark and the entry's
 /// index in one word, one load and one store per visit where a mark array and a slot array
-/// took two of each (a visit is mostly stores: the counters, the face and the tag, four in
-/// all, where it had been eight; this loop is most of the classification's time).
+/// took two of each (a visit is mostly stores: the new entry's counters and neighbour, the
+/// tag, the face and the counters again, five in all, where it had been seven; this loop is
+/// most of the classification's time).
 #[inline(always)]
 fn scan_edges(v: u32, faces_of_v: &[u32], faces: &[Face], tag: &mut [u64], scan: &mut [EdgeScan]) -> usize {
     // Written without branches on whether an edge is new (half of the visits, unpredictable):
@@ -1001,20 +1002,6 @@ impl PlanBatch {
     }
 }
 
-/// The collapse queue: a min-queue with lazy invalidation over the f32 bit patterns of the
-/// costs (non-negative finite floats order like their bits). Entries wait in 4096 buckets by
-/// the top 12 bits of their key (a sixteenth of an octave of cost each), an append; the lowest
-/// non-empty bucket is sorted once when it becomes the lowest and then popped from its end, so
-/// each entry moves once on the way in and a pop is a read (a binary heap over the bucket cost
-/// a sift of about ten levels per pop, with six stale entries popped for every collapse).
-/// Entries pushed into that bucket after it was sorted (keys never go below the last popped
-/// one: a collapse can produce a cheaper edge than itself, which is clamped to the current key
-/// and so is popped next, as an exact heap would also do) wait in a small binary heap beside
-/// it, and a pop takes the smaller of the two fronts: the order is exactly that of one heap.
-///
-/// An entry is the key, the endpoints and their version stamps at push time (low 16 bits: a
-/// wrapped stamp only lets a stale entry through, which is harmless since every popped
-/// collapse is re-planned and re-checked), packed into a u128 that orders by key first.
 /// Where planned edges go: the queue, or the first ranking's list ([`Ranked`]).
 trait Sink {
     fn push(&mut self, cost: f64, e: [u32; 4]);
@@ -1055,6 +1042,20 @@ fn pack(key: u32, e: [u32; 4]) -> u128 {
         | ((e[2] & 0xffff) << 16 | (e[3] & 0xffff)) as u128
 }
 
+/// The collapse queue: a min-queue with lazy invalidation over the f32 bit patterns of the
+/// costs (non-negative finite floats order like their bits). Entries wait in 4096 buckets by
+/// the top 12 bits of their key (a sixteenth of an octave of cost each), an append; the lowest
+/// non-empty bucket is sorted once when it becomes the lowest and then popped from its end, so
+/// each entry moves once on the way in and a pop is a read (a binary heap over the bucket cost
+/// a sift of about ten levels per pop, with six stale entries popped for every collapse).
+/// Entries pushed into that bucket after it was sorted (keys never go below the last popped
+/// one: a collapse can produce a cheaper edge than itself, which is clamped to the current key
+/// and so is popped next, as an exact heap would also do) wait in a small binary heap beside
+/// it, and a pop takes the smaller of the two fronts: the order is exactly that of one heap.
+///
+/// An entry is the key, the endpoints and their version stamps at push time (low 16 bits: a
+/// wrapped stamp only lets a stale entry through, which is harmless since every popped
+/// collapse is re-planned and re-checked), packed into a u128 that orders by key first.
 struct CollapseQueue {
     buckets: Vec<Vec<u128>>,
     /// The entries of bucket `current` at the time it became the lowest, sorted descending.
