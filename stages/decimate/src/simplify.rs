@@ -64,7 +64,7 @@ fn decimate_validated_avx2(mesh: &MeshView, settings: &Settings, tile: bool) -> 
 /// the two copies above holds the whole pass: a phase left out of line would be compiled once,
 /// for the baseline target, and the AVX2 copy would call it.
 ///
-/// `lanes`: plan the edges four at a time (`lanes::plan_both_ways`) when the CPU has AVX2
+/// `lanes`: plan the edges four at a time (`lanes::priorities_both_ways`) when the CPU has AVX2
 /// (checked here, whoever asks).
 #[inline(always)]
 fn decimate_validated_body(mesh: &MeshView, settings: &Settings, tile: bool, lanes: bool) -> Decimated {
@@ -1033,6 +1033,12 @@ fn cost_key(cost: f64, last: u32) -> u32 {
     ((cost as f32).min(f32::MAX).to_bits()).max(last)
 }
 
+/// The bucket of a queue entry: the top bits of its key.
+#[inline(always)]
+fn bucket_of(item: u128) -> usize {
+    (item >> (96 + BUCKET_SHIFT)) as usize
+}
+
 /// A queue entry: the key, then the ends and their stamps (low 16 bits).
 #[inline(always)]
 fn pack(key: u32, e: [u32; 4]) -> u128 {
@@ -1088,10 +1094,9 @@ impl CollapseQueue {
     /// by one would have left (bucket 0, the current one, takes its entries into `late`), so
     /// the pops come out the same.
     fn from_ranked(ranked: Ranked) -> Self {
-        let items = ranked.0;
         let mut count = vec![0usize; QUEUE_BUCKETS];
-        for &item in &items {
-            count[(item >> (96 + BUCKET_SHIFT)) as usize] += 1;
+        for &item in &ranked.0 {
+            count[bucket_of(item)] += 1;
         }
         let mut queue = CollapseQueue::new();
         for (bucket, &n) in queue.buckets.iter_mut().zip(&count).skip(1) {
@@ -1099,24 +1104,23 @@ impl CollapseQueue {
                 *bucket = Vec::with_capacity(n + n / 2);
             }
         }
-        for &item in &items {
-            let b = (item >> (96 + BUCKET_SHIFT)) as usize;
-            if b == 0 {
-                queue.late.push(std::cmp::Reverse(item));
-            } else {
-                queue.buckets[b].push(item);
-            }
+        for item in ranked.0 {
+            queue.insert(item);
         }
-        queue.len = items.len();
         queue
     }
 
     #[inline(always)]
     fn push(&mut self, cost: f64, e: [u32; 4]) {
-        let key = cost_key(cost, self.last);
-        let item = pack(key, e);
-        let b = (key >> BUCKET_SHIFT) as usize;
-        // `key >= last`, whose bucket is `current`, so `b >= current`.
+        self.insert(pack(cost_key(cost, self.last), e));
+    }
+
+    /// Files an entry whose key is at least the last popped one: into the late heap when its
+    /// bucket is the current one (the bucket of `last`, so no entry's bucket is below it), else
+    /// appended to its bucket.
+    #[inline(always)]
+    fn insert(&mut self, item: u128) {
+        let b = bucket_of(item);
         if b == self.current {
             self.late.push(std::cmp::Reverse(item));
         } else {
@@ -2002,27 +2006,21 @@ pub(crate) mod tests {
         gt.push([base, base + 1, base + 2]);
         let one: Vec<[f32; 3]> = lone(0.0).to_vec();
         let two: Vec<[f32; 3]> = lone(0.0).into_iter().chain(lone(3.0)).collect();
-        let cases: [(&[[f32; 3]], Vec<[u32; 3]>, usize); 3] =
-            [(&one, vec![[0, 1, 2]], 1), (&two, vec![[0, 1, 2], [3, 4, 5]], 2), (&gp, gt.clone(), 1)];
-        for (p, t, lone_count) in cases {
+        // (points, triangles, the least x of the lone triangles' corners, how many there are):
+        // beside the grid, which spans [0, 1]², the lone one starts at x = 5.
+        let cases: [(&[[f32; 3]], Vec<[u32; 3]>, f32, usize); 3] =
+            [(&one, vec![[0, 1, 2]], 0.0, 1), (&two, vec![[0, 1, 2], [3, 4, 5]], 0.0, 2), (&gp, gt.clone(), 5.0, 1)];
+        for (p, t, lone_x, lone_count) in cases {
             for target in [Target::Faces(0), Target::Ratio(0.01)] {
                 for lanes in [false, true] {
                     let out = decimate_validated_body(&MeshView::new(p, &t), &settings(target), false, lanes);
-                    // The lone triangles' corners all lie at y ≤ 1 with x ≥ 0 (one, two) or x ≥ 5
-                    // (beside the grid, which spans [0, 1]²).
-                    let lone_x = if lone_count == 1 && p.len() > 3 { 5.0 } else { 0.0 };
                     let kept = out
                         .triangles
                         .iter()
                         .filter(|tri| tri.iter().all(|&i| out.positions[i as usize][0] >= lone_x))
                         .count();
-                    assert_eq!(
-                        kept,
-                        if lone_x > 0.0 { 1 } else { lone_count },
-                        "{target:?}, lanes {lanes}: {:?}",
-                        out.report
-                    );
-                    if p.len() > 6 {
+                    assert_eq!(kept, lone_count, "{target:?}, lanes {lanes}: {:?}", out.report);
+                    if lone_x > 0.0 {
                         assert!(out.triangles.len() < t.len() / 4, "the grid beside it was not decimated");
                     }
                 }
