@@ -132,10 +132,21 @@ fn decimate_reaches_each_kind_of_target_and_reports_it() {
     let m = read(&out);
     assert!(m.colors.is_none() && m.uvs.is_none());
 
+    // --no-refit: the same faces, the vertices where the collapses put them (the default
+    // moves some of them towards the input surface).
+    let (fitted, plain) = (d.join("fitted.ply"), d.join("plain.ply"));
+    let j = json(&ok(mogras(&["decimate", &s(&input), &s(&fitted), "--ratio", "0.05", "--json"])));
+    assert_eq!(j["settings"]["refit"], true);
+    let j = json(&ok(mogras(&["decimate", &s(&input), &s(&plain), "--ratio", "0.05", "--no-refit", "--json"])));
+    assert_eq!(j["settings"]["refit"], false);
+    let (fitted, plain) = (read(&fitted), read(&plain));
+    assert_eq!(fitted.triangles, plain.triangles);
+    assert_ne!(fitted.positions, plain.positions);
+
     // The text report names the settings.
     let o = ok(mogras(&["decimate", &s(&input), &s(&d.join("text.ply")), "--ratio", "0.5"]));
     let text = format!("{}{}", String::from_utf8_lossy(&o.stdout), stderr(&o));
-    assert!(text.contains("weights") && text.contains("max normal rotation"), "{text}");
+    assert!(text.contains("weights") && text.contains("max normal rotation") && text.contains("refit"), "{text}");
 }
 
 #[test]

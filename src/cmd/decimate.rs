@@ -48,6 +48,10 @@ pub struct DecimateArgs {
     /// Largest rotation of any face's normal from its input normal, in degrees.
     #[arg(long, default_value_t = 75.0)]
     pub max_normal_rotation: f64,
+    /// Leaves the surviving vertices where the collapses put them (skips the refit towards
+    /// the input surface; faster, larger error).
+    #[arg(long)]
+    pub no_refit: bool,
     /// Spatial blocks decimated in parallel (1 = serial Algorithm 2).
     #[arg(long, default_value_t = 1)]
     pub blocks: usize,
@@ -203,7 +207,8 @@ fn run_decimate(a: &DecimateArgs) -> Result<()> {
         return Err(Failure::Usage("--blocks must be at least 1".into()).into());
     }
     let attributes = !a.no_attributes;
-    let settings = Settings { target, weights, attributes, max_normal_rotation_deg: a.max_normal_rotation };
+    let settings =
+        Settings { target, weights, attributes, max_normal_rotation_deg: a.max_normal_rotation, refit: !a.no_refit };
     let mesh = read_mesh(&a.input)?;
     let flat = flatten(&mesh, attributes);
     let input = view(&mesh, &flat, attributes);
@@ -252,6 +257,7 @@ fn run_decimate(a: &DecimateArgs) -> Result<()> {
                 "weights": { "area": w.area, "plane_area": w.plane_area, "boundary": w.boundary, "normal": w.normal, "curvature": w.curvature },
                 "attributes": attributes,
                 "max_normal_rotation_deg": settings.max_normal_rotation_deg,
+                "refit": settings.refit,
                 "blocks": a.blocks,
             },
         });
@@ -269,8 +275,16 @@ fn run_decimate(a: &DecimateArgs) -> Result<()> {
             r.max_error
         );
         println!(
-            "settings: weights area={} plane_area={} boundary={} normal={} curvature={}; attributes {}; max normal rotation {}°; blocks {}",
-            w.area, w.plane_area, w.boundary, w.normal, w.curvature, attributes, settings.max_normal_rotation_deg, a.blocks
+            "settings: weights area={} plane_area={} boundary={} normal={} curvature={}; attributes {}; max normal rotation {}°; refit {}; blocks {}",
+            w.area,
+            w.plane_area,
+            w.boundary,
+            w.normal,
+            w.curvature,
+            attributes,
+            settings.max_normal_rotation_deg,
+            settings.refit,
+            a.blocks
         );
     }
     if r.stop == Stop::ConstraintLimit {

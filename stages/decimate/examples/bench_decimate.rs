@@ -380,8 +380,14 @@ fn measure(
     }
 }
 
-fn fa_settings(ratio: f64, weights: Weights) -> Settings {
-    Settings { weights, ..Settings::new(Target::Ratio(ratio)) }
+/// The method name of FA-QEM without its refit phase.
+const NO_REFIT: &str = "FA-QEM, no refit";
+
+/// The ablation ladder's length (thesis table 5.2's steps, then the refit).
+const ABLATION_STEPS: usize = 6;
+
+fn fa_settings(ratio: f64, weights: Weights, refit: bool) -> Settings {
+    Settings { weights, refit, ..Settings::new(Target::Ratio(ratio)) }
 }
 
 fn fa_weights() -> Weights {
@@ -389,8 +395,8 @@ fn fa_weights() -> Weights {
     Weights::FA_QEM.parse_over(&spec).expect("BENCH_WEIGHTS")
 }
 
-fn run_fa(mesh: &Mesh, ratio: f64, weights: Weights) -> Output {
-    let d = decimate(&mesh.view(), &fa_settings(ratio, weights)).expect("decimate");
+fn run_fa(mesh: &Mesh, ratio: f64, weights: Weights, refit: bool) -> Output {
+    let d = decimate(&mesh.view(), &fa_settings(ratio, weights, refit)).expect("decimate");
     let note = if d.report.stop == decimate::Stop::ConstraintLimit { "constraint limit".into() } else { String::new() };
     Output { positions: d.positions, triangles: d.triangles, colors: d.colors, uvs: d.uvs, note }
 }
@@ -469,7 +475,7 @@ fn main() {
             for ratio in [0.1, 0.01] {
                 let mut cpu = Vec::new();
                 let (t, out) = time_median(n, thread_cpu_ms, |c0| {
-                    let o = run_fa(mesh, ratio, fa_weights());
+                    let o = run_fa(mesh, ratio, fa_weights(), true);
                     cpu.push(thread_cpu_ms() - c0);
                     o
                 });
@@ -494,12 +500,12 @@ fn main() {
                 for ratio in [0.1, 0.01] {
                     let target = (ratio * mesh.triangles.len() as f64).round() as usize;
                     let (mut tf, mut tm) = (Vec::new(), Vec::new());
-                    let mut phases: Vec<[f64; 7]> = Vec::new();
+                    let mut phases: Vec<[f64; decimate::simplify::PHASES]> = Vec::new();
                     let mut out = None;
                     for _ in 0..n {
                         decimate::simplify::take_phase_times();
                         let c0 = Instant::now();
-                        out = Some(run_fa(mesh, ratio, fa_weights()));
+                        out = Some(run_fa(mesh, ratio, fa_weights(), true));
                         let c1 = Instant::now();
                         phases.push(decimate::simplify::take_phase_times());
                         let mo = meshopt_simplify(&indices, &adapter, target);
@@ -561,15 +567,16 @@ fn main() {
         .filter_map(|x| x.trim().parse().ok())
         .collect();
     let ablate = !std::env::var("BENCH_ABLATION").is_ok_and(|v| v == "0");
-    let ablation_steps: [(&str, Weights); 5] = {
+    let ablation_steps: [(&str, Weights, bool); ABLATION_STEPS] = {
         let f = fa_weights();
         let z = Weights::PLAIN_QEM;
         [
-            ("(1) FA-QEM, all w = 0 (plain QEM)", z),
-            ("(2) + w_area", Weights { area: f.area, ..z }),
-            ("(3) + w_plane_area", Weights { area: f.area, plane_area: f.plane_area, ..z }),
-            ("(4) + w_boundary (and curvature weighting)", Weights { normal: 0.0, ..f }),
-            ("(5) full FA-QEM (+ w_normal)", f),
+            ("(1) FA-QEM, all w = 0 (plain QEM)", z, false),
+            ("(2) + w_area", Weights { area: f.area, ..z }, false),
+            ("(3) + w_plane_area", Weights { area: f.area, plane_area: f.plane_area, ..z }, false),
+            ("(4) + w_boundary (and curvature weighting)", Weights { normal: 0.0, ..f }, false),
+            ("(5) + w_normal", f, false),
+            ("(6) full FA-QEM (+ refit)", f, true),
         ]
     };
     for mesh in &meshes {
@@ -592,10 +599,10 @@ fn main() {
                 meshopt::VertexDataAdapter::new(meshopt::typed_to_bytes(&mesh.positions), 12, 0).expect("adapter");
             // The methods take turns within each round, so that a change in the machine's load
             // (it is shared) hits all of them alike and their ratios stay comparable.
-            let mut times: [Vec<f64>; 5] = Default::default();
-            let (mut fa, mut qem, mut mo, mut mu, mut par) = (None, None, None, None, None);
+            let mut times: [Vec<f64>; 6] = Default::default();
+            let (mut fa, mut qem, mut mo, mut mu, mut par, mut no_refit) = (None, None, None, None, None, None);
             let mut par_busy = Vec::new();
-            let mut fa_phases: Vec<[f64; 7]> = Vec::new();
+            let mut fa_phases: Vec<[f64; decimate::simplify::PHASES]> = Vec::new();
             let timed = |times: &mut Vec<f64>, f: &mut dyn FnMut()| {
                 let t0 = Instant::now();
                 f();
@@ -607,10 +614,11 @@ fn main() {
                     PEAK.store(LIVE.load(Ordering::Relaxed), Ordering::Relaxed);
                     let base = LIVE.load(Ordering::Relaxed);
                     decimate::simplify::take_phase_times();
-                    timed(&mut times[0], &mut || fa = Some(run_fa(mesh, ratio, fa_weights())));
+                    timed(&mut times[0], &mut || fa = Some(run_fa(mesh, ratio, fa_weights(), true)));
                     fa_phases.push(decimate::simplify::take_phase_times());
                     peak_fa = Some((PEAK.load(Ordering::Relaxed) - base) as f64 / nf as f64);
-                    timed(&mut times[1], &mut || qem = Some(run_fa(mesh, ratio, Weights::PLAIN_QEM)));
+                    timed(&mut times[1], &mut || qem = Some(run_fa(mesh, ratio, Weights::PLAIN_QEM, false)));
+                    timed(&mut times[5], &mut || no_refit = Some(run_fa(mesh, ratio, fa_weights(), false)));
                     // On the same thread as FA-QEM: a rayon worker allocates from its own
                     // malloc arena, which returns freed memory to the system more eagerly than
                     // the main thread's, so each run there pays its page faults again.
@@ -637,8 +645,9 @@ fn main() {
                     both.install(|| {
                         let c0 = process_cpu_ms();
                         timed(&mut times[4], &mut || {
-                            let d = decimate_parallel(&mesh.view(), &fa_settings(ratio, fa_weights()), cores.max(2))
-                                .expect("parallel");
+                            let d =
+                                decimate_parallel(&mesh.view(), &fa_settings(ratio, fa_weights(), true), cores.max(2))
+                                    .expect("parallel");
                             par = Some(Output {
                                 positions: d.positions,
                                 triangles: d.triangles,
@@ -651,7 +660,7 @@ fn main() {
                     });
                 }
             }
-            let [t_fa, t_qem, t_mo, t_mu, t_par] = times.map(|t| if t.is_empty() { f64::NAN } else { median(t) });
+            let [t_fa, t_qem, t_mo, t_mu, t_par, t_nr] = times.map(|t| if t.is_empty() { f64::NAN } else { median(t) });
             phase_rows.push((
                 mesh.name.clone(),
                 ratio,
@@ -659,10 +668,16 @@ fn main() {
                 t_fa,
                 t_mo,
             ));
-            let (fa, qem, mo, (mu_idx, mu_pos)) =
-                (fa.expect("runs >= 1"), qem.expect("runs >= 1"), mo.expect("runs >= 1"), mu.expect("runs >= 1"));
+            let (fa, qem, mo, (mu_idx, mu_pos), nr) = (
+                fa.expect("runs >= 1"),
+                qem.expect("runs >= 1"),
+                mo.expect("runs >= 1"),
+                mu.expect("runs >= 1"),
+                no_refit.expect("runs >= 1"),
+            );
             let outs = [
                 ("FA-QEM", t_fa, 1usize, fa, peak_fa),
+                (NO_REFIT, t_nr, 1, nr, None),
                 ("plain QEM", t_qem, 1, qem, None),
                 (
                     "meshopt simplify",
@@ -744,8 +759,8 @@ fn main() {
             }
             let _ = target;
         }
-        for (i, (label, w)) in ablation_steps.iter().enumerate().filter(|_| ablate) {
-            let out = serial.install(|| run_fa(mesh, 0.1, *w));
+        for (i, (label, w, refit)) in ablation_steps.iter().enumerate().filter(|_| ablate) {
+            let out = serial.install(|| run_fa(mesh, 0.1, *w, *refit));
             let row = measure(mesh, &inf, label, 0.1, f64::NAN, 1, &out, samples, None);
             ablation.push((label.to_string(), i, row));
         }
@@ -924,7 +939,7 @@ fn dist(x: f64, decimals: usize) -> String {
 
 /// Mesh, ratio, FA-QEM's median ms per [`decimate::simplify::Phase`], its whole call's and
 /// meshopt `simplify`'s median ms.
-type PhaseRow = (String, f64, [f64; 7], f64, f64);
+type PhaseRow = (String, f64, [f64; decimate::simplify::PHASES], f64, f64);
 
 fn write_outputs(
     dir: &Path,
@@ -1109,6 +1124,51 @@ fn write_outputs(
         );
         println!("{summary}");
         let _ = writeln!(md, "\n{summary}");
+        // The refit phase, measured: the same call with `refit = false`, in the same rounds.
+        let _ = writeln!(md, "\n### What the refit phase does (FA-QEM / FA-QEM with `refit = false`, same rounds)\n");
+        let _ = writeln!(md, "| mesh | ratio | time | Hausdorff | Chamfer | no refit: Hausdorff / meshopt | no refit: Chamfer / meshopt |");
+        let _ = writeln!(md, "|---|---:|---:|---:|---:|---:|---:|");
+        let (mut t_r, mut h_nr, mut c_nr) = (Vec::new(), Vec::new(), Vec::new());
+        for m in meshes.iter().filter(|m| !m.starts_with("synthetic-")) {
+            for ratio in [0.1, 0.01] {
+                let find = |method: &str| rows.iter().find(|r| r.mesh == *m && r.ratio == ratio && r.method == method);
+                let (Some(fa), Some(nr), Some(mo)) = (find("FA-QEM"), find(NO_REFIT), find("meshopt simplify")) else {
+                    continue;
+                };
+                let t = fa.time_ms / nr.time_ms;
+                t_r.push(t);
+                let h = error_ratio(nr.hausdorff, mo.hausdorff, nr.resolution);
+                let c = error_ratio(nr.chamfer, mo.chamfer, nr.resolution);
+                if ratio == 0.01 {
+                    h_nr.push(h);
+                }
+                c_nr.push(c);
+                let _ = writeln!(
+                    md,
+                    "| {m} | {:.0} % | {t:.3} | {} | {} | {} | {} |",
+                    ratio * 100.0,
+                    opt(error_ratio(fa.hausdorff, nr.hausdorff, fa.resolution), 3),
+                    opt(error_ratio(fa.chamfer, nr.chamfer, fa.resolution), 3),
+                    error_cell(h, (ratio == 0.01).then_some(hausdorff_met as fn(f64) -> bool)),
+                    error_cell(c, Some(chamfer_met))
+                );
+            }
+        }
+        let h_nr: Vec<f64> = h_nr.into_iter().flatten().collect();
+        let c_nr: Vec<f64> = c_nr.into_iter().flatten().collect();
+        let refit_summary = format!(
+            "The refit costs {:.1} % of the call at the median ({:.1} % at most; time FA-QEM / FA-QEM without it). Without it, Hausdorff at 1 % ≤ meshopt on {} of {} (worst {:.3}) and Chamfer ≤ 0.9× on {} of {} (worst {:.3}).",
+            100.0 * (med(&t_r) - 1.0),
+            100.0 * (max(&t_r) - 1.0),
+            h_nr.iter().filter(|&&h| hausdorff_met(h)).count(),
+            h_nr.len(),
+            max(&h_nr),
+            c_nr.iter().filter(|&&c| chamfer_met(c)).count(),
+            c_nr.len(),
+            max(&c_nr)
+        );
+        println!("{refit_summary}");
+        let _ = writeln!(md, "\n{refit_summary}");
     }
     {
         use decimate::simplify::Phase;
@@ -1177,7 +1237,7 @@ fn write_outputs(
     let _ = writeln!(md, "Texture Chamfer: mean UV distance between each sample and its closest point on the other mesh (UV-mapped meshes only).\n");
     let _ = writeln!(md, "| configuration | Hausdorff (×10⁻¹) | Chamfer (×10⁻¹) | texture Chamfer (×10⁻¹) | NC |");
     let _ = writeln!(md, "|---|---:|---:|---:|---:|");
-    for step in 0..5 {
+    for step in 0..ABLATION_STEPS {
         let rs: Vec<&Row> = ablation.iter().filter(|a| a.1 == step).map(|a| &a.2).collect();
         if rs.is_empty() {
             continue;

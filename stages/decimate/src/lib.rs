@@ -130,11 +130,14 @@ pub struct Settings {
     pub attributes: bool,
     /// A collapse is rejected when it turns any remaining face's normal by more than this.
     pub max_normal_rotation_deg: f64,
+    /// After the collapses, move the surviving vertices towards the input surface
+    /// ([`simplify`]'s refit phase); `false` leaves them where the collapses put them.
+    pub refit: bool,
 }
 
 impl Settings {
     pub fn new(target: Target) -> Self {
-        Settings { target, weights: Weights::FA_QEM, attributes: true, max_normal_rotation_deg: 75.0 }
+        Settings { target, weights: Weights::FA_QEM, attributes: true, max_normal_rotation_deg: 75.0, refit: true }
     }
 }
 

@@ -86,6 +86,10 @@ fn decimate_validated_body(mesh: &MeshView, settings: &Settings, tile: bool, lan
     clock.lap(Phase::Rank);
     let (stop, collapses) = collapse_edges(&mut work, heap, target_faces, max_error);
     clock.lap(Phase::Collapse);
+    if settings.refit && collapses > 0 {
+        refit(&mut work, mesh);
+    }
+    clock.lap(Phase::Refit);
     let out = compact(&work, mesh, settings, target_faces, stop, collapses);
     clock.lap(Phase::Compact);
     out
@@ -100,27 +104,39 @@ pub enum Phase {
     Quadrics,
     Rank,
     Collapse,
+    Refit,
     Compact,
 }
 
+/// The number of [`Phase`]s.
+pub const PHASES: usize = 8;
+
 impl Phase {
-    pub const ALL: [Phase; 7] =
-        [Phase::Weld, Phase::Adjacency, Phase::Classify, Phase::Quadrics, Phase::Rank, Phase::Collapse, Phase::Compact];
+    pub const ALL: [Phase; PHASES] = [
+        Phase::Weld,
+        Phase::Adjacency,
+        Phase::Classify,
+        Phase::Quadrics,
+        Phase::Rank,
+        Phase::Collapse,
+        Phase::Refit,
+        Phase::Compact,
+    ];
 
     pub fn name(self) -> &'static str {
-        ["weld", "adjacency", "classify", "quadrics", "rank", "collapse loop", "compact"][self as usize]
+        ["weld", "adjacency", "classify", "quadrics", "rank", "collapse loop", "refit", "compact"][self as usize]
     }
 }
 
 thread_local! {
-    static PHASE_SECONDS: std::cell::Cell<[f64; 7]> = const { std::cell::Cell::new([0.0; 7]) };
+    static PHASE_SECONDS: std::cell::Cell<[f64; PHASES]> = const { std::cell::Cell::new([0.0; PHASES]) };
 }
 
 /// Wall seconds spent in each [`Phase`] by the decimations run on this thread (every tile and
 /// finishing pass included) since the last call, which resets them: for profiling the
 /// phases apart (`bench_decimate`'s phase table). Costs two clock reads per phase.
-pub fn take_phase_times() -> [f64; 7] {
-    PHASE_SECONDS.with(|c| c.replace([0.0; 7]))
+pub fn take_phase_times() -> [f64; PHASES] {
+    PHASE_SECONDS.with(|c| c.replace([0.0; PHASES]))
 }
 
 struct PhaseClock(std::time::Instant);
@@ -282,6 +298,15 @@ pub(crate) struct Work {
     stamp: Vec<u16>,
     mark: Vec<u32>,
     mark_counter: u32,
+    /// Where each vertex went: the survivor of the collapse that removed it (itself while
+    /// alive), for [`refit`].
+    parent: Vec<u32>,
+    /// Each input vertex's weight as a sample of the surface in [`refit`]: a third of its
+    /// faces' area, times its interaction importance.
+    sample_weight: Vec<f64>,
+    /// Each input vertex's normal, not normalised: the sum of its faces' normals times their
+    /// area, for [`refit`].
+    sample_normal: Vec<[f32; 3]>,
     refs: Vec<u32>,
     /// Every edge once as (lower end, higher end), listed by [`classify_vertices`] for the
     /// first [`rank_edges`], which takes it: that scan of every vertex's faces is then done once.
@@ -427,6 +452,9 @@ fn weld_wedges(mesh: &MeshView, settings: &Settings) -> Work {
         stamp: vec![0; g],
         mark: vec![0; g],
         mark_counter: 0,
+        parent: (0..g as u32).collect(),
+        sample_weight: Vec::new(),
+        sample_normal: Vec::new(),
         refs: Vec::new(),
         edges: Vec::new(),
         faces: Vec::new(),
@@ -737,7 +765,9 @@ fn fill_quadrics(work: &mut Work, mesh: &MeshView, w: &Weights, features: &Featu
     for v in 0..g {
         let mut s = terms::curvature_weight(features.max_dihedral[v], w.curvature);
         if !importance.is_empty() {
-            s *= terms::interaction_importance(importance[v]);
+            let i = terms::interaction_importance(importance[v]);
+            s *= i;
+            vertex_area[v] *= i;
         }
         if s != 1.0 {
             let wsum = work.v[v].q.w;
@@ -746,6 +776,8 @@ fn fill_quadrics(work: &mut Work, mesh: &MeshView, w: &Weights, features: &Featu
             work.v[v].q.w = wsum;
         }
     }
+    work.sample_weight = vertex_area;
+    work.sample_normal = normal_sum.iter().map(|n| n.map(|c| c as f32)).collect();
 }
 
 /// For each vertex its geometric vertex (vertices with the same position and label share one),
@@ -1688,6 +1720,7 @@ fn perform_collapse(work: &mut Work, plan: &Plan, shared: [u32; 2], maps: &[(u32
     work.v[keep].q.add(&q);
     work.v[keep].flags |= work.v[remove].flags & FEATURE;
     work.v[remove].flags |= DEAD;
+    work.parent[remove] = plan.keep;
     work.stamp[keep] = work.stamp[keep].wrapping_add(1);
     work.stamp[remove] = work.stamp[remove].wrapping_add(1);
 }
@@ -1728,7 +1761,305 @@ fn push_edges_of(work: &mut Work, plan: &Plan, heap: &mut CollapseQueue) {
     work.ring = ring;
 }
 
-/// Phase 8: the surviving faces over renumbered wedges.
+/// One face of a survivor's star as [`refit`] projects onto it: a corner `o` and three rows
+/// that give, from `x − o`, the barycentric coordinates `b1`, `b2` of the projection of `x`
+/// onto the face's plane and its height `h` above it (the dual vectors of the two edges
+/// from `o`, and the unit normal).
+#[derive(Clone, Copy)]
+struct RefitFrame {
+    verts: [u32; 3],
+    o: [f64; 3],
+    e: [[f64; 3]; 2],
+    rows: [[f64; 3]; 3],
+}
+
+impl RefitFrame {
+    /// `None` for a face without area.
+    #[inline(always)]
+    fn new(work: &Work, face: u32) -> Option<RefitFrame> {
+        // (`face` only names which face to read.)
+        let verts = work.face_geo(face as usize);
+        let p = verts.map(|x| work.v[x as usize].pos);
+        let (e1, e2) = (sub(p[1], p[0]), sub(p[2], p[0]));
+        let n = cross(e1, e2);
+        let nn = dot(n, n);
+        let scale = dot(e1, e1).max(dot(e2, e2));
+        if nn.is_nan() || nn <= 1e-24 * scale * scale {
+            return None;
+        }
+        let inv = 1.0 / nn;
+        let rows = [cross(e2, n).map(|x| x * inv), cross(n, e1).map(|x| x * inv), n.map(|x| x * inv.sqrt())];
+        Some(RefitFrame { verts, o: p[0], e: [e1, e2], rows })
+    }
+
+    /// The barycentric coordinates of `x`'s projection onto the face's plane, and `x`'s
+    /// height above that plane.
+    #[inline(always)]
+    fn locate(&self, x: [f64; 3]) -> ([f64; 3], f64) {
+        let d = sub(x, self.o);
+        let [b1, b2, h] = self.rows.map(|r| dot(r, d));
+        ([1.0 - b1 - b2, b1, b2], h)
+    }
+
+    /// A point of the triangle near `x` and its barycentric coordinates: the projection's
+    /// coordinates clipped at 0 and renormalised (not always the closest point, but near it).
+    fn clamped(&self, x: [f64; 3]) -> ([f64; 3], [f64; 3]) {
+        let (b, _) = self.locate(x);
+        let c = b.map(|v| v.max(0.0));
+        let sum = c[0] + c[1] + c[2];
+        let b = c.map(|v| v / sum);
+        (b, std::array::from_fn(|k| self.o[k] + b[1] * self.e[0][k] + b[2] * self.e[1][k]))
+    }
+}
+
+/// Up to [`RefitChunk::LANES`] frames of a star in f32, one array per value and relative to
+/// the survivor's position, so that a sample is located against all of them in one pass of
+/// vector instructions; padding lanes never hold a sample. The choice of face is all that
+/// is taken from here: the chosen face's coordinates are computed again in f64.
+struct RefitChunk {
+    o: [[f32; 8]; 3],
+    rows: [[[f32; 8]; 3]; 3],
+}
+
+impl RefitChunk {
+    const LANES: usize = 8;
+
+    fn new(frames: &[RefitFrame], centre: [f64; 3]) -> RefitChunk {
+        // Padding: a face with no normal, which no sample faces.
+        let mut c = RefitChunk { o: [[0.0; 8]; 3], rows: [[[0.0; 8]; 3]; 3] };
+        for (i, f) in frames.iter().enumerate() {
+            for k in 0..3 {
+                c.o[k][i] = (f.o[k] - centre[k]) as f32;
+                for row in 0..3 {
+                    c.rows[row][k][i] = f.rows[row][k] as f32;
+                }
+            }
+        }
+        c
+    }
+
+    /// The lane of the face nearest to `x` (relative to the centre) among those that hold its
+    /// projection and face like `normal`, and the height over it; infinity where none does.
+    #[inline(always)]
+    fn nearest_holding(&self, x: [f32; 3], normal: [f32; 3], threshold: f32) -> (usize, f32) {
+        let mut score = [0.0f32; 8];
+        for i in 0..8 {
+            let d = [x[0] - self.o[0][i], x[1] - self.o[1][i], x[2] - self.o[2][i]];
+            let r = &self.rows;
+            let u = r[0][0][i] * d[0] + r[0][1][i] * d[1] + r[0][2][i] * d[2];
+            let v = r[1][0][i] * d[0] + r[1][1][i] * d[1] + r[1][2][i] * d[2];
+            let h = r[2][0][i] * d[0] + r[2][1][i] * d[1] + r[2][2][i] * d[2];
+            let like = r[2][0][i] * normal[0] + r[2][1][i] * normal[1] + r[2][2][i] * normal[2];
+            let inside = (1.0 - u - v).min(u).min(v);
+            score[i] = if inside >= 0.0 && like >= threshold { h.abs() } else { f32::INFINITY };
+        }
+        let mut best = (0, score[0]);
+        for (i, &sc) in score.iter().enumerate().skip(1) {
+            best = if sc < best.1 { (i, sc) } else { best };
+        }
+        best
+    }
+}
+
+/// [`refit`] projects a sample only onto faces whose normal is within about 72° of the
+/// input's normal at the sample (cosine 0.3), so that a sample is not fitted to another sheet
+/// of the surface that happens to lie over it (the other side of a crease or a thin part).
+const REFIT_NORMAL_COS: f64 = 0.3;
+
+/// At most this many samples per surviving vertex, evenly spaced through its collapsed
+/// vertices in their (spatial) order, each standing for its share of them: at high reductions a survivor
+/// has hundreds, and a few spread over its part are as good for its one step (measured on
+/// the shared meshes, docs/decimation.md); at 10 % most survivors have fewer.
+const REFIT_SAMPLES_PER_VERTEX: usize = 8;
+
+/// [`refit`]'s step is this times the weighted mean residual. The mean is the step that
+/// fits when all of a face's vertices move alike; a vertex alone would need about twice
+/// it (the least-squares step of one vertex, Σ w b r / Σ w b²), since a sample moves by only
+/// its barycentric share of the vertex's step. 1.3 lies between; it was chosen on the
+/// shared meshes (docs/decimation.md).
+const REFIT_RELAX: f64 = 1.3;
+
+/// Phase 8: moves the surviving vertices towards the input surface, one step fitted to the
+/// input's vertices (as Hoppe's progressive meshes fit positions to the original points).
+/// The loop's placements minimise each vertex's own quadric at its last collapse; later
+/// collapses around it change the surface it stands for without moving it again.
+///
+/// - Samples: the input vertices, each weighted by a third of its faces' area (times its
+///   interaction importance) and grouped by the survivor it was collapsed into; at most
+///   [`REFIT_SAMPLES_PER_VERTEX`] of a group are used, evenly spaced, each standing for its
+///   share of the group's weight.
+/// - Each sample goes to the nearest face of its survivor's star that holds its projection
+///   and faces its way ([`REFIT_NORMAL_COS`]); where none does (past a convex edge of the
+///   output, or where collapses slid the survivor away along a flat part), to the nearest
+///   point of those faces at clipped barycentric coordinates. Its residual is its height
+///   over that face's plane, along the face's normal: the part along the face would say
+///   where the sample went, not how far the surface is from it.
+/// - Each surviving vertex moves by [`REFIT_RELAX`] times the mean of the residuals on its
+///   faces, weighted by the samples' weights times the vertex's barycentric coordinate at
+///   each (where every residual is the same, the mean moves the faces by exactly it).
+/// - Vertices on open borders and locked vertices stay. A move that would flip one of the
+///   vertex's faces, or turn one more than the rotation limit from its input normal, is
+///   halved once and otherwise not made. The moves are made one vertex after the other,
+///   each checked against the positions so far, so that every final face has been checked.
+#[inline(always)]
+fn refit(work: &mut Work, mesh: &MeshView) {
+    let g = work.v.len();
+    // Each vertex's survivor, by path halving over the collapse records.
+    let mut root = std::mem::take(&mut work.parent);
+    for v in 0..g {
+        let mut x = v;
+        while root[x] as usize != x {
+            let up = root[root[x] as usize];
+            root[x] = up;
+            x = up as usize;
+        }
+        root[v] = x as u32;
+    }
+    // The samples grouped by survivor (a counting sort).
+    let mut start = vec![0u32; g + 1];
+    for &r in &root {
+        start[r as usize + 1] += 1;
+    }
+    for i in 0..g {
+        start[i + 1] += start[i];
+    }
+    let mut order = vec![0u32; g];
+    {
+        let mut at = start.clone();
+        for (v, &r) in root.iter().enumerate() {
+            order[at[r as usize] as usize] = v as u32;
+            at[r as usize] += 1;
+        }
+    }
+    let mut num = vec![[0.0f64; 3]; g];
+    let mut den = vec![0.0f64; g];
+    let mut frames: Vec<RefitFrame> = Vec::new();
+    let mut chunks: Vec<RefitChunk> = Vec::new();
+    for r in 0..g {
+        let samples = &order[start[r] as usize..start[r + 1] as usize];
+        if samples.is_empty() || work.v[r].flags & DEAD != 0 {
+            continue;
+        }
+        frames.clear();
+        for &f in &work.refs[work.faces_of(r as u32)] {
+            if work.face_alive(f as usize) {
+                frames.extend(RefitFrame::new(work, f));
+            }
+        }
+        if frames.is_empty() {
+            continue;
+        }
+        let centre = work.v[r].pos;
+        chunks.clear();
+        chunks.extend(frames.chunks(RefitChunk::LANES).map(|c| RefitChunk::new(c, centre)));
+        let stride = samples.len().div_ceil(REFIT_SAMPLES_PER_VERTEX);
+        for &s in samples.iter().step_by(stride) {
+            let w = work.sample_weight[s as usize] * stride as f64;
+            let normal = work.sample_normal[s as usize];
+            // A face faces like the sample where its unit normal's dot product with the
+            // sample's (unnormalised) normal reaches this.
+            let threshold = REFIT_NORMAL_COS * norm(normal.map(|c| c as f64));
+            if !(w > 0.0 && threshold > 0.0) {
+                continue;
+            }
+            let p = mesh.positions[work.rep[s as usize] as usize];
+            let x = [p[0] as f64, p[1] as f64, p[2] as f64];
+            let local = sub(x, centre).map(|c| c as f32);
+            // The nearest face that holds the projection and faces the sample's way.
+            let mut best = (usize::MAX, f32::INFINITY);
+            for (c, chunk) in chunks.iter().enumerate() {
+                let (i, h) = chunk.nearest_holding(local, normal, threshold as f32);
+                if h < best.1 {
+                    best = (c * RefitChunk::LANES + i, h);
+                }
+            }
+            let found = if best.0 != usize::MAX {
+                let frame = &frames[best.0];
+                let (b, h) = frame.locate(x);
+                Some((frame, b, h))
+            } else {
+                // Beyond the edges of every face near it that faces its way (past a convex
+                // edge of the output, or where collapses slid its survivor away along a flat
+                // part): the nearest point of those faces at the projection's barycentric
+                // coordinates clipped at 0, and (below) only the part of the residual along
+                // the face's normal, since the part along the face says where the sample
+                // went, not how far the surface is from it.
+                let normal = normal.map(|c| c as f64);
+                let mut near: Option<(&RefitFrame, [f64; 3], [f64; 3])> = None;
+                for frame in frames.iter().filter(|f| dot(f.rows[2], normal) >= threshold) {
+                    let (b, p) = frame.clamped(x);
+                    let r = sub(x, p);
+                    if near.is_none_or(|n| dot(r, r) < dot(n.2, n.2)) {
+                        near = Some((frame, b, r));
+                    }
+                }
+                near.map(|(f, b, r)| (f, b, dot(r, f.rows[2])))
+            };
+            let Some((frame, b, h)) = found else { continue };
+            let n = frame.rows[2];
+            let residual = n.map(|c| c * h);
+            for k in 0..3 {
+                let v = frame.verts[k] as usize;
+                let wb = w * b[k];
+                den[v] += wb;
+                for d in 0..3 {
+                    num[v][d] += wb * residual[d];
+                }
+            }
+        }
+    }
+    let cos2 = work.cos_max_rotation * work.cos_max_rotation;
+    for v in 0..g {
+        if den[v] <= 0.0 || work.v[v].flags & (DEAD | LOCKED | BORDER) != 0 {
+            continue;
+        }
+        let step = num[v].map(|x| REFIT_RELAX * x / den[v]);
+        let pv = work.v[v].pos;
+        for scale in [1.0, 0.5] {
+            let to = std::array::from_fn(|k| pv[k] + scale * step[k]);
+            if refit_move_ok(work, v as u32, pv, to, cos2) {
+                work.v[v].pos = to;
+                break;
+            }
+        }
+    }
+}
+
+/// Whether moving vertex `v` from `from` to `to` keeps every one of its faces unflipped and
+/// within the rotation limit of its input normal (the collapse's rule in [`check_stars`]).
+#[inline(always)]
+fn refit_move_ok(work: &Work, v: u32, from: [f64; 3], to: [f64; 3], cos2: f64) -> bool {
+    for &f in &work.refs[work.faces_of(v)] {
+        let f = f as usize;
+        if !work.face_alive(f) {
+            continue;
+        }
+        let fg = work.face_geo(f);
+        let c = corner_of(fg, v);
+        let p1 = work.v[fg[(c + 1) % 3] as usize].pos;
+        let p2 = work.v[fg[(c + 2) % 3] as usize].pos;
+        let old = cross(sub(p1, from), sub(p2, from));
+        let new = cross(sub(p1, to), sub(p2, to));
+        let (lo, ln) = (dot(old, old), dot(new, new));
+        if lo <= 0.0 {
+            continue;
+        }
+        let d = dot(old, new);
+        if d <= 0.0 || ln <= 1e-16 * lo {
+            return false;
+        }
+        let face = &work.faces[f];
+        if face.n0 != [0; 3] {
+            let d0 = dot(face.normal0(), new);
+            if d0 <= 0.0 || d0 * d0 < cos2 * ln {
+                return false;
+            }
+        }
+    }
+    true
+}
+
+/// Phase 9: the surviving faces over renumbered wedges.
 #[inline(always)]
 fn compact(
     work: &Work,
@@ -1804,7 +2135,7 @@ fn compact(
 #[cfg(test)]
 pub(crate) mod tests {
     use super::*;
-    use crate::{decimate, MeshView, Settings, Target, Weights};
+    use crate::{decimate, mesh_metrics, MeshView, MetricsSettings, Settings, Target, Weights};
     use std::collections::HashMap;
 
     /// A cube of side 2 with each face an n×n grid, outward normals, welded corners and edges.
@@ -2354,6 +2685,121 @@ pub(crate) mod tests {
         assert_eq!(out.report.stop, Stop::MaxError);
         assert!(out.report.max_error <= 1e-3);
         assert!(out.triangles.len() < t.len() && out.triangles.len() > 8);
+    }
+
+    /// Mean and largest distance of the output's vertices and face centroids to the unit
+    /// sphere, worked out from the sphere itself (no mesh query involved).
+    fn off_the_unit_sphere(positions: &[[f32; 3]], triangles: &[[u32; 3]]) -> (f64, f64) {
+        let radius = |p: [f64; 3]| (p[0] * p[0] + p[1] * p[1] + p[2] * p[2]).sqrt();
+        let mut points: Vec<[f64; 3]> = positions.iter().map(|p| p.map(|c| c as f64)).collect();
+        points.extend(triangles.iter().map(|t| {
+            let c = t.map(|i| positions[i as usize]);
+            std::array::from_fn(|k| (c[0][k] as f64 + c[1][k] as f64 + c[2][k] as f64) / 3.0)
+        }));
+        let d: Vec<f64> = points.iter().map(|&p| (radius(p) - 1.0).abs()).collect();
+        (d.iter().sum::<f64>() / d.len() as f64, d.iter().cloned().fold(0.0, f64::max))
+    }
+
+    #[test]
+    fn refit_brings_coarse_outputs_closer_to_the_input() {
+        // A sphere at 2 % and 10 %: the collapses leave the faces inside the sphere; the
+        // refit moves the vertices out so that the faces straddle it.
+        // Checked by two paths that share nothing with the refit: the distance to the sphere
+        // itself, and the sampled metrics (a BVH over the other mesh).
+        let (p, t) = noisy_sphere(5, 0.0, 1);
+        let input = MeshView::new(&p, &t);
+        for ratio in [0.02, 0.1] {
+            let fitted = decimate(&input, &settings(Target::Ratio(ratio))).expect("decimate");
+            let plain =
+                decimate(&input, &Settings { refit: false, ..settings(Target::Ratio(ratio)) }).expect("decimate");
+            // The refit moves vertices only: the faces are the same.
+            assert_eq!(fitted.triangles, plain.triangles);
+            let (mean_f, max_f) = off_the_unit_sphere(&fitted.positions, &fitted.triangles);
+            let (mean_p, max_p) = off_the_unit_sphere(&plain.positions, &plain.triangles);
+            assert!(
+                mean_f < 0.85 * mean_p,
+                "ratio {ratio}: mean distance {mean_f:.2e} vs {mean_p:.2e} without the refit"
+            );
+            // A fit of the mean, not of the largest distance: that may grow (here at 2 %,
+            // where the vertices end up outside the sphere by more than the faces were inside).
+            assert!(max_f < 1.4 * max_p, "ratio {ratio}: largest distance {max_f:.2e} vs {max_p:.2e}");
+            let ms = MetricsSettings { samples: 20_000, seed: 3 };
+            let m_f = mesh_metrics(&input, &MeshView::new(&fitted.positions, &fitted.triangles), &ms).expect("metrics");
+            let m_p = mesh_metrics(&input, &MeshView::new(&plain.positions, &plain.triangles), &ms).expect("metrics");
+            assert!(
+                m_f.chamfer < 0.8 * m_p.chamfer,
+                "ratio {ratio}: Chamfer {:.2e} vs {:.2e}",
+                m_f.chamfer,
+                m_p.chamfer
+            );
+            assert!(
+                m_f.hausdorff < 1.4 * m_p.hausdorff,
+                "ratio {ratio}: Hausdorff {:.2e} vs {:.2e}",
+                m_f.hausdorff,
+                m_p.hausdorff
+            );
+        }
+    }
+
+    #[test]
+    fn refit_leaves_borders_and_locked_vertices_where_they_are() {
+        // A bumpy sheet: its border and a locked patch in the middle stay exactly where the
+        // collapses (which never remove a locked vertex) put them; other vertices move.
+        let (p, t) = grid(40, |x, y| 0.2 * (4.0 * x).sin() * (3.0 * y).cos());
+        let locked: Vec<bool> = p.iter().map(|q| (q[0] - 0.5).abs() < 0.06 && (q[1] - 0.5).abs() < 0.06).collect();
+        assert!(locked.iter().filter(|&&l| l).count() >= 9);
+        let input = MeshView { locked: Some(&locked), ..MeshView::new(&p, &t) };
+        let fitted = decimate(&input, &settings(Target::Ratio(0.05))).expect("decimate");
+        let plain = decimate(&input, &Settings { refit: false, ..settings(Target::Ratio(0.05)) }).expect("decimate");
+        assert_eq!(fitted.triangles, plain.triangles);
+        let mut edges: HashMap<(u32, u32), u32> = HashMap::new();
+        for tri in &plain.triangles {
+            for k in 0..3 {
+                let (a, b) = (tri[k], tri[(k + 1) % 3]);
+                *edges.entry((a.min(b), a.max(b))).or_default() += 1;
+            }
+        }
+        let mut border = vec![false; plain.positions.len()];
+        for (&(a, b), &n) in &edges {
+            if n == 1 {
+                border[a as usize] = true;
+                border[b as usize] = true;
+            }
+        }
+        let (mut kept, mut moved) = (0, 0);
+        for (i, (f, q)) in fitted.positions.iter().zip(&plain.positions).enumerate() {
+            let is_locked = locked[plain.source_vertex[i] as usize];
+            if border[i] || is_locked {
+                assert_eq!(f, q, "vertex {i} (border {}, locked {is_locked}) moved", border[i]);
+                kept += 1;
+            } else if f != q {
+                moved += 1;
+            }
+        }
+        assert!(kept > 20 && moved > 20, "kept {kept}, moved {moved}");
+    }
+
+    #[test]
+    fn refit_refuses_moves_that_flip_or_turn_faces() {
+        // A flat hexagonal fan around vertex 0: moving it along the normal a little keeps its
+        // faces; past its neighbours in the plane flips some; high above turns them more than
+        // the rotation limit (75°) from their input normal.
+        let mut p = vec![[0.0f32, 0.0, 0.0]];
+        for k in 0..6 {
+            let a = k as f32 * std::f32::consts::TAU / 6.0;
+            p.push([a.cos(), a.sin(), 0.0]);
+        }
+        let t: Vec<[u32; 3]> = (0..6).map(|k| [0, 1 + k, 1 + (k + 1) % 6]).collect();
+        let mesh = MeshView::new(&p, &t);
+        let work = Work::new(&mesh, &settings(Target::Ratio(1.0)));
+        let cos2 = work.cos_max_rotation * work.cos_max_rotation;
+        let v = (0..work.v.len()).find(|&v| work.v[v].pos == [0.0; 3]).expect("centre") as u32;
+        let from = [0.0; 3];
+        assert!(refit_move_ok(&work, v, from, [0.0, 0.0, 0.05], cos2));
+        assert!(refit_move_ok(&work, v, from, [0.3, 0.2, 0.0], cos2));
+        assert!(!refit_move_ok(&work, v, from, [1.5, 0.0, 0.0], cos2), "a move past the fan flips faces");
+        assert!(!refit_move_ok(&work, v, from, [0.0, 0.0, 5.0], cos2), "a move far above turns the faces by ~79°");
+        assert!(refit_move_ok(&work, v, from, [0.0, 0.0, 2.0], cos2), "~63° is within the limit");
     }
 
     #[test]

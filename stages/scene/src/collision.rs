@@ -59,7 +59,7 @@ impl Stage for DecimateStage {
     fn info(&self) -> StageInfo {
         StageInfo {
             kind: "decimate",
-            code_version: "2",
+            code_version: "3",
             shape: Shape::Map,
             description:
                 "FA-QEM collision copy of each scene (labels never blended, finer where bodies and hands touch it)",

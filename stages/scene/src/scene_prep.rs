@@ -78,7 +78,7 @@ impl Stage for ScenePrep {
         ));
         StageInfo {
             kind: "scene_prep",
-            code_version: "1",
+            code_version: "2",
             shape: Shape::Source,
             description: "ScanNet scene: axis alignment, floor to z = 0, occupancy, receptacle SDF, floor height field",
             inputs: vec![],
