@@ -859,7 +859,8 @@ sharing a position (and label) into geometric vertices with one attribute wedge 
 vertex (UV/colour seams, duplicates); vertex → face lists (faces made degenerate by the weld
 are dropped); classify vertices (open border, UV seam, label boundary, locked: vertices of
 non-manifold or inconsistently oriented edges and user locks); fill the per-vertex quadrics;
-rank every edge into the queue; pop, re-check, collapse, re-rank the survivor's edges; compact.
+rank every edge into the queue; pop, re-check, collapse, re-rank the survivor's edges; refit
+the surviving vertices to the input; compact.
 
 Per-vertex quadric `Q = c_v · imp_v · (Σ base + w_area Q^A + w_normal Q^N + Σ boundary)`
 (eqs. 5.5–5.6; every term is area × squared distance, so the weights are dimensionless):
@@ -889,6 +890,22 @@ mapping (each removed wedge continues as exactly one kept wedge, so UV charts ne
 no face flips or turns more than 75° from its input normal. Attributes: the kept wedge's colour
 and UV are interpolated along the edge at the projection of the new position (so they stay in
 the input range); labels are never interpolated.
+
+Refit (`Settings::refit`, on by default; `mogras decimate --no-refit`): after the last
+collapse, one step moves the surviving vertices towards the input surface. Each input vertex
+is a sample (weight: a third of its faces' area times its interaction importance) of the
+survivor it was collapsed into; survivors that stand for at least 8 input vertices are
+refitted, from at most 8 of them, evenly spaced. A sample is projected onto the nearest face
+of its survivor's star that holds its projection and whose normal is within 72° of the
+input normal there (else onto the nearest point of those faces, if the residual from there
+points at least 45° out of the face's plane); its residual is its height over that face.
+Each vertex moves by the mean of the residuals on its faces, weighted by sample weight × the
+vertex's barycentric coordinate; open-border and locked vertices stay, and a move that would
+flip a face or turn it past the 75° limit is halved once, else not made. The placements
+minimise each vertex's own quadric when it is made; the faces between vertices that later
+collapses leave are what the refit fits. Tiles are refitted only in the finishing pass,
+against the stitched tiles. The 8, the 72° and the 45° were chosen on the shared meshes and
+the synthetic rooms below.
 
 Queue: a monotone min-queue over the costs' f32 bits with lazy invalidation by 16-bit version
 stamps: 4096 buckets by the keys' top 12 bits (1/16 octave of cost each); the lowest is sorted

@@ -86,7 +86,8 @@ fn decimate_validated_body(mesh: &MeshView, settings: &Settings, tile: bool, lan
     clock.lap(Phase::Rank);
     let (stop, collapses) = collapse_edges(&mut work, heap, target_faces, max_error);
     clock.lap(Phase::Collapse);
-    if settings.refit && collapses > 0 {
+    // A tile's vertices are refitted once, in the finishing pass over the stitched tiles.
+    if settings.refit && collapses > 0 && !tile {
         refit(&mut work, mesh);
     }
     clock.lap(Phase::Refit);
@@ -1866,41 +1867,42 @@ impl RefitChunk {
 /// of the surface that happens to lie over it (the other side of a crease or a thin part).
 const REFIT_NORMAL_COS: f64 = 0.3;
 
-/// At most this many samples per surviving vertex, evenly spaced through its collapsed
-/// vertices in their (spatial) order, each standing for its share of them: at high reductions a survivor
-/// has hundreds, and a few spread over its part are as good for its one step (measured on
-/// the shared meshes, docs/decimation.md); at 10 % most survivors have fewer.
-const REFIT_SAMPLES_PER_VERTEX: usize = 8;
-
-/// [`refit`]'s step is this times the weighted mean residual. The mean is the step that
-/// fits when all of a face's vertices move alike; a vertex alone would need about twice
-/// it (the least-squares step of one vertex, Σ w b r / Σ w b²), since a sample moves by only
-/// its barycentric share of the vertex's step. 1.3 lies between; it was chosen on the
-/// shared meshes (docs/decimation.md).
-const REFIT_RELAX: f64 = 1.3;
+/// A surviving vertex is refitted when at least this many input vertices were collapsed
+/// into it (itself included), and from at most this many of them, evenly spaced through
+/// the group in its (spatial) order, each standing for its share of the group. Where a
+/// survivor stands for a few vertices, its placement (the minimiser of their planes'
+/// quadric) already fits them, and a step from a handful of samples fits their noise; at
+/// high reductions a survivor stands for hundreds, and a few spread over its part are as
+/// good for its one step. Measured on the shared meshes and the synthetic rooms
+/// (docs/decimation.md).
+const REFIT_GROUP: usize = 8;
 
 /// Phase 8: moves the surviving vertices towards the input surface, one step fitted to the
 /// input's vertices (as Hoppe's progressive meshes fit positions to the original points).
-/// The loop's placements minimise each vertex's own quadric at its last collapse; later
-/// collapses around it change the surface it stands for without moving it again.
+/// The loop's placements minimise each vertex's own quadric when it is made; the faces
+/// between vertices that later collapses leave are what this fits.
 ///
 /// - Samples: the input vertices, each weighted by a third of its faces' area (times its
-///   interaction importance) and grouped by the survivor it was collapsed into; at most
-///   [`REFIT_SAMPLES_PER_VERTEX`] of a group are used, evenly spaced, each standing for its
-///   share of the group's weight.
+///   interaction importance) and grouped by the survivor it was collapsed into; only groups
+///   of at least [`REFIT_GROUP`] are used, and at most that many of each.
 /// - Each sample goes to the nearest face of its survivor's star that holds its projection
-///   and faces its way ([`REFIT_NORMAL_COS`]); where none does (past a convex edge of the
-///   output, or where collapses slid the survivor away along a flat part), to the nearest
-///   point of those faces at clipped barycentric coordinates. Its residual is its height
-///   over that face's plane, along the face's normal: the part along the face would say
-///   where the sample went, not how far the surface is from it.
-/// - Each surviving vertex moves by [`REFIT_RELAX`] times the mean of the residuals on its
-///   faces, weighted by the samples' weights times the vertex's barycentric coordinate at
-///   each (where every residual is the same, the mean moves the faces by exactly it).
+///   and faces its way ([`REFIT_NORMAL_COS`]); its residual is its height over that face.
+///   Where no face holds it (past a convex edge of the output, or where collapses slid the
+///   survivor away along a flat part), it goes to the nearest point of the faces that face
+///   its way, at clipped barycentric coordinates, if the residual from there points out of
+///   the face's plane by at least 45° (past a convex edge it does; beside a face it does not:
+///   there the sample says where it went, not how far the surface is from it), and its
+///   residual is the part along the face's normal.
+/// - Each surviving vertex of a large enough group moves by the mean of the residuals on its
+///   faces (along their normals), weighted by the samples' weights times the vertex's
+///   barycentric coordinate at each: where every residual is the same, the faces move by
+///   exactly it.
 /// - Vertices on open borders and locked vertices stay. A move that would flip one of the
 ///   vertex's faces, or turn one more than the rotation limit from its input normal, is
 ///   halved once and otherwise not made. The moves are made one vertex after the other,
 ///   each checked against the positions so far, so that every final face has been checked.
+/// - Tiles are not refitted on their own: their vertices are, in the finishing pass over the
+///   stitched tiles, whose vertices are then the samples.
 #[inline(always)]
 fn refit(work: &mut Work, mesh: &MeshView) {
     let g = work.v.len();
@@ -1937,7 +1939,7 @@ fn refit(work: &mut Work, mesh: &MeshView) {
     let mut chunks: Vec<RefitChunk> = Vec::new();
     for r in 0..g {
         let samples = &order[start[r] as usize..start[r + 1] as usize];
-        if samples.is_empty() || work.v[r].flags & DEAD != 0 {
+        if samples.len() < REFIT_GROUP || work.v[r].flags & DEAD != 0 {
             continue;
         }
         frames.clear();
@@ -1952,7 +1954,7 @@ fn refit(work: &mut Work, mesh: &MeshView) {
         let centre = work.v[r].pos;
         chunks.clear();
         chunks.extend(frames.chunks(RefitChunk::LANES).map(|c| RefitChunk::new(c, centre)));
-        let stride = samples.len().div_ceil(REFIT_SAMPLES_PER_VERTEX);
+        let stride = samples.len().div_ceil(REFIT_GROUP);
         for &s in samples.iter().step_by(stride) {
             let w = work.sample_weight[s as usize] * stride as f64;
             let normal = work.sample_normal[s as usize];
@@ -1978,12 +1980,8 @@ fn refit(work: &mut Work, mesh: &MeshView) {
                 let (b, h) = frame.locate(x);
                 Some((frame, b, h))
             } else {
-                // Beyond the edges of every face near it that faces its way (past a convex
-                // edge of the output, or where collapses slid its survivor away along a flat
-                // part): the nearest point of those faces at the projection's barycentric
-                // coordinates clipped at 0, and (below) only the part of the residual along
-                // the face's normal, since the part along the face says where the sample
-                // went, not how far the surface is from it.
+                // Beyond the edges of every face near it that faces its way: see the list
+                // above.
                 let normal = normal.map(|c| c as f64);
                 let mut near: Option<(&RefitFrame, [f64; 3], [f64; 3])> = None;
                 for frame in frames.iter().filter(|f| dot(f.rows[2], normal) >= threshold) {
@@ -1993,7 +1991,10 @@ fn refit(work: &mut Work, mesh: &MeshView) {
                         near = Some((frame, b, r));
                     }
                 }
-                near.map(|(f, b, r)| (f, b, dot(r, f.rows[2])))
+                near.and_then(|(f, b, r)| {
+                    let h = dot(r, f.rows[2]);
+                    (2.0 * h * h >= dot(r, r)).then_some((f, b, h))
+                })
             };
             let Some((frame, b, h)) = found else { continue };
             let n = frame.rows[2];
@@ -2010,10 +2011,11 @@ fn refit(work: &mut Work, mesh: &MeshView) {
     }
     let cos2 = work.cos_max_rotation * work.cos_max_rotation;
     for v in 0..g {
-        if den[v] <= 0.0 || work.v[v].flags & (DEAD | LOCKED | BORDER) != 0 {
+        let group = (start[v + 1] - start[v]) as usize;
+        if den[v] <= 0.0 || group < REFIT_GROUP || work.v[v].flags & (DEAD | LOCKED | BORDER) != 0 {
             continue;
         }
-        let step = num[v].map(|x| REFIT_RELAX * x / den[v]);
+        let step = num[v].map(|x| x / den[v]);
         let pv = work.v[v].pos;
         for scale in [1.0, 0.5] {
             let to = std::array::from_fn(|k| pv[k] + scale * step[k]);
@@ -2703,7 +2705,8 @@ pub(crate) mod tests {
     #[test]
     fn refit_brings_coarse_outputs_closer_to_the_input() {
         // A sphere at 2 % and 10 %: the collapses leave the faces inside the sphere; the
-        // refit moves the vertices out so that the faces straddle it.
+        // refit moves the vertices out so that the faces straddle it (measured: the mean
+        // distance 0.82× and 0.83×, the Chamfer distance 0.61× and 0.70×).
         // Checked by two paths that share nothing with the refit: the distance to the sphere
         // itself, and the sampled metrics (a BVH over the other mesh).
         let (p, t) = noisy_sphere(5, 0.0, 1);
@@ -2717,12 +2720,13 @@ pub(crate) mod tests {
             let (mean_f, max_f) = off_the_unit_sphere(&fitted.positions, &fitted.triangles);
             let (mean_p, max_p) = off_the_unit_sphere(&plain.positions, &plain.triangles);
             assert!(
-                mean_f < 0.85 * mean_p,
+                mean_f < 0.9 * mean_p,
                 "ratio {ratio}: mean distance {mean_f:.2e} vs {mean_p:.2e} without the refit"
             );
-            // A fit of the mean, not of the largest distance: that may grow (here at 2 %,
-            // where the vertices end up outside the sphere by more than the faces were inside).
-            assert!(max_f < 1.4 * max_p, "ratio {ratio}: largest distance {max_f:.2e} vs {max_p:.2e}");
+            // A fit of the mean, not of the largest distance, which may grow: at 2 % some
+            // vertices end up farther outside the sphere than the faces were inside it
+            // (measured: 1.15×; 0.94× at 10 %).
+            assert!(max_f < 1.25 * max_p, "ratio {ratio}: largest distance {max_f:.2e} vs {max_p:.2e}");
             let ms = MetricsSettings { samples: 20_000, seed: 3 };
             let m_f = mesh_metrics(&input, &MeshView::new(&fitted.positions, &fitted.triangles), &ms).expect("metrics");
             let m_p = mesh_metrics(&input, &MeshView::new(&plain.positions, &plain.triangles), &ms).expect("metrics");
@@ -2733,7 +2737,7 @@ pub(crate) mod tests {
                 m_p.chamfer
             );
             assert!(
-                m_f.hausdorff < 1.4 * m_p.hausdorff,
+                m_f.hausdorff < 1.25 * m_p.hausdorff,
                 "ratio {ratio}: Hausdorff {:.2e} vs {:.2e}",
                 m_f.hausdorff,
                 m_p.hausdorff
