@@ -1120,11 +1120,23 @@ fn write_outputs(
             0 => String::new(),
             k => format!(", {k} more with both exact to f32 resolution"),
         };
-        let (h_exact, c_exact) = (exact(&h1), exact(&c_all));
-        let h1: Vec<f64> = h1.into_iter().flatten().collect();
-        let c_all: Vec<f64> = c_all.into_iter().flatten().collect();
+        // The two error targets' counts, over Hausdorff ratios at 1 % and Chamfer ratios.
+        let error_targets = |h: &[Option<f64>], c: &[Option<f64>]| {
+            let (h_exact, c_exact) = (exact(h), exact(c));
+            let h: Vec<f64> = h.iter().flatten().copied().collect();
+            let c: Vec<f64> = c.iter().flatten().copied().collect();
+            format!(
+                "Hausdorff at 1 % ≤ meshopt on {} of {}{h_exact} (worst {:.3}); Chamfer ≤ 0.9× on {} of {}{c_exact} (worst {:.3})",
+                h.iter().filter(|&&x| hausdorff_met(x)).count(),
+                h.len(),
+                max(&h),
+                c.iter().filter(|&&x| chamfer_met(x)).count(),
+                c.len(),
+                max(&c)
+            )
+        };
         let summary = format!(
-            "Shared meshes, {} cases: time FA / meshopt median {:.2} (target ≤ 1.5: {}), worst {:.2} (≤ 2: {}, {} of {} within); Hausdorff at 1 % ≤ meshopt on {} of {}{h_exact} (worst {:.3}); Chamfer ≤ 0.9× on {} of {}{c_exact} (worst {:.3}).",
+            "Shared meshes, {} cases: time FA / meshopt median {:.2} (target ≤ 1.5: {}), worst {:.2} (≤ 2: {}, {} of {} within); {}.",
             times.len(),
             med(&times),
             mark(med(&times) <= 1.5),
@@ -1132,12 +1144,7 @@ fn write_outputs(
             mark(max(&times) <= 2.0),
             times.iter().filter(|&&t| t <= 2.0).count(),
             times.len(),
-            h1.iter().filter(|&&h| hausdorff_met(h)).count(),
-            h1.len(),
-            max(&h1),
-            c_all.iter().filter(|&&c| chamfer_met(c)).count(),
-            c_all.len(),
-            max(&c_all)
+            error_targets(&h1, &c_all)
         );
         println!("{summary}");
         let _ = writeln!(md, "\n{summary}");
@@ -1171,18 +1178,11 @@ fn write_outputs(
                 );
             }
         }
-        let h_nr: Vec<f64> = h_nr.into_iter().flatten().collect();
-        let c_nr: Vec<f64> = c_nr.into_iter().flatten().collect();
         let refit_summary = format!(
-            "The refit costs {:.1} % of the call at the median ({:.1} % at most; time FA-QEM / FA-QEM without it). Without it, Hausdorff at 1 % ≤ meshopt on {} of {} (worst {:.3}) and Chamfer ≤ 0.9× on {} of {} (worst {:.3}).",
+            "The refit costs {:.1} % of the call at the median ({:.1} % at most; time FA-QEM / FA-QEM without it). Without it: {}.",
             100.0 * (med(&t_r) - 1.0),
             100.0 * (max(&t_r) - 1.0),
-            h_nr.iter().filter(|&&h| hausdorff_met(h)).count(),
-            h_nr.len(),
-            max(&h_nr),
-            c_nr.iter().filter(|&&c| chamfer_met(c)).count(),
-            c_nr.len(),
-            max(&c_nr)
+            error_targets(&h_nr, &c_nr)
         );
         println!("{refit_summary}");
         let _ = writeln!(md, "\n{refit_summary}");
