@@ -131,7 +131,9 @@ pub struct Settings {
     /// A collapse is rejected when it turns any remaining face's normal by more than this.
     pub max_normal_rotation_deg: f64,
     /// After the collapses, move the surviving vertices towards the input surface
-    /// ([`simplify`]'s refit phase); `false` leaves them where the collapses put them.
+    /// ([`simplify`]'s refit phase); `false` leaves them where the collapses put them. It
+    /// lowers the mean distance to the input; the largest distance may grow, and
+    /// [`Report::max_error`] stays the collapses' own bound (docs/decimation.md).
     pub refit: bool,
 }
 
