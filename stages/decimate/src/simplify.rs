@@ -2802,8 +2802,8 @@ pub(crate) mod tests {
         assert!(refit_move_ok(&work, v, from, [0.0, 0.0, 0.05], cos2));
         assert!(refit_move_ok(&work, v, from, [0.3, 0.2, 0.0], cos2));
         assert!(!refit_move_ok(&work, v, from, [1.5, 0.0, 0.0], cos2), "a move past the fan flips faces");
-        assert!(!refit_move_ok(&work, v, from, [0.0, 0.0, 5.0], cos2), "a move far above turns the faces by ~79°");
-        assert!(refit_move_ok(&work, v, from, [0.0, 0.0, 2.0], cos2), "~63° is within the limit");
+        assert!(!refit_move_ok(&work, v, from, [0.0, 0.0, 5.0], cos2), "a move far above turns the faces by ~80°");
+        assert!(refit_move_ok(&work, v, from, [0.0, 0.0, 2.0], cos2), "~67° is within the limit");
     }
 
     #[test]
