@@ -1762,10 +1762,10 @@ fn push_edges_of(work: &mut Work, plan: &Plan, heap: &mut CollapseQueue) {
     work.ring = ring;
 }
 
-/// One face of a survivor's star as [`refit`] projects onto it: a corner `o` and three rows
-/// that give, from `x − o`, the barycentric coordinates `b1`, `b2` of the projection of `x`
-/// onto the face's plane and its height `h` above it (the dual vectors of the two edges
-/// from `o`, and the unit normal).
+/// One face of a survivor's star as [`refit`] projects onto it: a corner `o`, the two edges
+/// `e` from it, and three rows that give, from `x − o`, the barycentric coordinates `b1`, `b2`
+/// of the projection of `x` onto the face's plane and its height `h` above it (the edges'
+/// dual vectors, and the unit normal).
 #[derive(Clone, Copy)]
 struct RefitFrame {
     verts: [u32; 3],
@@ -1778,7 +1778,6 @@ impl RefitFrame {
     /// `None` for a face without area.
     #[inline(always)]
     fn new(work: &Work, face: u32) -> Option<RefitFrame> {
-        // (`face` only names which face to read.)
         let verts = work.face_geo(face as usize);
         let p = verts.map(|x| work.v[x as usize].pos);
         let (e1, e2) = (sub(p[1], p[0]), sub(p[2], p[0]));
