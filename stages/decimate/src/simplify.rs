@@ -68,8 +68,7 @@ fn decimate_validated_avx2(mesh: &MeshView, settings: &Settings, tile: bool) -> 
 /// (checked here, whoever asks).
 #[inline(always)]
 fn decimate_validated_body(mesh: &MeshView, settings: &Settings, tile: bool, lanes: bool) -> Decimated {
-    let mut work = Work::new(mesh, settings);
-    work.tile = tile;
+    let mut work = Work::new(mesh, settings, tile);
     #[cfg(target_arch = "x86_64")]
     {
         work.lanes = lanes && std::arch::is_x86_feature_detected!("avx2");
@@ -86,8 +85,7 @@ fn decimate_validated_body(mesh: &MeshView, settings: &Settings, tile: bool, lan
     clock.lap(Phase::Rank);
     let (stop, collapses) = collapse_edges(&mut work, heap, target_faces, max_error);
     clock.lap(Phase::Collapse);
-    // A tile's vertices are refitted once, in the finishing pass over the stitched tiles.
-    if settings.refit && collapses > 0 && !tile {
+    if work.refit && collapses > 0 {
         refit(&mut work, mesh);
     }
     clock.lap(Phase::Refit);
@@ -289,6 +287,9 @@ pub(crate) struct Work {
     /// This mesh is one tile of a larger one ([`crate::parallel`]): its locked vertices may
     /// have faces in the neighbouring tiles, which the link condition must allow for.
     tile: bool,
+    /// This pass ends with [`refit`] (the setting, and not a tile), so [`fill_quadrics`] keeps
+    /// the samples' weights and normals.
+    refit: bool,
     /// Plans may use `lanes::plan_both_ways`: set only where the CPU has AVX2.
     lanes: bool,
     // Per geometric vertex.
@@ -300,13 +301,13 @@ pub(crate) struct Work {
     mark: Vec<u32>,
     mark_counter: u32,
     /// Where each vertex went: the survivor of the collapse that removed it (itself while
-    /// alive), for [`refit`].
+    /// alive), for [`refit`]; written in every pass (one store a collapse, no branch).
     parent: Vec<u32>,
     /// Each input vertex's weight as a sample of the surface in [`refit`]: a third of its
-    /// faces' area, times its interaction importance.
+    /// faces' area, times its interaction importance (empty unless `refit`).
     sample_weight: Vec<f64>,
     /// Each input vertex's normal, not normalised: the sum of its faces' normals times their
-    /// area, for [`refit`].
+    /// area, for [`refit`] (empty unless `refit`).
     sample_normal: Vec<[f32; 3]>,
     refs: Vec<u32>,
     /// Every edge once as (lower end, higher end), listed by [`classify_vertices`] for the
@@ -333,9 +334,12 @@ pub(crate) struct Work {
 
 impl Work {
     #[inline(always)]
-    fn new(mesh: &MeshView, settings: &Settings) -> Work {
+    fn new(mesh: &MeshView, settings: &Settings, tile: bool) -> Work {
         let mut clock = PhaseClock::start();
         let mut work = weld_wedges(mesh, settings);
+        work.tile = tile;
+        // A tile's vertices are refitted once, in the finishing pass over the stitched tiles.
+        work.refit = settings.refit && !tile;
         clock.lap(Phase::Weld);
         build_adjacency(&mut work, mesh);
         clock.lap(Phase::Adjacency);
@@ -447,6 +451,7 @@ fn weld_wedges(mesh: &MeshView, settings: &Settings) -> Work {
         wedged,
         has_labels: labels.is_some(),
         tile: false,
+        refit: false,
         lanes: false,
         rep,
         v,
@@ -777,8 +782,10 @@ fn fill_quadrics(work: &mut Work, mesh: &MeshView, w: &Weights, features: &Featu
             work.v[v].q.w = wsum;
         }
     }
-    work.sample_weight = vertex_area;
-    work.sample_normal = normal_sum.iter().map(|n| n.map(|c| c as f32)).collect();
+    if work.refit {
+        work.sample_weight = vertex_area;
+        work.sample_normal = normal_sum.iter().map(|n| n.map(|c| c as f32)).collect();
+    }
 }
 
 /// For each vertex its geometric vertex (vertices with the same position and label share one),
@@ -1631,28 +1638,41 @@ fn check_stars(
         }
         let pv = work.v[vertex as usize].pos;
         for s in star {
-            let p1 = work.v[s.next as usize].pos;
-            let p2 = work.v[s.prev as usize].pos;
-            let old = cross(sub(p1, pv), sub(p2, pv));
-            let new = cross(sub(p1, plan.pos), sub(p2, plan.pos));
-            let (lo, ln) = (dot(old, old), dot(new, new));
-            if lo <= 0.0 {
-                continue; // a sliver has no normal to keep
-            }
-            let d = dot(old, new);
-            if d <= 0.0 || ln <= 1e-16 * lo {
+            let (p1, p2) = (work.v[s.next as usize].pos, work.v[s.prev as usize].pos);
+            if !turn_allowed(&work.faces, s.face as usize, [p1, p2], pv, plan.pos, cos2) {
                 return None;
-            }
-            let face = &work.faces[s.face as usize];
-            if face.n0 != [0; 3] {
-                let d0 = dot(face.normal0(), new);
-                if d0 <= 0.0 || d0 * d0 < cos2 * ln {
-                    return None;
-                }
             }
         }
     }
     Some((shared, nmaps))
+}
+
+/// Whether face `f`, whose other two corners (in its order after the moving one) are at
+/// `others`, keeps its orientation when its moving corner goes from `from` to `to`, and stays
+/// within the rotation limit of its input normal (`cos2`: the limit's cosine squared). A
+/// sliver has no normal to keep. The rule of both the collapses ([`check_stars`]) and the
+/// refit's moves ([`refit_move_ok`]).
+#[inline(always)]
+fn turn_allowed(faces: &[Face], f: usize, others: [[f64; 3]; 2], from: [f64; 3], to: [f64; 3], cos2: f64) -> bool {
+    let [p1, p2] = others;
+    let old = cross(sub(p1, from), sub(p2, from));
+    let new = cross(sub(p1, to), sub(p2, to));
+    let (lo, ln) = (dot(old, old), dot(new, new));
+    if lo <= 0.0 {
+        return true;
+    }
+    let d = dot(old, new);
+    if d <= 0.0 || ln <= 1e-16 * lo {
+        return false;
+    }
+    let face = &faces[f];
+    if face.n0 != [0; 3] {
+        let d0 = dot(face.normal0(), new);
+        if d0 <= 0.0 || d0 * d0 < cos2 * ln {
+            return false;
+        }
+    }
+    true
 }
 
 /// Moves `remove`'s faces to `keep`, kills the faces on the edge, transfers attributes along
@@ -2027,7 +2047,7 @@ fn refit(work: &mut Work, mesh: &MeshView) {
 }
 
 /// Whether moving vertex `v` from `from` to `to` keeps every one of its faces unflipped and
-/// within the rotation limit of its input normal (the collapse's rule in [`check_stars`]).
+/// within the rotation limit of its input normal ([`turn_allowed`]).
 #[inline(always)]
 fn refit_move_ok(work: &Work, v: u32, from: [f64; 3], to: [f64; 3], cos2: f64) -> bool {
     for &f in &work.refs[work.faces_of(v)] {
@@ -2037,24 +2057,9 @@ fn refit_move_ok(work: &Work, v: u32, from: [f64; 3], to: [f64; 3], cos2: f64) -
         }
         let fg = work.face_geo(f);
         let c = corner_of(fg, v);
-        let p1 = work.v[fg[(c + 1) % 3] as usize].pos;
-        let p2 = work.v[fg[(c + 2) % 3] as usize].pos;
-        let old = cross(sub(p1, from), sub(p2, from));
-        let new = cross(sub(p1, to), sub(p2, to));
-        let (lo, ln) = (dot(old, old), dot(new, new));
-        if lo <= 0.0 {
-            continue;
-        }
-        let d = dot(old, new);
-        if d <= 0.0 || ln <= 1e-16 * lo {
+        let others = [fg[(c + 1) % 3], fg[(c + 2) % 3]].map(|x| work.v[x as usize].pos);
+        if !turn_allowed(&work.faces, f, others, from, to, cos2) {
             return false;
-        }
-        let face = &work.faces[f];
-        if face.n0 != [0; 3] {
-            let d0 = dot(face.normal0(), new);
-            if d0 <= 0.0 || d0 * d0 < cos2 * ln {
-                return false;
-            }
         }
     }
     true
@@ -2498,10 +2503,10 @@ pub(crate) mod tests {
             };
             let s = settings(Target::Ratio(0.1));
             let (p, t) = noisy_sphere(4, 0.05, 3);
-            let mut work = Work::new(&MeshView::new(&p, &t), &s);
+            let mut work = Work::new(&MeshView::new(&p, &t), &s, false);
             assert!(check(&work, "sphere") > 100, "the sphere should place most survivors at the minimiser");
             let (gp, gt) = grid(24, |_, _| 0.0);
-            let flat = Work::new(&MeshView::new(&gp, &gt), &s);
+            let flat = Work::new(&MeshView::new(&gp, &gt), &s, false);
             check(&flat, "flat grid");
             let mut z = 7u64;
             let mut next = || {
@@ -2794,7 +2799,7 @@ pub(crate) mod tests {
         }
         let t: Vec<[u32; 3]> = (0..6).map(|k| [0, 1 + k, 1 + (k + 1) % 6]).collect();
         let mesh = MeshView::new(&p, &t);
-        let work = Work::new(&mesh, &settings(Target::Ratio(1.0)));
+        let work = Work::new(&mesh, &settings(Target::Ratio(1.0)), false);
         let cos2 = work.cos_max_rotation * work.cos_max_rotation;
         let v = (0..work.v.len()).find(|&v| work.v[v].pos == [0.0; 3]).expect("centre") as u32;
         let from = [0.0; 3];
