@@ -908,7 +908,8 @@ against the stitched tiles. The 8, the 72° and the 45° were chosen on the shar
 the synthetic rooms below.
 
 Queue: a monotone min-queue over the costs' f32 bits with lazy invalidation by 16-bit version
-stamps: 4096 buckets by the keys' top 12 bits (1/16 octave of cost each); the lowest is sorted
+stamps: 4096 buckets by the keys' top 12 bits (1/16 octave of cost each), each a list of
+16-entry chunks in one store; the lowest is gathered (dropping stale entries), sorted
 once when it comes up and popped from its end, with a small binary heap beside it for entries
 pushed into it later (the order is exactly a heap's); entries whose endpoints changed are
 skipped and periodically compacted.

@@ -878,12 +878,16 @@ impl MortonGrid {
     }
 }
 
-/// The indices that sort `keys`, stably: an LSD radix sort in three 11-bit passes, because a
-/// comparison sort of 10⁶ keys would cost more than the rest of the set-up together.
+/// The indices that sort `keys`, stably: an LSD radix sort in up to three 11-bit passes,
+/// because a comparison sort of 10⁶ keys would cost more than the rest of the set-up
+/// together. Passes over digits that are zero in every key are skipped (they would leave the
+/// order as it is): [`compact_refs`]'s keys are offsets into the face-list store and rarely
+/// need the third.
 pub(crate) fn radix_order(keys: &[u32]) -> Vec<u32> {
     let mut order: Vec<u32> = (0..keys.len() as u32).collect();
     let mut tmp = vec![0u32; keys.len()];
-    for shift in [0u32, 11, 22] {
+    let high = keys.iter().fold(0u32, |a, &k| a | k);
+    for shift in [0u32, 11, 22].into_iter().filter(|&s| s == 0 || high >> s != 0) {
         let mut count = [0usize; 2049];
         for &i in &order {
             count[((keys[i as usize] >> shift) & 0x7ff) as usize + 1] += 1;
@@ -1102,8 +1106,18 @@ fn pack(key: u32, e: [u32; 4]) -> u128 {
 /// An entry is the key, the endpoints and their version stamps at push time (low 16 bits: a
 /// wrapped stamp only lets a stale entry through, which is harmless since every popped
 /// collapse is re-planned and re-checked), packed into a u128 that orders by key first.
+/// Each bucket's entries live in a list of fixed-size chunks of one shared store, with a free
+/// list of the chunks that consumed buckets gave back. With one vector per bucket, every
+/// bucket that the rising costs reached grew from nothing by doubling: about a thousand
+/// reallocations and copies per run on a 6k-face mesh, a few per cent of the whole call in
+/// the allocator; a chunk is taken in one step from the free list and never copied.
 struct CollapseQueue {
-    buckets: Vec<Vec<u128>>,
+    /// Chunks of [`CHUNK`] entries each.
+    store: Vec<u128>,
+    /// Per chunk: the next chunk of its bucket's list, or of the free list; `NONE` ends both.
+    next_chunk: Vec<u32>,
+    free: u32,
+    buckets: Vec<BucketList>,
     /// The entries of bucket `current` at the time it became the lowest, sorted descending.
     sorted: Vec<u128>,
     /// Entries pushed into bucket `current` since.
@@ -1113,14 +1127,36 @@ struct CollapseQueue {
     len: usize,
 }
 
+/// One bucket's chunk list: its first and last chunk (`NONE` when empty) and how many entries
+/// the last one holds (every other chunk is full, and no chunk is empty; an empty list counts
+/// as full, so that one test tells a push that it needs a chunk).
+#[derive(Clone, Copy)]
+struct BucketList {
+    head: u32,
+    tail: u32,
+    fill: u32,
+}
+
+impl BucketList {
+    const EMPTY: BucketList = BucketList { head: NONE, tail: NONE, fill: CHUNK as u32 };
+}
+
+/// Entries per chunk: 256 bytes, four cache lines.
+const CHUNK: usize = 16;
+
 const QUEUE_BUCKETS: usize = 4096;
 /// Non-negative f32 bit patterns are below 2³¹; their top 12 bits pick the bucket.
 const BUCKET_SHIFT: u32 = 19;
 
 impl CollapseQueue {
-    fn new() -> Self {
+    /// An empty queue with room for about `capacity` entries before its store grows.
+    fn with_capacity(capacity: usize) -> Self {
+        let chunks = capacity.div_ceil(CHUNK);
         CollapseQueue {
-            buckets: vec![Vec::new(); QUEUE_BUCKETS],
+            store: Vec::with_capacity(chunks * CHUNK),
+            next_chunk: Vec::with_capacity(chunks),
+            free: NONE,
+            buckets: vec![BucketList::EMPTY; QUEUE_BUCKETS],
             sorted: Vec::new(),
             late: Default::default(),
             current: 0,
@@ -1129,21 +1165,12 @@ impl CollapseQueue {
         }
     }
 
-    /// A new queue holding `ranked`'s entries, in buckets allocated at their sizes with half
-    /// as much room again for the loop's pushes. The entries are those that pushing them one
-    /// by one would have left (bucket 0, the current one, takes its entries into `late`), so
-    /// the pops come out the same.
+    /// A new queue holding `ranked`'s entries, with room for half as many again (the loop's
+    /// pushes). The entries are those that pushing them one by one would have left (bucket 0,
+    /// the current one, takes its entries into `late`), so the pops come out the same.
     fn from_ranked(ranked: Ranked) -> Self {
-        let mut count = vec![0usize; QUEUE_BUCKETS];
-        for &item in &ranked.0 {
-            count[bucket_of(item)] += 1;
-        }
-        let mut queue = CollapseQueue::new();
-        for (bucket, &n) in queue.buckets.iter_mut().zip(&count).skip(1) {
-            if n > 0 {
-                *bucket = Vec::with_capacity(n + n / 2);
-            }
-        }
+        let n = ranked.0.len();
+        let mut queue = CollapseQueue::with_capacity(n + n / 2 + QUEUE_BUCKETS.min(n));
         for item in ranked.0 {
             queue.insert(item);
         }
@@ -1164,27 +1191,86 @@ impl CollapseQueue {
         if b == self.current {
             self.late.push(std::cmp::Reverse(item));
         } else {
-            self.buckets[b].push(item);
+            let mut list = self.buckets[b];
+            if list.fill as usize == CHUNK {
+                list = self.add_chunk(b);
+            }
+            self.store[list.tail as usize * CHUNK + list.fill as usize] = item;
+            self.buckets[b].fill = list.fill + 1;
         }
         self.len += 1;
     }
 
+    /// Appends an empty chunk to bucket `b`'s list (from the free list, else new) and returns
+    /// the list.
+    #[inline(never)]
+    fn add_chunk(&mut self, b: usize) -> BucketList {
+        let c = if self.free != NONE {
+            let c = self.free;
+            self.free = self.next_chunk[c as usize];
+            self.next_chunk[c as usize] = NONE;
+            c
+        } else {
+            if self.store.len() == self.store.capacity() {
+                // Half as much again, not the doubling of `Vec`: the copy is the peak.
+                self.store.reserve_exact(self.store.len() / 2 + CHUNK);
+                self.next_chunk.reserve_exact(self.next_chunk.len() / 2 + 1);
+            }
+            self.store.extend([0u128; CHUNK]);
+            self.next_chunk.push(NONE);
+            (self.next_chunk.len() - 1) as u32
+        };
+        let list = &mut self.buckets[b];
+        if list.tail == NONE {
+            list.head = c;
+        } else {
+            self.next_chunk[list.tail as usize] = c;
+        }
+        list.tail = c;
+        list.fill = 0;
+        *list
+    }
+
+    /// The chunk after `c` in `list` (`NONE` after its last), and the entries `c` holds.
+    #[inline(always)]
+    fn step(&self, list: BucketList, c: u32) -> (u32, usize) {
+        if c == list.tail {
+            (NONE, list.fill as usize)
+        } else {
+            (self.next_chunk[c as usize], CHUNK)
+        }
+    }
+
+    /// Puts the chunks of a list from `first` to `last` (linked) at the front of the free list.
+    fn free_chunks(&mut self, first: u32, last: u32) {
+        self.next_chunk[last as usize] = self.free;
+        self.free = first;
+    }
+
     /// The cheapest entry as (u, v, stamp_u mod 2¹⁶, stamp_v mod 2¹⁶). A bucket's entries that
-    /// are already stale when it becomes the lowest are dropped before it is sorted (most of
-    /// them are: a collapse invalidates the survivor's edges long before their turn); popping
-    /// them would only have been skipped, so the fresh entries come out in the same order
-    /// (short of a 16-bit stamp wrapping back to an entry's value while it waits, 65536
+    /// are already stale when it becomes the lowest are dropped as it is gathered for sorting
+    /// (most of them are: a collapse invalidates the survivor's edges long before their turn);
+    /// popping them would only have been skipped, so the fresh entries come out in the same
+    /// order (short of a 16-bit stamp wrapping back to an entry's value while it waits, 65536
     /// changes of one vertex, which [`CollapseQueue::compact`] already accepts).
     #[inline(always)]
     fn pop(&mut self, stamp: &[u16]) -> Option<[u32; 4]> {
         while self.sorted.is_empty() && self.late.is_empty() {
-            let next = (self.current + 1..QUEUE_BUCKETS).find(|&b| !self.buckets[b].is_empty())?;
+            let next = (self.current + 1..QUEUE_BUCKETS).find(|&b| self.buckets[b].head != NONE)?;
             self.current = next;
-            // The emptied bucket keeps the previous front's allocation for its next entries.
-            std::mem::swap(&mut self.sorted, &mut self.buckets[next]);
-            let before = self.sorted.len();
-            self.sorted.retain(|e| is_fresh(stamp, *e));
-            self.len -= before - self.sorted.len();
+            let list = self.buckets[next];
+            let mut total = 0;
+            let mut c = list.head;
+            while c != NONE {
+                let (after, n) = self.step(list, c);
+                let at = c as usize * CHUNK;
+                total += n;
+                self.sorted.extend(self.store[at..at + n].iter().filter(|e| is_fresh(stamp, **e)));
+                c = after;
+            }
+            self.free_chunks(list.head, list.tail);
+            self.buckets[next] = BucketList::EMPTY;
+            self.len -= total - self.sorted.len();
             self.sorted.sort_unstable_by(|a, b| b.cmp(a));
         }
         let item = match (self.sorted.last(), self.late.peek()) {
@@ -1198,19 +1284,52 @@ impl CollapseQueue {
     }
 
     /// Drops the entries that stale stamps have invalidated, so that the queue shrinks with
-    /// the mesh instead of keeping every superseded cost.
+    /// the mesh instead of keeping every superseded cost: each bucket's fresh entries move to
+    /// the front of its list, in order, and the chunks left empty go back to the free list.
     #[inline(always)]
     fn compact(&mut self, stamp: &[u16]) {
-        let fresh = |e: &u128| is_fresh(stamp, *e);
         let mut len = 0;
-        for b in &mut self.buckets {
-            b.retain(fresh);
-            if b.capacity() > 2 * b.len() + 16 {
-                b.shrink_to_fit();
+        for b in 0..QUEUE_BUCKETS {
+            let list = self.buckets[b];
+            if list.head == NONE {
+                continue;
             }
-            len += b.len();
+            // The write position never passes the read position, in the same list.
+            let (mut w, mut j) = (list.head, 0usize);
+            let mut kept = 0;
+            let mut c = list.head;
+            while c != NONE {
+                let (after, n) = self.step(list, c);
+                for i in 0..n {
+                    let e = self.store[c as usize * CHUNK + i];
+                    if !is_fresh(stamp, e) {
+                        continue;
+                    }
+                    if j == CHUNK {
+                        w = self.next_chunk[w as usize];
+                        j = 0;
+                    }
+                    self.store[w as usize * CHUNK + j] = e;
+                    j += 1;
+                    kept += 1;
+                }
+                c = after;
+            }
+            len += kept;
+            if kept == 0 {
+                self.free_chunks(list.head, list.tail);
+                self.buckets[b] = BucketList::EMPTY;
+            } else {
+                if w != list.tail {
+                    let rest = self.next_chunk[w as usize];
+                    self.free_chunks(rest, list.tail);
+                }
+                self.next_chunk[w as usize] = NONE;
+                self.buckets[b] = BucketList { head: list.head, tail: w, fill: j as u32 };
+            }
         }
         // `retain` keeps the order, so the front stays sorted.
+        let fresh = |e: &u128| is_fresh(stamp, *e);
         self.sorted.retain(fresh);
         self.late.retain(|e| fresh(&e.0));
         self.len = len + self.sorted.len() + self.late.len();
@@ -2855,5 +2974,114 @@ pub(crate) mod tests {
             let k = out.source_vertex.iter().position(|&s| s as usize == i).expect("locked vertex kept");
             assert_eq!(out.positions[k], p[i]);
         }
+    }
+
+    /// The chunked queue against a plain binary heap over the same entries: the fresh entries
+    /// must come out in the same order through pushes into many buckets (costs over 40
+    /// octaves, a quarter of them clamped into the current bucket), stamps going stale, and
+    /// compactions.
+    #[test]
+    fn collapse_queue_pops_like_a_heap() {
+        use std::cmp::Reverse;
+        let mut state = 0x9e3779b97f4a7c15u64;
+        let mut next = move || {
+            state = mix64(state.wrapping_add(0x9e3779b97f4a7c15));
+            state
+        };
+        let mut stamp = vec![0u16; 64];
+        let mut ranked = Ranked(Vec::new());
+        for _ in 0..3000 {
+            let cost = if next() % 4 == 0 { 0.0 } else { f64::powf(2.0, (next() % 4000) as f64 / 100.0 - 20.0) };
+            let (u, v) = ((next() % 64) as u32, (next() % 64) as u32);
+            ranked.push(cost, [u, v, 0, 0]);
+        }
+        let mut reference: std::collections::BinaryHeap<Reverse<u128>> = ranked.0.iter().map(|&e| Reverse(e)).collect();
+        let mut queue = CollapseQueue::from_ranked(ranked);
+        let (mut popped, mut compactions) = (0, 0);
+        for step in 0..40_000 {
+            match next() % 8 {
+                0..=2 => {
+                    let cost = if next() % 4 == 0 {
+                        0.0
+                    } else {
+                        f64::from(f32::from_bits(queue.last)) * (1.0 + (next() % 1000) as f64 / 10.0)
+                    };
+                    let (u, v) = ((next() % 64) as u32, (next() % 64) as u32);
+                    let item =
+                        pack(cost_key(cost, queue.last), [u, v, stamp[u as usize] as u32, stamp[v as usize] as u32]);
+                    queue.insert(item);
+                    reference.push(Reverse(item));
+                }
+                3 => {
+                    let x = (next() % 64) as usize;
+                    stamp[x] += 1;
+                }
+                _ => {
+                    let fresh = |q: &mut CollapseQueue| loop {
+                        let e = q.pop(&stamp)?;
+                        if stamp[e[0] as usize] as u32 == e[2] && stamp[e[1] as usize] as u32 == e[3] {
+                            return Some((e, q.last));
+                        }
+                    };
+                    let expected = loop {
+                        let Some(Reverse(item)) = reference.pop() else { break None };
+                        if is_fresh(&stamp, item) {
+                            break Some((unpack(item), (item >> 96) as u32));
+                        }
+                    };
+                    assert_eq!(fresh(&mut queue), expected, "step {step}");
+                    popped += expected.is_some() as usize;
+                }
+            }
+            if step % 997 == 0 {
+                queue.compact(&stamp);
+                compactions += 1;
+                let held = reference.iter().filter(|e| is_fresh(&stamp, e.0)).count();
+                assert_eq!(queue.len, held, "step {step}: entries after compaction");
+            }
+        }
+        assert!(popped > 10_000 && compactions > 30, "{popped} pops, {compactions} compactions");
+        // Every chunk is in one bucket's list or in the free list, once.
+        let mut owner = vec![0u32; queue.next_chunk.len()];
+        let mut c = queue.free;
+        while c != NONE {
+            owner[c as usize] += 1;
+            c = queue.next_chunk[c as usize];
+        }
+        for list in queue.buckets.iter().filter(|l| l.head != NONE) {
+            let mut c = list.head;
+            while c != NONE {
+                owner[c as usize] += 1;
+                c = if c == list.tail { NONE } else { queue.next_chunk[c as usize] };
+            }
+        }
+        assert!(
+            owner.iter().all(|&n| n == 1),
+            "chunks lost or shared: {:?}",
+            owner.iter().filter(|&&n| n != 1).count()
+        );
+        assert!(
+            queue.next_chunk.len() > QUEUE_BUCKETS / 8,
+            "{} chunks: too few to test the free list",
+            queue.next_chunk.len()
+        );
+    }
+
+    /// The radix order is the stable sort's, whichever passes its keys need.
+    #[test]
+    fn radix_order_is_the_stable_order() {
+        let mut state = 7u64;
+        for bits in [1u32, 11, 12, 22, 23, 32] {
+            let keys: Vec<u32> = (0..5000)
+                .map(|_| {
+                    state = mix64(state.wrapping_add(1));
+                    (state as u32) >> (32 - bits) >> 1 << 1 // even keys, many repeats at few bits
+                })
+                .collect();
+            let mut expected: Vec<u32> = (0..keys.len() as u32).collect();
+            expected.sort_by_key(|&i| keys[i as usize]);
+            assert_eq!(radix_order(&keys), expected, "{bits}-bit keys");
+        }
+        assert!(radix_order(&[]).is_empty());
     }
 }
