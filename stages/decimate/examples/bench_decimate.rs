@@ -407,6 +407,16 @@ fn meshopt_simplify(indices: &[u32], adapter: &meshopt::VertexDataAdapter, targe
     meshopt::simplify(indices, adapter, target * 3, 1.0, meshopt::SimplifyOptions::None, None)
 }
 
+/// A CSV field as RFC 4180 has it: quoted (quotes doubled) where it holds a comma, a quote or
+/// a line break ("FA-QEM, no refit" had split into two columns).
+fn csv_field(s: &str) -> std::borrow::Cow<'_, str> {
+    if s.contains([',', '"', '\n', '\r']) {
+        format!("\"{}\"", s.replace('"', "\"\"")).into()
+    } else {
+        s.into()
+    }
+}
+
 /// A short fingerprint of an output's positions and triangles, so that a change meant to keep
 /// the results can be seen to keep them bit for bit.
 fn fingerprint(out: &Output) -> String {
@@ -975,9 +985,9 @@ fn write_outputs(
         let _ = writeln!(
             csv,
             "{},{},{},{},{},{},{:.3},{},{:.3},{:.4e},{:.4e},{:.2e},{:.5},{},{},{:.4},{:.4},{},{},{}",
-            r.mesh,
+            csv_field(&r.mesh),
             r.input_faces,
-            r.method,
+            csv_field(&r.method),
             r.ratio,
             r.target_faces,
             r.output_faces,
@@ -994,7 +1004,7 @@ fn write_outputs(
             r.sharp_kept,
             r.sharp_edges,
             opt(r.peak_bytes_per_tri, 1),
-            r.note
+            csv_field(&r.note)
         );
     }
     let mut md = String::new();
