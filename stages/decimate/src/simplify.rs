@@ -1052,8 +1052,9 @@ trait Sink {
 }
 
 /// The entries of a ranking, gathered in one list and then dealt into the queue's buckets
-/// at their final sizes ([`CollapseQueue::from_ranked`]): pushed one by one, the buckets grew
-/// by doubling, a reallocation and copy each time, for every one of the few hundred in use.
+/// ([`CollapseQueue::from_ranked`]), which sizes the queue's store from their count: the
+/// ranking's pushes then write one list in order (pushing straight into the buckets measured
+/// slower, docs/decimation.md).
 struct Ranked(Vec<u128>);
 
 impl Sink for Ranked {
@@ -1231,16 +1232,6 @@ impl CollapseQueue {
         *list
     }
 
-    /// The chunk after `c` in `list` (`NONE` after its last), and the entries `c` holds.
-    #[inline(always)]
-    fn step(&self, list: BucketList, c: u32) -> (u32, usize) {
-        if c == list.tail {
-            (NONE, list.fill as usize)
-        } else {
-            (self.next_chunk[c as usize], CHUNK)
-        }
-    }
-
     /// Puts the chunks of a list from `first` to `last` (linked) at the front of the free list.
     fn free_chunks(&mut self, first: u32, last: u32) {
         self.next_chunk[last as usize] = self.free;
@@ -1260,13 +1251,10 @@ impl CollapseQueue {
             self.current = next;
             let list = self.buckets[next];
             let mut total = 0;
-            let mut c = list.head;
-            while c != NONE {
-                let (after, n) = self.step(list, c);
+            for (c, n) in chunks(&self.next_chunk, list) {
                 let at = c as usize * CHUNK;
                 total += n;
                 self.sorted.extend(self.store[at..at + n].iter().filter(|e| is_fresh(stamp, **e)));
-                c = after;
             }
             self.free_chunks(list.head, list.tail);
             self.buckets[next] = BucketList::EMPTY;
@@ -1297,9 +1285,7 @@ impl CollapseQueue {
             // The write position never passes the read position, in the same list.
             let (mut w, mut j) = (list.head, 0usize);
             let mut kept = 0;
-            let mut c = list.head;
-            while c != NONE {
-                let (after, n) = self.step(list, c);
+            for (c, n) in chunks(&self.next_chunk, list) {
                 for i in 0..n {
                     let e = self.store[c as usize * CHUNK + i];
                     if !is_fresh(stamp, e) {
@@ -1313,7 +1299,6 @@ impl CollapseQueue {
                     j += 1;
                     kept += 1;
                 }
-                c = after;
             }
             len += kept;
             if kept == 0 {
@@ -1334,6 +1319,14 @@ impl CollapseQueue {
         self.late.retain(|e| fresh(&e.0));
         self.len = len + self.sorted.len() + self.late.len();
     }
+}
+
+/// The chunks of a bucket's list in order, each with the number of entries it holds.
+#[inline(always)]
+fn chunks(next_chunk: &[u32], list: BucketList) -> impl Iterator<Item = (u32, usize)> + '_ {
+    let first = (list.head != NONE).then_some(list.head);
+    std::iter::successors(first, move |&c| (c != list.tail).then(|| next_chunk[c as usize]))
+        .map(move |c| (c, if c == list.tail { list.fill as usize } else { CHUNK }))
 }
 
 /// A queue entry's (u, v, stamp_u mod 2¹⁶, stamp_v mod 2¹⁶).
@@ -3048,11 +3041,9 @@ pub(crate) mod tests {
             owner[c as usize] += 1;
             c = queue.next_chunk[c as usize];
         }
-        for list in queue.buckets.iter().filter(|l| l.head != NONE) {
-            let mut c = list.head;
-            while c != NONE {
+        for &list in &queue.buckets {
+            for (c, _) in chunks(&queue.next_chunk, list) {
                 owner[c as usize] += 1;
-                c = if c == list.tail { NONE } else { queue.next_chunk[c as usize] };
             }
         }
         assert!(
